@@ -1,0 +1,30 @@
+//! # damage-monitor
+//!
+//! Real-time detection of in-flight damage for NASA's Generic Transport Model (GTM), after
+//! "Real-Time Detection of In-flight Aircraft Damage" (PCA of 5 s kinematic windows, a random
+//! forest, and a learned probability x persistence rule), built as a service that runs beside
+//! the autopilot.
+//!
+//! ## Data flow
+//!
+//! ```text
+//! telemetry source -> ingest (decode, resample) -> ring -> scorer tick (features -> PCA -> forest -> rule) -> alerts
+//!        ^
+//!        |  sim: 6-DOF GTM simulator, five damage cases, Latin hypercube design
+//! ```
+//!
+//! ## Module map
+//!
+//! | module | owns |
+//! |---|---|
+//! | [`telemetry`] | the 13 kinematic channels of the paper's Table 1: names, units, order; a flight record |
+//! | [`sim`] | the bundled GTM simulator: atmosphere, aero, engines, actuators, damage, trim, 6-DOF integration, Latin hypercube |
+//! | [`plot`] | figures (the paper's Figure 1: nominal and damaged trajectories from one design point) |
+//!
+//! The core is pure and synchronous: the simulator, and later the feature, scoring and alert
+//! code, are plain functions over borrowed data, so tests, benchmarks, training and the daemon
+//! all drive the same code.
+
+
+
+pub mod telemetry;
