@@ -25,6 +25,6 @@
 //! code, are plain functions over borrowed data, so tests, benchmarks, training and the daemon
 //! all drive the same code.
 
-
-
+pub mod plot;
+pub mod sim;
 pub mod telemetry;

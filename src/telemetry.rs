@@ -314,6 +314,23 @@ impl Flight {
     }
 }
 
+/// Earth radius for local offsets, m (the simulator's, NASA GTM_DesignSim `init_design.m`).
+pub const EARTH_RADIUS_M: f64 = 6.370_432_46e6;
+
+/// Offset of sample `to` from sample `from` in metres: north, east, up (flat earth about
+/// `from`; accurate to well under a metre over the few kilometres of a window).
+pub fn local_offset_m(from: &Sample, to: &Sample) -> [f64; 3] {
+    let lat0 = from[Channel::Latitude.index()].to_radians();
+    let dlat = (to[Channel::Latitude.index()] - from[Channel::Latitude.index()]).to_radians();
+    let dlon = (to[Channel::Longitude.index()] - from[Channel::Longitude.index()]).to_radians();
+    let dh = (to[Channel::Altitude.index()] - from[Channel::Altitude.index()]) * 0.3048;
+    [
+        dlat * EARTH_RADIUS_M,
+        dlon * EARTH_RADIUS_M * lat0.cos(),
+        dh,
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

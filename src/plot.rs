@@ -1,0 +1,181 @@
+//! Figures: the paper's Figure 1 (the nominal and the damaged trajectories from one design
+//! point). Drawn with plotters into PNG files, with the DejaVu Sans font embedded so no system
+//! font library is needed.
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::prelude::*;
+
+use crate::sim::DamageCase;
+use crate::telemetry::{Channel, Flight, local_offset_m};
+
+/// Why a figure could not be drawn.
+#[derive(Debug, thiserror::Error)]
+#[error("plot: {0}")]
+pub struct PlotError(pub String);
+
+fn err<E: std::fmt::Display>(e: E) -> PlotError {
+    PlotError(e.to_string())
+}
+
+/// Register the embedded font once per process under the family name "sans-serif".
+pub fn register_fonts() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The bytes are a valid TrueType font shipped by the `dejavu` crate.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
+/// Line colour of a class, the same in every figure.
+pub fn class_color(d: DamageCase) -> RGBColor {
+    match d {
+        DamageCase::Nominal => BLACK,
+        DamageCase::Wing => RGBColor(228, 26, 28),
+        DamageCase::Elevator => RGBColor(55, 126, 184),
+        DamageCase::Stabilizer => RGBColor(77, 175, 74),
+        DamageCase::Rudder => RGBColor(152, 78, 163),
+        DamageCase::Tail => RGBColor(255, 127, 0),
+    }
+}
+
+/// Distance in metres between two flights' last samples.
+pub fn path_deviation_m(a: &Flight, b: &Flight) -> f64 {
+    match (a.samples.last(), b.samples.last()) {
+        (Some(x), Some(y)) => {
+            let d = local_offset_m(x, y);
+            (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+        }
+        _ => f64::NAN,
+    }
+}
+
+fn bounds(it: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = it.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1.0);
+    (lo - pad, hi + pad)
+}
+
+/// Draw Figure 1: the ground track (metres east and north of the start) and the altitude
+/// against time of every flight in `runs`, which all start from the same design point, into
+/// the PNG file `path`.
+///
+/// # Errors
+/// [`PlotError`] if a flight is empty or the file cannot be written.
+pub fn trajectories(
+    path: &Path,
+    runs: &[(DamageCase, Flight)],
+    onset_s: f64,
+) -> Result<(), PlotError> {
+    register_fonts();
+    let Some(start) = runs.first().and_then(|(_, f)| f.samples.first()).copied() else {
+        return Err(PlotError("no flights to draw".into()));
+    };
+    let tracks: Vec<(DamageCase, Vec<(f64, f64)>, Vec<(f64, f64)>)> = runs
+        .iter()
+        .map(|(d, f)| {
+            let en = f
+                .samples
+                .iter()
+                .map(|s| {
+                    let o = local_offset_m(&start, s);
+                    (o[1], o[0])
+                })
+                .collect();
+            let alt = f
+                .samples
+                .iter()
+                .enumerate()
+                .map(|(i, s)| (f.time_s(i), s[Channel::Altitude.index()]))
+                .collect();
+            (*d, en, alt)
+        })
+        .collect();
+    let root = BitMapBackend::new(path, (1400, 640)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (left, right) = root.split_horizontally(760);
+
+    let (x0, x1) = bounds(tracks.iter().flat_map(|t| t.1.iter().map(|p| p.0)));
+    let (y0, y1) = bounds(tracks.iter().flat_map(|t| t.1.iter().map(|p| p.1)));
+    // Equal scales on both axes.
+    let span = (x1 - x0).max(y1 - y0);
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let mut chart = ChartBuilder::on(&left)
+        .caption("Ground track (m from the start)", ("sans-serif", 24))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(
+            cx - span / 2.0..cx + span / 2.0,
+            cy - span / 2.0..cy + span / 2.0,
+        )
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("east (m)")
+        .y_desc("north (m)")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(err)?;
+    for (d, en, _) in &tracks {
+        let c = class_color(*d);
+        chart
+            .draw_series(LineSeries::new(en.iter().copied(), c.stroke_width(2)))
+            .map_err(err)?
+            .label(d.name())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(err)?;
+
+    let (t0, t1) = bounds(tracks.iter().flat_map(|t| t.2.iter().map(|p| p.0)));
+    let (a0, a1) = bounds(tracks.iter().flat_map(|t| t.2.iter().map(|p| p.1)));
+    let mut chart = ChartBuilder::on(&right)
+        .caption(
+            format!("Altitude (damage at {onset_s} s)"),
+            ("sans-serif", 24),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(t0..t1, a0..a1)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_desc("altitude (ft)")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(err)?;
+    for (d, _, alt) in &tracks {
+        chart
+            .draw_series(LineSeries::new(
+                alt.iter().copied(),
+                class_color(*d).stroke_width(2),
+            ))
+            .map_err(err)?;
+    }
+    chart
+        .draw_series(LineSeries::new(
+            [(onset_s, a0), (onset_s, a1)],
+            BLACK.mix(0.4),
+        ))
+        .map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
