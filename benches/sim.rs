@@ -1,1 +1,23 @@
-fn main() {}
+//! Simulator benchmarks: one 8 s flight of the paper's experiment (trim included), and the
+//! integration alone. The goal is 1000x faster than real time on one core: 8 s of flight in
+//! under 8 ms.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+
+use damage_monitor::sim::{self, DamageCase, DesignPoint, FlightSpec, Simulator};
+
+fn flight(c: &mut Criterion) {
+    let d = DesignPoint::from_seed(1);
+    let mut g = c.benchmark_group("sim");
+    g.bench_function("flight_8s_with_trim", |b| {
+        b.iter(|| sim::simulate(black_box(&FlightSpec::paper(d, DamageCase::Wing))).unwrap())
+    });
+    g.bench_function("trim_only", |b| {
+        b.iter(|| Simulator::new(black_box(&FlightSpec::paper(d, DamageCase::Wing))).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, flight);
+criterion_main!(benches);

@@ -32,6 +32,9 @@ enum Command {
     Sim(SimArgs),
     /// Run the main job on embedded defaults: one simulated flight per class, and what happened.
     Demo(DemoArgs),
+    /// Fly a Latin hypercube of design points in every class and summarise the trims and the
+    /// damage signatures.
+    Survey(SurveyArgs),
 }
 
 #[derive(clap::Args)]
@@ -68,6 +71,16 @@ struct SimArgs {
 #[derive(clap::Args)]
 struct DemoArgs {
     /// Seed of the design point.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+#[derive(clap::Args)]
+struct SurveyArgs {
+    /// Number of design points.
+    #[arg(long, default_value_t = 600)]
+    points: usize,
+    /// Seed of the Latin hypercube.
     #[arg(long, default_value_t = 1)]
     seed: u64,
 }
@@ -199,7 +212,7 @@ fn run_demo(a: &DemoArgs) -> Result<u8> {
             .column(Channel::P)
             .into_iter()
             .fold(f64::INFINITY, f64::min);
-        let dev = damage_monitor::plot::path_deviation_m(&nominal.flight, f);
+        let dev = damage_monitor::telemetry::end_distance_m(&nominal.flight, f);
         println!(
             "{:<11} {:>9.1} {:>9.2} {:>9.2} {:>9.1} {:>12.1}",
             d.name(),
@@ -237,6 +250,18 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Sim(a) => run_sim(a),
         Command::Demo(a) => run_demo(a),
+        Command::Survey(a) => {
+            if a.points == 0 {
+                Err(UsageError("--points must be at least 1".into()).into())
+            } else {
+                sim::survey::survey(a.points, a.seed)
+                    .map(|s| {
+                        println!("{s}");
+                        0
+                    })
+                    .map_err(anyhow::Error::from)
+            }
+        }
     };
     match result {
         Ok(code) => ExitCode::from(code),

@@ -44,17 +44,6 @@ pub fn class_color(d: DamageCase) -> RGBColor {
     }
 }
 
-/// Distance in metres between two flights' last samples.
-pub fn path_deviation_m(a: &Flight, b: &Flight) -> f64 {
-    match (a.samples.last(), b.samples.last()) {
-        (Some(x), Some(y)) => {
-            let d = local_offset_m(x, y);
-            (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
-        }
-        _ => f64::NAN,
-    }
-}
-
 fn bounds(it: impl Iterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = it.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
         (lo.min(v), hi.max(v))
@@ -81,7 +70,9 @@ pub fn trajectories(
     let Some(start) = runs.first().and_then(|(_, f)| f.samples.first()).copied() else {
         return Err(PlotError("no flights to draw".into()));
     };
-    let tracks: Vec<(DamageCase, Vec<(f64, f64)>, Vec<(f64, f64)>)> = runs
+    // Per flight: class, ground track (east, north), altitude against time.
+    type Track = (DamageCase, Vec<(f64, f64)>, Vec<(f64, f64)>);
+    let tracks: Vec<Track> = runs
         .iter()
         .map(|(d, f)| {
             let en = f
@@ -127,7 +118,8 @@ pub fn trajectories(
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(err)?;
-    for (d, en, _) in &tracks {
+    // Nominal last, so the common path before onset shows in black.
+    for (d, en, _) in tracks.iter().rev() {
         let c = class_color(*d);
         chart
             .draw_series(LineSeries::new(en.iter().copied(), c.stroke_width(2)))
@@ -137,6 +129,7 @@ pub fn trajectories(
     }
     chart
         .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .label_font(("sans-serif", 16))
@@ -162,7 +155,7 @@ pub fn trajectories(
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(err)?;
-    for (d, _, alt) in &tracks {
+    for (d, _, alt) in tracks.iter().rev() {
         chart
             .draw_series(LineSeries::new(
                 alt.iter().copied(),

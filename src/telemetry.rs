@@ -331,6 +331,18 @@ pub fn local_offset_m(from: &Sample, to: &Sample) -> [f64; 3] {
     ]
 }
 
+/// Distance in metres between the last samples of two flights (NaN if either is empty): how
+/// far a damaged flight ends from the nominal one.
+pub fn end_distance_m(a: &Flight, b: &Flight) -> f64 {
+    match (a.samples.last(), b.samples.last()) {
+        (Some(x), Some(y)) => {
+            let d = local_offset_m(x, y);
+            (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+        }
+        _ => f64::NAN,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

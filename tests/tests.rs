@@ -1,1 +1,9 @@
-//! Integration tests.
+//! The integration tests: one binary, one module per area.
+
+/// Shared helpers: scratch directories and running the binary.
+mod util;
+
+/// The command line: output files, bad input, exit codes.
+mod cli;
+/// The simulator's physics against the public GTM figures and NASA's example runs.
+mod sim_physics;

@@ -84,7 +84,8 @@ pub struct Coefficients {
 /// Interpolation weights into a breakpoint table: lower index and fraction, clamped at the ends.
 fn locate(bp: &[f64], x: f64) -> (usize, f64) {
     let n = bp.len();
-    if !(x > bp[0]) {
+    // NaN lands here too: the first breakpoint.
+    if x.is_nan() || x <= bp[0] {
         return (0, 0.0);
     }
     if x >= bp[n - 1] {

@@ -19,6 +19,7 @@ pub mod atmosphere;
 pub mod damage;
 pub mod design;
 pub mod dynamics;
+pub mod survey;
 pub mod tables;
 pub mod trim;
 pub mod turbulence;

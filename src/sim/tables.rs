@@ -10,9 +10,8 @@ pub const CLEAN_ALPHA_DEG: [f64; 16] = [
     -5.0, 0.0, 2.0, 4.0, 6.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0, 16.0, 18.0, 20.0,
 ];
 
-/// Column order of a [`CLEAN`] row.
 pub mod col {
-    //! Column indices of a clean-table row.
+    //! Column indices of a [`CLEAN`](super::CLEAN) row.
     /// body X force coefficient
     pub const CX: usize = 0;
     /// body Z force coefficient

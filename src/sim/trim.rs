@@ -228,7 +228,7 @@ pub fn trim(template: &Aircraft, target: &TrimTarget) -> Result<Trim, TrimError>
             break;
         }
     }
-    if !(norm <= TOL) {
+    if norm.is_nan() || norm > TOL {
         return Err(TrimError::NoConvergence {
             residual: norm,
             iterations,

@@ -1,0 +1,112 @@
+use damage_monitor::telemetry::{Flight, csv_header};
+
+use crate::util::{Dir, run, stderr, stdout};
+
+#[test]
+fn sim_writes_1601_samples_with_the_documented_header_and_prints_the_design_point() {
+    let dir = Dir::new("sim-out");
+    let out = dir.join("flight.csv");
+    let o = run(&[
+        "sim",
+        "--damage",
+        "wing",
+        "--seed",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(text.lines().next().unwrap(), csv_header());
+    let f = Flight::read_csv(text.as_bytes()).unwrap();
+    assert_eq!(f.samples.len(), 1601);
+    assert!((f.rate_hz - 200.0).abs() < 1e-6);
+    let s = stdout(&o);
+    assert!(s.contains("weight_lb") && s.contains("trim:"), "{s}");
+    // No temporary file left behind.
+    assert_eq!(dir.files(), vec!["flight.csv".to_string()]);
+}
+
+#[test]
+fn same_seed_gives_the_same_file_bit_for_bit() {
+    let dir = Dir::new("sim-det");
+    let a = dir.join("a.csv");
+    let b = dir.join("b.csv");
+    for p in [&a, &b] {
+        let o = run(&[
+            "sim",
+            "--damage",
+            "tail",
+            "--seed",
+            "9",
+            "--turbulence",
+            "light",
+            "--sensor-noise",
+            "--out",
+            p.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+}
+
+#[test]
+fn bad_input_names_the_problem_exits_non_zero_and_writes_nothing() {
+    let dir = Dir::new("sim-bad");
+    let out = dir.join("f.csv");
+    let o = out.to_str().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["sim", "--damage", "wingtip", "--out", o],
+            "unknown damage class `wingtip`",
+        ),
+        (&["sim", "--duration-s", "-1", "--out", o], "duration"),
+        (
+            &["sim", "--damage", "rudder", "--onset-s", "9", "--out", o],
+            "after the end",
+        ),
+        (
+            &["sim", "--onset-s", "NaN", "--damage", "wing", "--out", o],
+            "onset",
+        ),
+        (&["sim", "--duration-s", "inf", "--out", o], "duration"),
+        (&["sim", "--rate-hz", "30", "--out", o], "must divide"),
+        (
+            &["sim", "--turbulence", "severe", "--out", o],
+            "unknown turbulence",
+        ),
+        (&["sim", "--seed", "-4", "--out", o], "-4"),
+        (&["sim"], "nothing to do"),
+    ];
+    for (args, needle) in cases {
+        let r = run(args);
+        let e = stderr(&r);
+        assert_eq!(r.status.code(), Some(64), "{args:?}: {e}");
+        assert!(
+            e.contains(needle),
+            "{args:?}: stderr `{e}` lacks `{needle}`"
+        );
+        assert!(!e.contains("panicked"), "{args:?}: {e}");
+        assert!(dir.files().is_empty(), "{args:?} left {:?}", dir.files());
+    }
+    // An unwritable output path: a runtime error, not a panic, and nothing half-written.
+    let r = run(&["sim", "--out", "/nonexistent-dir/x.csv"]);
+    assert_eq!(r.status.code(), Some(1));
+    assert!(
+        stderr(&r).contains("/nonexistent-dir/x.csv"),
+        "{}",
+        stderr(&r)
+    );
+}
+
+#[test]
+fn plot_draws_figure_one_as_a_png() {
+    let dir = Dir::new("sim-plot");
+    let png = dir.join("fig1.png");
+    let o = run(&["sim", "--seed", "2", "--plot", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(bytes.len() > 10_000, "{} bytes", bytes.len());
+    assert_eq!(dir.files(), vec!["fig1.png".to_string()]);
+}

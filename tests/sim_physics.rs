@@ -1,0 +1,374 @@
+//! Each test names the figure it checks against: shared `gtm/FACTS.md` sections 2.4 (trim and
+//! modes), 3.5 (NASA's example-6 damage signatures) and 8 (distances from the nominal path).
+
+use damage_monitor::sim::airframe::{G, MassProperties};
+use damage_monitor::sim::dynamics::ix;
+use damage_monitor::sim::{
+    self, DamageCase, DesignPoint, FlightSpec, Intensity, Simulator, latin_hypercube, trim,
+};
+use damage_monitor::telemetry::end_distance_m;
+use damage_monitor::telemetry::{Channel, Flight};
+
+fn fly(d: DesignPoint, c: DamageCase) -> Flight {
+    sim::simulate(&FlightSpec::paper(d, c)).unwrap().flight
+}
+
+fn col(f: &Flight, c: Channel, t0: f64, t1: f64) -> Vec<f64> {
+    f.samples
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| {
+            let t = f.time_s(*i);
+            t >= t0 - 1e-9 && t <= t1 + 1e-9
+        })
+        .map(|(_, s)| s[c.index()])
+        .collect()
+}
+
+fn min(v: &[f64]) -> f64 {
+    v.iter().copied().fold(f64::INFINITY, f64::min)
+}
+
+fn max_abs(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+}
+
+/// NASA's example-6 aircraft: v1308 weight and inertia, 97 kt TAS (95 kt EAS at 800 ft).
+fn example6() -> DesignPoint {
+    let mut d = DesignPoint::nominal();
+    d.wind_speed_kt = 0.0;
+    d.airspeed_kt = 97.0;
+    d.weight_lb = 57.75;
+    d.ixx = 1.221;
+    d.iyy = 4.655;
+    d.izz = 5.587;
+    d.ixz = 0.274;
+    d.iyz = 0.0;
+    d.ixy = 0.006;
+    d
+}
+
+#[test]
+fn every_design_point_trims_with_residuals_below_1e_6_and_none_is_dropped() {
+    let pts = latin_hypercube(600, 2024);
+    let mut raised = 0;
+    for (k, d) in pts.iter().enumerate() {
+        let sim = Simulator::new(&FlightSpec::paper(*d, DamageCase::Nominal))
+            .unwrap_or_else(|e| panic!("design point {k} dropped: {e}"));
+        let t = sim.trim_report();
+        assert!(
+            t.residual_max < 1e-6,
+            "point {k}: residual {}",
+            t.residual_max
+        );
+        assert!(t.alpha_deg <= trim::ALPHA_TRIM_MAX_DEG + 1e-9);
+        assert!(t.tas_kt >= t.design_tas_kt - 1e-9);
+        if t.tas_kt > t.design_tas_kt + 1e-6 {
+            raised += 1;
+            // Raised points fly at the alpha limit, no faster than needed.
+            assert!((t.alpha_deg - trim::ALPHA_TRIM_MAX_DEG).abs() < 1e-6);
+        }
+    }
+    // The slow, heavy corner cannot be trimmed at its own airspeed (FACTS.md 2.4); most of the
+    // design can.
+    assert!(raised > 30 && raised < 300, "{raised} of 600 raised");
+}
+
+#[test]
+fn nominal_flights_hold_45_degrees_of_bank_for_8_seconds() {
+    for (k, d) in latin_hypercube(100, 5).into_iter().enumerate() {
+        let f = fly(d, DamageCase::Nominal);
+        assert_eq!(f.samples.len(), 1601);
+        let roll = col(&f, Channel::Roll, 0.0, 8.0);
+        let worst = roll.iter().fold(0.0f64, |m, r| m.max((r - 45.0).abs()));
+        assert!(
+            worst <= 3.0,
+            "point {k}: bank strays {worst:.2} deg from 45"
+        );
+    }
+}
+
+/// Turn rate and load factor of the simulator's own state.
+fn turn_errors(sim: &Simulator) -> (f64, f64) {
+    let x = sim.state();
+    let ac = sim.aircraft();
+    let e = ac.eval(x);
+    let [phi, theta, _] = sim::dynamics::euler(x);
+    let psi_dot = (x[ix::Q] * phi.sin() + x[ix::R] * phi.cos()) / theta.cos();
+    let want = G * phi.tan() / e.tas;
+    let n = e.force.norm() / (ac.mass.mass * G);
+    ((psi_dot / want - 1.0).abs(), (n * phi.cos() - 1.0).abs())
+}
+
+#[test]
+fn nominal_flights_obey_the_steady_turn_relations_within_3_percent() {
+    for (k, mut d) in latin_hypercube(60, 6).into_iter().enumerate() {
+        // At the trim alpha (no initial offset) the whole flight is a steady turn.
+        d.alpha_deg = 3.0;
+        let mut sim = Simulator::new(&FlightSpec::paper(d, DamageCase::Nominal)).unwrap();
+        let mut worst = (0.0f64, 0.0f64);
+        while sim.next_sample().is_some() {
+            let (a, b) = turn_errors(&sim);
+            worst = (worst.0.max(a), worst.1.max(b));
+        }
+        assert!(
+            worst.0 < 0.03,
+            "point {k}: yaw rate off g tan(phi)/V by {:.2} %",
+            100.0 * worst.0
+        );
+        assert!(
+            worst.1 < 0.03,
+            "point {k}: load factor off 1/cos(phi) by {:.2} %",
+            100.0 * worst.1
+        );
+    }
+    // With the design's alpha offset the initial pitch transient has died out after 2 s.
+    for (k, d) in latin_hypercube(60, 7).into_iter().enumerate() {
+        let mut sim = Simulator::new(&FlightSpec::paper(d, DamageCase::Nominal)).unwrap();
+        let mut worst = 0.0f64;
+        while let Some((t, _)) = sim.next_sample() {
+            if t >= 2.0 {
+                worst = worst.max(turn_errors(&sim).0);
+            }
+        }
+        assert!(
+            worst < 0.03,
+            "point {k}: yaw rate off by {:.2} % after 2 s",
+            100.0 * worst
+        );
+    }
+}
+
+#[test]
+fn short_period_and_phugoid_match_nasa_within_20_percent() {
+    // NASA example 3 (FACTS.md 2.4), v1308 aircraft at a level trim: short period 1.58 Hz
+    // (alpha 2 deg) and 1.23 Hz (4 deg); phugoid 0.030 Hz and 0.042 Hz.
+    let mut ac = sim::aircraft_for(&DesignPoint::nominal()).unwrap();
+    ac.mass = MassProperties::new(
+        57.75,
+        [-4.7475, -0.0118, -0.9761],
+        [1.221, 4.655, 5.587, 0.274, 0.0, 0.006],
+    )
+    .unwrap();
+    for (alpha, sp_hz, ph_hz) in [(2.0f64, 1.58, 0.030), (4.0, 1.23, 0.042)] {
+        let t = trim::trim(
+            &ac,
+            &trim::TrimTarget {
+                altitude_ft: 800.0,
+                bank: 0.0,
+                gamma: 0.0,
+                heading: 0.0,
+                hold: trim::Hold::Alpha(alpha.to_radians()),
+            },
+        )
+        .unwrap();
+        let (sp, ph) = trim::longitudinal_modes(&ac, &t);
+        assert!(
+            (sp.freq_hz / sp_hz - 1.0).abs() < 0.2,
+            "alpha {alpha}: short period {sp:?}"
+        );
+        assert!(
+            (ph.freq_hz / ph_hz - 1.0).abs() < 0.2,
+            "alpha {alpha}: phugoid {ph:?}"
+        );
+        assert!(sp.zeta > 0.3 && sp.zeta < 0.6, "{sp:?}");
+    }
+}
+
+#[test]
+fn example6_trim_matches_nasa() {
+    // NASA example 6: alpha about 4.6 deg, q and r about +8 deg/s, heading rising ~11 deg/s.
+    let sim = Simulator::new(&FlightSpec::paper(example6(), DamageCase::Nominal)).unwrap();
+    let t = sim.trim_report();
+    assert!((t.alpha_deg - 4.6).abs() < 0.5, "{t:?}");
+    assert!((t.turn_rate_dps - 11.0).abs() < 1.5, "{t:?}");
+    let q = sim.state()[ix::Q].to_degrees();
+    assert!((q - 8.0).abs() < 1.0, "q {q}");
+}
+
+/// A set of design points: NASA's example-6 aircraft and a Latin hypercube.
+fn signature_points() -> Vec<DesignPoint> {
+    let mut v = vec![example6()];
+    v.extend(latin_hypercube(30, 8));
+    v
+}
+
+#[test]
+fn wing_damage_rolls_left_hard_within_one_second() {
+    for (k, d) in signature_points().into_iter().enumerate() {
+        let f = fly(d, DamageCase::Wing);
+        let p = col(&f, Channel::P, 5.0, 6.0);
+        assert!(
+            min(&p) < -60.0,
+            "point {k}: p only reaches {:.1} deg/s",
+            min(&p)
+        );
+        let roll = col(&f, Channel::Roll, 5.0, 6.0);
+        assert!(
+            min(&roll) < 0.0,
+            "point {k}: bank still {:.1} deg after 1 s",
+            min(&roll)
+        );
+    }
+}
+
+#[test]
+fn stabilizer_damage_pitches_nose_down() {
+    for (k, d) in signature_points().into_iter().enumerate() {
+        let nom = fly(d, DamageCase::Nominal);
+        let f = fly(d, DamageCase::Stabilizer);
+        let q = col(&f, Channel::Q, 5.0, 6.0);
+        let q_nom = col(&nom, Channel::Q, 5.0, 6.0);
+        assert!(
+            min(&q) < min(&q_nom) - 5.0,
+            "point {k}: q {:.1} vs {:.1}",
+            min(&q),
+            min(&q_nom)
+        );
+        let a = col(&f, Channel::Alpha, 6.0, 6.0)[0];
+        let a0 = col(&f, Channel::Alpha, 5.0, 5.0)[0];
+        assert!(a < a0 - 1.5, "point {k}: alpha {a0:.2} -> {a:.2}");
+        let g = col(&f, Channel::Gamma, 8.0, 8.0)[0];
+        assert!(g < -5.0, "point {k}: flight path {g:.1} deg at 8 s");
+    }
+}
+
+#[test]
+fn tail_damage_departs_in_sideslip() {
+    // NASA's example 6 (95 kt) departs about 1.5 s after onset; slower aircraft take longer,
+    // so the flights run to 10 s here.
+    let mut times = Vec::new();
+    for (k, d) in signature_points().into_iter().enumerate() {
+        let mut spec = FlightSpec::paper(d, DamageCase::Tail);
+        spec.duration_s = 10.0;
+        let f = sim::simulate(&spec).unwrap().flight;
+        let before = max_abs(&col(&f, Channel::Beta, 0.0, 5.0));
+        assert!(before < 0.1, "point {k}: |beta| {before:.2} before onset");
+        let beta = col(&f, Channel::Beta, 5.0, 10.0);
+        let i = beta.iter().position(|b| b.abs() > 10.0).unwrap_or_else(|| {
+            panic!(
+                "point {k}: |beta| stays below 10 deg, max {:.1}",
+                max_abs(&beta)
+            )
+        });
+        times.push(i as f64 / f.rate_hz);
+    }
+    let example6 = times[0];
+    assert!(
+        example6 < 2.5,
+        "example 6 departs {example6:.2} s after onset"
+    );
+    times.sort_by(f64::total_cmp);
+    let median = times[times.len() / 2];
+    assert!(
+        median < 3.0,
+        "median departure {median:.2} s after onset: {times:?}"
+    );
+}
+
+#[test]
+fn elevator_and_rudder_damage_are_mild_and_rudder_deviates_least() {
+    let mut mean = [0.0f64; 6];
+    let pts = signature_points();
+    for (k, d) in pts.iter().enumerate() {
+        let nom = fly(*d, DamageCase::Nominal);
+        let mut dev = [0.0f64; 6];
+        for c in DamageCase::DAMAGED {
+            let f = fly(*d, c);
+            dev[c.index()] = end_distance_m(&nom, &f);
+            mean[c.index()] += dev[c.index()] / pts.len() as f64;
+            if matches!(c, DamageCase::Elevator | DamageCase::Rudder) {
+                let p = max_abs(&col(&f, Channel::P, 5.0, 8.0));
+                let b = max_abs(&col(&f, Channel::Beta, 5.0, 8.0));
+                assert!(
+                    p < 30.0 && b < 2.0,
+                    "point {k} {c}: |p| {p:.1} deg/s, |beta| {b:.2} deg"
+                );
+            }
+        }
+        let least = DamageCase::DAMAGED
+            .into_iter()
+            .min_by(|a, b| dev[a.index()].total_cmp(&dev[b.index()]))
+            .unwrap();
+        assert_eq!(least, DamageCase::Rudder, "point {k}: deviations {dev:?}");
+    }
+    // The rudder case is also the least on average, and well below the others (FACTS.md 8).
+    let r = mean[DamageCase::Rudder.index()];
+    for c in [
+        DamageCase::Wing,
+        DamageCase::Elevator,
+        DamageCase::Stabilizer,
+        DamageCase::Tail,
+    ] {
+        assert!(
+            mean[c.index()] > 1.5 * r,
+            "{c}: {:.1} m vs rudder {r:.1} m",
+            mean[c.index()]
+        );
+    }
+}
+
+#[test]
+fn same_seed_same_flight_bit_for_bit_and_classes_share_the_design_point() {
+    let d = DesignPoint::from_seed(77);
+    assert_eq!(d, DesignPoint::from_seed(77));
+    let mut spec = FlightSpec::paper(d, DamageCase::Elevator);
+    spec.turbulence = Intensity::Moderate;
+    spec.sensor_noise = true;
+    spec.noise_seed = 77;
+    let a = sim::simulate(&spec).unwrap().flight;
+    let b = sim::simulate(&spec).unwrap().flight;
+    assert_eq!(a, b);
+    // Before onset the damaged and nominal flights are the same flight.
+    let nom = fly(d, DamageCase::Nominal);
+    let wing = fly(d, DamageCase::Wing);
+    assert_eq!(nom.samples[..1000], wing.samples[..1000]);
+    assert_ne!(nom.samples[1100], wing.samples[1100]);
+    // Turbulence and noise change the flight, and another seed changes them.
+    let mut other = spec.clone();
+    other.noise_seed = 78;
+    assert_ne!(sim::simulate(&other).unwrap().flight, a);
+}
+
+#[test]
+fn every_input_measurably_changes_the_trajectory() {
+    let base = DesignPoint::nominal();
+    let f0 = fly(base, DamageCase::Nominal);
+    for (k, inp) in sim::design::INPUTS.iter().enumerate() {
+        let mut a = base.to_array();
+        a[k] += 0.1 * (inp.hi - inp.lo);
+        let f = fly(DesignPoint::from_array(&a), DamageCase::Nominal);
+        // Largest change of any channel, relative to that channel's spread in the base flight.
+        let mut worst = 0.0f64;
+        for c in damage_monitor::telemetry::Channel::ALL {
+            let (x, y) = (f0.column(c), f.column(c));
+            let spread = x
+                .iter()
+                .fold(0.0f64, |m, v| m.max((v - x[0]).abs()))
+                .max(1e-9);
+            let d = x
+                .iter()
+                .zip(&y)
+                .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+            worst = worst.max(d / spread);
+        }
+        assert!(
+            worst > 1e-3,
+            "{}: the trajectory changes by only {worst:.2e}",
+            inp.name
+        );
+    }
+}
+
+#[test]
+fn output_rate_decimates_the_integration_grid() {
+    let d = DesignPoint::from_seed(4);
+    let full = fly(d, DamageCase::Rudder);
+    let mut spec = FlightSpec::paper(d, DamageCase::Rudder);
+    spec.rate_hz = 50.0;
+    let low = sim::simulate(&spec).unwrap().flight;
+    assert_eq!(low.samples.len(), 401);
+    for (i, s) in low.samples.iter().enumerate() {
+        assert_eq!(*s, full.samples[4 * i]);
+    }
+}
