@@ -27,4 +27,5 @@
 
 
 
+pub mod model;
 pub mod telemetry;
