@@ -20,6 +20,7 @@
 //! | [`telemetry`] | the 13 kinematic channels of the paper's Table 1: names, units, order; a flight record |
 //! | [`sim`] | the bundled GTM simulator: atmosphere, aero, engines, actuators, damage, trim, 6-DOF integration, Latin hypercube |
 //! | [`plot`] | figures (the paper's Figure 1: nominal and damaged trajectories from one design point) |
+//! | [`features`] | one window -> one feature vector, the same function for training and the daemon |
 //! | [`model`] | inference only: the model file, PCA projection, forest walk, the alert rule |
 //! | [`train`] | fitting only: dataset, PCA fit, forest fit, threshold search, evaluation |
 //!
@@ -27,6 +28,7 @@
 //! code, are plain functions over borrowed data, so tests, benchmarks, training and the daemon
 //! all drive the same code.
 
+pub mod features;
 pub mod model;
 pub mod plot;
 pub mod sim;

@@ -1,0 +1,282 @@
+//! One window of telemetry -> one feature vector: the same function for training and for the
+//! daemon's 20 Hz tick.
+//!
+//! A window is the last `window_samples` samples (5 s at the model's rate, 1001 at 200 Hz),
+//! oldest first. The feature vector concatenates every sample's channels, time-major: entry
+//! `i * 13 + c` is channel `c` of sample `i`, as the paper stacks its 1001 x 13 values.
+//!
+//! Two kinds ([`FeatureKind`]):
+//!
+//! * [`FeatureKind::Paper`]: the raw channels, as the paper uses them.
+//! * [`FeatureKind::Invariant`] (the shipped models): independent of where and which way the
+//!   aircraft flies. Longitude, latitude and altitude become metres forward, right and up of the
+//!   window's last sample, in the frame of its heading; yaw becomes the unwrapped heading change
+//!   relative to the last sample; roll is unwrapped through +-180 deg (anchored at the last
+//!   sample) so a roll-over is continuous. Every channel is then divided by its scale
+//!   ([`FeatureSpec::scales`], the channel's standard deviation over the training windows), so
+//!   feet and degrees do not swamp each other in the PCA.
+//!
+//! [`extract`] writes into a caller's buffer and allocates nothing.
+
+use serde::{Deserialize, Serialize};
+
+use crate::telemetry::{Channel, N_CHANNELS, Sample, local_offset_m};
+
+/// Which feature transform.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FeatureKind {
+    /// Raw channels, as in the paper.
+    Paper,
+    /// Location- and heading-invariant, unwrapped and scaled (see the module docs).
+    Invariant,
+}
+
+impl FeatureKind {
+    /// Name used on the command line and in reports.
+    pub const fn name(self) -> &'static str {
+        match self {
+            FeatureKind::Paper => "paper",
+            FeatureKind::Invariant => "invariant",
+        }
+    }
+}
+
+impl std::str::FromStr for FeatureKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "paper" => Ok(FeatureKind::Paper),
+            "invariant" => Ok(FeatureKind::Invariant),
+            _ => Err(format!("unknown feature kind `{s}` (expected paper or invariant)")),
+        }
+    }
+}
+
+/// Everything needed to turn a window into features.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FeatureSpec {
+    /// The transform.
+    pub kind: FeatureKind,
+    /// Samples per window.
+    pub window_samples: usize,
+    /// Per-channel divisor applied after the transform (1.0 for the paper's kind).
+    pub scales: [f32; N_CHANNELS],
+}
+
+impl FeatureSpec {
+    /// A spec with unit scales.
+    pub fn unscaled(kind: FeatureKind, window_samples: usize) -> FeatureSpec {
+        FeatureSpec {
+            kind,
+            window_samples,
+            scales: [1.0; N_CHANNELS],
+        }
+    }
+
+    /// Length of the feature vector.
+    pub fn n_features(&self) -> usize {
+        self.window_samples * N_CHANNELS
+    }
+
+    /// Check the spec is usable: at least two samples, finite positive scales.
+    ///
+    /// # Errors
+    /// A message naming the problem.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.window_samples < 2 {
+            return Err(format!("window of {} samples; at least 2 needed", self.window_samples));
+        }
+        for (c, s) in Channel::ALL.iter().zip(self.scales) {
+            if !(s.is_finite() && s > 0.0) {
+                return Err(format!("feature scale of {} is {s}; must be finite and positive", c.name()));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn wrap180(d: f64) -> f64 {
+    let w = (d + 180.0).rem_euclid(360.0) - 180.0;
+    if w == -180.0 { 180.0 } else { w }
+}
+
+/// The transformed (unscaled) value of every channel of `window[i]`, for all `i`, passed to
+/// `emit(i, channel_values)` oldest first. Allocation-free.
+fn transformed(kind: FeatureKind, window: &[Sample], mut emit: impl FnMut(usize, &[f64; N_CHANNELS])) {
+    let Some(last) = window.last() else { return };
+    match kind {
+        FeatureKind::Paper => {
+            for (i, s) in window.iter().enumerate() {
+                emit(i, s);
+            }
+        }
+        FeatureKind::Invariant => {
+            let (lon, lat, alt) = (
+                Channel::Longitude.index(),
+                Channel::Latitude.index(),
+                Channel::Altitude.index(),
+            );
+            let (roll, yaw) = (Channel::Roll.index(), Channel::Yaw.index());
+            let (sh, ch) = last[yaw].to_radians().sin_cos();
+            // Walk from the newest sample back, carrying the unwrapped roll and yaw, and emit
+            // in reverse; callers index by `i`, so the order of calls does not matter.
+            let mut roll_u = last[roll];
+            let mut yaw_u = 0.0;
+            let n = window.len();
+            for i in (0..n).rev() {
+                let s = &window[i];
+                if i + 1 < n {
+                    let newer = &window[i + 1];
+                    roll_u -= wrap180(newer[roll] - s[roll]);
+                    yaw_u -= wrap180(newer[yaw] - s[yaw]);
+                }
+                let [north, east, up] = local_offset_m(last, s);
+                let mut v = *s;
+                v[lon] = north * ch + east * sh; // forward of the last sample
+                v[lat] = -north * sh + east * ch; // right of the last sample
+                v[alt] = up;
+                v[roll] = roll_u;
+                v[yaw] = yaw_u;
+                emit(i, &v);
+            }
+        }
+    }
+}
+
+/// Write the features of `window` into `out`.
+///
+/// # Panics
+/// If `window.len() != spec.window_samples` or `out.len() != spec.n_features()`; callers own
+/// both buffers and size them from the spec once.
+pub fn extract(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
+    assert_eq!(window.len(), spec.window_samples, "window length");
+    assert_eq!(out.len(), spec.n_features(), "feature buffer length");
+    let inv = spec.scales.map(|s| 1.0 / s as f64);
+    transformed(spec.kind, window, |i, v| {
+        let row = &mut out[i * N_CHANNELS..(i + 1) * N_CHANNELS];
+        for c in 0..N_CHANNELS {
+            row[c] = (v[c] * inv[c]) as f32;
+        }
+    });
+}
+
+/// Running per-channel mean and variance of transformed (unscaled) windows, to set
+/// [`FeatureSpec::scales`] from the training windows.
+#[derive(Debug, Clone, Default)]
+pub struct ScaleFit {
+    n: f64,
+    sum: [f64; N_CHANNELS],
+    sum_sq: [f64; N_CHANNELS],
+}
+
+impl ScaleFit {
+    /// Add every sample of one window.
+    pub fn add(&mut self, kind: FeatureKind, window: &[Sample]) {
+        transformed(kind, window, |_, v| {
+            self.n += 1.0;
+            for c in 0..N_CHANNELS {
+                self.sum[c] += v[c];
+                self.sum_sq[c] += v[c] * v[c];
+            }
+        });
+    }
+
+    /// Standard deviation of each channel (1.0 for a channel that never varies).
+    pub fn scales(&self) -> [f32; N_CHANNELS] {
+        let mut out = [1.0f32; N_CHANNELS];
+        if self.n < 2.0 {
+            return out;
+        }
+        for c in 0..N_CHANNELS {
+            let mean = self.sum[c] / self.n;
+            let var = (self.sum_sq[c] / self.n - mean * mean).max(0.0);
+            let sd = var.sqrt();
+            if sd.is_finite() && sd > 1e-9 {
+                out[c] = sd as f32;
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{self, DamageCase, DesignPoint, FlightSpec, Origin};
+
+    fn window_of(origin: Origin) -> Vec<Sample> {
+        let mut spec = FlightSpec::paper(DesignPoint::from_seed(3), DamageCase::Wing);
+        spec.origin = origin;
+        let f = sim::simulate(&spec).unwrap().flight;
+        f.samples[600..1601].to_vec()
+    }
+
+    #[test]
+    fn invariant_features_do_not_depend_on_where_or_which_way_the_aircraft_flies() {
+        let spec = FeatureSpec::unscaled(FeatureKind::Invariant, 1001);
+        let a = window_of(Origin::default());
+        let b = window_of(Origin {
+            latitude_deg: -33.9,
+            longitude_deg: 151.2,
+            heading_deg: 200.0,
+        });
+        let mut fa = vec![0.0; spec.n_features()];
+        let mut fb = vec![0.0; spec.n_features()];
+        extract(&spec, &a, &mut fa);
+        extract(&spec, &b, &mut fb);
+        let worst = fa.iter().zip(&fb).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+        // Metres and degrees: well under a centimetre or a thousandth of a degree.
+        assert!(worst < 2e-3, "largest difference {worst}");
+        // The paper's raw features do depend on it.
+        let paper = FeatureSpec::unscaled(FeatureKind::Paper, 1001);
+        extract(&paper, &a, &mut fa);
+        extract(&paper, &b, &mut fb);
+        let worst = fa.iter().zip(&fb).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(worst > 10.0);
+    }
+
+    #[test]
+    fn roll_and_yaw_are_unwrapped_through_the_wrap_points() {
+        let mut w = vec![[0.0; N_CHANNELS]; 5];
+        for (i, s) in w.iter_mut().enumerate() {
+            s[Channel::Roll.index()] = wrap180(150.0 + 20.0 * i as f64);
+            s[Channel::Yaw.index()] = (350.0 + 5.0 * i as f64).rem_euclid(360.0);
+            s[Channel::Latitude.index()] = 37.0;
+        }
+        let spec = FeatureSpec::unscaled(FeatureKind::Invariant, 5);
+        let mut f = vec![0.0; spec.n_features()];
+        extract(&spec, &w, &mut f);
+        let roll: Vec<f32> = (0..5).map(|i| f[i * N_CHANNELS + Channel::Roll.index()]).collect();
+        let yaw: Vec<f32> = (0..5).map(|i| f[i * N_CHANNELS + Channel::Yaw.index()]).collect();
+        // Last roll is 230 -> -130 deg; the unwrapped series ends there and is continuous.
+        assert_eq!(roll, vec![-270.0, -250.0, -230.0, -210.0, -190.0].iter().map(|v| v + 60.0).collect::<Vec<f32>>());
+        assert_eq!(yaw, vec![-20.0, -15.0, -10.0, -5.0, 0.0]);
+    }
+
+    #[test]
+    fn scales_divide_each_channel() {
+        let w = window_of(Origin::default());
+        let mut fit = ScaleFit::default();
+        fit.add(FeatureKind::Invariant, &w);
+        let scales = fit.scales();
+        assert!(scales.iter().all(|s| s.is_finite() && *s > 0.0));
+        let spec = FeatureSpec {
+            kind: FeatureKind::Invariant,
+            window_samples: w.len(),
+            scales,
+        };
+        assert!(spec.validate().is_ok());
+        let mut f = vec![0.0; spec.n_features()];
+        extract(&spec, &w, &mut f);
+        // Each scaled channel now has unit standard deviation over the window.
+        for c in 0..N_CHANNELS {
+            let v: Vec<f64> = (0..w.len()).map(|i| f[i * N_CHANNELS + c] as f64).collect();
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            let sd = (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64).sqrt();
+            assert!((sd - 1.0).abs() < 1e-3 || scales[c] == 1.0, "channel {c}: sd {sd}");
+        }
+        let mut bad = spec.clone();
+        bad.scales[3] = 0.0;
+        assert!(bad.validate().unwrap_err().contains("eas_kt"));
+    }
+}

@@ -1,0 +1,389 @@
+//! The model file: versioned, self-describing, checksummed.
+//!
+//! # Layout
+//!
+//! ```text
+//! offset  size  field
+//! 0       8     magic  b"DMGMODEL"
+//! 8       2     format version, u16 little-endian (FORMAT_VERSION)
+//! 10      2     flags, u16 little-endian, zero
+//! 12      8     payload length in bytes, u64 little-endian
+//! 20      4     CRC-32 (IEEE 802.3, as zlib's crc32) of the payload bytes, u32 little-endian
+//! 24      n     payload: the [`Model`] encoded with postcard
+//! ```
+//!
+//! # Warning: do not reorder fields
+//!
+//! postcard encodes struct fields in declaration order with no names. Reordering, removing or
+//! inserting a field of [`Model`] or of any type inside it changes the format: bump
+//! [`FORMAT_VERSION`] when you do.
+//!
+//! A file is refused at load, with a [`LoadError`] saying which, when it is truncated, has the
+//! wrong magic or version, fails its checksum, does not decode, names other channels or classes
+//! than this build's, or has inconsistent dimensions.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::forest::Forest;
+use super::pca::Projection;
+use super::rule::Rule;
+use crate::features::FeatureSpec;
+use crate::sim::DamageCase;
+use crate::telemetry::{Channel, N_CHANNELS};
+
+/// File magic.
+pub const MAGIC: [u8; 8] = *b"DMGMODEL";
+/// Version of the layout and of the payload's field order.
+pub const FORMAT_VERSION: u16 = 1;
+/// Header length in bytes.
+pub const HEADER_LEN: usize = 24;
+
+/// A channel as the model knows it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ChannelInfo {
+    /// Machine name with unit suffix ([`Channel::name`]).
+    pub name: String,
+    /// Unit ([`Channel::unit`]).
+    pub unit: String,
+}
+
+/// Where the model came from: enough to regenerate it exactly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// Crate version that trained it.
+    pub crate_version: String,
+    /// Seed of the training flights' design.
+    pub train_seed: u64,
+    /// Seed of the validation flights' design.
+    pub validation_seed: u64,
+    /// Seed of the test flights' design.
+    pub test_seed: u64,
+    /// Seed of the forest.
+    pub forest_seed: u64,
+    /// Flights per class in the training set.
+    pub train_flights_per_class: u32,
+    /// Flights per class in the validation set.
+    pub validation_flights_per_class: u32,
+    /// Flights per class in the test set.
+    pub test_flights_per_class: u32,
+    /// Training windows (rows of the PCA matrix).
+    pub train_windows: u32,
+    /// Damage onset of the training flights, s.
+    pub onset_s: f64,
+    /// Length of the training flights, s.
+    pub duration_s: f64,
+    /// Window end times within each training flight, s.
+    pub window_ends_s: Vec<f64>,
+    /// Cumulative variance explained by the kept components.
+    pub cpve: f64,
+    /// CPVE threshold used to pick the number of components.
+    pub cpve_threshold: f64,
+    /// Out-of-bag error of the forest, per window.
+    pub oob_error: f64,
+}
+
+/// The model's evaluation on its test seed (the metrics of `evaluate`'s metrics.json).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary {
+    /// Test flights.
+    pub flights: u32,
+    /// Fraction classified correctly.
+    pub accuracy: f64,
+    /// Damaged flights with no alert.
+    pub false_negatives: u32,
+    /// Alerts before onset or on nominal flights.
+    pub false_alarms: u32,
+    /// Mean detection time per damage class ([`DamageCase::DAMAGED`] order), s.
+    pub mean_detection_s: Vec<f64>,
+    /// Confusion counts, true class (row) by predicted class (column), [`DamageCase::ALL`] order.
+    pub confusion: Vec<Vec<u32>>,
+}
+
+/// A trained damage model: everything the scorer needs, and where it came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Model {
+    /// The telemetry channels, in feature order.
+    pub channels: Vec<ChannelInfo>,
+    /// Sample rate the model's windows are on, Hz.
+    pub sample_rate_hz: f64,
+    /// Window length, s.
+    pub window_s: f64,
+    /// Scoring period, s (0.05: 20 Hz).
+    pub tick_period_s: f64,
+    /// Window -> features.
+    pub features: FeatureSpec,
+    /// Features -> principal component scores.
+    pub projection: Projection,
+    /// Scores -> class votes.
+    pub forest: Forest,
+    /// Votes -> alert.
+    pub rule: Rule,
+    /// Class names, in the forest's class order.
+    pub classes: Vec<String>,
+    /// Training provenance.
+    pub provenance: Provenance,
+    /// Evaluation on the test seed.
+    pub evaluation: Option<EvalSummary>,
+}
+
+/// Why a model file was refused.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum LoadError {
+    /// The file could not be read.
+    #[error("cannot read model file: {0}")]
+    Io(#[from] std::io::Error),
+    /// Shorter than its header or than the payload length it declares.
+    #[error("model file is truncated: {len} bytes, expected {expected}")]
+    Truncated {
+        /// Bytes present.
+        len: usize,
+        /// Bytes needed.
+        expected: usize,
+    },
+    /// Not a model file.
+    #[error("not a damage-monitor model file (magic {found:02x?}, expected \"DMGMODEL\")")]
+    BadMagic {
+        /// The first bytes found.
+        found: [u8; 8],
+    },
+    /// A format this build does not read.
+    #[error("model file format version {found}; this build reads version {FORMAT_VERSION}")]
+    UnsupportedVersion {
+        /// The version found.
+        found: u16,
+    },
+    /// Corrupted payload.
+    #[error("model file is corrupted: checksum {calculated:08x}, header says {stored:08x}")]
+    Checksum {
+        /// CRC-32 of the payload read.
+        calculated: u32,
+        /// CRC-32 in the header.
+        stored: u32,
+    },
+    /// The payload does not decode.
+    #[error("model file payload does not decode: {0}")]
+    Decode(String),
+    /// Trailing bytes after the payload.
+    #[error("model file has {0} bytes after its payload")]
+    TrailingBytes(usize),
+    /// Channels differ from this build's.
+    #[error("model channels do not match this build: {0}")]
+    ChannelMismatch(String),
+    /// Classes differ from this build's.
+    #[error("model classes {found:?} do not match this build's {expected:?}")]
+    ClassMismatch {
+        /// Classes in the file.
+        found: Vec<String>,
+        /// Classes this build knows.
+        expected: Vec<String>,
+    },
+    /// Dimensions or parameters are inconsistent.
+    #[error("model is inconsistent: {0}")]
+    Invalid(String),
+}
+
+/// This build's channels as the model records them.
+pub fn channel_infos() -> Vec<ChannelInfo> {
+    Channel::ALL
+        .iter()
+        .map(|c| ChannelInfo {
+            name: c.name().to_string(),
+            unit: c.unit().to_string(),
+        })
+        .collect()
+}
+
+/// This build's class names.
+pub fn class_names() -> Vec<String> {
+    DamageCase::ALL.iter().map(|d| d.name().to_string()).collect()
+}
+
+impl Model {
+    /// Check every invariant the scorer relies on.
+    ///
+    /// # Errors
+    /// [`LoadError::ChannelMismatch`], [`LoadError::ClassMismatch`] or [`LoadError::Invalid`].
+    pub fn validate(&self) -> Result<(), LoadError> {
+        let want = channel_infos();
+        if self.channels != want {
+            let found: Vec<String> = self.channels.iter().map(|c| format!("{} [{}]", c.name, c.unit)).collect();
+            return Err(LoadError::ChannelMismatch(format!(
+                "file has {} channels {:?}, this build expects {} in the order {:?}",
+                found.len(),
+                found,
+                N_CHANNELS,
+                want.iter().map(|c| c.name.as_str()).collect::<Vec<_>>()
+            )));
+        }
+        if self.classes != class_names() {
+            return Err(LoadError::ClassMismatch {
+                found: self.classes.clone(),
+                expected: class_names(),
+            });
+        }
+        let bad = |m: String| Err(LoadError::Invalid(m));
+        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0 && self.sample_rate_hz <= 10_000.0) {
+            return bad(format!("sample rate {} Hz", self.sample_rate_hz));
+        }
+        if !(self.tick_period_s.is_finite() && self.tick_period_s >= 0.001 && self.tick_period_s <= 10.0) {
+            return bad(format!("tick period {} s", self.tick_period_s));
+        }
+        if !(self.window_s.is_finite() && self.window_s > 0.0) {
+            return bad(format!("window {} s", self.window_s));
+        }
+        let expect_samples = (self.window_s * self.sample_rate_hz).round() as usize + 1;
+        if self.features.window_samples != expect_samples {
+            return bad(format!(
+                "window of {} samples, but {} s at {} Hz is {expect_samples}",
+                self.features.window_samples, self.window_s, self.sample_rate_hz
+            ));
+        }
+        self.features.validate().map_err(LoadError::Invalid)?;
+        self.projection.validate().map_err(|e| LoadError::Invalid(e.to_string()))?;
+        if self.projection.n_features() != self.features.n_features() {
+            return bad(format!(
+                "projection takes {} features, windows give {}",
+                self.projection.n_features(),
+                self.features.n_features()
+            ));
+        }
+        self.forest.validate().map_err(|e| LoadError::Invalid(e.to_string()))?;
+        if self.forest.n_features() != self.projection.n_components() {
+            return bad(format!(
+                "forest takes {} inputs, projection gives {}",
+                self.forest.n_features(),
+                self.projection.n_components()
+            ));
+        }
+        if self.forest.n_classes() != self.classes.len() {
+            return bad(format!("forest has {} classes, model names {}", self.forest.n_classes(), self.classes.len()));
+        }
+        self.rule.validate().map_err(LoadError::Invalid)?;
+        Ok(())
+    }
+
+    /// Encode as a model file.
+    ///
+    /// # Panics
+    /// Never for a model built by this crate (postcard encoding of these types cannot fail).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let payload = postcard::to_allocvec(self).expect("postcard encodes the model");
+        let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
+        out.extend_from_slice(&MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out.extend_from_slice(&0u16.to_le_bytes());
+        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+        out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        out.extend_from_slice(&payload);
+        out
+    }
+
+    /// Decode and validate a model file.
+    ///
+    /// # Errors
+    /// A [`LoadError`] saying what is wrong.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Model, LoadError> {
+        if bytes.len() < HEADER_LEN {
+            if bytes.len() >= 8 && bytes[..8] != MAGIC {
+                return Err(LoadError::BadMagic {
+                    found: bytes[..8].try_into().unwrap_or([0; 8]),
+                });
+            }
+            return Err(LoadError::Truncated {
+                len: bytes.len(),
+                expected: HEADER_LEN,
+            });
+        }
+        let found: [u8; 8] = bytes[..8].try_into().unwrap_or([0; 8]);
+        if found != MAGIC {
+            return Err(LoadError::BadMagic { found });
+        }
+        let version = u16::from_le_bytes([bytes[8], bytes[9]]);
+        if version != FORMAT_VERSION {
+            return Err(LoadError::UnsupportedVersion { found: version });
+        }
+        let mut len8 = [0u8; 8];
+        len8.copy_from_slice(&bytes[12..20]);
+        let len = u64::from_le_bytes(len8);
+        let stored = u32::from_le_bytes([bytes[20], bytes[21], bytes[22], bytes[23]]);
+        let expected = (HEADER_LEN as u64).saturating_add(len);
+        if (bytes.len() as u64) < expected {
+            return Err(LoadError::Truncated {
+                len: bytes.len(),
+                expected: usize::try_from(expected).unwrap_or(usize::MAX),
+            });
+        }
+        let end = HEADER_LEN + len as usize;
+        if bytes.len() > end {
+            return Err(LoadError::TrailingBytes(bytes.len() - end));
+        }
+        let payload = &bytes[HEADER_LEN..end];
+        let calculated = crc32fast::hash(payload);
+        if calculated != stored {
+            return Err(LoadError::Checksum { calculated, stored });
+        }
+        let model: Model = postcard::from_bytes(payload).map_err(|e| LoadError::Decode(e.to_string()))?;
+        model.validate()?;
+        Ok(model)
+    }
+
+    /// Read and validate a model file.
+    ///
+    /// # Errors
+    /// A [`LoadError`] saying what is wrong.
+    pub fn load(path: &Path) -> Result<Model, LoadError> {
+        Model::from_bytes(&std::fs::read(path)?)
+    }
+
+    /// Samples per window.
+    pub fn window_samples(&self) -> usize {
+        self.features.window_samples
+    }
+
+    /// Number of classes.
+    pub fn n_classes(&self) -> usize {
+        self.classes.len()
+    }
+}
+
+/// Buffers for scoring one window, sized once from the model.
+#[derive(Debug, Clone)]
+pub struct Scratch {
+    features: Vec<f32>,
+    scores: Vec<f32>,
+    /// Class probabilities of the last [`Model::score`].
+    pub proba: Vec<f32>,
+}
+
+impl Scratch {
+    /// Buffers for `model`.
+    pub fn new(model: &Model) -> Scratch {
+        Scratch {
+            features: vec![0.0; model.features.n_features()],
+            scores: vec![0.0; model.projection.n_components()],
+            proba: vec![0.0; model.n_classes()],
+        }
+    }
+
+    /// The principal component scores of the last [`Model::score`].
+    pub fn scores(&self) -> &[f32] {
+        &self.scores
+    }
+}
+
+impl Model {
+    /// Score one window (oldest sample first, [`Model::window_samples`] long): features ->
+    /// projection -> forest. The class probabilities land in `scratch.proba`. Allocates
+    /// nothing.
+    ///
+    /// # Panics
+    /// If the window has the wrong length or `scratch` was made for another model.
+    pub fn score(&self, window: &[crate::telemetry::Sample], scratch: &mut Scratch) {
+        crate::features::extract(&self.features, window, &mut scratch.features);
+        self.projection.project(&scratch.features, &mut scratch.scores);
+        self.forest.predict_proba(&scratch.scores, &mut scratch.proba);
+    }
+}

@@ -1,0 +1,245 @@
+//! Experimental design and training windows (paper section 2): sets of simulated flights, one
+//! seed per set, and the sliding windows stacked into the PCA matrix.
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::features::{self, FeatureSpec, ScaleFit};
+use crate::sim::{self, DamageCase, DesignPoint, FlightSpec, Intensity, SimError, latin_hypercube};
+use crate::telemetry::Flight;
+
+/// When damage strikes in a set's flights.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Onset {
+    /// Every flight at the same time, s (the paper: 5 s).
+    Fixed(f64),
+    /// Uniformly drawn per flight in [a, b] s, seeded.
+    Range(f64, f64),
+}
+
+/// One set of flights (training, validation or test).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SetSpec {
+    /// Seed of the set's Latin hypercube (and of its onsets and noise).
+    pub seed: u64,
+    /// Flights per class.
+    pub flights_per_class: usize,
+    /// Damage onset.
+    pub onset: Onset,
+    /// Flight length, s.
+    pub duration_s: f64,
+    /// Sample rate, Hz.
+    pub rate_hz: f64,
+    /// Turbulence.
+    pub turbulence: Intensity,
+    /// Sensor noise.
+    pub sensor_noise: bool,
+}
+
+impl SetSpec {
+    /// The paper's protocol: onset 5 s, 8 s flights, no turbulence or noise.
+    pub fn paper(seed: u64, flights_per_class: usize, rate_hz: f64) -> SetSpec {
+        SetSpec {
+            seed,
+            flights_per_class,
+            onset: Onset::Fixed(5.0),
+            duration_s: 8.0,
+            rate_hz,
+            turbulence: Intensity::None,
+            sensor_noise: false,
+        }
+    }
+}
+
+/// A simulated flight with its truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LabeledFlight {
+    /// True class.
+    pub class: DamageCase,
+    /// Damage onset as simulated (on the integration grid), s. Nominal flights carry the onset
+    /// drawn for them too; it marks where the rule's search ends.
+    pub onset_s: f64,
+    /// The design point.
+    pub design: DesignPoint,
+    /// The telemetry.
+    pub flight: Flight,
+}
+
+/// Simulate a set: a Latin hypercube of `6 * flights_per_class` design points, flight `i`
+/// of class `DamageCase::ALL[i % 6]`. Parallel, and the same for a seed whatever the thread
+/// count.
+///
+/// # Errors
+/// The first [`SimError`].
+pub fn simulate_set(spec: &SetSpec) -> Result<Vec<LabeledFlight>, SimError> {
+    let n = spec.flights_per_class * DamageCase::ALL.len();
+    let design = latin_hypercube(n, spec.seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0x6f6e_7365_7473_6565);
+    let onsets: Vec<f64> = (0..n)
+        .map(|_| match spec.onset {
+            Onset::Fixed(t) => t,
+            Onset::Range(a, b) => a + (b - a) * rng.random::<f64>(),
+        })
+        .map(|t| (t / sim::DT).round() * sim::DT)
+        .collect();
+    (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let class = DamageCase::ALL[i % DamageCase::ALL.len()];
+            let mut fs = FlightSpec::paper(design[i], class);
+            fs.onset_s = onsets[i];
+            fs.duration_s = spec.duration_s;
+            fs.rate_hz = spec.rate_hz;
+            fs.turbulence = spec.turbulence;
+            fs.sensor_noise = spec.sensor_noise;
+            fs.noise_seed = spec.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(i as u64);
+            let run = sim::simulate(&fs)?;
+            Ok(LabeledFlight {
+                class,
+                onset_s: onsets[i],
+                design: design[i],
+                flight: run.flight,
+            })
+        })
+        .collect()
+}
+
+/// How windows of damaged flights are labelled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Labeling {
+    /// Every window of a damaged flight is labelled with its damage (the paper).
+    Paper,
+    /// A window is labelled damaged only if it holds samples after the onset; earlier windows
+    /// of a damaged flight are nominal, since they hold no evidence of damage.
+    Honest,
+}
+
+/// The training windows: the PCA matrix and its labels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Windows {
+    /// Row-major `n x p` feature matrix.
+    pub x: Vec<f32>,
+    /// Rows.
+    pub n: usize,
+    /// Columns (features per window).
+    pub p: usize,
+    /// Class index of each row.
+    pub y: Vec<u16>,
+    /// Flight index of each row.
+    pub flight: Vec<u32>,
+}
+
+/// Index of the sample at time `t` in a flight.
+pub fn sample_index(f: &Flight, t: f64) -> usize {
+    ((t - f.t0_s) * f.rate_hz).round().max(0.0) as usize
+}
+
+/// Label of the window of `lf` ending at `end_s`.
+pub fn window_label(lf: &LabeledFlight, end_s: f64, labeling: Labeling) -> DamageCase {
+    match labeling {
+        Labeling::Paper => lf.class,
+        Labeling::Honest if end_s > lf.onset_s + 1e-9 => lf.class,
+        Labeling::Honest => DamageCase::Nominal,
+    }
+}
+
+/// Fit the feature scales of `kind` on the windows ending at `ends_s` of every flight.
+pub fn fit_scales(flights: &[LabeledFlight], spec: &FeatureSpec, ends_s: &[f64]) -> [f32; 13] {
+    let mut fit = ScaleFit::default();
+    let w = spec.window_samples;
+    for lf in flights {
+        for &e in ends_s {
+            let i = sample_index(&lf.flight, e);
+            if i + 1 >= w && i < lf.flight.samples.len() {
+                fit.add(spec.kind, &lf.flight.samples[i + 1 - w..=i]);
+            }
+        }
+    }
+    fit.scales()
+}
+
+/// Stack the windows ending at `ends_s` of every flight (those that fit inside it).
+pub fn windows(flights: &[LabeledFlight], spec: &FeatureSpec, ends_s: &[f64], labeling: Labeling) -> Windows {
+    let w = spec.window_samples;
+    let p = spec.n_features();
+    let mut rows: Vec<(usize, f64)> = Vec::new();
+    for (k, lf) in flights.iter().enumerate() {
+        for &e in ends_s {
+            let i = sample_index(&lf.flight, e);
+            if i + 1 >= w && i < lf.flight.samples.len() {
+                rows.push((k, e));
+            }
+        }
+    }
+    let mut x = vec![0.0f32; rows.len() * p];
+    x.par_chunks_mut(p.max(1)).zip(rows.par_iter()).for_each(|(out, &(k, e))| {
+        let f = &flights[k].flight;
+        let i = sample_index(f, e);
+        features::extract(spec, &f.samples[i + 1 - w..=i], out);
+    });
+    Windows {
+        n: rows.len(),
+        p,
+        y: rows
+            .iter()
+            .map(|&(k, e)| window_label(&flights[k], e, labeling).index() as u16)
+            .collect(),
+        flight: rows.iter().map(|&(k, _)| k as u32).collect(),
+        x,
+    }
+}
+
+/// The paper's window end times: every 0.5 s from the first full window to the end.
+pub fn paper_window_ends(window_s: f64, duration_s: f64, step_s: f64) -> Vec<f64> {
+    let mut v = Vec::new();
+    let mut k = 0;
+    loop {
+        let t = window_s + k as f64 * step_s;
+        if t > duration_s + 1e-9 {
+            break;
+        }
+        v.push(t);
+        k += 1;
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::features::FeatureKind;
+
+    #[test]
+    fn seven_paper_windows_per_8s_flight_and_honest_labels() {
+        let ends = paper_window_ends(5.0, 8.0, 0.5);
+        assert_eq!(ends, vec![5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0]);
+        let set = simulate_set(&SetSpec::paper(3, 1, 200.0)).unwrap();
+        assert_eq!(set.len(), 6);
+        let spec = FeatureSpec::unscaled(FeatureKind::Invariant, 1001);
+        let w = windows(&set, &spec, &ends, Labeling::Honest);
+        assert_eq!((w.n, w.p), (42, 13013));
+        // The window ending at onset holds no post-onset sample: nominal.
+        let wing = 1; // flight 1 is the wing flight
+        let rows: Vec<u16> = (0..w.n).filter(|&r| w.flight[r] == wing).map(|r| w.y[r]).collect();
+        assert_eq!(rows, vec![0, 1, 1, 1, 1, 1, 1]);
+        let paper = windows(&set, &spec, &ends, Labeling::Paper);
+        let rows: Vec<u16> = (0..paper.n).filter(|&r| paper.flight[r] == wing).map(|r| paper.y[r]).collect();
+        assert_eq!(rows, vec![1; 7]);
+    }
+
+    #[test]
+    fn sets_are_deterministic_and_seeds_differ() {
+        let a = simulate_set(&SetSpec::paper(5, 1, 50.0)).unwrap();
+        let b = simulate_set(&SetSpec::paper(5, 1, 50.0)).unwrap();
+        assert_eq!(a, b);
+        let c = simulate_set(&SetSpec::paper(6, 1, 50.0)).unwrap();
+        assert_ne!(a[0].design, c[0].design);
+        let mut r = SetSpec::paper(5, 2, 50.0);
+        r.onset = Onset::Range(5.0, 20.0);
+        r.duration_s = 25.0;
+        let s = simulate_set(&r).unwrap();
+        assert!(s.iter().all(|f| (5.0..=20.0).contains(&f.onset_s)));
+        assert!(s.iter().any(|f| f.onset_s > 6.0));
+    }
+}

@@ -1,0 +1,403 @@
+//! Tick-by-tick scoring of flights through the daemon's own code ([`Model::score`] and
+//! [`RuleState`]), the threshold search of paper section 3.2, and the evaluation metrics.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::dataset::{LabeledFlight, sample_index};
+use crate::model::rule::{Rule, RuleState};
+use crate::model::{Model, Scratch};
+use crate::sim::DamageCase;
+
+/// How long after onset the rule may take, s (paper: 2 s).
+pub const SEARCH_AFTER_ONSET_S: f64 = 2.0;
+
+/// One flight scored at every tick.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trace {
+    /// Tick times, s.
+    pub t_s: Vec<f64>,
+    /// Class probabilities, `t_s.len() x n_classes`, row-major.
+    pub proba: Vec<f32>,
+    /// Compute time of each tick (window, features, projection, forest), microseconds;
+    /// empty unless timed.
+    pub compute_us: Vec<f64>,
+}
+
+/// Score `lf` at every tick from the first full window to the end.
+pub fn trace(model: &Model, lf: &LabeledFlight, timed: bool) -> Trace {
+    let f = &lf.flight;
+    let w = model.window_samples();
+    let nc = model.n_classes();
+    let mut scratch = Scratch::new(model);
+    let mut t_s = Vec::new();
+    let mut proba = Vec::new();
+    let mut compute_us = Vec::new();
+    let mut k = 0u64;
+    loop {
+        let t = model.window_s + k as f64 * model.tick_period_s;
+        let i = sample_index(f, t);
+        if i >= f.samples.len() {
+            break;
+        }
+        let start = timed.then(Instant::now);
+        model.score(&f.samples[i + 1 - w..=i], &mut scratch);
+        if let Some(s) = start {
+            compute_us.push(s.elapsed().as_secs_f64() * 1e6);
+        }
+        t_s.push(t);
+        proba.extend_from_slice(&scratch.proba[..nc]);
+        k += 1;
+    }
+    Trace {
+        t_s,
+        proba,
+        compute_us,
+    }
+}
+
+/// Score every flight (in parallel when not timed; serially when timed, so the timings are
+/// of one core undisturbed by the others).
+pub fn traces(model: &Model, flights: &[LabeledFlight], timed: bool) -> Vec<Trace> {
+    if timed {
+        flights.iter().map(|lf| trace(model, lf, true)).collect()
+    } else {
+        flights.par_iter().map(|lf| trace(model, lf, false)).collect()
+    }
+}
+
+/// What the rule made of one flight.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outcome {
+    /// Predicted class (nominal: no alert).
+    pub predicted: DamageCase,
+    /// Time of the alert, s, if any.
+    pub alert_s: Option<f64>,
+    /// The alert came before the onset or on a nominal flight.
+    pub false_alarm: bool,
+}
+
+/// Apply `rule` to a trace. Damaged flights are searched up to 2 s after onset; nominal flights
+/// over their whole length. An alert at or before the onset is a false alarm.
+pub fn outcome(rule: &Rule, lf: &LabeledFlight, tr: &Trace, n_classes: usize) -> Outcome {
+    let limit_s = if lf.class == DamageCase::Nominal {
+        f64::INFINITY
+    } else {
+        lf.onset_s + SEARCH_AFTER_ONSET_S
+    };
+    let mut st = RuleState::default();
+    for (k, row) in tr.proba.chunks_exact(n_classes).enumerate() {
+        let t = tr.t_s[k];
+        if t > limit_s + 1e-9 {
+            break;
+        }
+        if let Some(c) = st.update(rule, row) {
+            let predicted = DamageCase::ALL.get(c).copied().unwrap_or(DamageCase::Nominal);
+            return Outcome {
+                predicted,
+                alert_s: Some(t),
+                false_alarm: lf.class == DamageCase::Nominal || t <= lf.onset_s + 1e-9,
+            };
+        }
+    }
+    Outcome {
+        predicted: DamageCase::Nominal,
+        alert_s: None,
+        false_alarm: false,
+    }
+}
+
+/// Detection-time statistics of one class, s.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TimeStats {
+    /// Mean.
+    pub mean: f64,
+    /// Median.
+    pub median: f64,
+    /// 95th percentile.
+    pub p95: f64,
+    /// Largest.
+    pub max: f64,
+    /// Correct detections counted.
+    pub n: usize,
+}
+
+/// Quantile `q` of sorted data (linear interpolation); NaN if empty.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let pos = q * (sorted.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = pos.ceil() as usize;
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+impl TimeStats {
+    /// Statistics of `v` (any order).
+    pub fn of(v: &[f64]) -> TimeStats {
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        TimeStats {
+            mean: if s.is_empty() { f64::NAN } else { s.iter().sum::<f64>() / s.len() as f64 },
+            median: quantile(&s, 0.5),
+            p95: quantile(&s, 0.95),
+            max: s.last().copied().unwrap_or(f64::NAN),
+            n: s.len(),
+        }
+    }
+}
+
+/// Tick compute statistics, microseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ComputeStats {
+    /// Median.
+    pub median: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+/// The rule's parameters as metrics.json names them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Thresholds {
+    /// Probability threshold.
+    pub probability: f64,
+    /// Consecutive ticks.
+    pub steps: u32,
+}
+
+/// The evaluation metrics (the keys of metrics.json).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Metrics {
+    /// Flights evaluated.
+    pub flights: usize,
+    /// Class names.
+    pub classes: Vec<String>,
+    /// True class -> predicted class -> count ("nominal": no alert).
+    pub confusion: BTreeMap<String, BTreeMap<String, usize>>,
+    /// Fraction of flights classified correctly (a false alarm is never correct).
+    pub accuracy: f64,
+    /// Damaged flights without any alert.
+    pub false_negatives: usize,
+    /// Alerts before the onset or on nominal flights.
+    pub false_alarms: usize,
+    /// Per damage class, over correct detections.
+    pub detection_time_s: BTreeMap<String, TimeStats>,
+    /// The rule evaluated.
+    pub thresholds: Thresholds,
+    /// Per-tick compute time.
+    pub tick_compute_us: ComputeStats,
+}
+
+/// Whether an outcome is correct.
+pub fn correct(lf: &LabeledFlight, o: &Outcome) -> bool {
+    o.predicted == lf.class && !o.false_alarm
+}
+
+/// Metrics of `rule` over scored flights.
+pub fn metrics(rule: &Rule, flights: &[LabeledFlight], traces: &[Trace], n_classes: usize) -> Metrics {
+    let names: Vec<String> = DamageCase::ALL.iter().map(|d| d.name().to_string()).collect();
+    let mut confusion: BTreeMap<String, BTreeMap<String, usize>> = names
+        .iter()
+        .map(|t| (t.clone(), names.iter().map(|p| (p.clone(), 0)).collect()))
+        .collect();
+    let mut right = 0;
+    let mut false_negatives = 0;
+    let mut false_alarms = 0;
+    let mut times: BTreeMap<DamageCase, Vec<f64>> = BTreeMap::new();
+    let mut compute: Vec<f64> = Vec::new();
+    for (lf, tr) in flights.iter().zip(traces) {
+        compute.extend_from_slice(&tr.compute_us);
+        let o = outcome(rule, lf, tr, n_classes);
+        if let Some(row) = confusion.get_mut(lf.class.name()) {
+            *row.entry(o.predicted.name().to_string()).or_insert(0) += 1;
+        }
+        if correct(lf, &o) {
+            right += 1;
+            if let (true, Some(t)) = (lf.class != DamageCase::Nominal, o.alert_s) {
+                times.entry(lf.class).or_default().push(t - lf.onset_s);
+            }
+        }
+        if o.false_alarm {
+            false_alarms += 1;
+        }
+        if lf.class != DamageCase::Nominal && o.alert_s.is_none() {
+            false_negatives += 1;
+        }
+    }
+    compute.sort_by(f64::total_cmp);
+    Metrics {
+        flights: flights.len(),
+        classes: names,
+        confusion,
+        accuracy: right as f64 / flights.len().max(1) as f64,
+        false_negatives,
+        false_alarms,
+        detection_time_s: DamageCase::DAMAGED
+            .iter()
+            .map(|d| (d.name().to_string(), TimeStats::of(times.get(d).map_or(&[][..], |v| &v[..]))))
+            .collect(),
+        thresholds: Thresholds {
+            probability: rule.probability as f64,
+            steps: rule.steps,
+        },
+        tick_compute_us: ComputeStats {
+            median: quantile(&compute, 0.5),
+            p99: quantile(&compute, 0.99),
+            max: compute.last().copied().unwrap_or(f64::NAN),
+        },
+    }
+}
+
+/// One point of the threshold grid.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GridPoint {
+    /// Probability threshold.
+    pub probability: f32,
+    /// Consecutive ticks.
+    pub steps: u32,
+    /// Fraction of flights misclassified.
+    pub error: f64,
+    /// Mean detection time over correct detections, s.
+    pub mean_detection_s: f64,
+}
+
+/// The paper's grid: probability 0.400..0.900 step 0.025, persistence 2..12 ticks.
+pub fn paper_grid() -> (Vec<f32>, Vec<u32>) {
+    ((0..=20).map(|k| 0.4 + 0.025 * k as f32).collect(), (2..=12).collect())
+}
+
+/// Search the grid on scored validation flights: the lowest error wins; ties go to the
+/// shortest persistence (the paper), then to the lowest mean detection time (stable where the
+/// error surface is flat, as REPRODUCTION.md found), then to the lower probability.
+pub fn search_thresholds(
+    flights: &[LabeledFlight],
+    traces: &[Trace],
+    n_classes: usize,
+    probabilities: &[f32],
+    steps: &[u32],
+) -> (Rule, Vec<GridPoint>) {
+    let mut grid = Vec::new();
+    for &s in steps {
+        for &p in probabilities {
+            let rule = Rule { probability: p, steps: s };
+            let mut wrong = 0usize;
+            let mut det = Vec::new();
+            for (lf, tr) in flights.iter().zip(traces) {
+                let o = outcome(&rule, lf, tr, n_classes);
+                if correct(lf, &o) {
+                    if let (true, Some(t)) = (lf.class != DamageCase::Nominal, o.alert_s) {
+                        det.push(t - lf.onset_s);
+                    }
+                } else {
+                    wrong += 1;
+                }
+            }
+            grid.push(GridPoint {
+                probability: p,
+                steps: s,
+                error: wrong as f64 / flights.len().max(1) as f64,
+                mean_detection_s: if det.is_empty() { f64::INFINITY } else { det.iter().sum::<f64>() / det.len() as f64 },
+            });
+        }
+    }
+    let best = grid
+        .iter()
+        .min_by(|a, b| {
+            a.error
+                .total_cmp(&b.error)
+                .then(a.steps.cmp(&b.steps))
+                .then(a.mean_detection_s.total_cmp(&b.mean_detection_s))
+                .then(a.probability.total_cmp(&b.probability))
+        })
+        .copied();
+    let rule = best.map_or(Rule { probability: 0.575, steps: 2 }, |g| Rule {
+        probability: g.probability,
+        steps: g.steps,
+    });
+    (rule, grid)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::DesignPoint;
+    use crate::telemetry::Flight;
+
+    fn flight(class: DamageCase) -> LabeledFlight {
+        LabeledFlight {
+            class,
+            onset_s: 5.0,
+            design: DesignPoint::nominal(),
+            flight: Flight { rate_hz: 200.0, t0_s: 0.0, samples: vec![] },
+        }
+    }
+
+    /// A trace whose true-class probability ramps from 0.3 by `slope` per tick after onset,
+    /// with a one-tick decoy spike of another class at `spike` probability.
+    fn ramp(class: DamageCase, slope: f32, spike: f32) -> Trace {
+        let mut t_s = Vec::new();
+        let mut proba = Vec::new();
+        for k in 0..61 {
+            let t = 5.0 + 0.05 * k as f64;
+            let mut row = [0.0f32; 6];
+            let p = if class == DamageCase::Nominal { 0.0 } else { (0.3 + slope * k as f32).min(1.0) };
+            row[class.index().max(1)] = if class == DamageCase::Nominal { 0.0 } else { p };
+            if k == 3 {
+                row[5 - (class.index() % 2)] = spike;
+            }
+            row[0] = 1.0 - row.iter().skip(1).sum::<f32>().min(1.0);
+            t_s.push(t);
+            proba.extend_from_slice(&row);
+        }
+        Trace { t_s, proba, compute_us: vec![] }
+    }
+
+    #[test]
+    fn search_finds_the_known_optimum_on_constructed_traces() {
+        // Every flight has a one-tick decoy of another class at 0.95, above every threshold:
+        // persistence 1 always false-alarms or misclassifies, 2 ticks never do. True
+        // probabilities ramp by 0.05 per tick, so every threshold is error-free at 2 ticks and
+        // the tie goes to the fastest, the lowest threshold.
+        let mut flights = Vec::new();
+        let mut traces = Vec::new();
+        for c in DamageCase::ALL {
+            for _ in 0..5 {
+                flights.push(flight(c));
+                traces.push(ramp(c, 0.05, 0.95));
+            }
+        }
+        let (rule, grid) = search_thresholds(&flights, &traces, 6, &[0.4, 0.5, 0.6, 0.65, 0.75], &[1, 2, 3]);
+        assert_eq!(rule, Rule { probability: 0.4, steps: 2 });
+        assert!(grid.iter().filter(|g| g.steps == 1).all(|g| g.error > 0.5));
+        assert!(grid.iter().filter(|g| g.steps >= 2).all(|g| g.error == 0.0));
+        // With a decoy at 0.7, a threshold above it needs no persistence: equal error, and the
+        // shorter persistence wins (the paper's tie-break).
+        let traces: Vec<Trace> = flights.iter().map(|f| ramp(f.class, 0.05, 0.7)).collect();
+        let (rule, _) = search_thresholds(&flights, &traces, 6, &[0.5, 0.75], &[1, 2]);
+        assert_eq!(rule, Rule { probability: 0.75, steps: 1 });
+    }
+
+    #[test]
+    fn metrics_count_false_alarms_and_misses() {
+        let rule = Rule { probability: 0.575, steps: 2 };
+        let flights = vec![flight(DamageCase::Nominal), flight(DamageCase::Wing), flight(DamageCase::Tail)];
+        let traces = vec![ramp(DamageCase::Tail, 0.05, 0.0), ramp(DamageCase::Wing, 0.05, 0.0), ramp(DamageCase::Nominal, 0.0, 0.0)];
+        let m = metrics(&rule, &flights, &traces, 6);
+        assert_eq!(m.flights, 3);
+        assert_eq!(m.false_alarms, 1);
+        assert_eq!(m.false_negatives, 1);
+        assert!((m.accuracy - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(m.confusion["nominal"]["tail"], 1);
+        assert_eq!(m.confusion["tail"]["nominal"], 1);
+        let w = m.detection_time_s["wing"];
+        // 0.3 + 0.05 k > 0.575 first at k = 6, held at k = 7: 0.35 s.
+        assert_eq!(w.n, 1);
+        assert!((w.mean - 0.35).abs() < 1e-9, "{w:?}");
+    }
+}

@@ -1,0 +1,226 @@
+//! The whole training run of the paper's protocol: simulate the training and validation sets,
+//! fit feature scales, PCA and the forest on the sliding windows, learn the rule on the
+//! validation set's tick-by-tick traces, and assemble the [`Model`].
+
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::dataset::{self, Labeling, LabeledFlight, SetSpec};
+use super::evaluate::{self, GridPoint};
+use super::forest::{ForestParams, fit};
+use super::pca::{PcaFit, fit_pca};
+use crate::features::{FeatureKind, FeatureSpec};
+use crate::model::Model;
+use crate::model::file::{Provenance, channel_infos, class_names};
+use crate::model::rule::Rule;
+use crate::sim::DamageCase;
+
+/// Everything a training run needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainConfig {
+    /// Master seed; the sets' and the forest's seeds derive from it ([`TrainConfig::seeds`]).
+    pub seed: u64,
+    /// Training flights per class (paper: 100).
+    pub flights_per_class: usize,
+    /// Validation flights per class (paper: 50).
+    pub validation_flights_per_class: usize,
+    /// Test flights per class recorded in the provenance (paper: 100).
+    pub test_flights_per_class: usize,
+    /// Telemetry rate the model is trained for, Hz (must divide 200).
+    pub rate_hz: f64,
+    /// Window length, s (paper: 5).
+    pub window_s: f64,
+    /// Spacing of the training windows, s (paper: 0.5).
+    pub window_step_s: f64,
+    /// Scoring period, s (paper: 0.05).
+    pub tick_period_s: f64,
+    /// Feature transform.
+    pub features: FeatureKind,
+    /// Window labelling.
+    pub labeling: Labeling,
+    /// CPVE threshold (paper: 0.99).
+    pub cpve_threshold: f64,
+    /// Trees (paper: 200).
+    pub n_trees: usize,
+    /// Show progress bars.
+    pub progress: bool,
+}
+
+impl TrainConfig {
+    /// The paper's protocol with the project's invariant features and honest labels.
+    pub fn paper(seed: u64) -> TrainConfig {
+        TrainConfig {
+            seed,
+            flights_per_class: 100,
+            validation_flights_per_class: 50,
+            test_flights_per_class: 100,
+            rate_hz: 200.0,
+            window_s: 5.0,
+            window_step_s: 0.5,
+            tick_period_s: 0.05,
+            features: FeatureKind::Invariant,
+            labeling: Labeling::Honest,
+            cpve_threshold: 0.99,
+            n_trees: 200,
+            progress: false,
+        }
+    }
+
+    /// Seeds of the training, validation and test sets and of the forest: distinct streams
+    /// derived from the master seed.
+    pub fn seeds(&self) -> [u64; 4] {
+        let s = self.seed.wrapping_mul(1_000_003);
+        [s.wrapping_add(1), s.wrapping_add(2), s.wrapping_add(3), s.wrapping_add(4)]
+    }
+
+    /// The validation or test set of this configuration.
+    pub fn set(&self, which: usize, flights_per_class: usize) -> SetSpec {
+        SetSpec::paper(self.seeds()[which], flights_per_class, self.rate_hz)
+    }
+}
+
+/// What a training run produced besides the model: the figures' data.
+#[derive(Debug, Clone)]
+pub struct TrainOutput {
+    /// The model.
+    pub model: Model,
+    /// The PCA fit (singular values and CPVE curve: Figure 2).
+    pub pca: PcaFit,
+    /// Out-of-bag error after each number of trees (Figure 3).
+    pub oob_error_by_trees: Vec<f64>,
+    /// The validation grid.
+    pub grid: Vec<GridPoint>,
+    /// The validation flights.
+    pub validation: Vec<LabeledFlight>,
+}
+
+/// Why training failed.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A configuration value is out of range.
+    #[error("{0}")]
+    Config(String),
+    /// The simulator refused a flight.
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
+    /// The PCA failed.
+    #[error("PCA: {0}")]
+    Pca(String),
+    /// The forest failed.
+    #[error("forest: {0}")]
+    Forest(String),
+    /// The assembled model does not validate.
+    #[error("model: {0}")]
+    Model(String),
+}
+
+fn stage(progress: bool, msg: &str) -> ProgressBar {
+    let pb = if progress { ProgressBar::new_spinner() } else { ProgressBar::hidden() };
+    pb.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}").unwrap_or_else(|_| ProgressStyle::default_spinner()));
+    pb.enable_steady_tick(std::time::Duration::from_millis(120));
+    pb.set_message(msg.to_string());
+    pb
+}
+
+/// Run the training.
+///
+/// # Errors
+/// [`TrainError`] naming the stage that failed.
+pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
+    let ratio = crate::sim::SIM_RATE_HZ / cfg.rate_hz;
+    if !(cfg.rate_hz > 0.0 && (ratio - ratio.round()).abs() < 1e-9) {
+        return Err(TrainError::Config(format!("rate {} Hz must divide 200 Hz", cfg.rate_hz)));
+    }
+    if cfg.flights_per_class == 0 || cfg.validation_flights_per_class == 0 {
+        return Err(TrainError::Config("at least one flight per class is needed".into()));
+    }
+    if !(cfg.tick_period_s > 0.0 && cfg.window_step_s > 0.0 && cfg.window_s > 0.0) {
+        return Err(TrainError::Config("window, window step and tick period must be positive".into()));
+    }
+    let [train_seed, val_seed, test_seed, forest_seed] = cfg.seeds();
+    let train_set = SetSpec::paper(train_seed, cfg.flights_per_class, cfg.rate_hz);
+
+    let pb = stage(cfg.progress, &format!("simulating {} training flights", 6 * cfg.flights_per_class));
+    let flights = dataset::simulate_set(&train_set)?;
+    pb.finish_with_message(format!("simulated {} training flights", flights.len()));
+
+    let window_samples = (cfg.window_s * cfg.rate_hz).round() as usize + 1;
+    let ends = dataset::paper_window_ends(cfg.window_s, train_set.duration_s, cfg.window_step_s);
+    let mut spec = FeatureSpec::unscaled(cfg.features, window_samples);
+    if cfg.features == FeatureKind::Invariant {
+        spec.scales = dataset::fit_scales(&flights, &spec, &ends);
+    }
+    let pb = stage(cfg.progress, "building the window matrix");
+    let w = dataset::windows(&flights, &spec, &ends, cfg.labeling);
+    pb.finish_with_message(format!("window matrix {} x {}", w.n, w.p));
+
+    let pb = stage(cfg.progress, "fitting the PCA");
+    let pca = fit_pca(&w.x, w.n, w.p, cfg.cpve_threshold, None).map_err(|e| TrainError::Pca(e.to_string()))?;
+    let projection = pca.to_projection().map_err(|e| TrainError::Pca(e.to_string()))?;
+    pb.finish_with_message(format!(
+        "PCA: {} components explain {:.4} of the variance",
+        pca.n_components,
+        pca.cpve.get(pca.n_components.saturating_sub(1)).copied().unwrap_or(f64::NAN)
+    ));
+
+    let t = projection.n_components();
+    let mut scores = vec![0.0f32; w.n * t];
+    for (r, out) in scores.chunks_exact_mut(t).enumerate() {
+        projection.project(&w.x[r * w.p..(r + 1) * w.p], out);
+    }
+    drop(w.x);
+    let pb = stage(cfg.progress, &format!("growing {} trees", cfg.n_trees));
+    let params = ForestParams {
+        n_trees: cfg.n_trees,
+        mtry: None,
+        min_node_size: 1,
+        seed: forest_seed,
+    };
+    let fitres = fit(&scores, w.n, t, &w.y, DamageCase::ALL.len(), &params).map_err(|e| TrainError::Forest(e.to_string()))?;
+    pb.finish_with_message(format!("forest: {} trees, {} nodes, OOB error {:.4}", fitres.forest.n_trees(), fitres.forest.n_nodes(), fitres.oob_error));
+
+    let mut model = Model {
+        channels: channel_infos(),
+        sample_rate_hz: cfg.rate_hz,
+        window_s: cfg.window_s,
+        tick_period_s: cfg.tick_period_s,
+        features: spec,
+        projection,
+        forest: fitres.forest,
+        rule: Rule { probability: 0.575, steps: 2 },
+        classes: class_names(),
+        provenance: Provenance {
+            crate_version: env!("CARGO_PKG_VERSION").to_string(),
+            train_seed,
+            validation_seed: val_seed,
+            test_seed,
+            forest_seed,
+            train_flights_per_class: cfg.flights_per_class as u32,
+            validation_flights_per_class: cfg.validation_flights_per_class as u32,
+            test_flights_per_class: cfg.test_flights_per_class as u32,
+            train_windows: w.n as u32,
+            onset_s: 5.0,
+            duration_s: train_set.duration_s,
+            window_ends_s: ends,
+            cpve: pca.cpve.get(pca.n_components.saturating_sub(1)).copied().unwrap_or(f64::NAN),
+            cpve_threshold: cfg.cpve_threshold,
+            oob_error: fitres.oob_error,
+        },
+        evaluation: None,
+    };
+
+    let pb = stage(cfg.progress, "scoring the validation flights tick by tick");
+    let validation = dataset::simulate_set(&SetSpec::paper(val_seed, cfg.validation_flights_per_class, cfg.rate_hz))?;
+    let traces = evaluate::traces(&model, &validation, false);
+    let (probs, steps) = evaluate::paper_grid();
+    let (rule, grid) = evaluate::search_thresholds(&validation, &traces, model.n_classes(), &probs, &steps);
+    model.rule = rule;
+    pb.finish_with_message(format!("learned rule: probability > {:.3} for {} ticks", rule.probability, rule.steps));
+    model.validate().map_err(|e| TrainError::Model(e.to_string()))?;
+    Ok(TrainOutput {
+        model,
+        pca,
+        oob_error_by_trees: fitres.oob_error_by_trees,
+        grid,
+        validation,
+    })
+}
