@@ -19,12 +19,14 @@
 //! |---|---|
 //! | [`telemetry`] | the 13 kinematic channels of the paper's Table 1: names, units, order; a flight record |
 //! | [`sim`] | the bundled GTM simulator: atmosphere, aero, engines, actuators, damage, trim, 6-DOF integration, Latin hypercube |
+//! | [`model`] | inference only: what the daemon loads and runs every tick ([`model::pca::Projection`]) |
+//! | [`train`] | fitting only: PCA ([`train::pca::fit_pca`]) and the other offline trainers |
 //! | [`plot`] | figures (the paper's Figure 1: nominal and damaged trajectories from one design point) |
 //!
 //! The core is pure and synchronous: the simulator, and later the feature, scoring and alert
 //! code, are plain functions over borrowed data, so tests, benchmarks, training and the daemon
 //! all drive the same code.
 
-
-
+pub mod model;
 pub mod telemetry;
+pub mod train;
