@@ -47,7 +47,9 @@ impl std::str::FromStr for FeatureKind {
         match s {
             "paper" => Ok(FeatureKind::Paper),
             "invariant" => Ok(FeatureKind::Invariant),
-            _ => Err(format!("unknown feature kind `{s}` (expected paper or invariant)")),
+            _ => Err(format!(
+                "unknown feature kind `{s}` (expected paper or invariant)"
+            )),
         }
     }
 }
@@ -84,11 +86,17 @@ impl FeatureSpec {
     /// A message naming the problem.
     pub fn validate(&self) -> Result<(), String> {
         if self.window_samples < 2 {
-            return Err(format!("window of {} samples; at least 2 needed", self.window_samples));
+            return Err(format!(
+                "window of {} samples; at least 2 needed",
+                self.window_samples
+            ));
         }
         for (c, s) in Channel::ALL.iter().zip(self.scales) {
             if !(s.is_finite() && s > 0.0) {
-                return Err(format!("feature scale of {} is {s}; must be finite and positive", c.name()));
+                return Err(format!(
+                    "feature scale of {} is {s}; must be finite and positive",
+                    c.name()
+                ));
             }
         }
         Ok(())
@@ -102,7 +110,11 @@ fn wrap180(d: f64) -> f64 {
 
 /// The transformed (unscaled) value of every channel of `window[i]`, for all `i`, passed to
 /// `emit(i, channel_values)` oldest first. Allocation-free.
-fn transformed(kind: FeatureKind, window: &[Sample], mut emit: impl FnMut(usize, &[f64; N_CHANNELS])) {
+fn transformed(
+    kind: FeatureKind,
+    window: &[Sample],
+    mut emit: impl FnMut(usize, &[f64; N_CHANNELS]),
+) {
     let Some(last) = window.last() else { return };
     match kind {
         FeatureKind::Paper => {
@@ -205,7 +217,11 @@ mod tests {
     use crate::sim::{self, DamageCase, DesignPoint, FlightSpec, Origin};
 
     fn window_of(origin: Origin) -> Vec<Sample> {
-        let mut spec = FlightSpec::paper(DesignPoint::from_seed(3), DamageCase::Wing);
+        // Still air: a steady wind blows from a fixed true direction, so turning the initial
+        // heading would change the flight itself.
+        let mut d = DesignPoint::from_seed(3);
+        d.wind_speed_kt = 0.0;
+        let mut spec = FlightSpec::paper(d, DamageCase::Wing);
         spec.origin = origin;
         let f = sim::simulate(&spec).unwrap().flight;
         f.samples[600..1601].to_vec()
@@ -224,14 +240,20 @@ mod tests {
         let mut fb = vec![0.0; spec.n_features()];
         extract(&spec, &a, &mut fa);
         extract(&spec, &b, &mut fb);
-        let worst = fa.iter().zip(&fb).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+        let worst = fa
+            .iter()
+            .zip(&fb)
+            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
         // Metres and degrees: well under a centimetre or a thousandth of a degree.
         assert!(worst < 2e-3, "largest difference {worst}");
         // The paper's raw features do depend on it.
         let paper = FeatureSpec::unscaled(FeatureKind::Paper, 1001);
         extract(&paper, &a, &mut fa);
         extract(&paper, &b, &mut fb);
-        let worst = fa.iter().zip(&fb).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+        let worst = fa
+            .iter()
+            .zip(&fb)
+            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
         assert!(worst > 10.0);
     }
 
@@ -246,10 +268,20 @@ mod tests {
         let spec = FeatureSpec::unscaled(FeatureKind::Invariant, 5);
         let mut f = vec![0.0; spec.n_features()];
         extract(&spec, &w, &mut f);
-        let roll: Vec<f32> = (0..5).map(|i| f[i * N_CHANNELS + Channel::Roll.index()]).collect();
-        let yaw: Vec<f32> = (0..5).map(|i| f[i * N_CHANNELS + Channel::Yaw.index()]).collect();
+        let roll: Vec<f32> = (0..5)
+            .map(|i| f[i * N_CHANNELS + Channel::Roll.index()])
+            .collect();
+        let yaw: Vec<f32> = (0..5)
+            .map(|i| f[i * N_CHANNELS + Channel::Yaw.index()])
+            .collect();
         // Last roll is 230 -> -130 deg; the unwrapped series ends there and is continuous.
-        assert_eq!(roll, vec![-270.0, -250.0, -230.0, -210.0, -190.0].iter().map(|v| v + 60.0).collect::<Vec<f32>>());
+        assert_eq!(
+            roll,
+            vec![-270.0, -250.0, -230.0, -210.0, -190.0]
+                .iter()
+                .map(|v| v + 60.0)
+                .collect::<Vec<f32>>()
+        );
         assert_eq!(yaw, vec![-20.0, -15.0, -10.0, -5.0, 0.0]);
     }
 
@@ -273,7 +305,10 @@ mod tests {
             let v: Vec<f64> = (0..w.len()).map(|i| f[i * N_CHANNELS + c] as f64).collect();
             let m = v.iter().sum::<f64>() / v.len() as f64;
             let sd = (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64).sqrt();
-            assert!((sd - 1.0).abs() < 1e-3 || scales[c] == 1.0, "channel {c}: sd {sd}");
+            assert!(
+                (sd - 1.0).abs() < 1e-3 || scales[c] == 1.0,
+                "channel {c}: sd {sd}"
+            );
         }
         let mut bad = spec.clone();
         bad.scales[3] = 0.0;

@@ -32,6 +32,10 @@ enum Command {
     Sim(SimArgs),
     /// Run the main job on embedded defaults: one simulated flight per class, and what happened.
     Demo(DemoArgs),
+    /// Train a model with the paper's protocol and write it with its model card (.json beside it).
+    Train(TrainArgs),
+    /// Evaluate a model tick by tick on a fresh test set: report.md, metrics.json and figures.
+    Evaluate(EvaluateArgs),
     /// Fly a Latin hypercube of design points in every class and summarise the trims and the
     /// damage signatures.
     Survey(SurveyArgs),
@@ -73,6 +77,60 @@ struct DemoArgs {
     /// Seed of the design point.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Where to write the model file.
+    #[arg(long)]
+    out: PathBuf,
+    /// Master seed (the training, validation and test sets and the forest derive theirs from it).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Training flights per class (validation: half as many; test: as many).
+    #[arg(long, default_value_t = 100)]
+    flights_per_class: usize,
+    /// Telemetry rate to train for, Hz (must divide 200).
+    #[arg(long, default_value_t = 200.0)]
+    rate_hz: f64,
+    /// Feature transform: invariant (shipped) or paper (raw channels).
+    #[arg(long, default_value = "invariant")]
+    features: damage_monitor::features::FeatureKind,
+    /// Label every window of a damaged flight as damaged, as the paper does (default: only
+    /// windows holding post-onset samples).
+    #[arg(long)]
+    paper_labels: bool,
+    /// Trees.
+    #[arg(long, default_value_t = 200)]
+    trees: usize,
+    /// Write the training figures (CPVE, OOB error) and the test evaluation here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct EvaluateArgs {
+    /// The model file.
+    #[arg(long)]
+    model: PathBuf,
+    /// Seed of the test set's design (the model card's `test_seed` reproduces its metrics).
+    #[arg(long)]
+    seed: u64,
+    /// Flights per class.
+    #[arg(long, default_value_t = 100)]
+    flights_per_class: usize,
+    /// Damage onset, s.
+    #[arg(long, conflicts_with = "onset_range_s")]
+    onset_s: Option<f64>,
+    /// Damage at a random time in A:B seconds, e.g. 5:20 (with a longer --duration-s).
+    #[arg(long)]
+    onset_range_s: Option<String>,
+    /// Flight length, s.
+    #[arg(long, default_value_t = 8.0)]
+    duration_s: f64,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -226,6 +284,198 @@ fn run_demo(a: &DemoArgs) -> Result<u8> {
     Ok(0)
 }
 
+fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(v).context("encode JSON")?;
+    write_atomically(path, |w| {
+        w.write_all(text.as_bytes())?;
+        w.write_all(b"\n")
+    })
+}
+
+fn summary_of(
+    m: &damage_monitor::train::evaluate::Metrics,
+) -> damage_monitor::model::file::EvalSummary {
+    damage_monitor::model::file::EvalSummary {
+        flights: m.flights as u32,
+        accuracy: m.accuracy,
+        false_negatives: m.false_negatives as u32,
+        false_alarms: m.false_alarms as u32,
+        mean_detection_s: DamageCase::DAMAGED
+            .iter()
+            .map(|d| m.detection_time_s[d.name()].mean)
+            .collect(),
+        confusion: DamageCase::ALL
+            .iter()
+            .map(|t| {
+                DamageCase::ALL
+                    .iter()
+                    .map(|p| m.confusion[t.name()][p.name()] as u32)
+                    .collect()
+            })
+            .collect(),
+    }
+}
+
+fn print_metrics(m: &damage_monitor::train::evaluate::Metrics) {
+    println!(
+        "accuracy {:.4}, false negatives {}, false alarms {}, rule p > {:.3} for {} ticks",
+        m.accuracy, m.false_negatives, m.false_alarms, m.thresholds.probability, m.thresholds.steps
+    );
+    for (c, t) in &m.detection_time_s {
+        println!(
+            "  {c:<11} detected {:>3}, mean {:.3} s, median {:.3} s, p95 {:.3} s, max {:.3} s",
+            t.n, t.mean, t.median, t.p95, t.max
+        );
+    }
+    println!(
+        "  tick compute: median {:.1} us, p99 {:.1} us, max {:.1} us",
+        m.tick_compute_us.median, m.tick_compute_us.p99, m.tick_compute_us.max
+    );
+}
+
+fn run_train(a: &TrainArgs) -> Result<u8> {
+    use damage_monitor::train::{dataset, evaluate, pipeline, report};
+    let mut cfg = pipeline::TrainConfig::paper(a.seed);
+    cfg.flights_per_class = a.flights_per_class;
+    cfg.validation_flights_per_class = a.flights_per_class.div_ceil(2);
+    cfg.test_flights_per_class = a.flights_per_class;
+    cfg.rate_hz = a.rate_hz;
+    cfg.features = a.features;
+    cfg.labeling = if a.paper_labels {
+        dataset::Labeling::Paper
+    } else {
+        dataset::Labeling::Honest
+    };
+    cfg.n_trees = a.trees;
+    cfg.progress = true;
+    if a.flights_per_class == 0 || a.trees == 0 {
+        bail!(UsageError(
+            "--flights-per-class and --trees must be at least 1".into()
+        ));
+    }
+    let out = match pipeline::train(&cfg) {
+        Ok(o) => o,
+        Err(pipeline::TrainError::Config(m)) => bail!(UsageError(m)),
+        Err(e) => return Err(e.into()),
+    };
+    let mut model = out.model.clone();
+    let test = dataset::simulate_set(&cfg.set(2, cfg.test_flights_per_class))?;
+    let traces = evaluate::traces(&model, &test, true);
+    let metrics = evaluate::metrics(&model.rule, &test, &traces, model.n_classes());
+    model.evaluation = Some(summary_of(&metrics));
+    write_atomically(&a.out, |w| w.write_all(&model.to_bytes()))?;
+    let card_path = a.out.with_extension("json");
+    write_json(&card_path, &report::card(&model, &metrics))?;
+    println!(
+        "wrote {} and {} ({} components, {} trees, {} nodes, OOB error {:.4})",
+        a.out.display(),
+        card_path.display(),
+        model.projection.n_components(),
+        model.forest.n_trees(),
+        model.forest.n_nodes(),
+        model.provenance.oob_error
+    );
+    println!(
+        "test set (seed {}, {} flights):",
+        model.provenance.test_seed,
+        test.len()
+    );
+    print_metrics(&metrics);
+    if let Some(dir) = &a.report {
+        fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        report::training_figures(dir, &out)?;
+        report::evaluation_figures(dir, &model, &test, &traces)?;
+        write_json(&dir.join("metrics.json"), &metrics)?;
+        write_json(&dir.join("validation-grid.json"), &out.grid)?;
+        let cmd = format!(
+            "damage-monitor train --seed {} --flights-per-class {} --rate-hz {}",
+            a.seed, a.flights_per_class, a.rate_hz
+        );
+        let md = report::report_md(&model, &metrics, "Training report: test set", &cmd);
+        write_atomically(&dir.join("report.md"), |w| w.write_all(md.as_bytes()))?;
+        println!("wrote the report to {}", dir.display());
+    }
+    Ok(0)
+}
+
+fn parse_range(s: &str) -> Result<(f64, f64)> {
+    let bad = || {
+        UsageError(format!(
+            "--onset-range-s `{s}` must be A:B with 0 <= A <= B, e.g. 5:20"
+        ))
+    };
+    let (a, b) = s.split_once(':').ok_or_else(bad)?;
+    let (a, b): (f64, f64) = (
+        a.trim().parse().map_err(|_| bad())?,
+        b.trim().parse().map_err(|_| bad())?,
+    );
+    if !(a.is_finite() && b.is_finite() && 0.0 <= a && a <= b) {
+        bail!(bad());
+    }
+    Ok((a, b))
+}
+
+fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
+    use damage_monitor::model::Model;
+    use damage_monitor::train::{dataset, evaluate, report};
+    let model =
+        Model::load(&a.model).map_err(|e| UsageError(format!("{}: {e}", a.model.display())))?;
+    let onset = match (&a.onset_range_s, a.onset_s) {
+        (Some(r), _) => {
+            let (x, y) = parse_range(r)?;
+            dataset::Onset::Range(x, y)
+        }
+        (None, Some(t)) => dataset::Onset::Fixed(t),
+        (None, None) => dataset::Onset::Fixed(5.0),
+    };
+    let latest = match onset {
+        dataset::Onset::Fixed(t) => t,
+        dataset::Onset::Range(_, b) => b,
+    };
+    if !(a.duration_s.is_finite() && a.duration_s > model.window_s) {
+        bail!(UsageError(format!(
+            "--duration-s {} must exceed the model's {} s window",
+            a.duration_s, model.window_s
+        )));
+    }
+    if !latest.is_finite() || latest < 0.0 || latest > a.duration_s {
+        bail!(UsageError(format!(
+            "onset {latest} s must lie within the {} s flight",
+            a.duration_s
+        )));
+    }
+    if a.flights_per_class == 0 {
+        bail!(UsageError("--flights-per-class must be at least 1".into()));
+    }
+    let spec = dataset::SetSpec {
+        seed: a.seed,
+        flights_per_class: a.flights_per_class,
+        onset,
+        duration_s: a.duration_s,
+        rate_hz: model.sample_rate_hz,
+        turbulence: Intensity::None,
+        sensor_noise: false,
+    };
+    let flights = dataset::simulate_set(&spec)?;
+    let traces = evaluate::traces(&model, &flights, true);
+    let metrics = evaluate::metrics(&model.rule, &flights, &traces, model.n_classes());
+    fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    write_json(&a.out.join("metrics.json"), &metrics)?;
+    report::evaluation_figures(&a.out, &model, &flights, &traces)?;
+    let cmd: Vec<String> = std::env::args().skip(1).collect();
+    let md = report::report_md(
+        &model,
+        &metrics,
+        "Evaluation report",
+        &format!("damage-monitor {}", cmd.join(" ")),
+    );
+    write_atomically(&a.out.join("report.md"), |w| w.write_all(md.as_bytes()))?;
+    println!("{} flights (seed {}):", flights.len(), a.seed);
+    print_metrics(&metrics);
+    println!("wrote {}", a.out.display());
+    Ok(0)
+}
+
 /// An error caused by the user's input: exit code 64.
 #[derive(Debug)]
 struct UsageError(String);
@@ -250,6 +500,8 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Sim(a) => run_sim(a),
         Command::Demo(a) => run_demo(a),
+        Command::Train(a) => run_train(a),
+        Command::Evaluate(a) => run_evaluate(a),
         Command::Survey(a) => {
             if a.points == 0 {
                 Err(UsageError("--points must be at least 1".into()).into())

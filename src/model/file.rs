@@ -198,7 +198,10 @@ pub fn channel_infos() -> Vec<ChannelInfo> {
 
 /// This build's class names.
 pub fn class_names() -> Vec<String> {
-    DamageCase::ALL.iter().map(|d| d.name().to_string()).collect()
+    DamageCase::ALL
+        .iter()
+        .map(|d| d.name().to_string())
+        .collect()
 }
 
 impl Model {
@@ -209,7 +212,11 @@ impl Model {
     pub fn validate(&self) -> Result<(), LoadError> {
         let want = channel_infos();
         if self.channels != want {
-            let found: Vec<String> = self.channels.iter().map(|c| format!("{} [{}]", c.name, c.unit)).collect();
+            let found: Vec<String> = self
+                .channels
+                .iter()
+                .map(|c| format!("{} [{}]", c.name, c.unit))
+                .collect();
             return Err(LoadError::ChannelMismatch(format!(
                 "file has {} channels {:?}, this build expects {} in the order {:?}",
                 found.len(),
@@ -225,10 +232,16 @@ impl Model {
             });
         }
         let bad = |m: String| Err(LoadError::Invalid(m));
-        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0 && self.sample_rate_hz <= 10_000.0) {
+        if !(self.sample_rate_hz.is_finite()
+            && self.sample_rate_hz > 0.0
+            && self.sample_rate_hz <= 10_000.0)
+        {
             return bad(format!("sample rate {} Hz", self.sample_rate_hz));
         }
-        if !(self.tick_period_s.is_finite() && self.tick_period_s >= 0.001 && self.tick_period_s <= 10.0) {
+        if !(self.tick_period_s.is_finite()
+            && self.tick_period_s >= 0.001
+            && self.tick_period_s <= 10.0)
+        {
             return bad(format!("tick period {} s", self.tick_period_s));
         }
         if !(self.window_s.is_finite() && self.window_s > 0.0) {
@@ -242,7 +255,9 @@ impl Model {
             ));
         }
         self.features.validate().map_err(LoadError::Invalid)?;
-        self.projection.validate().map_err(|e| LoadError::Invalid(e.to_string()))?;
+        self.projection
+            .validate()
+            .map_err(|e| LoadError::Invalid(e.to_string()))?;
         if self.projection.n_features() != self.features.n_features() {
             return bad(format!(
                 "projection takes {} features, windows give {}",
@@ -250,7 +265,9 @@ impl Model {
                 self.features.n_features()
             ));
         }
-        self.forest.validate().map_err(|e| LoadError::Invalid(e.to_string()))?;
+        self.forest
+            .validate()
+            .map_err(|e| LoadError::Invalid(e.to_string()))?;
         if self.forest.n_features() != self.projection.n_components() {
             return bad(format!(
                 "forest takes {} inputs, projection gives {}",
@@ -259,7 +276,11 @@ impl Model {
             ));
         }
         if self.forest.n_classes() != self.classes.len() {
-            return bad(format!("forest has {} classes, model names {}", self.forest.n_classes(), self.classes.len()));
+            return bad(format!(
+                "forest has {} classes, model names {}",
+                self.forest.n_classes(),
+                self.classes.len()
+            ));
         }
         self.rule.validate().map_err(LoadError::Invalid)?;
         Ok(())
@@ -325,7 +346,8 @@ impl Model {
         if calculated != stored {
             return Err(LoadError::Checksum { calculated, stored });
         }
-        let model: Model = postcard::from_bytes(payload).map_err(|e| LoadError::Decode(e.to_string()))?;
+        let model: Model =
+            postcard::from_bytes(payload).map_err(|e| LoadError::Decode(e.to_string()))?;
         model.validate()?;
         Ok(model)
     }
@@ -383,7 +405,9 @@ impl Model {
     /// If the window has the wrong length or `scratch` was made for another model.
     pub fn score(&self, window: &[crate::telemetry::Sample], scratch: &mut Scratch) {
         crate::features::extract(&self.features, window, &mut scratch.features);
-        self.projection.project(&scratch.features, &mut scratch.scores);
-        self.forest.predict_proba(&scratch.scores, &mut scratch.proba);
+        self.projection
+            .project(&scratch.features, &mut scratch.scores);
+        self.forest
+            .predict_proba(&scratch.scores, &mut scratch.proba);
     }
 }

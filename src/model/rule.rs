@@ -25,7 +25,10 @@ impl Rule {
     /// A message naming the problem.
     pub fn validate(&self) -> Result<(), String> {
         if !(self.probability.is_finite() && (0.0..1.0).contains(&self.probability)) {
-            return Err(format!("rule probability {} must be in [0, 1)", self.probability));
+            return Err(format!(
+                "rule probability {} must be in [0, 1)",
+                self.probability
+            ));
         }
         if self.steps == 0 || self.steps > 10_000 {
             return Err(format!("rule steps {} must be in 1..=10000", self.steps));
@@ -86,7 +89,12 @@ impl RuleState {
 
 /// Apply the rule to a probability trace (one row of `n_classes` per tick) and return the
 /// first tick index at which it fires and the class, looking at ticks `0..limit` only.
-pub fn first_alert(rule: &Rule, trace: &[f32], n_classes: usize, limit: usize) -> Option<(usize, usize)> {
+pub fn first_alert(
+    rule: &Rule,
+    trace: &[f32],
+    n_classes: usize,
+    limit: usize,
+) -> Option<(usize, usize)> {
     let mut st = RuleState::default();
     for (t, row) in trace.chunks_exact(n_classes).take(limit).enumerate() {
         if let Some(k) = st.update(rule, row) {
@@ -122,13 +130,45 @@ mod tests {
         assert_eq!(first_alert(&rule, &at, 6, 3), None);
         // Nominal never fires.
         let nom = [1.0f32, 0.0, 0.0, 0.0, 0.0, 0.0].repeat(10);
-        assert_eq!(first_alert(&Rule { probability: 0.4, steps: 1 }, &nom, 6, 10), None);
+        assert_eq!(
+            first_alert(
+                &Rule {
+                    probability: 0.4,
+                    steps: 1
+                },
+                &nom,
+                6,
+                10
+            ),
+            None
+        );
     }
 
     #[test]
     fn validate_rejects_nonsense() {
-        assert!(Rule { probability: f32::NAN, steps: 2 }.validate().is_err());
-        assert!(Rule { probability: 0.5, steps: 0 }.validate().is_err());
-        assert!(Rule { probability: 0.5, steps: 2 }.validate().is_ok());
+        assert!(
+            Rule {
+                probability: f32::NAN,
+                steps: 2
+            }
+            .validate()
+            .is_err()
+        );
+        assert!(
+            Rule {
+                probability: 0.5,
+                steps: 0
+            }
+            .validate()
+            .is_err()
+        );
+        assert!(
+            Rule {
+                probability: 0.5,
+                steps: 2
+            }
+            .validate()
+            .is_ok()
+        );
     }
 }

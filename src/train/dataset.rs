@@ -93,7 +93,10 @@ pub fn simulate_set(spec: &SetSpec) -> Result<Vec<LabeledFlight>, SimError> {
             fs.rate_hz = spec.rate_hz;
             fs.turbulence = spec.turbulence;
             fs.sensor_noise = spec.sensor_noise;
-            fs.noise_seed = spec.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(i as u64);
+            fs.noise_seed = spec
+                .seed
+                .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+                .wrapping_add(i as u64);
             let run = sim::simulate(&fs)?;
             Ok(LabeledFlight {
                 class,
@@ -160,7 +163,12 @@ pub fn fit_scales(flights: &[LabeledFlight], spec: &FeatureSpec, ends_s: &[f64])
 }
 
 /// Stack the windows ending at `ends_s` of every flight (those that fit inside it).
-pub fn windows(flights: &[LabeledFlight], spec: &FeatureSpec, ends_s: &[f64], labeling: Labeling) -> Windows {
+pub fn windows(
+    flights: &[LabeledFlight],
+    spec: &FeatureSpec,
+    ends_s: &[f64],
+    labeling: Labeling,
+) -> Windows {
     let w = spec.window_samples;
     let p = spec.n_features();
     let mut rows: Vec<(usize, f64)> = Vec::new();
@@ -173,11 +181,13 @@ pub fn windows(flights: &[LabeledFlight], spec: &FeatureSpec, ends_s: &[f64], la
         }
     }
     let mut x = vec![0.0f32; rows.len() * p];
-    x.par_chunks_mut(p.max(1)).zip(rows.par_iter()).for_each(|(out, &(k, e))| {
-        let f = &flights[k].flight;
-        let i = sample_index(f, e);
-        features::extract(spec, &f.samples[i + 1 - w..=i], out);
-    });
+    x.par_chunks_mut(p.max(1))
+        .zip(rows.par_iter())
+        .for_each(|(out, &(k, e))| {
+            let f = &flights[k].flight;
+            let i = sample_index(f, e);
+            features::extract(spec, &f.samples[i + 1 - w..=i], out);
+        });
     Windows {
         n: rows.len(),
         p,
@@ -221,10 +231,16 @@ mod tests {
         assert_eq!((w.n, w.p), (42, 13013));
         // The window ending at onset holds no post-onset sample: nominal.
         let wing = 1; // flight 1 is the wing flight
-        let rows: Vec<u16> = (0..w.n).filter(|&r| w.flight[r] == wing).map(|r| w.y[r]).collect();
+        let rows: Vec<u16> = (0..w.n)
+            .filter(|&r| w.flight[r] == wing)
+            .map(|r| w.y[r])
+            .collect();
         assert_eq!(rows, vec![0, 1, 1, 1, 1, 1, 1]);
         let paper = windows(&set, &spec, &ends, Labeling::Paper);
-        let rows: Vec<u16> = (0..paper.n).filter(|&r| paper.flight[r] == wing).map(|r| paper.y[r]).collect();
+        let rows: Vec<u16> = (0..paper.n)
+            .filter(|&r| paper.flight[r] == wing)
+            .map(|r| paper.y[r])
+            .collect();
         assert_eq!(rows, vec![1; 7]);
     }
 

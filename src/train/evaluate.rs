@@ -65,7 +65,10 @@ pub fn traces(model: &Model, flights: &[LabeledFlight], timed: bool) -> Vec<Trac
     if timed {
         flights.iter().map(|lf| trace(model, lf, true)).collect()
     } else {
-        flights.par_iter().map(|lf| trace(model, lf, false)).collect()
+        flights
+            .par_iter()
+            .map(|lf| trace(model, lf, false))
+            .collect()
     }
 }
 
@@ -95,7 +98,10 @@ pub fn outcome(rule: &Rule, lf: &LabeledFlight, tr: &Trace, n_classes: usize) ->
             break;
         }
         if let Some(c) = st.update(rule, row) {
-            let predicted = DamageCase::ALL.get(c).copied().unwrap_or(DamageCase::Nominal);
+            let predicted = DamageCase::ALL
+                .get(c)
+                .copied()
+                .unwrap_or(DamageCase::Nominal);
             return Outcome {
                 predicted,
                 alert_s: Some(t),
@@ -142,7 +148,11 @@ impl TimeStats {
         let mut s = v.to_vec();
         s.sort_by(f64::total_cmp);
         TimeStats {
-            mean: if s.is_empty() { f64::NAN } else { s.iter().sum::<f64>() / s.len() as f64 },
+            mean: if s.is_empty() {
+                f64::NAN
+            } else {
+                s.iter().sum::<f64>() / s.len() as f64
+            },
             median: quantile(&s, 0.5),
             p95: quantile(&s, 0.95),
             max: s.last().copied().unwrap_or(f64::NAN),
@@ -200,8 +210,16 @@ pub fn correct(lf: &LabeledFlight, o: &Outcome) -> bool {
 }
 
 /// Metrics of `rule` over scored flights.
-pub fn metrics(rule: &Rule, flights: &[LabeledFlight], traces: &[Trace], n_classes: usize) -> Metrics {
-    let names: Vec<String> = DamageCase::ALL.iter().map(|d| d.name().to_string()).collect();
+pub fn metrics(
+    rule: &Rule,
+    flights: &[LabeledFlight],
+    traces: &[Trace],
+    n_classes: usize,
+) -> Metrics {
+    let names: Vec<String> = DamageCase::ALL
+        .iter()
+        .map(|d| d.name().to_string())
+        .collect();
     let mut confusion: BTreeMap<String, BTreeMap<String, usize>> = names
         .iter()
         .map(|t| (t.clone(), names.iter().map(|p| (p.clone(), 0)).collect()))
@@ -240,7 +258,12 @@ pub fn metrics(rule: &Rule, flights: &[LabeledFlight], traces: &[Trace], n_class
         false_alarms,
         detection_time_s: DamageCase::DAMAGED
             .iter()
-            .map(|d| (d.name().to_string(), TimeStats::of(times.get(d).map_or(&[][..], |v| &v[..]))))
+            .map(|d| {
+                (
+                    d.name().to_string(),
+                    TimeStats::of(times.get(d).map_or(&[][..], |v| &v[..])),
+                )
+            })
             .collect(),
         thresholds: Thresholds {
             probability: rule.probability as f64,
@@ -269,7 +292,10 @@ pub struct GridPoint {
 
 /// The paper's grid: probability 0.400..0.900 step 0.025, persistence 2..12 ticks.
 pub fn paper_grid() -> (Vec<f32>, Vec<u32>) {
-    ((0..=20).map(|k| 0.4 + 0.025 * k as f32).collect(), (2..=12).collect())
+    (
+        (0..=20).map(|k| 0.4 + 0.025 * k as f32).collect(),
+        (2..=12).collect(),
+    )
 }
 
 /// Search the grid on scored validation flights: the lowest error wins; ties go to the
@@ -285,7 +311,10 @@ pub fn search_thresholds(
     let mut grid = Vec::new();
     for &s in steps {
         for &p in probabilities {
-            let rule = Rule { probability: p, steps: s };
+            let rule = Rule {
+                probability: p,
+                steps: s,
+            };
             let mut wrong = 0usize;
             let mut det = Vec::new();
             for (lf, tr) in flights.iter().zip(traces) {
@@ -302,7 +331,11 @@ pub fn search_thresholds(
                 probability: p,
                 steps: s,
                 error: wrong as f64 / flights.len().max(1) as f64,
-                mean_detection_s: if det.is_empty() { f64::INFINITY } else { det.iter().sum::<f64>() / det.len() as f64 },
+                mean_detection_s: if det.is_empty() {
+                    f64::INFINITY
+                } else {
+                    det.iter().sum::<f64>() / det.len() as f64
+                },
             });
         }
     }
@@ -316,10 +349,16 @@ pub fn search_thresholds(
                 .then(a.probability.total_cmp(&b.probability))
         })
         .copied();
-    let rule = best.map_or(Rule { probability: 0.575, steps: 2 }, |g| Rule {
-        probability: g.probability,
-        steps: g.steps,
-    });
+    let rule = best.map_or(
+        Rule {
+            probability: 0.575,
+            steps: 2,
+        },
+        |g| Rule {
+            probability: g.probability,
+            steps: g.steps,
+        },
+    );
     (rule, grid)
 }
 
@@ -334,7 +373,11 @@ mod tests {
             class,
             onset_s: 5.0,
             design: DesignPoint::nominal(),
-            flight: Flight { rate_hz: 200.0, t0_s: 0.0, samples: vec![] },
+            flight: Flight {
+                rate_hz: 200.0,
+                t0_s: 0.0,
+                samples: vec![],
+            },
         }
     }
 
@@ -346,7 +389,11 @@ mod tests {
         for k in 0..61 {
             let t = 5.0 + 0.05 * k as f64;
             let mut row = [0.0f32; 6];
-            let p = if class == DamageCase::Nominal { 0.0 } else { (0.3 + slope * k as f32).min(1.0) };
+            let p = if class == DamageCase::Nominal {
+                0.0
+            } else {
+                (0.3 + slope * k as f32).min(1.0)
+            };
             row[class.index().max(1)] = if class == DamageCase::Nominal { 0.0 } else { p };
             if k == 3 {
                 row[5 - (class.index() % 2)] = spike;
@@ -355,7 +402,11 @@ mod tests {
             t_s.push(t);
             proba.extend_from_slice(&row);
         }
-        Trace { t_s, proba, compute_us: vec![] }
+        Trace {
+            t_s,
+            proba,
+            compute_us: vec![],
+        }
     }
 
     #[test]
@@ -372,22 +423,51 @@ mod tests {
                 traces.push(ramp(c, 0.05, 0.95));
             }
         }
-        let (rule, grid) = search_thresholds(&flights, &traces, 6, &[0.4, 0.5, 0.6, 0.65, 0.75], &[1, 2, 3]);
-        assert_eq!(rule, Rule { probability: 0.4, steps: 2 });
+        let (rule, grid) = search_thresholds(
+            &flights,
+            &traces,
+            6,
+            &[0.4, 0.5, 0.6, 0.65, 0.75],
+            &[1, 2, 3],
+        );
+        assert_eq!(
+            rule,
+            Rule {
+                probability: 0.4,
+                steps: 2
+            }
+        );
         assert!(grid.iter().filter(|g| g.steps == 1).all(|g| g.error > 0.5));
         assert!(grid.iter().filter(|g| g.steps >= 2).all(|g| g.error == 0.0));
         // With a decoy at 0.7, a threshold above it needs no persistence: equal error, and the
         // shorter persistence wins (the paper's tie-break).
         let traces: Vec<Trace> = flights.iter().map(|f| ramp(f.class, 0.05, 0.7)).collect();
         let (rule, _) = search_thresholds(&flights, &traces, 6, &[0.5, 0.75], &[1, 2]);
-        assert_eq!(rule, Rule { probability: 0.75, steps: 1 });
+        assert_eq!(
+            rule,
+            Rule {
+                probability: 0.75,
+                steps: 1
+            }
+        );
     }
 
     #[test]
     fn metrics_count_false_alarms_and_misses() {
-        let rule = Rule { probability: 0.575, steps: 2 };
-        let flights = vec![flight(DamageCase::Nominal), flight(DamageCase::Wing), flight(DamageCase::Tail)];
-        let traces = vec![ramp(DamageCase::Tail, 0.05, 0.0), ramp(DamageCase::Wing, 0.05, 0.0), ramp(DamageCase::Nominal, 0.0, 0.0)];
+        let rule = Rule {
+            probability: 0.575,
+            steps: 2,
+        };
+        let flights = vec![
+            flight(DamageCase::Nominal),
+            flight(DamageCase::Wing),
+            flight(DamageCase::Tail),
+        ];
+        let traces = vec![
+            ramp(DamageCase::Tail, 0.05, 0.0),
+            ramp(DamageCase::Wing, 0.05, 0.0),
+            ramp(DamageCase::Nominal, 0.0, 0.0),
+        ];
         let m = metrics(&rule, &flights, &traces, 6);
         assert_eq!(m.flights, 3);
         assert_eq!(m.false_alarms, 1);

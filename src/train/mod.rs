@@ -10,3 +10,4 @@ pub mod evaluate;
 pub mod forest;
 pub mod pca;
 pub mod pipeline;
+pub mod report;

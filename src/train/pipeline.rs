@@ -4,7 +4,7 @@
 
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::dataset::{self, Labeling, LabeledFlight, SetSpec};
+use super::dataset::{self, LabeledFlight, Labeling, SetSpec};
 use super::evaluate::{self, GridPoint};
 use super::forest::{ForestParams, fit};
 use super::pca::{PcaFit, fit_pca};
@@ -69,7 +69,12 @@ impl TrainConfig {
     /// derived from the master seed.
     pub fn seeds(&self) -> [u64; 4] {
         let s = self.seed.wrapping_mul(1_000_003);
-        [s.wrapping_add(1), s.wrapping_add(2), s.wrapping_add(3), s.wrapping_add(4)]
+        [
+            s.wrapping_add(1),
+            s.wrapping_add(2),
+            s.wrapping_add(3),
+            s.wrapping_add(4),
+        ]
     }
 
     /// The validation or test set of this configuration.
@@ -114,8 +119,15 @@ pub enum TrainError {
 }
 
 fn stage(progress: bool, msg: &str) -> ProgressBar {
-    let pb = if progress { ProgressBar::new_spinner() } else { ProgressBar::hidden() };
-    pb.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}").unwrap_or_else(|_| ProgressStyle::default_spinner()));
+    let pb = if progress {
+        ProgressBar::new_spinner()
+    } else {
+        ProgressBar::hidden()
+    };
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
     pb.enable_steady_tick(std::time::Duration::from_millis(120));
     pb.set_message(msg.to_string());
     pb
@@ -128,18 +140,28 @@ fn stage(progress: bool, msg: &str) -> ProgressBar {
 pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     let ratio = crate::sim::SIM_RATE_HZ / cfg.rate_hz;
     if !(cfg.rate_hz > 0.0 && (ratio - ratio.round()).abs() < 1e-9) {
-        return Err(TrainError::Config(format!("rate {} Hz must divide 200 Hz", cfg.rate_hz)));
+        return Err(TrainError::Config(format!(
+            "rate {} Hz must divide 200 Hz",
+            cfg.rate_hz
+        )));
     }
     if cfg.flights_per_class == 0 || cfg.validation_flights_per_class == 0 {
-        return Err(TrainError::Config("at least one flight per class is needed".into()));
+        return Err(TrainError::Config(
+            "at least one flight per class is needed".into(),
+        ));
     }
     if !(cfg.tick_period_s > 0.0 && cfg.window_step_s > 0.0 && cfg.window_s > 0.0) {
-        return Err(TrainError::Config("window, window step and tick period must be positive".into()));
+        return Err(TrainError::Config(
+            "window, window step and tick period must be positive".into(),
+        ));
     }
     let [train_seed, val_seed, test_seed, forest_seed] = cfg.seeds();
     let train_set = SetSpec::paper(train_seed, cfg.flights_per_class, cfg.rate_hz);
 
-    let pb = stage(cfg.progress, &format!("simulating {} training flights", 6 * cfg.flights_per_class));
+    let pb = stage(
+        cfg.progress,
+        &format!("simulating {} training flights", 6 * cfg.flights_per_class),
+    );
     let flights = dataset::simulate_set(&train_set)?;
     pb.finish_with_message(format!("simulated {} training flights", flights.len()));
 
@@ -154,12 +176,18 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     pb.finish_with_message(format!("window matrix {} x {}", w.n, w.p));
 
     let pb = stage(cfg.progress, "fitting the PCA");
-    let pca = fit_pca(&w.x, w.n, w.p, cfg.cpve_threshold, None).map_err(|e| TrainError::Pca(e.to_string()))?;
-    let projection = pca.to_projection().map_err(|e| TrainError::Pca(e.to_string()))?;
+    let pca = fit_pca(&w.x, w.n, w.p, cfg.cpve_threshold, None)
+        .map_err(|e| TrainError::Pca(e.to_string()))?;
+    let projection = pca
+        .to_projection()
+        .map_err(|e| TrainError::Pca(e.to_string()))?;
     pb.finish_with_message(format!(
         "PCA: {} components explain {:.4} of the variance",
         pca.n_components,
-        pca.cpve.get(pca.n_components.saturating_sub(1)).copied().unwrap_or(f64::NAN)
+        pca.cpve
+            .get(pca.n_components.saturating_sub(1))
+            .copied()
+            .unwrap_or(f64::NAN)
     ));
 
     let t = projection.n_components();
@@ -175,8 +203,14 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         min_node_size: 1,
         seed: forest_seed,
     };
-    let fitres = fit(&scores, w.n, t, &w.y, DamageCase::ALL.len(), &params).map_err(|e| TrainError::Forest(e.to_string()))?;
-    pb.finish_with_message(format!("forest: {} trees, {} nodes, OOB error {:.4}", fitres.forest.n_trees(), fitres.forest.n_nodes(), fitres.oob_error));
+    let fitres = fit(&scores, w.n, t, &w.y, DamageCase::ALL.len(), &params)
+        .map_err(|e| TrainError::Forest(e.to_string()))?;
+    pb.finish_with_message(format!(
+        "forest: {} trees, {} nodes, OOB error {:.4}",
+        fitres.forest.n_trees(),
+        fitres.forest.n_nodes(),
+        fitres.oob_error
+    ));
 
     let mut model = Model {
         channels: channel_infos(),
@@ -186,7 +220,10 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         features: spec,
         projection,
         forest: fitres.forest,
-        rule: Rule { probability: 0.575, steps: 2 },
+        rule: Rule {
+            probability: 0.575,
+            steps: 2,
+        },
         classes: class_names(),
         provenance: Provenance {
             crate_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -201,7 +238,11 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
             onset_s: 5.0,
             duration_s: train_set.duration_s,
             window_ends_s: ends,
-            cpve: pca.cpve.get(pca.n_components.saturating_sub(1)).copied().unwrap_or(f64::NAN),
+            cpve: pca
+                .cpve
+                .get(pca.n_components.saturating_sub(1))
+                .copied()
+                .unwrap_or(f64::NAN),
             cpve_threshold: cfg.cpve_threshold,
             oob_error: fitres.oob_error,
         },
@@ -209,13 +250,23 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     };
 
     let pb = stage(cfg.progress, "scoring the validation flights tick by tick");
-    let validation = dataset::simulate_set(&SetSpec::paper(val_seed, cfg.validation_flights_per_class, cfg.rate_hz))?;
+    let validation = dataset::simulate_set(&SetSpec::paper(
+        val_seed,
+        cfg.validation_flights_per_class,
+        cfg.rate_hz,
+    ))?;
     let traces = evaluate::traces(&model, &validation, false);
     let (probs, steps) = evaluate::paper_grid();
-    let (rule, grid) = evaluate::search_thresholds(&validation, &traces, model.n_classes(), &probs, &steps);
+    let (rule, grid) =
+        evaluate::search_thresholds(&validation, &traces, model.n_classes(), &probs, &steps);
     model.rule = rule;
-    pb.finish_with_message(format!("learned rule: probability > {:.3} for {} ticks", rule.probability, rule.steps));
-    model.validate().map_err(|e| TrainError::Model(e.to_string()))?;
+    pb.finish_with_message(format!(
+        "learned rule: probability > {:.3} for {} ticks",
+        rule.probability, rule.steps
+    ));
+    model
+        .validate()
+        .map_err(|e| TrainError::Model(e.to_string()))?;
     Ok(TrainOutput {
         model,
         pca,

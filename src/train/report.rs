@@ -1,0 +1,272 @@
+//! Report figures and files: the model card, metrics.json, report.md and the PNG figures that
+//! stand beside the paper's Table 2 and Figures 2-10.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::dataset::LabeledFlight;
+use super::evaluate::{Metrics, Trace, outcome};
+use super::pipeline::TrainOutput;
+use crate::model::Model;
+use crate::model::file::FORMAT_VERSION;
+use crate::plot::{self, PlotError, Series, class_color};
+use crate::sim::DamageCase;
+
+/// The readable model card written beside a model file.
+#[derive(Debug, Clone, Serialize)]
+pub struct Card<'a> {
+    /// Model file format version.
+    pub format_version: u16,
+    /// Channels with units, in feature order.
+    pub channels: Vec<String>,
+    /// Sample rate, Hz.
+    pub sample_rate_hz: f64,
+    /// Window, s.
+    pub window_s: f64,
+    /// Samples per window.
+    pub window_samples: usize,
+    /// Scoring period, s.
+    pub tick_period_s: f64,
+    /// Feature transform.
+    pub features: &'static str,
+    /// Per-channel feature scales.
+    pub feature_scales: Vec<f32>,
+    /// Principal components kept.
+    pub n_components: usize,
+    /// Trees.
+    pub n_trees: usize,
+    /// Forest nodes.
+    pub n_nodes: usize,
+    /// The learned rule.
+    pub rule: crate::model::rule::Rule,
+    /// Classes.
+    pub classes: &'a [String],
+    /// Training provenance.
+    pub provenance: &'a crate::model::file::Provenance,
+    /// Evaluation on the test seed.
+    pub evaluation: &'a Metrics,
+}
+
+/// The model card of `model` with its test metrics.
+pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
+    Card {
+        format_version: FORMAT_VERSION,
+        channels: model
+            .channels
+            .iter()
+            .map(|c| format!("{} [{}]", c.name, c.unit))
+            .collect(),
+        sample_rate_hz: model.sample_rate_hz,
+        window_s: model.window_s,
+        window_samples: model.features.window_samples,
+        tick_period_s: model.tick_period_s,
+        features: model.features.kind.name(),
+        feature_scales: model.features.scales.to_vec(),
+        n_components: model.projection.n_components(),
+        n_trees: model.forest.n_trees(),
+        n_nodes: model.forest.n_nodes(),
+        rule: model.rule,
+        classes: &model.classes,
+        provenance: &model.provenance,
+        evaluation: metrics,
+    }
+}
+
+/// Figures 2 (CPVE) and 3 (OOB error) of a training run into `dir`.
+///
+/// # Errors
+/// [`PlotError`] if a file cannot be written.
+pub fn training_figures(dir: &Path, out: &TrainOutput) -> Result<(), PlotError> {
+    let n = out.pca.cpve.len().min(200);
+    plot::lines(
+        &dir.join("fig2-cpve.png"),
+        &format!(
+            "Variance explained vs number of PCs (kept {})",
+            out.pca.n_components
+        ),
+        "principal components",
+        "cumulative proportion of variance",
+        &[Series {
+            label: "CPVE",
+            color: plot::class_color(DamageCase::Elevator),
+            points: (0..n).map(|k| ((k + 1) as f64, out.pca.cpve[k])).collect(),
+        }],
+    )?;
+    plot::lines(
+        &dir.join("fig3-oob.png"),
+        "Out-of-bag error",
+        "trees",
+        "OOB error (per window)",
+        &[Series {
+            label: "OOB",
+            color: plot::class_color(DamageCase::Wing),
+            points: out
+                .oob_error_by_trees
+                .iter()
+                .enumerate()
+                .map(|(k, e)| ((k + 1) as f64, *e))
+                .collect(),
+        }],
+    )
+}
+
+/// Figures 4-10 of an evaluation into `dir`: probability traces of the first flight of each
+/// class, detection-time histograms per class, and the tick compute-time histogram.
+///
+/// # Errors
+/// [`PlotError`] if a file cannot be written.
+pub fn evaluation_figures(
+    dir: &Path,
+    model: &Model,
+    flights: &[LabeledFlight],
+    traces: &[Trace],
+) -> Result<(), PlotError> {
+    let nc = model.n_classes();
+    for class in DamageCase::ALL {
+        let Some(k) = flights.iter().position(|f| f.class == class) else {
+            continue;
+        };
+        let (lf, tr) = (&flights[k], &traces[k]);
+        let series: Vec<Series<'_>> = DamageCase::ALL
+            .iter()
+            .map(|c| Series {
+                label: c.name(),
+                color: class_color(*c),
+                points: tr
+                    .t_s
+                    .iter()
+                    .enumerate()
+                    .map(|(i, t)| (*t, tr.proba[i * nc + c.index()] as f64))
+                    .collect(),
+            })
+            .collect();
+        plot::lines(
+            &dir.join(format!("fig4-trace-{}.png", class.name())),
+            &format!(
+                "Probability trace, true class {} (onset {:.2} s)",
+                class.name(),
+                lf.onset_s
+            ),
+            "time (s)",
+            "class probability",
+            &series,
+        )?;
+    }
+    for class in DamageCase::DAMAGED {
+        let times: Vec<f64> = flights
+            .iter()
+            .zip(traces)
+            .filter(|(f, _)| f.class == class)
+            .filter_map(|(f, t)| {
+                let o = outcome(&model.rule, f, t, nc);
+                (o.predicted == class && !o.false_alarm)
+                    .then(|| o.alert_s.map(|a| a - f.onset_s))
+                    .flatten()
+            })
+            .collect();
+        plot::histogram(
+            &dir.join(format!("fig7-detection-{}.png", class.name())),
+            &format!(
+                "Time to detect {} damage (n = {})",
+                class.name(),
+                times.len()
+            ),
+            "seconds after onset",
+            &times,
+            20,
+            class_color(class),
+        )?;
+    }
+    let compute: Vec<f64> = traces
+        .iter()
+        .flat_map(|t| t.compute_us.iter().copied())
+        .collect();
+    plot::histogram(
+        &dir.join("fig10-tick-compute.png"),
+        &format!("Tick compute time ({} ticks)", compute.len()),
+        "microseconds",
+        &compute,
+        40,
+        class_color(DamageCase::Stabilizer),
+    )
+}
+
+/// report.md of an evaluation.
+pub fn report_md(model: &Model, m: &Metrics, title: &str, command: &str) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# {title}\n");
+    let _ = writeln!(s, "Command: `{command}`\n");
+    let _ = writeln!(
+        s,
+        "Model: {} features, {} components, {} trees, rule p > {:.3} for {} ticks of {} s; trained with seed {} ({} flights per class).\n",
+        model.features.kind.name(),
+        model.projection.n_components(),
+        model.forest.n_trees(),
+        m.thresholds.probability,
+        m.thresholds.steps,
+        model.tick_period_s,
+        model.provenance.train_seed,
+        model.provenance.train_flights_per_class
+    );
+    let _ = writeln!(
+        s,
+        "| flights | accuracy | false negatives | false alarms |\n|---|---|---|---|\n| {} | {:.4} | {} | {} |\n",
+        m.flights, m.accuracy, m.false_negatives, m.false_alarms
+    );
+    let _ = writeln!(
+        s,
+        "## Confusion matrix (Table 2): true class in rows, prediction in columns (\"nominal\" = no alert)\n"
+    );
+    let _ = write!(s, "| true \\ predicted |");
+    for c in &m.classes {
+        let _ = write!(s, " {c} |");
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(s, "|---|{}", "---|".repeat(m.classes.len()));
+    for t in &m.classes {
+        let _ = write!(s, "| {t} |");
+        for p in &m.classes {
+            let _ = write!(
+                s,
+                " {} |",
+                m.confusion
+                    .get(t)
+                    .and_then(|r| r.get(p))
+                    .copied()
+                    .unwrap_or(0)
+            );
+        }
+        let _ = writeln!(s);
+    }
+    let _ = writeln!(
+        s,
+        "\n## Detection time after onset, correct detections (Figures 7-9)\n"
+    );
+    let _ = writeln!(
+        s,
+        "| class | n | mean (s) | median (s) | p95 (s) | max (s) |\n|---|---|---|---|---|---|"
+    );
+    for (c, t) in &m.detection_time_s {
+        let _ = writeln!(
+            s,
+            "| {c} | {} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            t.n, t.mean, t.median, t.p95, t.max
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\n## Tick compute time (Figure 10)\n\nmedian {:.1} us, p99 {:.1} us, max {:.1} us per tick (window copy, features, projection, forest), one core.\n",
+        m.tick_compute_us.median, m.tick_compute_us.p99, m.tick_compute_us.max
+    );
+    let _ = writeln!(s, "## Figures\n");
+    for c in DamageCase::ALL {
+        let _ = writeln!(s, "- ![trace {0}](fig4-trace-{0}.png)", c.name());
+    }
+    for c in DamageCase::DAMAGED {
+        let _ = writeln!(s, "- ![detection {0}](fig7-detection-{0}.png)", c.name());
+    }
+    let _ = writeln!(s, "- ![tick compute](fig10-tick-compute.png)");
+    s
+}
