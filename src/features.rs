@@ -186,9 +186,9 @@ impl ScaleFit {
     pub fn add(&mut self, kind: FeatureKind, window: &[Sample]) {
         transformed(kind, window, |_, v| {
             self.n += 1.0;
-            for c in 0..N_CHANNELS {
-                self.sum[c] += v[c];
-                self.sum_sq[c] += v[c] * v[c];
+            for (c, x) in v.iter().enumerate() {
+                self.sum[c] += x;
+                self.sum_sq[c] += x * x;
             }
         });
     }
@@ -199,12 +199,12 @@ impl ScaleFit {
         if self.n < 2.0 {
             return out;
         }
-        for c in 0..N_CHANNELS {
+        for (c, o) in out.iter_mut().enumerate() {
             let mean = self.sum[c] / self.n;
             let var = (self.sum_sq[c] / self.n - mean * mean).max(0.0);
             let sd = var.sqrt();
             if sd.is_finite() && sd > 1e-9 {
-                out[c] = sd as f32;
+                *o = sd as f32;
             }
         }
         out
@@ -277,7 +277,7 @@ mod tests {
         // Last roll is 230 -> -130 deg; the unwrapped series ends there and is continuous.
         assert_eq!(
             roll,
-            vec![-270.0, -250.0, -230.0, -210.0, -190.0]
+            [-270.0f32, -250.0, -230.0, -210.0, -190.0]
                 .iter()
                 .map(|v| v + 60.0)
                 .collect::<Vec<f32>>()

@@ -1,0 +1,188 @@
+//! The shipped model and the model file format: load, checksum, refusal of bad files, and the
+//! model card's metrics reproduced by evaluating on its test seed.
+
+use std::path::PathBuf;
+
+use damage_monitor::model::file::{FORMAT_VERSION, HEADER_LEN, LoadError};
+use damage_monitor::model::{Model, Scratch};
+use damage_monitor::train::{dataset, evaluate, pipeline};
+
+fn shipped(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join(name)
+}
+
+fn load_shipped() -> (Vec<u8>, Model) {
+    let path = shipped("gtm-bank45.bin");
+    let bytes = std::fs::read(&path).expect("the shipped model exists");
+    let model = Model::from_bytes(&bytes).expect("the shipped model loads");
+    (bytes, model)
+}
+
+#[test]
+fn shipped_model_loads_and_verifies_and_matches_its_card() {
+    let (bytes, model) = load_shipped();
+    assert_eq!(&bytes[..8], b"DMGMODEL");
+    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), FORMAT_VERSION);
+    let stored = u32::from_le_bytes(bytes[20..24].try_into().unwrap());
+    assert_eq!(stored, crc32fast::hash(&bytes[HEADER_LEN..]));
+    assert_eq!(model.sample_rate_hz, 200.0);
+    assert_eq!(model.tick_period_s, 0.05);
+    assert_eq!(model.window_samples(), 1001);
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shipped("gtm-bank45.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        card["n_components"].as_u64().unwrap() as usize,
+        model.projection.n_components()
+    );
+    assert_eq!(
+        card["provenance"]["test_seed"].as_u64().unwrap(),
+        model.provenance.test_seed
+    );
+    assert_eq!(
+        card["rule"]["steps"].as_u64().unwrap() as u32,
+        model.rule.steps
+    );
+}
+
+#[test]
+fn evaluating_the_shipped_model_on_its_test_seed_reproduces_the_card() {
+    let (_, model) = load_shipped();
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shipped("gtm-bank45.json")).unwrap())
+            .unwrap();
+    let ev = &card["evaluation"];
+    let p = &model.provenance;
+    let set = dataset::SetSpec::paper(
+        p.test_seed,
+        p.test_flights_per_class as usize,
+        model.sample_rate_hz,
+    );
+    let flights = dataset::simulate_set(&set).unwrap();
+    let traces = evaluate::traces(&model, &flights, false);
+    let m = evaluate::metrics(&model.rule, &flights, &traces, model.n_classes());
+    assert_eq!(m.flights as u64, ev["flights"].as_u64().unwrap());
+    assert_eq!(m.accuracy, ev["accuracy"].as_f64().unwrap());
+    assert_eq!(m.false_alarms as u64, ev["false_alarms"].as_u64().unwrap());
+    assert_eq!(
+        m.false_negatives as u64,
+        ev["false_negatives"].as_u64().unwrap()
+    );
+    assert_eq!(serde_json::to_value(&m.confusion).unwrap(), ev["confusion"]);
+    assert_eq!(
+        serde_json::to_value(&m.detection_time_s).unwrap(),
+        ev["detection_time_s"]
+    );
+    // The summary stored inside the model says the same.
+    let s = model.evaluation.as_ref().unwrap();
+    assert_eq!(s.accuracy, m.accuracy);
+}
+
+#[test]
+fn bad_model_files_are_refused_with_the_reason() {
+    let (bytes, _) = load_shipped();
+    // Truncated: header and payload.
+    assert!(matches!(
+        Model::from_bytes(&bytes[..10]),
+        Err(LoadError::Truncated { .. })
+    ));
+    assert!(matches!(
+        Model::from_bytes(&bytes[..bytes.len() - 1]),
+        Err(LoadError::Truncated { .. })
+    ));
+    assert!(matches!(
+        Model::from_bytes(&[]),
+        Err(LoadError::Truncated { .. })
+    ));
+    // Not a model.
+    let mut b = bytes.clone();
+    b[0] = b'X';
+    assert!(matches!(
+        Model::from_bytes(&b),
+        Err(LoadError::BadMagic { .. })
+    ));
+    // Wrong version.
+    let mut b = bytes.clone();
+    b[8] = 99;
+    let e = Model::from_bytes(&b).unwrap_err();
+    assert!(
+        matches!(e, LoadError::UnsupportedVersion { found: 99 }),
+        "{e}"
+    );
+    // Corrupted payload, anywhere.
+    for at in [
+        HEADER_LEN,
+        HEADER_LEN + 1000,
+        bytes.len() / 2,
+        bytes.len() - 1,
+    ] {
+        let mut b = bytes.clone();
+        b[at] ^= 0x40;
+        assert!(
+            matches!(Model::from_bytes(&b), Err(LoadError::Checksum { .. })),
+            "flip at {at}"
+        );
+    }
+    // Trailing bytes.
+    let mut b = bytes.clone();
+    b.push(0);
+    assert!(matches!(
+        Model::from_bytes(&b),
+        Err(LoadError::TrailingBytes(1))
+    ));
+}
+
+#[test]
+fn a_model_for_other_channels_is_refused() {
+    let (_, mut model) = load_shipped();
+    model.channels[3].name = "tas_kt".into();
+    let e = Model::from_bytes(&model.to_bytes()).unwrap_err();
+    assert!(matches!(e, LoadError::ChannelMismatch(_)), "{e}");
+    assert!(e.to_string().contains("tas_kt"), "{e}");
+    let (_, mut model) = load_shipped();
+    model.channels.pop();
+    assert!(matches!(
+        Model::from_bytes(&model.to_bytes()),
+        Err(LoadError::ChannelMismatch(_))
+    ));
+    let (_, mut model) = load_shipped();
+    model.classes.swap(1, 2);
+    assert!(matches!(
+        Model::from_bytes(&model.to_bytes()),
+        Err(LoadError::ClassMismatch { .. })
+    ));
+    let (_, mut model) = load_shipped();
+    model.features.window_samples = 500;
+    assert!(matches!(
+        Model::from_bytes(&model.to_bytes()),
+        Err(LoadError::Invalid(_))
+    ));
+}
+
+#[test]
+fn a_small_end_to_end_training_runs_and_round_trips() {
+    let mut cfg = pipeline::TrainConfig::paper(7);
+    cfg.flights_per_class = 4;
+    cfg.validation_flights_per_class = 2;
+    cfg.n_trees = 20;
+    cfg.rate_hz = 50.0;
+    let out = pipeline::train(&cfg).unwrap();
+    let m = &out.model;
+    assert_eq!(m.window_samples(), 251);
+    assert_eq!(m.provenance.train_windows, 4 * 6 * 7);
+    assert_eq!(m.forest.n_trees(), 20);
+    let back = Model::from_bytes(&m.to_bytes()).unwrap();
+    assert_eq!(&back, m);
+    // Same seed, same model, bit for bit.
+    let again = pipeline::train(&cfg).unwrap();
+    assert_eq!(again.model.to_bytes(), m.to_bytes());
+    // It scores a window into a probability vector.
+    let set = dataset::simulate_set(&cfg.set(2, 1)).unwrap();
+    let mut scratch = Scratch::new(m);
+    let f = &set[1].flight;
+    m.score(&f.samples[f.samples.len() - 251..], &mut scratch);
+    let sum: f32 = scratch.proba.iter().sum();
+    assert!((sum - 1.0).abs() < 1e-5);
+}
