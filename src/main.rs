@@ -255,31 +255,52 @@ fn run_sim(a: &SimArgs) -> Result<u8> {
 }
 
 fn run_demo(a: &DemoArgs) -> Result<u8> {
+    use damage_monitor::train::{dataset::LabeledFlight, evaluate};
+    let model = damage_monitor::model::shipped_model().context("the embedded model")?;
     let design = DesignPoint::from_seed(a.seed);
     print_design(&design);
-    let nominal = sim::simulate(&FlightSpec::paper(design, DamageCase::Nominal))?;
     println!(
-        "{:<11} {:>9} {:>9} {:>9} {:>9} {:>12}",
-        "class", "roll@8s", "alpha@8s", "beta@8s", "p_min", "dev@8s (m)"
+        "model: embedded models/gtm-bank45.bin ({} components, {} trees, alert when p > {:.3} for {} ticks of {} s)",
+        model.projection.n_components(),
+        model.forest.n_trees(),
+        model.rule.probability,
+        model.rule.steps,
+        model.tick_period_s
     );
+    println!("flying one 8 s flight per class, damage at 5 s, scored every tick:");
+    let mut rows = Vec::new();
     for d in DamageCase::ALL {
-        let r = sim::simulate(&FlightSpec::paper(design, d))?;
-        let f = &r.flight;
-        let last = f.samples.last().copied().unwrap_or_default();
-        let p_min = f
-            .column(Channel::P)
-            .into_iter()
-            .fold(f64::INFINITY, f64::min);
-        let dev = damage_monitor::telemetry::end_distance_m(&nominal.flight, f);
-        println!(
-            "{:<11} {:>9.1} {:>9.2} {:>9.2} {:>9.1} {:>12.1}",
-            d.name(),
-            last[Channel::Roll.index()],
-            last[Channel::Alpha.index()],
-            last[Channel::Beta.index()],
-            p_min,
-            dev
-        );
+        let spec = FlightSpec::paper(design, d);
+        let run = sim::simulate(&spec)?;
+        let lf = LabeledFlight {
+            class: d,
+            onset_s: spec.onset_s,
+            design,
+            flight: run.flight,
+        };
+        let tr = evaluate::trace(&model, &lf, false);
+        let o = evaluate::outcome(&model.rule, &lf, &tr, model.n_classes());
+        match o.alert_s {
+            Some(t) => println!(
+                "  t = {t:5.2} s  ALERT: DAMAGE {} (flight: {d})",
+                o.predicted
+            ),
+            None => println!("  {d} flight: no alert"),
+        }
+        rows.push((d, o, lf.onset_s));
+    }
+    println!("\n{:<11} {:<11} {:>18}", "class", "alert", "detection (s)");
+    for (d, o, onset) in rows {
+        let det = match (d, o.alert_s) {
+            (DamageCase::Nominal, _) | (_, None) => "-".to_string(),
+            (_, Some(t)) => format!("{:.2}", t - onset),
+        };
+        let alert = if o.alert_s.is_some() {
+            o.predicted.name()
+        } else {
+            "none"
+        };
+        println!("{:<11} {:<11} {:>18}", d.name(), alert, det);
     }
     Ok(0)
 }

@@ -9,3 +9,14 @@ pub mod pca;
 pub mod rule;
 
 pub use file::{LoadError, Model, Scratch};
+
+/// The shipped 200 Hz model (`models/gtm-bank45.bin`), embedded in the build.
+pub const SHIPPED_MODEL: &[u8] = include_bytes!("../../models/gtm-bank45.bin");
+
+/// Load the embedded shipped model.
+///
+/// # Errors
+/// [`LoadError`] if the embedded bytes do not validate (a build from a damaged checkout).
+pub fn shipped_model() -> Result<Model, LoadError> {
+    Model::from_bytes(SHIPPED_MODEL)
+}
