@@ -1,0 +1,32 @@
+//! The scorer's tick with the shipped model: window -> features -> PCA projection -> forest,
+//! against the 50 ms budget of a 20 Hz tick.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+
+use damage_monitor::model::{Scratch, shipped_model};
+use damage_monitor::sim::{self, DamageCase, DesignPoint, FlightSpec};
+
+fn tick(c: &mut Criterion) {
+    let model = shipped_model().unwrap();
+    let f = sim::simulate(&FlightSpec::paper(
+        DesignPoint::from_seed(1),
+        DamageCase::Rudder,
+    ))
+    .unwrap()
+    .flight;
+    let w = model.window_samples();
+    let window = &f.samples[f.samples.len() - w..];
+    let mut scratch = Scratch::new(&model);
+    let mut g = c.benchmark_group("tick");
+    g.bench_function("score_window_200hz", |b| {
+        b.iter(|| {
+            model.score(black_box(window), &mut scratch);
+            black_box(scratch.proba[0])
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, tick);
+criterion_main!(benches);
