@@ -44,15 +44,36 @@ pub fn class_color(d: DamageCase) -> RGBColor {
     }
 }
 
-fn bounds(it: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = it.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-        (lo.min(v), hi.max(v))
-    });
+/// Range of the finite values of `it`, padded by 5 % and at least `min_pad` on each side.
+fn bounds(it: impl Iterator<Item = f64>, min_pad: f64) -> (f64, f64) {
+    let (lo, hi) = it
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
-    let pad = ((hi - lo) * 0.05).max(1.0);
+    let pad = ((hi - lo) * 0.05).max(min_pad);
     (lo - pad, hi + pad)
+}
+
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The legend box of every chart, top right.
+fn legend<'b>(chart: &mut Chart<'b, 'b>, font_px: u32) -> Result<(), PlotError> {
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", font_px))
+        .draw()
+        .map_err(err)
 }
 
 /// Draw Figure 1: the ground track (metres east and north of the start) and the altitude
@@ -96,8 +117,8 @@ pub fn trajectories(
     root.fill(&WHITE).map_err(err)?;
     let (left, right) = root.split_horizontally(760);
 
-    let (x0, x1) = bounds(tracks.iter().flat_map(|t| t.1.iter().map(|p| p.0)));
-    let (y0, y1) = bounds(tracks.iter().flat_map(|t| t.1.iter().map(|p| p.1)));
+    let (x0, x1) = bounds(tracks.iter().flat_map(|t| t.1.iter().map(|p| p.0)), 1.0);
+    let (y0, y1) = bounds(tracks.iter().flat_map(|t| t.1.iter().map(|p| p.1)), 1.0);
     // Equal scales on both axes.
     let span = (x1 - x0).max(y1 - y0);
     let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
@@ -127,17 +148,10 @@ pub fn trajectories(
             .label(d.name())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()
-        .map_err(err)?;
+    legend(&mut chart, 16)?;
 
-    let (t0, t1) = bounds(tracks.iter().flat_map(|t| t.2.iter().map(|p| p.0)));
-    let (a0, a1) = bounds(tracks.iter().flat_map(|t| t.2.iter().map(|p| p.1)));
+    let (t0, t1) = bounds(tracks.iter().flat_map(|t| t.2.iter().map(|p| p.0)), 1.0);
+    let (a0, a1) = bounds(tracks.iter().flat_map(|t| t.2.iter().map(|p| p.1)), 1.0);
     let mut chart = ChartBuilder::on(&right)
         .caption(
             format!("Altitude (damage at {onset_s} s)"),
@@ -201,8 +215,8 @@ pub fn lines(
             .flat_map(|s| s.points.iter())
             .filter(|p| p.0.is_finite() && p.1.is_finite())
     };
-    let (x0, x1) = bounds_tight(pts().map(|p| p.0));
-    let (y0, y1) = bounds_tight(pts().map(|p| p.1));
+    let (x0, x1) = bounds(pts().map(|p| p.0), 1e-6);
+    let (y0, y1) = bounds(pts().map(|p| p.1), 1e-6);
     let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
@@ -234,28 +248,10 @@ pub fn lines(
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
     if series.len() > 1 {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart, 14)?;
     }
     root.present().map_err(err)?;
     Ok(())
-}
-
-fn bounds_tight(it: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = it.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-        (lo.min(v), hi.max(v))
-    });
-    if !lo.is_finite() {
-        return (0.0, 1.0);
-    }
-    let pad = ((hi - lo) * 0.05).max(1e-6);
-    (lo - pad, hi + pad)
 }
 
 /// A histogram of `values` with `bins` equal bins into the PNG file `path`, with a vertical
