@@ -16,6 +16,15 @@
 //!   ([`FeatureSpec::scales`], the channel's standard deviation over the training windows), so
 //!   feet and degrees do not swamp each other in the PCA.
 //!
+//! Optionally ([`FeatureSpec::recent_samples`] > 0) a second block follows the window: the last
+//! `recent_samples` samples again, each as its change `d` since the first of them, compressed as
+//! `recent_weight * asinh(d / recent_scale)`, where the scale is the spread of such changes over
+//! the nominal training windows (floored at the sensor noise). The compression keeps the small
+//! changes of the first tenths of a second after damage apart from zero, while the large
+//! changes of a rolling or departing aircraft do not swamp them. A 5 s window holds only 2 % post-onset samples
+//! 0.1 s after onset; this block gives the newest evidence weight in the PCA, so the first
+//! tenths of a second of damage are not averaged away.
+//!
 //! [`extract`] writes into a caller's buffer and allocates nothing.
 
 use serde::{Deserialize, Serialize};
@@ -63,6 +72,12 @@ pub struct FeatureSpec {
     pub window_samples: usize,
     /// Per-channel divisor applied after the transform (1.0 for the paper's kind).
     pub scales: [f32; N_CHANNELS],
+    /// Samples in the recent-change block (0: no block).
+    pub recent_samples: usize,
+    /// Weight of the recent-change block.
+    pub recent_weight: f32,
+    /// Per-channel divisor of the recent changes.
+    pub recent_scales: [f32; N_CHANNELS],
 }
 
 impl FeatureSpec {
@@ -72,12 +87,15 @@ impl FeatureSpec {
             kind,
             window_samples,
             scales: [1.0; N_CHANNELS],
+            recent_samples: 0,
+            recent_weight: 1.0,
+            recent_scales: [1.0; N_CHANNELS],
         }
     }
 
     /// Length of the feature vector.
     pub fn n_features(&self) -> usize {
-        self.window_samples * N_CHANNELS
+        (self.window_samples + self.recent_samples) * N_CHANNELS
     }
 
     /// Check the spec is usable: at least two samples, finite positive scales.
@@ -95,6 +113,26 @@ impl FeatureSpec {
             if !(s.is_finite() && s > 0.0) {
                 return Err(format!(
                     "feature scale of {} is {s}; must be finite and positive",
+                    c.name()
+                ));
+            }
+        }
+        if self.recent_samples == 1 || self.recent_samples > self.window_samples {
+            return Err(format!(
+                "recent block of {} samples; must be 0 or 2..={}",
+                self.recent_samples, self.window_samples
+            ));
+        }
+        if !(self.recent_weight.is_finite() && self.recent_weight > 0.0) {
+            return Err(format!(
+                "recent weight {} must be finite and positive",
+                self.recent_weight
+            ));
+        }
+        for (c, s) in Channel::ALL.iter().zip(self.recent_scales) {
+            if !(s.is_finite() && s > 0.0) {
+                return Err(format!(
+                    "recent scale of {} is {s}; must be finite and positive",
                     c.name()
                 ));
             }
@@ -164,12 +202,39 @@ pub fn extract(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     assert_eq!(window.len(), spec.window_samples, "window length");
     assert_eq!(out.len(), spec.n_features(), "feature buffer length");
     let inv = spec.scales.map(|s| 1.0 / s as f64);
+    let w = spec.window_samples;
+    let (long, recent) = out.split_at_mut(w * N_CHANNELS);
     transformed(spec.kind, window, |i, v| {
-        let row = &mut out[i * N_CHANNELS..(i + 1) * N_CHANNELS];
+        let row = &mut long[i * N_CHANNELS..(i + 1) * N_CHANNELS];
         for c in 0..N_CHANNELS {
             row[c] = (v[c] * inv[c]) as f32;
         }
     });
+    let r = spec.recent_samples;
+    if r == 0 {
+        return;
+    }
+    // Changes since the first recent sample, from the scaled long block: undo its scale, apply
+    // the recent one and the weight.
+    let mut gain = [0.0f32; N_CHANNELS];
+    for (g, (s, r)) in gain.iter_mut().zip(spec.scales.iter().zip(&spec.recent_scales)) {
+        *g = s / r;
+    }
+    let first = (w - r) * N_CHANNELS;
+    for j in 0..r {
+        let src = (w - r + j) * N_CHANNELS;
+        for c in 0..N_CHANNELS {
+            recent[j * N_CHANNELS + c] =
+                ((long[src + c] - long[first + c]) * gain[c]).asinh() * spec.recent_weight;
+        }
+    }
+}
+
+/// The transformed (unscaled) values of a window, oldest first (allocates; for training).
+pub fn transformed_window(kind: FeatureKind, window: &[Sample]) -> Vec<[f64; N_CHANNELS]> {
+    let mut out = vec![[0.0; N_CHANNELS]; window.len()];
+    transformed(kind, window, |i, v| out[i] = *v);
+    out
 }
 
 /// Running per-channel mean and variance of transformed (unscaled) windows, to set
@@ -184,13 +249,33 @@ pub struct ScaleFit {
 impl ScaleFit {
     /// Add every sample of one window.
     pub fn add(&mut self, kind: FeatureKind, window: &[Sample]) {
-        transformed(kind, window, |_, v| {
-            self.n += 1.0;
-            for (c, x) in v.iter().enumerate() {
-                self.sum[c] += x;
-                self.sum_sq[c] += x * x;
+        transformed(kind, window, |_, v| self.add_values(v));
+    }
+
+    /// Add one vector of channel values.
+    pub fn add_values(&mut self, v: &[f64; N_CHANNELS]) {
+        self.n += 1.0;
+        for (c, x) in v.iter().enumerate() {
+            self.sum[c] += x;
+            self.sum_sq[c] += x * x;
+        }
+    }
+
+    /// Add the recent-block changes of one window: each of its last `recent` samples minus the
+    /// first of them.
+    pub fn add_recent(&mut self, kind: FeatureKind, window: &[Sample], recent: usize) {
+        if recent < 2 || recent > window.len() {
+            return;
+        }
+        let t = transformed_window(kind, &window[window.len() - recent..]);
+        let first = t[0];
+        for v in &t {
+            let mut d = [0.0; N_CHANNELS];
+            for c in 0..N_CHANNELS {
+                d[c] = v[c] - first[c];
             }
-        });
+            self.add_values(&d);
+        }
     }
 
     /// Standard deviation of each channel (1.0 for a channel that never varies).
@@ -286,6 +371,32 @@ mod tests {
     }
 
     #[test]
+    fn the_recent_block_holds_the_weighted_changes_of_the_last_samples() {
+        let w = window_of(Origin::default());
+        let mut spec = FeatureSpec::unscaled(FeatureKind::Invariant, w.len());
+        spec.recent_samples = 21;
+        spec.recent_weight = 2.0;
+        spec.recent_scales = [0.5; N_CHANNELS];
+        assert!(spec.validate().is_ok());
+        let mut f = vec![0.0; spec.n_features()];
+        extract(&spec, &w, &mut f);
+        let t = transformed_window(FeatureKind::Invariant, &w);
+        let base = w.len() * N_CHANNELS;
+        for j in 0..21 {
+            for c in 0..N_CHANNELS {
+                let want = ((t[w.len() - 21 + j][c] - t[w.len() - 21][c]) / 0.5).asinh() * 2.0;
+                let got = f[base + j * N_CHANNELS + c] as f64;
+                assert!(
+                    (got - want).abs() <= 1e-3 * want.abs().max(1.0),
+                    "j {j} c {c}: {got} vs {want}"
+                );
+            }
+        }
+        spec.recent_samples = 1;
+        assert!(spec.validate().is_err());
+    }
+
+    #[test]
     fn scales_divide_each_channel() {
         let w = window_of(Origin::default());
         let mut fit = ScaleFit::default();
@@ -293,9 +404,8 @@ mod tests {
         let scales = fit.scales();
         assert!(scales.iter().all(|s| s.is_finite() && *s > 0.0));
         let spec = FeatureSpec {
-            kind: FeatureKind::Invariant,
-            window_samples: w.len(),
             scales,
+            ..FeatureSpec::unscaled(FeatureKind::Invariant, w.len())
         };
         assert!(spec.validate().is_ok());
         let mut f = vec![0.0; spec.n_features()];

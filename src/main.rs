@@ -103,6 +103,21 @@ struct TrainArgs {
     /// Trees.
     #[arg(long, default_value_t = 200)]
     trees: usize,
+    /// Train on the paper's 0.5 s window grid only (default: also windows 0.1-0.4 s after onset).
+    #[arg(long)]
+    paper_windows: bool,
+    /// Dryden turbulence in the training, validation and test flights: none, light or moderate.
+    #[arg(long, default_value = "none")]
+    turbulence: Intensity,
+    /// Sensor noise in the training, validation and test flights (GTM 1-sigma values).
+    #[arg(long)]
+    sensor_noise: bool,
+    /// Length of the recent-change feature block, s (0: none, as the paper).
+    #[arg(long, default_value_t = 0.5)]
+    recent_s: f64,
+    /// Weight of the recent-change block.
+    #[arg(long, default_value_t = 3.0)]
+    recent_weight: f32,
     /// Write the training figures (CPVE, OOB error) and the test evaluation here.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -128,6 +143,12 @@ struct EvaluateArgs {
     /// Flight length, s.
     #[arg(long, default_value_t = 8.0)]
     duration_s: f64,
+    /// Dryden turbulence in the test flights: none, light or moderate.
+    #[arg(long, default_value = "none")]
+    turbulence: Intensity,
+    /// Sensor noise in the test flights (GTM 1-sigma values).
+    #[arg(long)]
+    sensor_noise: bool,
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
@@ -368,6 +389,13 @@ fn run_train(a: &TrainArgs) -> Result<u8> {
         dataset::Labeling::Honest
     };
     cfg.n_trees = a.trees;
+    if a.paper_windows {
+        cfg.early_windows_s.clear();
+    }
+    cfg.recent_s = a.recent_s;
+    cfg.turbulence = a.turbulence;
+    cfg.sensor_noise = a.sensor_noise;
+    cfg.recent_weight = a.recent_weight;
     cfg.progress = true;
     if a.flights_per_class == 0 || a.trees == 0 {
         bail!(UsageError(
@@ -474,8 +502,8 @@ fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
         onset,
         duration_s: a.duration_s,
         rate_hz: model.sample_rate_hz,
-        turbulence: Intensity::None,
-        sensor_noise: false,
+        turbulence: a.turbulence,
+        sensor_noise: a.sensor_noise,
     };
     let flights = dataset::simulate_set(&spec)?;
     let traces = evaluate::traces(&model, &flights, true);

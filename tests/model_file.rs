@@ -55,11 +55,13 @@ fn evaluating_the_shipped_model_on_its_test_seed_reproduces_the_card() {
             .unwrap();
     let ev = &card["evaluation"];
     let p = &model.provenance;
-    let set = dataset::SetSpec::paper(
+    let mut set = dataset::SetSpec::paper(
         p.test_seed,
         p.test_flights_per_class as usize,
         model.sample_rate_hz,
     );
+    set.turbulence = p.turbulence.parse().unwrap();
+    set.sensor_noise = p.sensor_noise;
     let flights = dataset::simulate_set(&set).unwrap();
     let traces = evaluate::traces(&model, &flights, false);
     let m = evaluate::metrics(&model.rule, &flights, &traces, model.n_classes());
@@ -171,7 +173,9 @@ fn a_small_end_to_end_training_runs_and_round_trips() {
     let out = pipeline::train(&cfg).unwrap();
     let m = &out.model;
     assert_eq!(m.window_samples(), 251);
-    assert_eq!(m.provenance.train_windows, 4 * 6 * 7);
+    // The paper's 7 windows per flight plus 4 early ones (0.1-0.4 s after onset).
+    assert_eq!(m.provenance.train_windows, 4 * 6 * (7 + 4));
+    assert_eq!(m.features.recent_samples, 26, "0.5 s at 50 Hz");
     assert_eq!(m.forest.n_trees(), 20);
     let back = Model::from_bytes(&m.to_bytes()).unwrap();
     assert_eq!(&back, m);

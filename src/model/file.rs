@@ -36,7 +36,7 @@ use crate::telemetry::{Channel, N_CHANNELS};
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"DMGMODEL";
 /// Version of the layout and of the payload's field order.
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 /// Header length in bytes.
 pub const HEADER_LEN: usize = 24;
 
@@ -82,6 +82,10 @@ pub struct Provenance {
     pub cpve_threshold: f64,
     /// Out-of-bag error of the forest, per window.
     pub oob_error: f64,
+    /// Turbulence in the training, validation and test flights.
+    pub turbulence: String,
+    /// Sensor noise in the training, validation and test flights.
+    pub sensor_noise: bool,
 }
 
 /// The model's evaluation on its test seed (the metrics of `evaluate`'s metrics.json).

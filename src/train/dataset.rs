@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use crate::features::{self, FeatureSpec, ScaleFit};
 use crate::sim::{self, DamageCase, DesignPoint, FlightSpec, Intensity, SimError, latin_hypercube};
-use crate::telemetry::Flight;
+use crate::telemetry::{Channel, Flight};
 
 /// When damage strikes in a set's flights.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -147,19 +147,35 @@ pub fn window_label(lf: &LabeledFlight, end_s: f64, labeling: Labeling) -> Damag
     }
 }
 
-/// Fit the feature scales of `kind` on the windows ending at `ends_s` of every flight.
-pub fn fit_scales(flights: &[LabeledFlight], spec: &FeatureSpec, ends_s: &[f64]) -> [f32; 13] {
+/// Fit the feature scales of `spec` on the windows ending at `ends_s` of every flight, and the
+/// recent block's scales on those windows that hold no damage (floored at the channel's sensor
+/// noise, or 1e-3).
+pub fn fit_scales(
+    flights: &[LabeledFlight],
+    spec: &FeatureSpec,
+    ends_s: &[f64],
+) -> ([f32; 13], [f32; 13]) {
     let mut fit = ScaleFit::default();
+    let mut recent = ScaleFit::default();
     let w = spec.window_samples;
     for lf in flights {
         for &e in ends_s {
             let i = sample_index(&lf.flight, e);
             if i + 1 >= w && i < lf.flight.samples.len() {
-                fit.add(spec.kind, &lf.flight.samples[i + 1 - w..=i]);
+                let win = &lf.flight.samples[i + 1 - w..=i];
+                fit.add(spec.kind, win);
+                if window_label(lf, e, Labeling::Honest) == DamageCase::Nominal {
+                    recent.add_recent(spec.kind, win, spec.recent_samples);
+                }
             }
         }
     }
-    fit.scales()
+    let mut rs = recent.scales();
+    for (c, r) in Channel::ALL.iter().zip(rs.iter_mut()) {
+        let floor = crate::sim::turbulence::noise_sigma(*c).max(1e-3) as f32;
+        *r = r.max(floor);
+    }
+    (fit.scales(), rs)
 }
 
 /// Stack the windows ending at `ends_s` of every flight (those that fit inside it).

@@ -33,6 +33,15 @@ pub struct TrainConfig {
     pub window_step_s: f64,
     /// Scoring period, s (paper: 0.05).
     pub tick_period_s: f64,
+    /// Extra training windows ending this long after the onset, s, besides the paper's 0.5 s
+    /// grid (the shipped models: 0.1, 0.2, 0.3, 0.4). The paper's grid holds no damaged window
+    /// younger than 0.5 s after onset, so without these the forest never sees the first tenths
+    /// of a second of damage.
+    pub early_windows_s: Vec<f64>,
+    /// Length of the recent-change feature block, s (0: none; see [`crate::features`]).
+    pub recent_s: f64,
+    /// Weight of the recent-change block.
+    pub recent_weight: f32,
     /// Feature transform.
     pub features: FeatureKind,
     /// Window labelling.
@@ -41,6 +50,10 @@ pub struct TrainConfig {
     pub cpve_threshold: f64,
     /// Trees (paper: 200).
     pub n_trees: usize,
+    /// Dryden turbulence in every set (off in the paper's protocol).
+    pub turbulence: crate::sim::Intensity,
+    /// Sensor noise in every set (off in the paper's protocol).
+    pub sensor_noise: bool,
     /// Show progress bars.
     pub progress: bool,
 }
@@ -57,10 +70,15 @@ impl TrainConfig {
             window_s: 5.0,
             window_step_s: 0.5,
             tick_period_s: 0.05,
+            early_windows_s: vec![0.1, 0.2, 0.3, 0.4],
+            recent_s: 0.5,
+            recent_weight: 3.0,
             features: FeatureKind::Invariant,
             labeling: Labeling::Honest,
             cpve_threshold: 0.99,
             n_trees: 200,
+            turbulence: crate::sim::Intensity::None,
+            sensor_noise: false,
             progress: false,
         }
     }
@@ -79,7 +97,10 @@ impl TrainConfig {
 
     /// The validation or test set of this configuration.
     pub fn set(&self, which: usize, flights_per_class: usize) -> SetSpec {
-        SetSpec::paper(self.seeds()[which], flights_per_class, self.rate_hz)
+        let mut s = SetSpec::paper(self.seeds()[which], flights_per_class, self.rate_hz);
+        s.turbulence = self.turbulence;
+        s.sensor_noise = self.sensor_noise;
+        s
     }
 }
 
@@ -156,7 +177,7 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         ));
     }
     let [train_seed, val_seed, test_seed, forest_seed] = cfg.seeds();
-    let train_set = SetSpec::paper(train_seed, cfg.flights_per_class, cfg.rate_hz);
+    let train_set = cfg.set(0, cfg.flights_per_class);
 
     let pb = stage(
         cfg.progress,
@@ -166,11 +187,36 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     pb.finish_with_message(format!("simulated {} training flights", flights.len()));
 
     let window_samples = (cfg.window_s * cfg.rate_hz).round() as usize + 1;
-    let ends = dataset::paper_window_ends(cfg.window_s, train_set.duration_s, cfg.window_step_s);
-    let mut spec = FeatureSpec::unscaled(cfg.features, window_samples);
-    if cfg.features == FeatureKind::Invariant {
-        spec.scales = dataset::fit_scales(&flights, &spec, &ends);
+    let mut ends =
+        dataset::paper_window_ends(cfg.window_s, train_set.duration_s, cfg.window_step_s);
+    let onset = 5.0;
+    for e in &cfg.early_windows_s {
+        let t = onset + e;
+        if t >= cfg.window_s
+            && t <= train_set.duration_s
+            && !ends.iter().any(|x| (x - t).abs() < 1e-9)
+        {
+            ends.push(t);
+        }
     }
+    ends.sort_by(f64::total_cmp);
+    let mut spec = FeatureSpec::unscaled(cfg.features, window_samples);
+    if !(cfg.recent_s >= 0.0 && cfg.recent_s <= cfg.window_s) {
+        return Err(TrainError::Config(format!(
+            "recent block {} s must be within the window",
+            cfg.recent_s
+        )));
+    }
+    if cfg.recent_s > 0.0 {
+        spec.recent_samples = ((cfg.recent_s * cfg.rate_hz).round() as usize + 1).max(2);
+        spec.recent_weight = cfg.recent_weight;
+    }
+    if cfg.features == FeatureKind::Invariant {
+        let (scales, recent) = dataset::fit_scales(&flights, &spec, &ends);
+        spec.scales = scales;
+        spec.recent_scales = recent;
+    }
+    spec.validate().map_err(TrainError::Config)?;
     let pb = stage(cfg.progress, "building the window matrix");
     let w = dataset::windows(&flights, &spec, &ends, cfg.labeling);
     pb.finish_with_message(format!("window matrix {} x {}", w.n, w.p));
@@ -235,7 +281,7 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
             validation_flights_per_class: cfg.validation_flights_per_class as u32,
             test_flights_per_class: cfg.test_flights_per_class as u32,
             train_windows: w.n as u32,
-            onset_s: 5.0,
+            onset_s: onset,
             duration_s: train_set.duration_s,
             window_ends_s: ends,
             cpve: pca
@@ -245,16 +291,14 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
                 .unwrap_or(f64::NAN),
             cpve_threshold: cfg.cpve_threshold,
             oob_error: fitres.oob_error,
+            turbulence: cfg.turbulence.name().to_string(),
+            sensor_noise: cfg.sensor_noise,
         },
         evaluation: None,
     };
 
     let pb = stage(cfg.progress, "scoring the validation flights tick by tick");
-    let validation = dataset::simulate_set(&SetSpec::paper(
-        val_seed,
-        cfg.validation_flights_per_class,
-        cfg.rate_hz,
-    ))?;
+    let validation = dataset::simulate_set(&cfg.set(1, cfg.validation_flights_per_class))?;
     let traces = evaluate::traces(&model, &validation, false);
     let (probs, steps) = evaluate::paper_grid();
     let (rule, grid) =
