@@ -217,7 +217,10 @@ pub fn extract(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     // Changes since the first recent sample, from the scaled long block: undo its scale, apply
     // the recent one and the weight.
     let mut gain = [0.0f32; N_CHANNELS];
-    for (g, (s, r)) in gain.iter_mut().zip(spec.scales.iter().zip(&spec.recent_scales)) {
+    for (g, (s, r)) in gain
+        .iter_mut()
+        .zip(spec.scales.iter().zip(&spec.recent_scales))
+    {
         *g = s / r;
     }
     let first = (w - r) * N_CHANNELS;

@@ -106,6 +106,13 @@ struct TrainArgs {
     /// Train on the paper's 0.5 s window grid only (default: also windows 0.1-0.4 s after onset).
     #[arg(long)]
     paper_windows: bool,
+    /// Damage at a random time in A:B seconds in the training, validation and test flights
+    /// (default: 5 s, the paper's protocol), with --train-duration-s.
+    #[arg(long)]
+    train_onset_range_s: Option<String>,
+    /// Length of the training, validation and test flights, s.
+    #[arg(long, default_value_t = 8.0)]
+    train_duration_s: f64,
     /// Dryden turbulence in the training, validation and test flights: none, light or moderate.
     #[arg(long, default_value = "none")]
     turbulence: Intensity,
@@ -395,6 +402,11 @@ fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.recent_s = a.recent_s;
     cfg.turbulence = a.turbulence;
     cfg.sensor_noise = a.sensor_noise;
+    cfg.duration_s = a.train_duration_s;
+    if let Some(r) = &a.train_onset_range_s {
+        let (x, y) = parse_range(r)?;
+        cfg.onset = dataset::Onset::Range(x, y);
+    }
     cfg.recent_weight = a.recent_weight;
     cfg.progress = true;
     if a.flights_per_class == 0 || a.trees == 0 {

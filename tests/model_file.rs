@@ -47,11 +47,11 @@ fn shipped_model_loads_and_verifies_and_matches_its_card() {
     );
 }
 
-#[test]
-fn evaluating_the_shipped_model_on_its_test_seed_reproduces_the_card() {
-    let (_, model) = load_shipped();
+/// Evaluate a shipped model on its card's test seed, with its training protocol.
+fn reproduce_card(name: &str) {
+    let model = Model::load(&shipped(&format!("{name}.bin"))).unwrap();
     let card: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(shipped("gtm-bank45.json")).unwrap())
+        serde_json::from_str(&std::fs::read_to_string(shipped(&format!("{name}.json"))).unwrap())
             .unwrap();
     let ev = &card["evaluation"];
     let p = &model.provenance;
@@ -60,26 +60,57 @@ fn evaluating_the_shipped_model_on_its_test_seed_reproduces_the_card() {
         p.test_flights_per_class as usize,
         model.sample_rate_hz,
     );
+    set.onset = if p.onset_min_s == p.onset_max_s {
+        dataset::Onset::Fixed(p.onset_min_s)
+    } else {
+        dataset::Onset::Range(p.onset_min_s, p.onset_max_s)
+    };
+    set.duration_s = p.duration_s;
     set.turbulence = p.turbulence.parse().unwrap();
     set.sensor_noise = p.sensor_noise;
     let flights = dataset::simulate_set(&set).unwrap();
     let traces = evaluate::traces(&model, &flights, false);
     let m = evaluate::metrics(&model.rule, &flights, &traces, model.n_classes());
-    assert_eq!(m.flights as u64, ev["flights"].as_u64().unwrap());
-    assert_eq!(m.accuracy, ev["accuracy"].as_f64().unwrap());
-    assert_eq!(m.false_alarms as u64, ev["false_alarms"].as_u64().unwrap());
+    assert_eq!(m.flights as u64, ev["flights"].as_u64().unwrap(), "{name}");
+    assert_eq!(m.accuracy, ev["accuracy"].as_f64().unwrap(), "{name}");
+    assert_eq!(
+        m.false_alarms as u64,
+        ev["false_alarms"].as_u64().unwrap(),
+        "{name}"
+    );
     assert_eq!(
         m.false_negatives as u64,
-        ev["false_negatives"].as_u64().unwrap()
+        ev["false_negatives"].as_u64().unwrap(),
+        "{name}"
     );
-    assert_eq!(serde_json::to_value(&m.confusion).unwrap(), ev["confusion"]);
+    assert_eq!(
+        serde_json::to_value(&m.confusion).unwrap(),
+        ev["confusion"],
+        "{name}"
+    );
     assert_eq!(
         serde_json::to_value(&m.detection_time_s).unwrap(),
-        ev["detection_time_s"]
+        ev["detection_time_s"],
+        "{name}"
     );
     // The summary stored inside the model says the same.
     let s = model.evaluation.as_ref().unwrap();
-    assert_eq!(s.accuracy, m.accuracy);
+    assert_eq!(s.accuracy, m.accuracy, "{name}");
+}
+
+#[test]
+fn evaluating_the_shipped_model_on_its_test_seed_reproduces_the_card() {
+    reproduce_card("gtm-bank45");
+}
+
+#[test]
+fn evaluating_the_50hz_model_on_its_test_seed_reproduces_the_card() {
+    reproduce_card("gtm-bank45-50hz");
+}
+
+#[test]
+fn evaluating_the_anytime_model_on_its_test_seed_reproduces_the_card() {
+    reproduce_card("gtm-bank45-anytime");
 }
 
 #[test]

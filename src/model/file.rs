@@ -70,12 +70,17 @@ pub struct Provenance {
     pub test_flights_per_class: u32,
     /// Training windows (rows of the PCA matrix).
     pub train_windows: u32,
-    /// Damage onset of the training flights, s.
-    pub onset_s: f64,
+    /// Earliest damage onset of the training flights, s.
+    pub onset_min_s: f64,
+    /// Latest damage onset of the training flights, s (equal to the earliest in the paper's
+    /// protocol).
+    pub onset_max_s: f64,
     /// Length of the training flights, s.
     pub duration_s: f64,
-    /// Window end times within each training flight, s.
-    pub window_ends_s: Vec<f64>,
+    /// Training windows end at these offsets from the onset, s (where they fit in the flight).
+    pub window_offsets_s: Vec<f64>,
+    /// And before the onset, every this many seconds back from it.
+    pub pre_onset_step_s: f64,
     /// Cumulative variance explained by the kept components.
     pub cpve: f64,
     /// CPVE threshold used to pick the number of components.

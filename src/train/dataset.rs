@@ -147,19 +147,60 @@ pub fn window_label(lf: &LabeledFlight, end_s: f64, labeling: Labeling) -> Damag
     }
 }
 
-/// Fit the feature scales of `spec` on the windows ending at `ends_s` of every flight, and the
-/// recent block's scales on those windows that hold no damage (floored at the channel's sensor
-/// noise, or 1e-3).
+/// Which windows of a flight go into the training matrix, relative to its onset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WindowPlan {
+    /// Window length, s.
+    pub window_s: f64,
+    /// Spacing of the windows after the onset, s (paper: 0.5).
+    pub step_s: f64,
+    /// How long after the onset the spaced windows go, s (paper: to the end, 3 s).
+    pub post_s: f64,
+    /// Extra windows this long after the onset, s.
+    pub early_s: Vec<f64>,
+    /// Spacing of the windows before the onset, counted back from it, s (none fit in the
+    /// paper's flights, whose onset is at the first full window).
+    pub pre_step_s: f64,
+}
+
+impl WindowPlan {
+    /// End times of the windows of `lf` that fit inside it, ascending.
+    pub fn ends(&self, lf: &LabeledFlight) -> Vec<f64> {
+        let end = lf.flight.duration_s() + lf.flight.t0_s;
+        let first = lf.flight.t0_s + self.window_s;
+        let o = lf.onset_s;
+        let mut v = Vec::new();
+        let mut k = 1;
+        while self.pre_step_s > 0.0 && o - k as f64 * self.pre_step_s >= first - 1e-9 {
+            v.push(o - k as f64 * self.pre_step_s);
+            k += 1;
+        }
+        let mut k = 0;
+        while k as f64 * self.step_s <= self.post_s + 1e-9 {
+            v.push(o + k as f64 * self.step_s);
+            k += 1;
+        }
+        v.extend(self.early_s.iter().map(|e| o + e));
+        v.retain(|t| *t >= first - 1e-9 && *t <= end + 1e-9);
+        v.sort_by(f64::total_cmp);
+        v.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+        v
+    }
+}
+
+/// Fit the feature scales of `spec` on the planned windows of every flight, and the recent
+/// block's scales on those windows that hold no damage (floored at the channel's sensor noise,
+/// or 1e-3).
 pub fn fit_scales(
     flights: &[LabeledFlight],
     spec: &FeatureSpec,
-    ends_s: &[f64],
+    plan: &WindowPlan,
 ) -> ([f32; 13], [f32; 13]) {
     let mut fit = ScaleFit::default();
     let mut recent = ScaleFit::default();
     let w = spec.window_samples;
     for lf in flights {
-        for &e in ends_s {
+        for e in plan.ends(lf) {
             let i = sample_index(&lf.flight, e);
             if i + 1 >= w && i < lf.flight.samples.len() {
                 let win = &lf.flight.samples[i + 1 - w..=i];
@@ -178,18 +219,18 @@ pub fn fit_scales(
     (fit.scales(), rs)
 }
 
-/// Stack the windows ending at `ends_s` of every flight (those that fit inside it).
+/// Stack the planned windows of every flight.
 pub fn windows(
     flights: &[LabeledFlight],
     spec: &FeatureSpec,
-    ends_s: &[f64],
+    plan: &WindowPlan,
     labeling: Labeling,
 ) -> Windows {
     let w = spec.window_samples;
     let p = spec.n_features();
     let mut rows: Vec<(usize, f64)> = Vec::new();
     for (k, lf) in flights.iter().enumerate() {
-        for &e in ends_s {
+        for e in plan.ends(lf) {
             let i = sample_index(&lf.flight, e);
             if i + 1 >= w && i < lf.flight.samples.len() {
                 rows.push((k, e));
@@ -216,21 +257,6 @@ pub fn windows(
     }
 }
 
-/// The paper's window end times: every 0.5 s from the first full window to the end.
-pub fn paper_window_ends(window_s: f64, duration_s: f64, step_s: f64) -> Vec<f64> {
-    let mut v = Vec::new();
-    let mut k = 0;
-    loop {
-        let t = window_s + k as f64 * step_s;
-        if t > duration_s + 1e-9 {
-            break;
-        }
-        v.push(t);
-        k += 1;
-    }
-    v
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -238,12 +264,18 @@ mod tests {
 
     #[test]
     fn seven_paper_windows_per_8s_flight_and_honest_labels() {
-        let ends = paper_window_ends(5.0, 8.0, 0.5);
-        assert_eq!(ends, vec![5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0]);
         let set = simulate_set(&SetSpec::paper(3, 1, 200.0)).unwrap();
         assert_eq!(set.len(), 6);
+        let plan = WindowPlan {
+            window_s: 5.0,
+            step_s: 0.5,
+            post_s: 3.0,
+            early_s: vec![],
+            pre_step_s: 5.0,
+        };
+        assert_eq!(plan.ends(&set[0]), vec![5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0]);
         let spec = FeatureSpec::unscaled(FeatureKind::Invariant, 1001);
-        let w = windows(&set, &spec, &ends, Labeling::Honest);
+        let w = windows(&set, &spec, &plan, Labeling::Honest);
         assert_eq!((w.n, w.p), (42, 13013));
         // The window ending at onset holds no post-onset sample: nominal.
         let wing = 1; // flight 1 is the wing flight
@@ -252,7 +284,7 @@ mod tests {
             .map(|r| w.y[r])
             .collect();
         assert_eq!(rows, vec![0, 1, 1, 1, 1, 1, 1]);
-        let paper = windows(&set, &spec, &ends, Labeling::Paper);
+        let paper = windows(&set, &spec, &plan, Labeling::Paper);
         let rows: Vec<u16> = (0..paper.n)
             .filter(|&r| paper.flight[r] == wing)
             .map(|r| paper.y[r])
@@ -273,5 +305,22 @@ mod tests {
         let s = simulate_set(&r).unwrap();
         assert!(s.iter().all(|f| (5.0..=20.0).contains(&f.onset_s)));
         assert!(s.iter().any(|f| f.onset_s > 6.0));
+        // In long flights, windows before the onset every 5 s, after it every 0.5 s for 3 s,
+        // and the early ones.
+        let plan = WindowPlan {
+            window_s: 5.0,
+            step_s: 0.5,
+            post_s: 3.0,
+            early_s: vec![0.1, 0.2],
+            pre_step_s: 5.0,
+        };
+        let mut f = s[0].clone();
+        f.onset_s = 17.0;
+        assert_eq!(
+            plan.ends(&f),
+            vec![
+                7.0, 12.0, 17.0, 17.1, 17.2, 17.5, 18.0, 18.5, 19.0, 19.5, 20.0
+            ]
+        );
     }
 }

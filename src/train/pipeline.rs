@@ -33,6 +33,10 @@ pub struct TrainConfig {
     pub window_step_s: f64,
     /// Scoring period, s (paper: 0.05).
     pub tick_period_s: f64,
+    /// Damage onset of the training, validation and test flights (paper: 5 s).
+    pub onset: dataset::Onset,
+    /// Length of those flights, s (paper: 8).
+    pub duration_s: f64,
     /// Extra training windows ending this long after the onset, s, besides the paper's 0.5 s
     /// grid (the shipped models: 0.1, 0.2, 0.3, 0.4). The paper's grid holds no damaged window
     /// younger than 0.5 s after onset, so without these the forest never sees the first tenths
@@ -70,6 +74,8 @@ impl TrainConfig {
             window_s: 5.0,
             window_step_s: 0.5,
             tick_period_s: 0.05,
+            onset: dataset::Onset::Fixed(5.0),
+            duration_s: 8.0,
             early_windows_s: vec![0.1, 0.2, 0.3, 0.4],
             recent_s: 0.5,
             recent_weight: 3.0,
@@ -98,6 +104,8 @@ impl TrainConfig {
     /// The validation or test set of this configuration.
     pub fn set(&self, which: usize, flights_per_class: usize) -> SetSpec {
         let mut s = SetSpec::paper(self.seeds()[which], flights_per_class, self.rate_hz);
+        s.onset = self.onset;
+        s.duration_s = self.duration_s;
         s.turbulence = self.turbulence;
         s.sensor_noise = self.sensor_noise;
         s
@@ -187,19 +195,23 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     pb.finish_with_message(format!("simulated {} training flights", flights.len()));
 
     let window_samples = (cfg.window_s * cfg.rate_hz).round() as usize + 1;
-    let mut ends =
-        dataset::paper_window_ends(cfg.window_s, train_set.duration_s, cfg.window_step_s);
-    let onset = 5.0;
-    for e in &cfg.early_windows_s {
-        let t = onset + e;
-        if t >= cfg.window_s
-            && t <= train_set.duration_s
-            && !ends.iter().any(|x| (x - t).abs() < 1e-9)
-        {
-            ends.push(t);
-        }
+    let (onset_min_s, onset_max_s) = match cfg.onset {
+        dataset::Onset::Fixed(t) => (t, t),
+        dataset::Onset::Range(a, b) => (a, b),
+    };
+    if !(onset_min_s >= cfg.window_s && onset_max_s + 1e-9 < cfg.duration_s) {
+        return Err(TrainError::Config(format!(
+            "onsets {onset_min_s}..{onset_max_s} s must lie between the first full window ({} s) and the end ({} s)",
+            cfg.window_s, cfg.duration_s
+        )));
     }
-    ends.sort_by(f64::total_cmp);
+    let plan = dataset::WindowPlan {
+        window_s: cfg.window_s,
+        step_s: cfg.window_step_s,
+        post_s: 3.0,
+        early_s: cfg.early_windows_s.clone(),
+        pre_step_s: 5.0,
+    };
     let mut spec = FeatureSpec::unscaled(cfg.features, window_samples);
     if !(cfg.recent_s >= 0.0 && cfg.recent_s <= cfg.window_s) {
         return Err(TrainError::Config(format!(
@@ -212,13 +224,13 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         spec.recent_weight = cfg.recent_weight;
     }
     if cfg.features == FeatureKind::Invariant {
-        let (scales, recent) = dataset::fit_scales(&flights, &spec, &ends);
+        let (scales, recent) = dataset::fit_scales(&flights, &spec, &plan);
         spec.scales = scales;
         spec.recent_scales = recent;
     }
     spec.validate().map_err(TrainError::Config)?;
     let pb = stage(cfg.progress, "building the window matrix");
-    let w = dataset::windows(&flights, &spec, &ends, cfg.labeling);
+    let w = dataset::windows(&flights, &spec, &plan, cfg.labeling);
     pb.finish_with_message(format!("window matrix {} x {}", w.n, w.p));
 
     let pb = stage(cfg.progress, "fitting the PCA");
@@ -281,9 +293,16 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
             validation_flights_per_class: cfg.validation_flights_per_class as u32,
             test_flights_per_class: cfg.test_flights_per_class as u32,
             train_windows: w.n as u32,
-            onset_s: onset,
+            onset_min_s,
+            onset_max_s,
             duration_s: train_set.duration_s,
-            window_ends_s: ends,
+            window_offsets_s: {
+                let mut probe = flights[0].clone();
+                probe.onset_s = cfg.window_s;
+                probe.flight.t0_s = 0.0;
+                plan.ends(&probe).iter().map(|t| t - cfg.window_s).collect()
+            },
+            pre_onset_step_s: plan.pre_step_s,
             cpve: pca
                 .cpve
                 .get(pca.n_components.saturating_sub(1))
