@@ -29,7 +29,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::telemetry::{Channel, N_CHANNELS, Sample, local_offset_m};
+use crate::telemetry::{Channel, LocalFrame, N_CHANNELS, Sample};
 
 /// Which feature transform.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -168,6 +168,7 @@ fn transformed(
             );
             let (roll, yaw) = (Channel::Roll.index(), Channel::Yaw.index());
             let (sh, ch) = last[yaw].to_radians().sin_cos();
+            let offset = LocalFrame::at(last);
             // Walk from the newest sample back, carrying the unwrapped roll and yaw, and emit
             // in reverse; callers index by `i`, so the order of calls does not matter.
             let mut roll_u = last[roll];
@@ -180,7 +181,7 @@ fn transformed(
                     roll_u -= wrap180(newer[roll] - s[roll]);
                     yaw_u -= wrap180(newer[yaw] - s[yaw]);
                 }
-                let [north, east, up] = local_offset_m(last, s);
+                let [north, east, up] = offset.of(s);
                 let mut v = *s;
                 v[lon] = north * ch + east * sh; // forward of the last sample
                 v[lat] = -north * sh + east * ch; // right of the last sample

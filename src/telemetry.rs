@@ -320,15 +320,42 @@ pub const EARTH_RADIUS_M: f64 = 6.370_432_46e6;
 /// Offset of sample `to` from sample `from` in metres: north, east, up (flat earth about
 /// `from`; accurate to well under a metre over the few kilometres of a window).
 pub fn local_offset_m(from: &Sample, to: &Sample) -> [f64; 3] {
-    let lat0 = from[Channel::Latitude.index()].to_radians();
-    let dlat = (to[Channel::Latitude.index()] - from[Channel::Latitude.index()]).to_radians();
-    let dlon = (to[Channel::Longitude.index()] - from[Channel::Longitude.index()]).to_radians();
-    let dh = (to[Channel::Altitude.index()] - from[Channel::Altitude.index()]) * 0.3048;
-    [
-        dlat * EARTH_RADIUS_M,
-        dlon * EARTH_RADIUS_M * lat0.cos(),
-        dh,
-    ]
+    LocalFrame::at(from).of(to)
+}
+
+/// A flat-earth frame at one sample, for many offsets from it (the cosine of its latitude
+/// computed once).
+#[derive(Debug, Clone, Copy)]
+pub struct LocalFrame {
+    lat: f64,
+    lon: f64,
+    alt: f64,
+    cos_lat: f64,
+}
+
+impl LocalFrame {
+    /// The frame at `origin`.
+    pub fn at(origin: &Sample) -> LocalFrame {
+        let lat = origin[Channel::Latitude.index()];
+        LocalFrame {
+            lat,
+            lon: origin[Channel::Longitude.index()],
+            alt: origin[Channel::Altitude.index()],
+            cos_lat: lat.to_radians().cos(),
+        }
+    }
+
+    /// Offset of `to` in metres: north, east, up.
+    pub fn of(&self, to: &Sample) -> [f64; 3] {
+        let dlat = (to[Channel::Latitude.index()] - self.lat).to_radians();
+        let dlon = (to[Channel::Longitude.index()] - self.lon).to_radians();
+        let dh = (to[Channel::Altitude.index()] - self.alt) * 0.3048;
+        [
+            dlat * EARTH_RADIUS_M,
+            dlon * EARTH_RADIUS_M * self.cos_lat,
+            dh,
+        ]
+    }
 }
 
 /// Distance in metres between the last samples of two flights (NaN if either is empty): how

@@ -210,9 +210,15 @@ fn a_small_end_to_end_training_runs_and_round_trips() {
     assert_eq!(m.forest.n_trees(), 20);
     let back = Model::from_bytes(&m.to_bytes()).unwrap();
     assert_eq!(&back, m);
-    // Same seed, same model, bit for bit.
-    let again = pipeline::train(&cfg).unwrap();
-    assert_eq!(again.model.to_bytes(), m.to_bytes());
+    // Same seed, same model, bit for bit, whatever the thread count.
+    for threads in [1, 2, 3] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let again = pool.install(|| pipeline::train(&cfg)).unwrap();
+        assert_eq!(again.model.to_bytes(), m.to_bytes(), "{threads} threads");
+    }
     // It scores a window into a probability vector.
     let set = dataset::simulate_set(&cfg.set(2, 1)).unwrap();
     let mut scratch = Scratch::new(m);

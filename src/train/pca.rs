@@ -40,9 +40,13 @@
 //! eigensolver gave identical bits run to run for a fixed machine and rayon thread count (the
 //! determinism test, and two full-size runs with equal basis checksums), so the same data gives
 //! the same basis bit for bit. faer picks SIMD kernels at run time, so bits can differ between
-//! CPUs (AVX2 vs AVX-512) or thread counts.
+//! CPUs (AVX2 vs AVX-512); the fit runs on a private pool of [`FAER_TASKS`] threads whatever the
+//! caller's pool, so the caller's thread count does not change them.
 
 use std::time::Instant;
+
+/// Threads (and tasks) of the PCA fit, whatever the caller's thread count.
+pub const FAER_TASKS: usize = 2;
 
 use faer::linalg::matmul::matmul;
 use faer::linalg::matmul::triangular::{self, BlockStructure};
@@ -157,7 +161,20 @@ pub fn fit_pca(
     cpve_threshold: f64,
     max_components: Option<usize>,
 ) -> Result<PcaFit, PcaError> {
-    fit(x, n, p, cpve_threshold, max_components, Route::Gram)
+    in_fixed_pool(|| fit(x, n, p, cpve_threshold, max_components, Route::Gram))
+}
+
+/// Run `f` on a private rayon pool of [`FAER_TASKS`] threads, so that faer sees the same
+/// parallelism (and rounds the same way) whatever the caller's pool.
+fn in_fixed_pool<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    match rayon::ThreadPoolBuilder::new()
+        .num_threads(FAER_TASKS)
+        .build()
+    {
+        Ok(pool) => pool.install(f),
+        // No threads to be had: run here (the rounding may then differ, never the validity).
+        Err(_) => f(),
+    }
 }
 
 /// Fits PCA by faer's thin SVD of the centred data: exact reference for [`fit_pca`], same
@@ -173,7 +190,7 @@ pub fn fit_pca_thin_svd(
     cpve_threshold: f64,
     max_components: Option<usize>,
 ) -> Result<PcaFit, PcaError> {
-    fit(x, n, p, cpve_threshold, max_components, Route::ThinSvd)
+    in_fixed_pool(|| fit(x, n, p, cpve_threshold, max_components, Route::ThinSvd))
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -219,7 +236,9 @@ fn fit(
     let y = MatRef::from_column_major_slice(&yt, p, n);
     tracing::debug!(elapsed = ?start.elapsed(), "pca: centred");
 
-    let par = Par::rayon(0);
+    // A fixed task count, not the pool's size: faer splits its work by this number, so the
+    // rounding (and the basis, bit for bit) does not depend on how many threads run the tasks.
+    let par = Par::rayon(FAER_TASKS);
     let rank_tol = RANK_TOL_FACTOR * n.max(p) as f64 * f64::EPSILON;
     let (singular_values, axes) = match route {
         Route::Gram => {
