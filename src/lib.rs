@@ -21,6 +21,7 @@
 //! | [`sim`] | the bundled GTM simulator: atmosphere, aero, engines, actuators, damage, trim, 6-DOF integration, Latin hypercube |
 //! | [`plot`] | figures (the paper's Figure 1: nominal and damaged trajectories from one design point) |
 //! | [`features`] | one window -> one feature vector, the same function for training and the daemon |
+//! | [`ingest`] | datagrams -> samples on the model grid: MAVLink and native decoding, assembly, resampling, counters |
 //! | [`model`] | inference only: the model file, PCA projection, forest walk, the alert rule |
 //! | [`train`] | fitting only: dataset, PCA fit, forest fit, threshold search, evaluation |
 //!
@@ -29,6 +30,7 @@
 //! all drive the same code.
 
 pub mod features;
+pub mod ingest;
 pub mod model;
 pub mod plot;
 pub mod sim;

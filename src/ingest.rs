@@ -1,0 +1,632 @@
+//! Ingest: datagrams in, samples on the model's grid out. A pure, synchronous core (no
+//! sockets): [`decode_mavlink`] splits a datagram into MAVLink 1/2 frames and maps the four
+//! telemetry messages onto the 13 channels; [`decode_native`] reads the simulator's replay
+//! frame; [`Assembler`] joins the messages into whole samples; [`Resampler`] puts them on the
+//! model's uniform grid and detects gaps, stale channels and time jumps.
+//!
+//! # Channel mapping (MAVLink, ardupilotmega dialect)
+//!
+//! | channel | message.field | conversion |
+//! |---|---|---|
+//! | roll, pitch, yaw | ATTITUDE.roll/pitch/yaw (rad) | degrees; yaw to [0, 360) |
+//! | p, q, r | ATTITUDE.rollspeed/pitchspeed/yawspeed (rad/s) | deg/s |
+//! | latitude, longitude | GLOBAL_POSITION_INT.lat/lon (deg * 1e7) | degrees |
+//! | altitude | GLOBAL_POSITION_INT.alt (mm above MSL) | feet |
+//! | flight path angle | GLOBAL_POSITION_INT.vx/vy/vz (cm/s, NED) | atan2(-vz, hypot(vx, vy)), degrees |
+//! | equivalent airspeed | VFR_HUD.airspeed (m/s) | knots; ArduPilot reports its airspeed sensor's EAS here |
+//! | alpha, beta | AOA_SSA.AOA/SSA (deg) | as is |
+//!
+//! ATTITUDE carries the time (`time_boot_ms`) and completes a sample; the other messages update
+//! the latest value of their channels. A sample is only made when every message has been heard
+//! within [`Assembler::stale_s`] of telemetry time.
+//!
+//! # Native replay frame (version 1), 116 bytes, little-endian
+//!
+//! ```text
+//! offset size field
+//! 0      2    magic b"DM"
+//! 2      1    version (1)
+//! 3      1    flags (0)
+//! 4      8    time, s (f64)
+//! 12     104  the 13 channels in telemetry order and units (f64 each)
+//! ```
+
+use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::{MavHeader, MavlinkVersion, Message};
+
+use crate::telemetry::{Channel, N_CHANNELS, Sample};
+
+/// Native frame magic.
+pub const NATIVE_MAGIC: [u8; 2] = *b"DM";
+/// Native frame version.
+pub const NATIVE_VERSION: u8 = 1;
+/// Native frame length.
+pub const NATIVE_LEN: usize = 12 + 8 * N_CHANNELS;
+
+/// What was rejected, by kind. Every datagram and frame lands in exactly one counter.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Counters {
+    /// Datagrams received.
+    pub datagrams: u64,
+    /// MAVLink frames with a valid CRC.
+    pub frames: u64,
+    /// Bytes skipped while looking for a frame start.
+    pub garbage_bytes: u64,
+    /// Frames cut short by the end of the datagram.
+    pub truncated: u64,
+    /// Frames whose CRC did not match.
+    pub bad_crc: u64,
+    /// Frames of messages this dialect does not know.
+    pub unknown_message: u64,
+    /// Frames whose payload did not parse.
+    pub parse_error: u64,
+    /// Frames from another system than the configured autopilot.
+    pub wrong_system: u64,
+    /// Values that were NaN or infinite.
+    pub non_finite: u64,
+    /// Native frames of another version or length, or with a bad magic.
+    pub bad_native: u64,
+    /// Samples older than or as old as the last one (out of order, duplicated).
+    pub out_of_order: u64,
+    /// Samples put on the grid.
+    pub samples: u64,
+}
+
+/// A channel update decoded from one message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Update {
+    /// ATTITUDE: time (s since boot), roll, pitch, yaw (deg), p, q, r (deg/s).
+    Attitude {
+        /// Time since the autopilot booted, s.
+        t_s: f64,
+        /// Roll, pitch, yaw, deg (yaw in [0, 360)).
+        angles_deg: [f64; 3],
+        /// p, q, r, deg/s.
+        rates_dps: [f64; 3],
+    },
+    /// GLOBAL_POSITION_INT: latitude, longitude (deg), altitude (ft), flight-path angle (deg).
+    Position {
+        /// Latitude, longitude, deg.
+        lat_lon_deg: [f64; 2],
+        /// Altitude above MSL, ft.
+        altitude_ft: f64,
+        /// Flight-path angle, deg.
+        gamma_deg: f64,
+    },
+    /// VFR_HUD: equivalent airspeed, kt.
+    Airspeed {
+        /// Equivalent airspeed, kt.
+        eas_kt: f64,
+    },
+    /// AOA_SSA: angle of attack and sideslip, deg.
+    AirData {
+        /// Angle of attack, deg.
+        alpha_deg: f64,
+        /// Sideslip, deg.
+        beta_deg: f64,
+    },
+}
+
+const M_TO_FT: f64 = 1.0 / 0.3048;
+const MPS_TO_KT: f64 = 1.0 / 0.514_444;
+
+fn finite<const N: usize>(v: [f64; N]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+/// Map a decoded message onto channel updates (`None` for messages that carry none, or for
+/// non-finite values, which `counters.non_finite` counts).
+pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
+    let u = match msg {
+        MavMessage::ATTITUDE(a) => Update::Attitude {
+            t_s: a.time_boot_ms as f64 / 1000.0,
+            angles_deg: [
+                (a.roll as f64).to_degrees(),
+                (a.pitch as f64).to_degrees(),
+                crate::sim::dynamics::heading_deg(a.yaw as f64),
+            ],
+            rates_dps: [
+                (a.rollspeed as f64).to_degrees(),
+                (a.pitchspeed as f64).to_degrees(),
+                (a.yawspeed as f64).to_degrees(),
+            ],
+        },
+        MavMessage::GLOBAL_POSITION_INT(g) => {
+            let (vx, vy, vz) = (g.vx as f64, g.vy as f64, g.vz as f64);
+            Update::Position {
+                lat_lon_deg: [g.lat as f64 * 1e-7, g.lon as f64 * 1e-7],
+                altitude_ft: g.alt as f64 / 1000.0 * M_TO_FT,
+                gamma_deg: (-vz).atan2(vx.hypot(vy)).to_degrees(),
+            }
+        }
+        MavMessage::VFR_HUD(v) => Update::Airspeed {
+            eas_kt: v.airspeed as f64 * MPS_TO_KT,
+        },
+        MavMessage::AOA_SSA(a) => Update::AirData {
+            alpha_deg: a.AOA as f64,
+            beta_deg: a.SSA as f64,
+        },
+        _ => return None,
+    };
+    let ok = match u {
+        Update::Attitude {
+            t_s,
+            angles_deg,
+            rates_dps,
+        } => t_s.is_finite() && finite(angles_deg) && finite(rates_dps),
+        Update::Position {
+            lat_lon_deg,
+            altitude_ft,
+            gamma_deg,
+        } => finite(lat_lon_deg) && altitude_ft.is_finite() && gamma_deg.is_finite(),
+        Update::Airspeed { eas_kt } => eas_kt.is_finite(),
+        Update::AirData {
+            alpha_deg,
+            beta_deg,
+        } => alpha_deg.is_finite() && beta_deg.is_finite(),
+    };
+    if ok {
+        Some(u)
+    } else {
+        counters.non_finite += 1;
+        None
+    }
+}
+
+/// Split one datagram into MAVLink frames (several may share a datagram), check each frame's
+/// CRC, keep those from `system_id`, and pass every decoded message to `on_message`. Never
+/// panics; every rejected byte or frame is counted.
+pub fn decode_mavlink(
+    buf: &[u8],
+    system_id: u8,
+    counters: &mut Counters,
+    mut on_message: impl FnMut(MavHeader, MavMessage),
+) {
+    counters.datagrams += 1;
+    let mut i = 0;
+    while i < buf.len() {
+        let (version, header_len, len_index) = match buf[i] {
+            0xFE => (MavlinkVersion::V1, 6usize, 1usize),
+            0xFD => (MavlinkVersion::V2, 10usize, 1usize),
+            _ => {
+                counters.garbage_bytes += 1;
+                i += 1;
+                continue;
+            }
+        };
+        if i + header_len > buf.len() {
+            counters.truncated += 1;
+            return;
+        }
+        let payload_len = buf[i + len_index] as usize;
+        let signed = version == MavlinkVersion::V2 && buf[i + 2] & 0x01 != 0;
+        let frame_len = header_len + payload_len + 2 + if signed { 13 } else { 0 };
+        if i + frame_len > buf.len() {
+            counters.truncated += 1;
+            return;
+        }
+        let frame = &buf[i..i + frame_len];
+        let (sysid, compid, seq, msgid) = match version {
+            MavlinkVersion::V1 => (frame[3], frame[4], frame[2], frame[5] as u32),
+            MavlinkVersion::V2 => (
+                frame[5],
+                frame[6],
+                frame[4],
+                u32::from_le_bytes([frame[7], frame[8], frame[9], 0]),
+            ),
+        };
+        let payload = &frame[header_len..header_len + payload_len];
+        let crc_at = header_len + payload_len;
+        let stored = u16::from_le_bytes([frame[crc_at], frame[crc_at + 1]]);
+        let extra = MavMessage::extra_crc(msgid);
+        let calc = mavlink::calculate_crc(&frame[1..crc_at], extra);
+        if calc != stored {
+            // A bad CRC may also be a frame start inside garbage: resynchronise one byte on.
+            counters.bad_crc += 1;
+            i += 1;
+            continue;
+        }
+        i += frame_len;
+        counters.frames += 1;
+        if sysid != system_id {
+            counters.wrong_system += 1;
+            continue;
+        }
+        match MavMessage::parse(version, msgid, payload) {
+            Ok(m) => on_message(
+                MavHeader {
+                    system_id: sysid as u32,
+                    component_id: compid,
+                    sequence: seq,
+                },
+                m,
+            ),
+            Err(mavlink::error::ParserError::UnknownMessage { .. }) => {
+                counters.unknown_message += 1
+            }
+            Err(_) => counters.parse_error += 1,
+        }
+    }
+}
+
+/// Encode one sample as a native replay frame.
+pub fn encode_native(t_s: f64, s: &Sample) -> [u8; NATIVE_LEN] {
+    let mut out = [0u8; NATIVE_LEN];
+    out[..2].copy_from_slice(&NATIVE_MAGIC);
+    out[2] = NATIVE_VERSION;
+    out[4..12].copy_from_slice(&t_s.to_le_bytes());
+    for (k, v) in s.iter().enumerate() {
+        out[12 + 8 * k..20 + 8 * k].copy_from_slice(&v.to_le_bytes());
+    }
+    out
+}
+
+/// Decode a native replay frame, counting what is wrong with a bad one.
+pub fn decode_native(buf: &[u8], counters: &mut Counters) -> Option<(f64, Sample)> {
+    counters.datagrams += 1;
+    if buf.len() != NATIVE_LEN || buf[..2] != NATIVE_MAGIC || buf[2] != NATIVE_VERSION {
+        counters.bad_native += 1;
+        return None;
+    }
+    let f = |at: usize| {
+        let mut b = [0u8; 8];
+        b.copy_from_slice(&buf[at..at + 8]);
+        f64::from_le_bytes(b)
+    };
+    let t = f(4);
+    let mut s = [0.0; N_CHANNELS];
+    for (k, v) in s.iter_mut().enumerate() {
+        *v = f(12 + 8 * k);
+    }
+    if !t.is_finite() || !finite(s) {
+        counters.non_finite += 1;
+        return None;
+    }
+    Some((t, s))
+}
+
+/// Joins MAVLink updates into whole samples, one per ATTITUDE message.
+#[derive(Debug, Clone)]
+pub struct Assembler {
+    /// A message group older than this (telemetry time) makes the sample stale.
+    pub stale_s: f64,
+    latest: Sample,
+    /// Telemetry time at which each group (position, airspeed, air data) last arrived.
+    heard: [Option<f64>; 3],
+    last_t: Option<f64>,
+    /// Samples not made because a group was stale or never heard.
+    pub stale: u64,
+}
+
+impl Assembler {
+    /// An assembler that needs every group within `stale_s`.
+    pub fn new(stale_s: f64) -> Assembler {
+        Assembler {
+            stale_s,
+            latest: [0.0; N_CHANNELS],
+            heard: [None; 3],
+            last_t: None,
+            stale: 0,
+        }
+    }
+
+    /// Apply one update; returns a whole sample when an ATTITUDE completes one.
+    pub fn push(&mut self, u: Update) -> Option<(f64, Sample)> {
+        let now = self.last_t.unwrap_or(0.0);
+        match u {
+            Update::Position {
+                lat_lon_deg,
+                altitude_ft,
+                gamma_deg,
+            } => {
+                self.latest[Channel::Latitude.index()] = lat_lon_deg[0];
+                self.latest[Channel::Longitude.index()] = lat_lon_deg[1];
+                self.latest[Channel::Altitude.index()] = altitude_ft;
+                self.latest[Channel::Gamma.index()] = gamma_deg;
+                self.heard[0] = Some(now);
+                None
+            }
+            Update::Airspeed { eas_kt } => {
+                self.latest[Channel::Eas.index()] = eas_kt;
+                self.heard[1] = Some(now);
+                None
+            }
+            Update::AirData {
+                alpha_deg,
+                beta_deg,
+            } => {
+                self.latest[Channel::Alpha.index()] = alpha_deg;
+                self.latest[Channel::Beta.index()] = beta_deg;
+                self.heard[2] = Some(now);
+                None
+            }
+            Update::Attitude {
+                t_s,
+                angles_deg,
+                rates_dps,
+            } => {
+                self.latest[Channel::Roll.index()] = angles_deg[0];
+                self.latest[Channel::Pitch.index()] = angles_deg[1];
+                self.latest[Channel::Yaw.index()] = angles_deg[2];
+                self.latest[Channel::P.index()] = rates_dps[0];
+                self.latest[Channel::Q.index()] = rates_dps[1];
+                self.latest[Channel::R.index()] = rates_dps[2];
+                if self.last_t.is_some_and(|l| t_s < l) {
+                    // Time went back (a reboot or a new replay): forget the other groups.
+                    self.heard = [None; 3];
+                }
+                self.last_t = Some(t_s);
+                let fresh = self
+                    .heard
+                    .iter()
+                    .all(|h| h.is_some_and(|h| t_s - h <= self.stale_s + 1e-9));
+                if fresh {
+                    Some((t_s, self.latest))
+                } else {
+                    self.stale += 1;
+                    None
+                }
+            }
+        }
+    }
+}
+
+/// What the resampler made of one input sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Continuity {
+    /// The sample continues the stream.
+    Continuous,
+    /// More than the allowed gap since the last sample: the grid restarts here.
+    Gap,
+    /// Time went backwards by more than a sample (a new flight or a replay restart): the grid
+    /// restarts here.
+    TimeJump,
+    /// Older than or as old as the last sample: dropped.
+    Dropped,
+}
+
+/// Puts irregular samples onto the model's uniform grid by linear interpolation between
+/// consecutive inputs (angles interpolated the short way round).
+#[derive(Debug, Clone)]
+pub struct Resampler {
+    period_s: f64,
+    max_gap_s: f64,
+    prev: Option<(f64, Sample)>,
+    next_grid: f64,
+}
+
+fn lerp_sample(a: &Sample, b: &Sample, f: f64) -> Sample {
+    let mut out = [0.0; N_CHANNELS];
+    for c in 0..N_CHANNELS {
+        let d = if c == Channel::Yaw.index() || c == Channel::Roll.index() {
+            (b[c] - a[c] + 180.0).rem_euclid(360.0) - 180.0
+        } else {
+            b[c] - a[c]
+        };
+        out[c] = a[c] + f * d;
+    }
+    out[Channel::Yaw.index()] = out[Channel::Yaw.index()].rem_euclid(360.0);
+    let r = &mut out[Channel::Roll.index()];
+    *r = (*r + 180.0).rem_euclid(360.0) - 180.0;
+    out
+}
+
+impl Resampler {
+    /// A resampler onto a grid of `rate_hz` that restarts after gaps longer than `max_gap_s`.
+    pub fn new(rate_hz: f64, max_gap_s: f64) -> Resampler {
+        Resampler {
+            period_s: 1.0 / rate_hz,
+            max_gap_s,
+            prev: None,
+            next_grid: 0.0,
+        }
+    }
+
+    /// Feed one sample; grid samples (time, values) go to `emit`, oldest first.
+    pub fn push(&mut self, t: f64, s: &Sample, mut emit: impl FnMut(f64, &Sample)) -> Continuity {
+        let Some((pt, ps)) = self.prev else {
+            self.start(t, s, &mut emit);
+            return Continuity::Continuous;
+        };
+        if t < pt - self.period_s {
+            self.start(t, s, &mut emit);
+            return Continuity::TimeJump;
+        }
+        if t <= pt {
+            return Continuity::Dropped;
+        }
+        if t - pt > self.max_gap_s {
+            self.start(t, s, &mut emit);
+            return Continuity::Gap;
+        }
+        while self.next_grid <= t + 1e-9 {
+            let f = ((self.next_grid - pt) / (t - pt)).clamp(0.0, 1.0);
+            emit(self.next_grid, &lerp_sample(&ps, s, f));
+            self.next_grid += self.period_s;
+        }
+        self.prev = Some((t, *s));
+        Continuity::Continuous
+    }
+
+    fn start(&mut self, t: f64, s: &Sample, emit: &mut impl FnMut(f64, &Sample)) {
+        // Grid points at whole multiples of the period, so every flight's grid is the same.
+        let first = (t / self.period_s).ceil() * self.period_s;
+        self.prev = Some((t, *s));
+        self.next_grid = first;
+        if (first - t).abs() < 1e-9 {
+            emit(first, s);
+            self.next_grid += self.period_s;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::ardupilotmega::{ATTITUDE_DATA, VFR_HUD_DATA};
+
+    fn frame(version: MavlinkVersion, sysid: u8, msg: &MavMessage) -> Vec<u8> {
+        let mut buf = Vec::new();
+        let h = MavHeader {
+            system_id: sysid as u32,
+            component_id: 1,
+            sequence: 7,
+        };
+        mavlink::write_versioned_msg(&mut buf, version, h, msg).unwrap();
+        buf
+    }
+
+    fn attitude(ms: u32) -> MavMessage {
+        MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: ms,
+            roll: 0.785_398,
+            pitch: 0.05,
+            yaw: -0.5,
+            rollspeed: 0.01,
+            pitchspeed: 0.1,
+            yawspeed: 0.2,
+        })
+    }
+
+    #[test]
+    fn decodes_v1_and_v2_frames_several_per_datagram() {
+        let mut d = frame(MavlinkVersion::V2, 1, &attitude(1000));
+        d.extend(frame(MavlinkVersion::V1, 1, &attitude(1010)));
+        let mut c = Counters::default();
+        let mut got = Vec::new();
+        decode_mavlink(&d, 1, &mut c, |_, m| {
+            got.push(update_of(&m, &mut Counters::default()))
+        });
+        assert_eq!(c.frames, 2);
+        assert_eq!(got.len(), 2);
+        match got[0] {
+            Some(Update::Attitude {
+                t_s, angles_deg, ..
+            }) => {
+                assert!((t_s - 1.0).abs() < 1e-12);
+                assert!((angles_deg[0] - 45.0).abs() < 1e-3);
+                assert!((angles_deg[2] - (360.0 - 28.6479)).abs() < 1e-3);
+            }
+            ref u => panic!("{u:?}"),
+        }
+    }
+
+    #[test]
+    fn garbage_truncation_bad_crc_and_wrong_system_are_counted() {
+        let good = frame(MavlinkVersion::V2, 1, &attitude(1000));
+        let mut c = Counters::default();
+        let mut n = 0;
+        decode_mavlink(b"hello world", 1, &mut c, |_, _| n += 1);
+        assert_eq!(c.garbage_bytes, 11);
+        decode_mavlink(&good[..good.len() - 3], 1, &mut c, |_, _| n += 1);
+        assert_eq!(c.truncated, 1);
+        let mut bad = good.clone();
+        bad[12] ^= 0xff;
+        decode_mavlink(&bad, 1, &mut c, |_, _| n += 1);
+        assert_eq!(c.bad_crc, 1);
+        decode_mavlink(&good, 2, &mut c, |_, _| n += 1);
+        assert_eq!(c.wrong_system, 1);
+        assert_eq!(n, 0);
+        decode_mavlink(&good, 1, &mut c, |_, _| n += 1);
+        assert_eq!(n, 1);
+        assert_eq!(c.datagrams, 5);
+    }
+
+    #[test]
+    fn non_finite_fields_are_refused() {
+        let mut c = Counters::default();
+        let m = MavMessage::VFR_HUD(VFR_HUD_DATA {
+            airspeed: f32::NAN,
+            ..VFR_HUD_DATA::DEFAULT
+        });
+        assert_eq!(update_of(&m, &mut c), None);
+        assert_eq!(c.non_finite, 1);
+    }
+
+    #[test]
+    fn native_frames_round_trip_and_bad_ones_are_counted() {
+        let s: Sample = std::array::from_fn(|k| k as f64 * 1.5 - 3.0);
+        let f = encode_native(12.345, &s);
+        let mut c = Counters::default();
+        assert_eq!(decode_native(&f, &mut c), Some((12.345, s)));
+        assert_eq!(decode_native(&f[..50], &mut c), None);
+        let mut v = f;
+        v[2] = 9;
+        assert_eq!(decode_native(&v, &mut c), None);
+        assert_eq!(c.bad_native, 2);
+        let mut n = f;
+        n[20..28].copy_from_slice(&f64::INFINITY.to_le_bytes());
+        assert_eq!(decode_native(&n, &mut c), None);
+        assert_eq!(c.non_finite, 1);
+    }
+
+    #[test]
+    fn assembler_needs_every_group_fresh() {
+        let mut a = Assembler::new(0.5);
+        let att = |t: f64| Update::Attitude {
+            t_s: t,
+            angles_deg: [45.0, 3.0, 90.0],
+            rates_dps: [0.0; 3],
+        };
+        assert!(a.push(att(1.0)).is_none());
+        a.push(Update::Position {
+            lat_lon_deg: [37.0, -75.0],
+            altitude_ft: 800.0,
+            gamma_deg: 0.0,
+        });
+        a.push(Update::Airspeed { eas_kt: 70.0 });
+        a.push(Update::AirData {
+            alpha_deg: 5.0,
+            beta_deg: 0.0,
+        });
+        let (t, s) = a.push(att(1.02)).unwrap();
+        assert_eq!(t, 1.02);
+        assert_eq!(s[Channel::Eas.index()], 70.0);
+        // Nothing but attitude for a second: stale.
+        assert!(a.push(att(2.0)).is_none());
+        assert_eq!(a.stale, 2);
+    }
+
+    #[test]
+    fn resampler_puts_uneven_samples_on_the_grid_and_reports_gaps_and_jumps() {
+        let mut r = Resampler::new(50.0, 0.25);
+        let mut out = Vec::new();
+        let s = |v: f64| {
+            let mut x = [0.0; N_CHANNELS];
+            x[Channel::Eas.index()] = v;
+            x
+        };
+        assert_eq!(
+            r.push(0.0, &s(0.0), |t, x| out.push((t, x[3]))),
+            Continuity::Continuous
+        );
+        assert_eq!(
+            r.push(0.033, &s(33.0), |t, x| out.push((t, x[3]))),
+            Continuity::Continuous
+        );
+        assert_eq!(
+            r.push(0.061, &s(61.0), |t, x| out.push((t, x[3]))),
+            Continuity::Continuous
+        );
+        let ts: Vec<f64> = out.iter().map(|p| (p.0 * 1000.0).round()).collect();
+        assert_eq!(ts, vec![0.0, 20.0, 40.0, 60.0]);
+        assert!((out[1].1 - 20.0).abs() < 1e-9 && (out[2].1 - 40.0).abs() < 1e-9);
+        assert_eq!(r.push(0.061, &s(1.0), |_, _| {}), Continuity::Dropped);
+        assert_eq!(r.push(0.5, &s(1.0), |_, _| {}), Continuity::Gap);
+        assert_eq!(r.push(0.1, &s(1.0), |_, _| {}), Continuity::TimeJump);
+        // Yaw is interpolated the short way round 360.
+        let mut r = Resampler::new(10.0, 1.0);
+        let mut y = Vec::new();
+        let mut a = [0.0; N_CHANNELS];
+        a[Channel::Yaw.index()] = 350.0;
+        let mut b = a;
+        b[Channel::Yaw.index()] = 10.0;
+        r.push(0.0, &a, |_, x| y.push(x[Channel::Yaw.index()]));
+        r.push(0.2, &b, |_, x| y.push(x[Channel::Yaw.index()]));
+        assert_eq!(y.len(), 3);
+        assert!(
+            (y[1] - 0.0).abs() < 1e-9 || (y[1] - 360.0).abs() < 1e-9,
+            "{y:?}"
+        );
+    }
+}
