@@ -19,6 +19,7 @@
 //! |---|---|
 //! | [`telemetry`] | the 13 kinematic channels of the paper's Table 1: names, units, order; a flight record |
 //! | [`sim`] | the bundled GTM simulator: atmosphere, aero, engines, actuators, damage, trim, 6-DOF integration, Latin hypercube |
+//! | [`scorer`] | the monitor's state machine and its allocation-free tick (window -> features -> PCA -> forest -> rule) |
 //! | [`plot`] | figures (the paper's Figure 1: nominal and damaged trajectories from one design point) |
 //! | [`features`] | one window -> one feature vector, the same function for training and the daemon |
 //! | [`ingest`] | datagrams -> samples on the model grid: MAVLink and native decoding, assembly, resampling, counters |
@@ -33,6 +34,7 @@ pub mod features;
 pub mod ingest;
 pub mod model;
 pub mod plot;
+pub mod scorer;
 pub mod sim;
 pub mod telemetry;
 pub mod train;

@@ -1,5 +1,11 @@
 //! The integration tests: one binary, one module per area.
 
+/// The tick path allocates nothing (a counting global allocator).
+mod alloc;
+
+#[global_allocator]
+static ALLOC: alloc::Counting = alloc::Counting;
+
 /// Shared helpers: scratch directories and running the binary.
 mod util;
 

@@ -1,0 +1,292 @@
+//! The scorer: the monitor's state machine and its 20 Hz tick.
+//!
+//! [`ScorerCore`] is pure and synchronous: samples on the model's grid go in through
+//! [`ScorerCore::push`], and [`ScorerCore::tick`] scores the newest full window (features ->
+//! PCA -> forest -> rule) and returns the monitor's state and any alert. It keeps its own
+//! history of the last window in a fixed ring and copies the window out into a buffer sized
+//! once, so a tick allocates nothing and takes no lock.
+//!
+//! States: `WarmingUp` until the history holds a whole window of contiguous samples;
+//! `Monitoring` while fresh samples arrive; `Degraded` when the newest sample is older than
+//! the allowed age (telemetry stopped or fell behind) or the stream broke (gap, time jump), which
+//! also empties the history; `Alert` once the rule fires, latched with its class until the
+//! stream restarts.
+
+use std::fmt;
+
+use crate::ingest::Continuity;
+use crate::model::rule::{MAX_CLASSES, RuleState};
+use crate::model::{Model, Scratch};
+use crate::sim::DamageCase;
+use crate::telemetry::Sample;
+
+/// The monitor's state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum MonitorState {
+    /// Not yet a whole window of telemetry.
+    WarmingUp,
+    /// Scoring every tick.
+    Monitoring,
+    /// Telemetry stale or broken: not scoring.
+    Degraded,
+    /// The rule fired: damage reported, latched.
+    Alert,
+}
+
+impl MonitorState {
+    /// Name as logged and alerted.
+    pub const fn name(self) -> &'static str {
+        match self {
+            MonitorState::WarmingUp => "WARMING_UP",
+            MonitorState::Monitoring => "MONITORING",
+            MonitorState::Degraded => "DEGRADED",
+            MonitorState::Alert => "ALERT",
+        }
+    }
+}
+
+impl fmt::Display for MonitorState {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The rule fired.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Detection {
+    /// Damage class.
+    pub class: DamageCase,
+    /// Its probability at the tick that fired.
+    pub probability: f32,
+    /// Telemetry time of the window's last sample, s.
+    pub telemetry_t_s: f64,
+}
+
+/// What one tick produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickOutcome {
+    /// State after the tick.
+    pub state: MonitorState,
+    /// The state before, when it changed at this tick.
+    pub changed_from: Option<MonitorState>,
+    /// Set at the tick the rule fired.
+    pub detection: Option<Detection>,
+    /// Class probabilities, when the tick scored a window.
+    pub proba: Option<[f32; MAX_CLASSES]>,
+}
+
+/// The pure scorer.
+#[derive(Debug)]
+pub struct ScorerCore {
+    model: std::sync::Arc<Model>,
+    ring: Box<[Sample]>,
+    ring_t: Box<[f64]>,
+    head: usize,
+    len: usize,
+    window: Box<[Sample]>,
+    scratch: Scratch,
+    rule: RuleState,
+    state: MonitorState,
+    latched: Option<Detection>,
+    last_sample_t: Option<f64>,
+    /// A window whose newest sample is older than this (telemetry time behind the clock) is
+    /// not scored.
+    pub max_age_s: f64,
+    /// Samples accepted.
+    pub samples: u64,
+    /// Breaks in the stream (gaps, time jumps).
+    pub breaks: u64,
+}
+
+impl ScorerCore {
+    /// A scorer for `model` that degrades when the newest sample is older than `max_age_s`.
+    pub fn new(model: std::sync::Arc<Model>, max_age_s: f64) -> ScorerCore {
+        let w = model.window_samples();
+        ScorerCore {
+            ring: vec![[0.0; crate::telemetry::N_CHANNELS]; w].into_boxed_slice(),
+            ring_t: vec![0.0; w].into_boxed_slice(),
+            head: 0,
+            len: 0,
+            window: vec![[0.0; crate::telemetry::N_CHANNELS]; w].into_boxed_slice(),
+            scratch: Scratch::new(&model),
+            rule: RuleState::default(),
+            state: MonitorState::WarmingUp,
+            latched: None,
+            last_sample_t: None,
+            max_age_s,
+            samples: 0,
+            breaks: 0,
+            model,
+        }
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// Current state.
+    pub fn state(&self) -> MonitorState {
+        self.state
+    }
+
+    /// The latched detection, if any.
+    pub fn latched(&self) -> Option<Detection> {
+        self.latched
+    }
+
+    /// Telemetry time of the newest sample.
+    pub fn last_sample_t(&self) -> Option<f64> {
+        self.last_sample_t
+    }
+
+    /// Add one grid sample. A gap or a time jump empties the history first (and a time jump,
+    /// a new flight, also releases a latched alert).
+    pub fn push(&mut self, t: f64, s: &Sample, continuity: Continuity) {
+        match continuity {
+            Continuity::Dropped => return,
+            Continuity::Gap | Continuity::TimeJump => {
+                self.breaks += 1;
+                self.len = 0;
+                self.rule.reset();
+                if continuity == Continuity::TimeJump {
+                    self.latched = None;
+                }
+            }
+            Continuity::Continuous => {}
+        }
+        let cap = self.ring.len();
+        self.ring[self.head] = *s;
+        self.ring_t[self.head] = t;
+        self.head = (self.head + 1) % cap;
+        self.len = (self.len + 1).min(cap);
+        self.last_sample_t = Some(t);
+        self.samples += 1;
+    }
+
+    /// One tick at telemetry-clock time `now_t` (the time the newest sample should have by
+    /// now). Allocation-free.
+    pub fn tick(&mut self, now_t: f64) -> TickOutcome {
+        let before = self.state;
+        let mut detection = None;
+        let mut proba = None;
+        let fresh = self
+            .last_sample_t
+            .is_some_and(|t| now_t - t <= self.max_age_s);
+        let full = self.len == self.ring.len();
+        let next = if !fresh && self.last_sample_t.is_some() {
+            self.rule.reset();
+            MonitorState::Degraded
+        } else if !full {
+            MonitorState::WarmingUp
+        } else {
+            // Copy the window out of the ring, oldest first.
+            let cap = self.ring.len();
+            let (older, newer) = self.ring.split_at(self.head);
+            self.window[..cap - self.head].copy_from_slice(newer);
+            self.window[cap - self.head..].copy_from_slice(older);
+            self.model.score(&self.window, &mut self.scratch);
+            let mut p = [0.0f32; MAX_CLASSES];
+            let n = self.scratch.proba.len().min(MAX_CLASSES);
+            p[..n].copy_from_slice(&self.scratch.proba[..n]);
+            proba = Some(p);
+            if let Some(k) = self.rule.update(&self.model.rule, &self.scratch.proba) {
+                if self.latched.is_none() {
+                    let d = Detection {
+                        class: DamageCase::ALL
+                            .get(k)
+                            .copied()
+                            .unwrap_or(DamageCase::Nominal),
+                        probability: self.scratch.proba[k],
+                        telemetry_t_s: self.last_sample_t.unwrap_or(now_t),
+                    };
+                    self.latched = Some(d);
+                    detection = Some(d);
+                }
+            }
+            if self.latched.is_some() {
+                MonitorState::Alert
+            } else {
+                MonitorState::Monitoring
+            }
+        };
+        // A latched alert stays the state while telemetry flows.
+        let next = if self.latched.is_some() && next != MonitorState::Degraded {
+            MonitorState::Alert
+        } else {
+            next
+        };
+        self.state = next;
+        TickOutcome {
+            state: next,
+            changed_from: (next != before).then_some(before),
+            detection,
+            proba,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::shipped_model;
+    use crate::sim::{self, DesignPoint, FlightSpec};
+    use std::sync::Arc;
+
+    /// Feed a simulated flight sample by sample and tick every 0.05 s of telemetry time.
+    fn run(case: DamageCase) -> (Vec<TickOutcome>, Vec<f64>) {
+        let model = Arc::new(shipped_model().unwrap());
+        let mut core = ScorerCore::new(model, 0.5);
+        let f = sim::simulate(&FlightSpec::paper(DesignPoint::from_seed(11), case))
+            .unwrap()
+            .flight;
+        let mut out = Vec::new();
+        let mut times = Vec::new();
+        for (i, s) in f.samples.iter().enumerate() {
+            let t = f.time_s(i);
+            core.push(t, s, Continuity::Continuous);
+            if i % 10 == 0 {
+                out.push(core.tick(t));
+                times.push(t);
+            }
+        }
+        (out, times)
+    }
+
+    #[test]
+    fn warms_up_then_monitors_and_latches_one_alert_naming_the_damage() {
+        let (ticks, times) = run(DamageCase::Wing);
+        let first_monitoring = ticks
+            .iter()
+            .position(|t| t.state != MonitorState::WarmingUp)
+            .unwrap();
+        assert!(
+            (times[first_monitoring] - 5.0).abs() < 1e-9,
+            "{}",
+            times[first_monitoring]
+        );
+        let alerts: Vec<_> = ticks.iter().filter_map(|t| t.detection).collect();
+        assert_eq!(alerts.len(), 1);
+        assert_eq!(alerts[0].class, DamageCase::Wing);
+        assert!(alerts[0].telemetry_t_s > 5.0 && alerts[0].telemetry_t_s < 6.0);
+        assert_eq!(ticks.last().unwrap().state, MonitorState::Alert);
+        let (ticks, _) = run(DamageCase::Nominal);
+        assert!(ticks.iter().all(|t| t.detection.is_none()));
+    }
+
+    #[test]
+    fn stale_telemetry_degrades_and_a_time_jump_restarts() {
+        let model = Arc::new(shipped_model().unwrap());
+        let mut core = ScorerCore::new(model, 0.2);
+        assert_eq!(core.tick(0.0).state, MonitorState::WarmingUp);
+        let s = [0.0; crate::telemetry::N_CHANNELS];
+        core.push(0.0, &s, Continuity::Continuous);
+        assert_eq!(core.tick(0.1).state, MonitorState::WarmingUp);
+        let o = core.tick(1.0);
+        assert_eq!(o.state, MonitorState::Degraded);
+        assert_eq!(o.changed_from, Some(MonitorState::WarmingUp));
+        core.push(0.0, &s, Continuity::TimeJump);
+        assert_eq!(core.tick(0.0).state, MonitorState::WarmingUp);
+        assert_eq!(core.breaks, 1);
+    }
+}
