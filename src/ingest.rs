@@ -479,7 +479,7 @@ mod tests {
     fn attitude(ms: u32) -> MavMessage {
         MavMessage::ATTITUDE(ATTITUDE_DATA {
             time_boot_ms: ms,
-            roll: 0.785_398,
+            roll: std::f32::consts::FRAC_PI_4,
             pitch: 0.05,
             yaw: -0.5,
             rollspeed: 0.01,

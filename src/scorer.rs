@@ -190,19 +190,18 @@ impl ScorerCore {
             let n = self.scratch.proba.len().min(MAX_CLASSES);
             p[..n].copy_from_slice(&self.scratch.proba[..n]);
             proba = Some(p);
-            if let Some(k) = self.rule.update(&self.model.rule, &self.scratch.proba) {
-                if self.latched.is_none() {
-                    let d = Detection {
-                        class: DamageCase::ALL
-                            .get(k)
-                            .copied()
-                            .unwrap_or(DamageCase::Nominal),
-                        probability: self.scratch.proba[k],
-                        telemetry_t_s: self.last_sample_t.unwrap_or(now_t),
-                    };
-                    self.latched = Some(d);
-                    detection = Some(d);
-                }
+            let fired = self.rule.update(&self.model.rule, &self.scratch.proba);
+            if let (Some(k), None) = (fired, self.latched) {
+                let d = Detection {
+                    class: DamageCase::ALL
+                        .get(k)
+                        .copied()
+                        .unwrap_or(DamageCase::Nominal),
+                    probability: self.scratch.proba[k],
+                    telemetry_t_s: self.last_sample_t.unwrap_or(now_t),
+                };
+                self.latched = Some(d);
+                detection = Some(d);
             }
             if self.latched.is_some() {
                 MonitorState::Alert
