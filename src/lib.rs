@@ -20,6 +20,7 @@
 //! | [`telemetry`] | the 13 kinematic channels of the paper's Table 1: names, units, order; a flight record |
 //! | [`sim`] | the bundled GTM simulator: atmosphere, aero, engines, actuators, damage, trim, 6-DOF integration, Latin hypercube |
 //! | [`scorer`] | the monitor's state machine and its allocation-free tick (window -> features -> PCA -> forest -> rule) |
+//! | [`alert`] | the fsynced JSON-lines alert log, STATUSTEXT and HEARTBEAT frames |
 //! | [`plot`] | figures (the paper's Figure 1: nominal and damaged trajectories from one design point) |
 //! | [`features`] | one window -> one feature vector, the same function for training and the daemon |
 //! | [`ingest`] | datagrams -> samples on the model grid: MAVLink and native decoding, assembly, resampling, counters |
@@ -30,6 +31,7 @@
 //! code, are plain functions over borrowed data, so tests, benchmarks, training and the daemon
 //! all drive the same code.
 
+pub mod alert;
 pub mod features;
 pub mod ingest;
 pub mod model;

@@ -1,0 +1,199 @@
+//! Pilot alerts: the durable JSON-lines alert log (fsynced before an alert counts as sent), and
+//! the MAVLink frames the daemon sends (STATUSTEXT alerts, its own HEARTBEAT).
+
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use mavlink::dialects::ardupilotmega::{
+    HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavSeverity, MavState, MavType,
+    STATUSTEXT_DATA,
+};
+use mavlink::{MavHeader, MavlinkVersion};
+use serde::Serialize;
+
+use crate::scorer::{Detection, MonitorState};
+
+/// MAVLink component id of the daemon (MAV_COMP_ID_ONBOARD_COMPUTER).
+pub const COMPONENT_ID: u8 = 191;
+
+/// One line of the alert log.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AlertRecord {
+    /// Wall-clock time, seconds since the Unix epoch.
+    pub time_unix_s: f64,
+    /// "damage" or "state".
+    pub kind: &'static str,
+    /// Monitor state after the event.
+    pub state: &'static str,
+    /// Damage class, for damage alerts.
+    pub class: Option<&'static str>,
+    /// Class probability, for damage alerts.
+    pub probability: Option<f32>,
+    /// Telemetry time of the window's last sample, s.
+    pub telemetry_t_s: Option<f64>,
+    /// The STATUSTEXT text sent.
+    pub text: String,
+}
+
+/// The text of a damage alert: "DAMAGE wing p=0.83" (at most 50 characters, never ending in a
+/// tab).
+pub fn damage_text(d: &Detection) -> String {
+    let mut t = format!("DAMAGE {} p={:.2}", d.class.name(), d.probability);
+    t.truncate(50);
+    t
+}
+
+/// The text of a state change: "DMGMON MONITORING".
+pub fn state_text(s: MonitorState) -> String {
+    format!("DMGMON {}", s.name())
+}
+
+/// STATUSTEXT severity of a state change.
+pub fn state_severity(s: MonitorState) -> MavSeverity {
+    match s {
+        MonitorState::Alert => MavSeverity::MAV_SEVERITY_CRITICAL,
+        MonitorState::Degraded => MavSeverity::MAV_SEVERITY_WARNING,
+        MonitorState::WarmingUp | MonitorState::Monitoring => MavSeverity::MAV_SEVERITY_NOTICE,
+    }
+}
+
+fn encode(msg: &MavMessage, system_id: u8, sequence: u8) -> Vec<u8> {
+    let mut buf = Vec::with_capacity(64);
+    let header = MavHeader {
+        system_id: system_id as u32,
+        component_id: COMPONENT_ID,
+        sequence,
+    };
+    // Writing into a Vec cannot fail.
+    let _ = mavlink::write_versioned_msg(&mut buf, MavlinkVersion::V2, header, msg);
+    buf
+}
+
+/// A MAVLink 2 STATUSTEXT frame.
+pub fn statustext_frame(severity: MavSeverity, text: &str, system_id: u8, sequence: u8) -> Vec<u8> {
+    let mut bytes = [0u8; 50];
+    let t = text.trim_end_matches('\t').as_bytes();
+    let n = t.len().min(50);
+    bytes[..n].copy_from_slice(&t[..n]);
+    let msg = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: bytes.into(),
+    });
+    encode(&msg, system_id, sequence)
+}
+
+/// The daemon's HEARTBEAT (an onboard controller, no autopilot).
+pub fn heartbeat_frame(system_id: u8, sequence: u8, state: MonitorState) -> Vec<u8> {
+    let system_status = match state {
+        MonitorState::Alert => MavState::MAV_STATE_CRITICAL,
+        MonitorState::Degraded | MonitorState::WarmingUp => MavState::MAV_STATE_STANDBY,
+        MonitorState::Monitoring => MavState::MAV_STATE_ACTIVE,
+    };
+    let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status,
+        mavlink_version: 3,
+    });
+    encode(&msg, system_id, sequence)
+}
+
+/// The append-only alert log. [`AlertLog::append`] returns only after the line is on disk
+/// (`fsync`), so an alert reported as sent survives a crash.
+#[derive(Debug)]
+pub struct AlertLog {
+    path: PathBuf,
+    file: File,
+}
+
+impl AlertLog {
+    /// Open (creating if needed) the log at `path` for appending.
+    ///
+    /// # Errors
+    /// The I/O error, for example a missing directory or no permission.
+    pub fn open(path: &Path) -> std::io::Result<AlertLog> {
+        let file = OpenOptions::new().create(true).append(true).open(path)?;
+        Ok(AlertLog {
+            path: path.to_path_buf(),
+            file,
+        })
+    }
+
+    /// Where the log is.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Append one record and fsync it.
+    ///
+    /// # Errors
+    /// The I/O error; the alert then does not count as sent.
+    pub fn append(&mut self, r: &AlertRecord) -> std::io::Result<()> {
+        let mut line = serde_json::to_vec(r).map_err(std::io::Error::other)?;
+        line.push(b'\n');
+        self.file.write_all(&line)?;
+        self.file.sync_data()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ingest::{Counters, decode_mavlink};
+    use crate::sim::DamageCase;
+
+    #[test]
+    fn statustext_decodes_with_the_mavlink_crate_and_fits_50_characters() {
+        let d = Detection {
+            class: DamageCase::Stabilizer,
+            probability: 0.8349,
+            telemetry_t_s: 5.2,
+        };
+        let text = damage_text(&d);
+        assert_eq!(text, "DAMAGE stabilizer p=0.83");
+        let f = statustext_frame(MavSeverity::MAV_SEVERITY_CRITICAL, &text, 1, 3);
+        let mut c = Counters::default();
+        let mut got = Vec::new();
+        decode_mavlink(&f, 1, &mut c, |h, m| got.push((h, m)));
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].0.component_id, COMPONENT_ID);
+        match &got[0].1 {
+            MavMessage::STATUSTEXT(s) => {
+                assert_eq!(s.severity, MavSeverity::MAV_SEVERITY_CRITICAL);
+                assert_eq!(s.text.to_str().unwrap(), text);
+            }
+            m => panic!("{m:?}"),
+        }
+        let long = statustext_frame(MavSeverity::MAV_SEVERITY_INFO, &"x".repeat(80), 1, 0);
+        assert!(long.len() < 80);
+    }
+
+    #[test]
+    fn the_log_appends_lines_of_json() {
+        let dir = std::env::temp_dir().join(format!("dm-alertlog-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("alerts.jsonl");
+        let _ = std::fs::remove_file(&p);
+        let mut log = AlertLog::open(&p).unwrap();
+        for k in 0..2 {
+            log.append(&AlertRecord {
+                time_unix_s: k as f64,
+                kind: "state",
+                state: "MONITORING",
+                class: None,
+                probability: None,
+                telemetry_t_s: None,
+                text: state_text(MonitorState::Monitoring),
+            })
+            .unwrap();
+        }
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert_eq!(text.lines().count(), 2);
+        let v: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+        assert_eq!(v["text"], "DMGMON MONITORING");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
