@@ -20,7 +20,10 @@
 //! | [`telemetry`] | the 13 kinematic channels of the paper's Table 1: names, units, order; a flight record |
 //! | [`sim`] | the bundled GTM simulator: atmosphere, aero, engines, actuators, damage, trim, 6-DOF integration, Latin hypercube |
 //! | [`scorer`] | the monitor's state machine and its allocation-free tick (window -> features -> PCA -> forest -> rule) |
+//! | [`config`] | the daemon's TOML configuration and its validation |
+//! | [`daemon`] | the service: ingest, scorer and alert threads around the pure core; `run(config, model, shutdown)` |
 //! | [`alert`] | the fsynced JSON-lines alert log, STATUSTEXT and HEARTBEAT frames |
+//! | [`replay`] | flights as an autopilot sends them (MAVLink encoding) and real-time paced sending |
 //! | [`plot`] | figures (the paper's Figure 1: nominal and damaged trajectories from one design point) |
 //! | [`features`] | one window -> one feature vector, the same function for training and the daemon |
 //! | [`ingest`] | datagrams -> samples on the model grid: MAVLink and native decoding, assembly, resampling, counters |
@@ -32,10 +35,13 @@
 //! all drive the same code.
 
 pub mod alert;
+pub mod config;
+pub mod daemon;
 pub mod features;
 pub mod ingest;
 pub mod model;
 pub mod plot;
+pub mod replay;
 pub mod scorer;
 pub mod sim;
 pub mod telemetry;

@@ -11,6 +11,8 @@ mod util;
 
 /// The command line: output files, bad input, exit codes.
 mod cli;
+/// The daemon end to end on loopback.
+mod daemon;
 /// The model file, the shipped model and a small end-to-end training.
 mod model_file;
 /// The simulator's physics against the public GTM figures and NASA's example runs.

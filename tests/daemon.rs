@@ -1,0 +1,164 @@
+//! The daemon end to end on ephemeral loopback ports: simulated flights streamed as MAVLink in
+//! real time, alerts read back from the wire with the mavlink crate's own reader and from the
+//! alert log.
+
+use std::net::UdpSocket;
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use damage_monitor::config::Config;
+use damage_monitor::daemon::{Daemon, Report};
+use damage_monitor::model::shipped_model;
+use damage_monitor::replay::{AutopilotEncoder, Pacing, WireFormat, send_flight};
+use damage_monitor::sim::{self, DamageCase, DesignPoint, FlightSpec};
+use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
+
+use crate::util::Dir;
+
+struct Outcome {
+    report: Report,
+    log: Vec<serde_json::Value>,
+    statustext: Vec<(MavSeverity, String)>,
+    onset_unix_s: f64,
+}
+
+fn unix_now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64()
+}
+
+/// Start a daemon, stream one flight of `case` to it in real time, stop it.
+fn fly(case: DamageCase, seed: u64, format: WireFormat) -> Outcome {
+    let dir = Dir::new(&format!("daemon-{}", case.name()));
+    let mut cfg = Config::default();
+    cfg.ingest.listen = "udpin:127.0.0.1:0".into();
+    cfg.alerts.file = dir.join("alerts.jsonl");
+    let model = Arc::new(shipped_model().unwrap());
+    let d = Daemon::start(&cfg, model).unwrap();
+    let to = d.local_addr();
+    let f = sim::simulate(&FlightSpec::paper(DesignPoint::from_seed(seed), case))
+        .unwrap()
+        .flight;
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(5)))
+        .unwrap();
+    // Listen for the daemon's frames on the same socket while sending.
+    let rx = sock.try_clone().unwrap();
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let listener = std::thread::spawn(move || {
+        let mut frames = Vec::new();
+        let mut buf = [0u8; 1024];
+        while !stop2.load(std::sync::atomic::Ordering::SeqCst) {
+            if let Ok((n, _)) = rx.recv_from(&mut buf) {
+                frames.push(buf[..n].to_vec());
+            }
+        }
+        frames
+    });
+    let start = unix_now();
+    // Every sample (200 Hz) as an autopilot streaming at 200 Hz would.
+    let sent = send_flight(
+        &sock,
+        to,
+        &f,
+        format,
+        1,
+        1.0,
+        100.0,
+        &mut AutopilotEncoder::new(1),
+    )
+    .unwrap();
+    assert_eq!(sent, 1601);
+    std::thread::sleep(Duration::from_millis(300));
+    let report = d.stop();
+    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    let frames = listener.join().unwrap();
+    let mut statustext = Vec::new();
+    for fr in frames {
+        let mut r = mavlink::MavlinkReader::new(&fr[..]);
+        while let Ok((_, m)) = r.read_any_message::<MavMessage>() {
+            if let MavMessage::STATUSTEXT(s) = m {
+                statustext.push((
+                    s.severity,
+                    s.text
+                        .to_str()
+                        .unwrap_or("")
+                        .trim_end_matches('\0')
+                        .to_string(),
+                ));
+            }
+        }
+    }
+    let log = std::fs::read_to_string(dir.join("alerts.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    Outcome {
+        report,
+        log,
+        statustext,
+        onset_unix_s: start + 5.0,
+    }
+}
+
+#[test]
+fn every_damage_class_streamed_as_mavlink_gives_one_latched_alert_within_a_second_and_nominal_none()
+{
+    let t0 = Instant::now();
+    let handles: Vec<_> = DamageCase::ALL
+        .into_iter()
+        .map(|c| std::thread::spawn(move || (c, fly(c, 21, WireFormat::Mavlink))))
+        .collect();
+    for h in handles {
+        let (c, o) = h.join().unwrap();
+        let r = &o.report;
+        assert_eq!(r.ring_drops, 0, "{c}: {r:?}");
+        assert_eq!(
+            r.ingest.bad_crc + r.ingest.truncated + r.ingest.garbage_bytes,
+            0,
+            "{c}: {r:?}"
+        );
+        assert!(r.ingest.samples >= 1590, "{c}: {r:?}");
+        let damage: Vec<_> = o.log.iter().filter(|v| v["kind"] == "damage").collect();
+        if c == DamageCase::Nominal {
+            assert!(damage.is_empty(), "nominal flight alerted: {damage:?}");
+            assert_eq!(r.damage_alerts, 0);
+            continue;
+        }
+        assert_eq!(damage.len(), 1, "{c}: {:?}", o.log);
+        assert_eq!(damage[0]["class"], c.name(), "{c}");
+        let at = damage[0]["time_unix_s"].as_f64().unwrap();
+        assert!(
+            at > o.onset_unix_s && at - o.onset_unix_s < 1.0,
+            "{c}: alert {:.3} s after onset",
+            at - o.onset_unix_s
+        );
+        // A MAVLink reader we did not write sees the CRITICAL STATUSTEXT naming the class.
+        let crit: Vec<_> = o
+            .statustext
+            .iter()
+            .filter(|(s, _)| *s == MavSeverity::MAV_SEVERITY_CRITICAL)
+            .collect();
+        assert!(!crit.is_empty(), "{c}: {:?}", o.statustext);
+        assert!(
+            crit[0].1.starts_with(&format!("DAMAGE {} p=", c.name())),
+            "{c}: {:?}",
+            crit[0]
+        );
+        assert_eq!(r.overruns, 0, "{c}: {r:?}");
+    }
+    assert!(t0.elapsed() < Duration::from_secs(30));
+}
+
+#[test]
+fn the_native_replay_stream_is_scored_too() {
+    let o = fly(DamageCase::Tail, 22, WireFormat::Native);
+    let damage: Vec<_> = o.log.iter().filter(|v| v["kind"] == "damage").collect();
+    assert_eq!(damage.len(), 1, "{:?}", o.log);
+    assert_eq!(damage[0]["class"], "tail");
+    assert_eq!(o.report.ingest.bad_native, 0);
+}
