@@ -65,9 +65,11 @@ fn fly(case: DamageCase, seed: u64, format: WireFormat) -> Outcome {
         to,
         &f,
         format,
-        1,
-        1.0,
-        100.0,
+        Pacing {
+            every: 1,
+            speed: 1.0,
+            t_offset_s: 100.0,
+        },
         &mut AutopilotEncoder::new(1),
     )
     .unwrap();
