@@ -49,6 +49,10 @@ impl Shutdown {
     pub fn is_triggered(&self) -> bool {
         self.0.load(Ordering::SeqCst)
     }
+    /// The flag itself, for a signal handler to set.
+    pub fn flag(&self) -> Arc<AtomicBool> {
+        self.0.clone()
+    }
 }
 
 /// Why the daemon could not start.
@@ -314,14 +318,23 @@ impl Daemon {
     }
 }
 
-/// Run until `shutdown` is triggered.
+/// Run until `shutdown` is triggered, calling `ready` once the socket is bound and the threads
+/// run, and `alive` every 20 ms while running (the service's watchdog ping).
 ///
 /// # Errors
 /// As [`Daemon::start`].
-pub fn run(config: &Config, model: Arc<Model>, shutdown: Shutdown) -> Result<Report, DaemonError> {
+pub fn run(
+    config: &Config,
+    model: Arc<Model>,
+    shutdown: Shutdown,
+    ready: impl FnOnce(SocketAddr),
+    mut alive: impl FnMut(),
+) -> Result<Report, DaemonError> {
     let d = Daemon::start(config, model)?;
+    ready(d.local_addr());
     while !shutdown.is_triggered() {
         std::thread::sleep(Duration::from_millis(20));
+        alive();
     }
     Ok(d.stop())
 }

@@ -30,8 +30,13 @@ struct Cli {
 enum Command {
     /// Simulate one flight of the paper's experiment and write its 13 channels as CSV.
     Sim(SimArgs),
-    /// Run the main job on embedded defaults: one simulated flight per class, and what happened.
+    /// Run the main job on embedded defaults: the daemon in-process on loopback, one simulated
+    /// flight per class streamed to it as MAVLink in real time, each alert as it arrives.
     Demo(DemoArgs),
+    /// Run the monitoring daemon.
+    Serve(ServeArgs),
+    /// Check a configuration and its model; print every problem (exit 64 on any).
+    Validate(ServeArgs),
     /// Train a model with the paper's protocol and write it with its model card (.json beside it).
     Train(TrainArgs),
     /// Evaluate a model tick by tick on a fresh test set: report.md, metrics.json and figures.
@@ -77,6 +82,16 @@ struct DemoArgs {
     /// Seed of the design point.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Speed of the streamed flights (1.0: real time, about 50 s for the six flights).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+}
+
+#[derive(clap::Args)]
+struct ServeArgs {
+    /// The TOML configuration (see systemd/damage-monitor.toml); absent: the defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -282,54 +297,219 @@ fn run_sim(a: &SimArgs) -> Result<u8> {
     Ok(0)
 }
 
-fn run_demo(a: &DemoArgs) -> Result<u8> {
-    use damage_monitor::train::{dataset::LabeledFlight, evaluate};
-    let model = damage_monitor::model::shipped_model().context("the embedded model")?;
-    let design = DesignPoint::from_seed(a.seed);
-    print_design(&design);
+fn load_config_and_model(
+    a: &ServeArgs,
+) -> Result<(damage_monitor::config::Config, damage_monitor::model::Model)> {
+    use damage_monitor::config::Config;
+    let config = match &a.config {
+        Some(p) => Config::load(p).map_err(|e| UsageError(e.to_string()))?,
+        None => Config::default(),
+    };
+    let model = match &config.model.path {
+        Some(p) if !p.as_os_str().is_empty() => damage_monitor::model::Model::load(p)
+            .map_err(|e| UsageError(format!("model {}: {e}", p.display())))?,
+        _ => damage_monitor::model::shipped_model()
+            .map_err(|e| UsageError(format!("embedded model: {e}")))?,
+    };
+    Ok((config, model))
+}
+
+fn run_validate(a: &ServeArgs) -> Result<u8> {
+    let (config, model) = load_config_and_model(a)?;
     println!(
-        "model: embedded models/gtm-bank45.bin ({} components, {} trees, alert when p > {:.3} for {} ticks of {} s)",
+        "config OK: listen {}, autopilot system {}, alert log {}",
+        config.ingest.listen,
+        config.ingest.autopilot_system_id,
+        config.alerts.file.display()
+    );
+    println!(
+        "model OK: {} Hz, {} s window, {} components, {} trees, rule p > {:.3} for {} ticks of {} s",
+        model.sample_rate_hz,
+        model.window_s,
         model.projection.n_components(),
         model.forest.n_trees(),
         model.rule.probability,
         model.rule.steps,
         model.tick_period_s
     );
-    println!("flying one 8 s flight per class, damage at 5 s, scored every tick:");
+    Ok(0)
+}
+
+fn run_serve(a: &ServeArgs) -> Result<u8> {
+    use damage_monitor::daemon::{self, DaemonError, Shutdown};
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let (config, model) = load_config_and_model(a)?;
+    let shutdown = Shutdown::new();
+    for sig in [SIGTERM, SIGINT] {
+        // A second signal while stopping exits at once.
+        signal_hook::flag::register_conditional_shutdown(sig, 1, shutdown.flag())
+            .context("signal handler")?;
+        signal_hook::flag::register(sig, shutdown.flag()).context("signal handler")?;
+    }
+    let watchdog = sd_notify::watchdog_enabled();
+    let mut last_ping = std::time::Instant::now();
+    let report = daemon::run(
+        &config,
+        std::sync::Arc::new(model),
+        shutdown,
+        |addr| {
+            eprintln!("damage-monitor: listening on udpin:{addr}");
+            let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+        },
+        || {
+            if let Some(w) = watchdog
+                && last_ping.elapsed() >= w / 2
+            {
+                last_ping = std::time::Instant::now();
+                let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+            }
+        },
+    );
+    match report {
+        Ok(r) => {
+            let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+            eprintln!(
+                "damage-monitor: stopped: {}",
+                serde_json::to_string(&r).unwrap_or_default()
+            );
+            Ok(0)
+        }
+        Err(DaemonError::Config(m)) => Err(UsageError(m).into()),
+        Err(e) => Err(e.into()),
+    }
+}
+
+fn run_demo(a: &DemoArgs) -> Result<u8> {
+    use damage_monitor::config::Config;
+    use damage_monitor::daemon::Daemon;
+    use damage_monitor::replay::{AutopilotEncoder, Pacing, WireFormat, send_flight};
+    use mavlink::dialects::ardupilotmega::MavMessage;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+    use std::time::{Duration, Instant};
+    if !(a.speed.is_finite() && a.speed > 0.0 && a.speed <= 20.0) {
+        bail!(UsageError(format!(
+            "--speed {} must be in (0, 20]",
+            a.speed
+        )));
+    }
+    let model = Arc::new(damage_monitor::model::shipped_model().context("the embedded model")?);
+    let design = DesignPoint::from_seed(a.seed);
+    let dir = std::env::temp_dir().join(format!("damage-monitor-demo-{}", std::process::id()));
+    fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut cfg = Config::default();
+    cfg.ingest.listen = "udpin:127.0.0.1:0".into();
+    cfg.alerts.file = dir.join("alerts.jsonl");
+    let daemon = Daemon::start(&cfg, model.clone())?;
+    let to = daemon.local_addr();
+    println!(
+        "daemon listening on udpin:{to} with the embedded model ({} components, {} trees, alert when p > {:.3} for {} ticks of {} s)",
+        model.projection.n_components(),
+        model.forest.n_trees(),
+        model.rule.probability,
+        model.rule.steps,
+        model.tick_period_s
+    );
+    println!(
+        "streaming one 8 s flight per class as MAVLink at {}x real time; damage at 5 s:",
+        a.speed
+    );
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").context("bind the autopilot socket")?;
+    sock.set_read_timeout(Some(Duration::from_millis(5)))?;
+    let rx = sock.try_clone()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let onset_at: Arc<Mutex<Option<Instant>>> = Arc::new(Mutex::new(None));
+    let first_alert: Arc<Mutex<Option<(String, f64)>>> = Arc::new(Mutex::new(None));
+    let listener = {
+        let (stop, onset_at, first_alert) = (stop.clone(), onset_at.clone(), first_alert.clone());
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 1024];
+            while !stop.load(Ordering::SeqCst) {
+                let Ok((n, _)) = rx.recv_from(&mut buf) else {
+                    continue;
+                };
+                let mut r = mavlink::MavlinkReader::new(&buf[..n]);
+                while let Ok((_, MavMessage::STATUSTEXT(s))) = r.read_any_message::<MavMessage>() {
+                    let text = s
+                        .text
+                        .to_str()
+                        .unwrap_or("")
+                        .trim_end_matches('\0')
+                        .to_string();
+                    let since = onset_at
+                        .lock()
+                        .ok()
+                        .and_then(|o| *o)
+                        .map(|o| o.elapsed().as_secs_f64());
+                    match since {
+                        Some(dt) if text.starts_with("DAMAGE") => {
+                            println!(
+                                "    STATUSTEXT {:?}: {text}  ({dt:.2} s after onset, wall clock)",
+                                s.severity
+                            );
+                            if let Ok(mut f) = first_alert.lock() {
+                                f.get_or_insert((text.clone(), dt));
+                            }
+                        }
+                        _ => println!("    STATUSTEXT {:?}: {text}", s.severity),
+                    }
+                }
+            }
+        })
+    };
     let mut rows = Vec::new();
     for d in DamageCase::ALL {
-        let spec = FlightSpec::paper(design, d);
-        let run = sim::simulate(&spec)?;
-        let lf = LabeledFlight {
-            class: d,
-            onset_s: spec.onset_s,
-            design,
-            flight: run.flight,
-        };
-        let tr = evaluate::trace(&model, &lf, false);
-        let o = evaluate::outcome(&model.rule, &lf, &tr, model.n_classes());
-        match o.alert_s {
-            Some(t) => println!(
-                "  t = {t:5.2} s  ALERT: DAMAGE {} (flight: {d})",
-                o.predicted
-            ),
-            None => println!("  {d} flight: no alert"),
+        let f = sim::simulate(&FlightSpec::paper(design, d))?.flight;
+        println!("  flight: {d}");
+        if let Ok(mut f) = first_alert.lock() {
+            *f = None;
         }
-        rows.push((d, o, lf.onset_s));
+        let start = Instant::now();
+        let onset_wall = start + Duration::from_secs_f64(5.0 / a.speed);
+        if let Ok(mut o) = onset_at.lock() {
+            *o = Some(onset_wall);
+        }
+        send_flight(
+            &sock,
+            to,
+            &f,
+            WireFormat::Mavlink,
+            Pacing {
+                every: 1,
+                speed: a.speed,
+                t_offset_s: 0.0,
+            },
+            &mut AutopilotEncoder::new(1),
+        )?;
+        std::thread::sleep(Duration::from_millis(400));
+        let alert = first_alert.lock().ok().and_then(|f| f.clone());
+        rows.push((d, alert));
     }
-    println!("\n{:<11} {:<11} {:>18}", "class", "alert", "detection (s)");
-    for (d, o, onset) in rows {
-        let det = match (d, o.alert_s) {
-            (DamageCase::Nominal, _) | (_, None) => "-".to_string(),
-            (_, Some(t)) => format!("{:.2}", t - onset),
-        };
-        let alert = if o.alert_s.is_some() {
-            o.predicted.name()
-        } else {
-            "none"
-        };
-        println!("{:<11} {:<11} {:>18}", d.name(), alert, det);
+    stop.store(true, Ordering::SeqCst);
+    let _ = listener.join();
+    let report = daemon.stop();
+    println!(
+        "\n{:<11} {:<28} {:>26}",
+        "class", "alert", "detection after onset (s)"
+    );
+    for (d, alert) in &rows {
+        match alert {
+            Some((text, dt)) => println!("{:<11} {:<28} {:>26.2}", d.name(), text, dt),
+            None => println!("{:<11} {:<28} {:>26}", d.name(), "none", "-"),
+        }
     }
+    println!(
+        "\nticks {}, overruns {}, skipped {}, tick compute median/p99/max {:.0}/{:.0}/{:.0} us, samples {}, ring drops {}",
+        report.ticks,
+        report.overruns,
+        report.skipped_ticks,
+        report.tick_compute_us[0],
+        report.tick_compute_us[1],
+        report.tick_compute_us[2],
+        report.ingest.samples,
+        report.ring_drops
+    );
+    println!("alert log: {}", cfg.alerts.file.display());
     Ok(0)
 }
 
@@ -561,6 +741,8 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Sim(a) => run_sim(a),
         Command::Demo(a) => run_demo(a),
+        Command::Serve(a) => run_serve(a),
+        Command::Validate(a) => run_validate(a),
         Command::Train(a) => run_train(a),
         Command::Evaluate(a) => run_evaluate(a),
         Command::Survey(a) => {

@@ -110,3 +110,88 @@ fn plot_draws_figure_one_as_a_png() {
     assert!(bytes.len() > 10_000, "{} bytes", bytes.len());
     assert_eq!(dir.files(), vec!["fig1.png".to_string()]);
 }
+
+#[test]
+fn validate_and_serve_exit_64_on_a_bad_config_or_model_naming_the_file() {
+    let dir = Dir::new("validate");
+    let bad = dir.join("bad.toml");
+    std::fs::write(
+        &bad,
+        "[ingest]\nlisten = \"udpin:127.0.0.1:0\"\nlisten_port = 1\n",
+    )
+    .unwrap();
+    for cmd in ["validate", "serve"] {
+        let r = run(&[cmd, "--config", bad.to_str().unwrap()]);
+        assert_eq!(r.status.code(), Some(64), "{cmd}: {}", stderr(&r));
+        assert!(
+            stderr(&r).contains("bad.toml") && stderr(&r).contains("listen_port"),
+            "{}",
+            stderr(&r)
+        );
+    }
+    let model = dir.join("model.toml");
+    let corrupt = dir.join("corrupt.bin");
+    std::fs::write(&corrupt, b"DMGMODEL garbage").unwrap();
+    std::fs::write(
+        &model,
+        format!("[model]\npath = {:?}\n", corrupt.to_str().unwrap()),
+    )
+    .unwrap();
+    let r = run(&["validate", "--config", model.to_str().unwrap()]);
+    assert_eq!(r.status.code(), Some(64));
+    assert!(
+        stderr(&r).contains("corrupt.bin") && stderr(&r).contains("truncated"),
+        "{}",
+        stderr(&r)
+    );
+    let r = run(&["validate", "--config", "/nonexistent/x.toml"]);
+    assert_eq!(r.status.code(), Some(64));
+    assert!(stderr(&r).contains("/nonexistent/x.toml"));
+    let good = run(&[
+        "validate",
+        "--config",
+        concat!(env!("CARGO_MANIFEST_DIR"), "/systemd/damage-monitor.toml"),
+    ]);
+    assert!(good.status.success(), "{}", stderr(&good));
+}
+
+#[test]
+fn serve_stops_cleanly_on_sigterm_within_a_second() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let dir = Dir::new("serve");
+    let cfg = dir.join("c.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[ingest]\nlisten = \"udpin:127.0.0.1:0\"\n[alerts]\nfile = {:?}\n",
+            dir.join("alerts.jsonl").to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_damage-monitor"))
+        .args(["serve", "--config", cfg.to_str().unwrap()])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    err.read_line(&mut line).unwrap();
+    assert!(line.contains("listening on udpin:127.0.0.1:"), "{line}");
+    let t0 = std::time::Instant::now();
+    let k = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(k.success());
+    let status = child.wait().unwrap();
+    assert!(
+        t0.elapsed() < std::time::Duration::from_secs(1),
+        "{:?}",
+        t0.elapsed()
+    );
+    assert_eq!(status.code(), Some(0));
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut err, &mut rest).unwrap();
+    assert!(rest.contains("stopped"), "{rest}");
+}
