@@ -339,6 +339,16 @@ fn run_serve(a: &ServeArgs) -> Result<u8> {
     use damage_monitor::daemon::{self, DaemonError, Shutdown};
     use signal_hook::consts::{SIGINT, SIGTERM};
     let (config, model) = load_config_and_model(a)?;
+    // Logs to stderr (journald under systemd); RUST_LOG-style level from DAMAGE_MONITOR_LOG.
+    let level = std::env::var("DAMAGE_MONITOR_LOG")
+        .ok()
+        .and_then(|l| l.parse::<tracing::Level>().ok())
+        .unwrap_or(tracing::Level::INFO);
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_max_level(level)
+        .with_ansi(false)
+        .try_init();
     let shutdown = Shutdown::new();
     for sig in [SIGTERM, SIGINT] {
         // A second signal while stopping exits at once.

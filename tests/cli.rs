@@ -176,7 +176,13 @@ fn serve_stops_cleanly_on_sigterm_within_a_second() {
         .unwrap();
     let mut err = BufReader::new(child.stderr.take().unwrap());
     let mut line = String::new();
-    err.read_line(&mut line).unwrap();
+    for _ in 0..20 {
+        line.clear();
+        err.read_line(&mut line).unwrap();
+        if line.contains("listening on") {
+            break;
+        }
+    }
     assert!(line.contains("listening on udpin:127.0.0.1:"), "{line}");
     let t0 = std::time::Instant::now();
     let k = Command::new("kill")

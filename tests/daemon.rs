@@ -164,3 +164,94 @@ fn the_native_replay_stream_is_scored_too() {
     assert_eq!(damage[0]["class"], "tail");
     assert_eq!(o.report.ingest.bad_native, 0);
 }
+
+#[test]
+fn hostile_input_is_counted_and_never_crashes_or_false_alarms() {
+    let dir = Dir::new("daemon-hostile");
+    let mut cfg = Config::default();
+    cfg.ingest.listen = "udpin:127.0.0.1:0".into();
+    cfg.alerts.file = dir.join("alerts.jsonl");
+    let d = Daemon::start(&cfg, Arc::new(shipped_model().unwrap())).unwrap();
+    let to = d.local_addr();
+    let f = sim::simulate(&FlightSpec::paper(
+        DesignPoint::from_seed(23),
+        DamageCase::Nominal,
+    ))
+    .unwrap()
+    .flight;
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut enc = AutopilotEncoder::new(1);
+    let mut wrong = AutopilotEncoder::new(7);
+    let start = Instant::now();
+    let mut buf = Vec::new();
+    for (i, s) in f.samples.iter().enumerate() {
+        let due = start + Duration::from_secs_f64(f.time_s(i));
+        if let Some(w) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(w);
+        }
+        buf.clear();
+        enc.encode(f.time_s(i), s, &mut buf);
+        sock.send_to(&buf, to).unwrap();
+        match i % 10 {
+            // Garbage.
+            1 => drop(sock.send_to(b"\x00\x01garbage\xfd\x09", to)),
+            // A truncated frame and a frame with a bad CRC.
+            2 => {
+                drop(sock.send_to(&buf[..buf.len() / 2], to));
+                let mut bad = buf.clone();
+                let n = bad.len();
+                bad[n - 5] ^= 0x5a;
+                drop(sock.send_to(&bad, to));
+            }
+            // The same sample again (duplicate), and an older one (out of order).
+            3 => {
+                drop(sock.send_to(&buf, to));
+                let mut old = Vec::new();
+                enc.encode(
+                    f.time_s(i.saturating_sub(5)),
+                    &f.samples[i.saturating_sub(5)],
+                    &mut old,
+                );
+                drop(sock.send_to(&old, to));
+            }
+            // Another system's telemetry, wildly different.
+            4 => {
+                let mut other = Vec::new();
+                let mut s2 = *s;
+                s2[damage_monitor::telemetry::Channel::Roll.index()] = -120.0;
+                wrong.encode(f.time_s(i), &s2, &mut other);
+                drop(sock.send_to(&other, to));
+            }
+            // NaN fields.
+            5 => {
+                let mut s2 = *s;
+                s2[damage_monitor::telemetry::Channel::Eas.index()] = f64::NAN;
+                let mut nan = Vec::new();
+                AutopilotEncoder::new(1).encode(f.time_s(i), &s2, &mut nan);
+                drop(sock.send_to(&nan, to));
+            }
+            _ => {}
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let r = d.stop();
+    let log = std::fs::read_to_string(dir.join("alerts.jsonl")).unwrap_or_default();
+    assert!(
+        !log.contains("\"damage\""),
+        "false alarm under hostile input: {log}"
+    );
+    assert_eq!(r.damage_alerts, 0);
+    assert!(r.ingest.garbage_bytes > 0, "{r:?}");
+    assert!(r.ingest.truncated > 0, "{r:?}");
+    assert!(r.ingest.bad_crc > 0, "{r:?}");
+    assert!(r.ingest.wrong_system > 0, "{r:?}");
+    assert!(r.ingest.non_finite > 0, "{r:?}");
+    assert!(r.ingest.out_of_order > 0, "{r:?}");
+    // The genuine stream still got through and was scored.
+    assert!(r.ingest.samples >= 1590, "{r:?}");
+    assert_eq!(
+        r.state,
+        Some(damage_monitor::scorer::MonitorState::Monitoring),
+        "{r:?}"
+    );
+}
