@@ -19,5 +19,10 @@ fn flight(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, flight);
+criterion_group! {
+    name = benches;
+    // No HTML plots: criterion's plotters text would need a system font.
+    config = Criterion::default().without_plots();
+    targets = flight
+}
 criterion_main!(benches);

@@ -25,8 +25,34 @@ fn tick(c: &mut Criterion) {
             black_box(scratch.proba[0])
         })
     });
+    let mut feats = vec![0.0f32; model.features.n_features()];
+    g.bench_function("features_only", |b| {
+        b.iter(|| {
+            damage_monitor::features::extract(&model.features, black_box(window), &mut feats);
+            black_box(feats[0])
+        })
+    });
+    let mut scores = vec![0.0f32; model.projection.n_components()];
+    g.bench_function("projection_only", |b| {
+        b.iter(|| {
+            model.projection.project(black_box(&feats), &mut scores);
+            black_box(scores[0])
+        })
+    });
+    let mut proba = vec![0.0f32; model.n_classes()];
+    g.bench_function("forest_only", |b| {
+        b.iter(|| {
+            model.forest.predict_proba(black_box(&scores), &mut proba);
+            black_box(proba[0])
+        })
+    });
     g.finish();
 }
 
-criterion_group!(benches, tick);
+criterion_group! {
+    name = benches;
+    // No HTML plots: criterion's plotters text would need a system font.
+    config = Criterion::default().without_plots();
+    targets = tick
+}
 criterion_main!(benches);

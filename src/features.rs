@@ -18,7 +18,7 @@
 //!
 //! Optionally ([`FeatureSpec::recent_samples`] > 0) a second block follows the window: the last
 //! `recent_samples` samples again, each as its change `d` since the first of them, compressed as
-//! `recent_weight * asinh(d / recent_scale)`, where the scale is the spread of such changes over
+//! `recent_weight * asinh(d / recent_scale)` (a fast asinh, [`compress`]), where the scale is the spread of such changes over
 //! the nominal training windows (floored at the sensor noise). The compression keeps the small
 //! changes of the first tenths of a second after damage apart from zero, while the large
 //! changes of a rolling or departing aircraft do not swamp them. A 5 s window holds only 2 % post-onset samples
@@ -78,6 +78,9 @@ pub struct FeatureSpec {
     pub recent_weight: f32,
     /// Per-channel divisor of the recent changes.
     pub recent_scales: [f32; N_CHANNELS],
+    /// The window block keeps every this many samples, counted back from the newest (1: all,
+    /// as the paper). The recent block always keeps every sample.
+    pub long_stride: usize,
 }
 
 impl FeatureSpec {
@@ -90,12 +93,18 @@ impl FeatureSpec {
             recent_samples: 0,
             recent_weight: 1.0,
             recent_scales: [1.0; N_CHANNELS],
+            long_stride: 1,
         }
+    }
+
+    /// Samples kept in the window block.
+    pub fn long_samples(&self) -> usize {
+        (self.window_samples.saturating_sub(1)) / self.long_stride.max(1) + 1
     }
 
     /// Length of the feature vector.
     pub fn n_features(&self) -> usize {
-        (self.window_samples + self.recent_samples) * N_CHANNELS
+        (self.long_samples() + self.recent_samples) * N_CHANNELS
     }
 
     /// Check the spec is usable: at least two samples, finite positive scales.
@@ -116,6 +125,12 @@ impl FeatureSpec {
                     c.name()
                 ));
             }
+        }
+        if self.long_stride == 0 || self.long_stride > self.window_samples {
+            return Err(format!(
+                "window stride {} must be in 1..={}",
+                self.long_stride, self.window_samples
+            ));
         }
         if self.recent_samples == 1 || self.recent_samples > self.window_samples {
             return Err(format!(
@@ -141,23 +156,49 @@ impl FeatureSpec {
     }
 }
 
+/// The recent block's compression: `asinh`, computed with a fast, portable logarithm
+/// (`ln` of the mantissa by its atanh series to the 7th power, absolute error below 2e-5), the
+/// same bits in training and on board and several times cheaper than the library `asinh`.
+#[inline]
+pub fn compress(x: f32) -> f32 {
+    let a = x.abs();
+    // asinh(a) = ln(a + sqrt(a^2 + 1)), argument >= 1.
+    let y = a + (a * a + 1.0).sqrt();
+    let bits = y.to_bits();
+    let e = ((bits >> 23) & 0xff) as i32 - 127;
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let t = (m - 1.0) / (m + 1.0);
+    let t2 = t * t;
+    let ln_m = 2.0 * t * (1.0 + t2 * (1.0 / 3.0 + t2 * (0.2 + t2 * (1.0 / 7.0))));
+    let ln_y = e as f32 * std::f32::consts::LN_2 + ln_m;
+    ln_y.copysign(x)
+}
+
 fn wrap180(d: f64) -> f64 {
+    // Consecutive samples rarely differ by more than half a turn: keep those exact and cheap.
+    if d > -180.0 && d <= 180.0 {
+        return d;
+    }
     let w = (d + 180.0).rem_euclid(360.0) - 180.0;
     if w == -180.0 { 180.0 } else { w }
 }
 
-/// The transformed (unscaled) value of every channel of `window[i]`, for all `i`, passed to
-/// `emit(i, channel_values)` oldest first. Allocation-free.
+/// The transformed (unscaled) value of every channel of `window[i]`, for every `i` that
+/// `keep(i)` accepts, passed to `emit(i, channel_values)` (in no particular order).
+/// Allocation-free.
 fn transformed(
     kind: FeatureKind,
     window: &[Sample],
+    keep: impl Fn(usize) -> bool,
     mut emit: impl FnMut(usize, &[f64; N_CHANNELS]),
 ) {
     let Some(last) = window.last() else { return };
     match kind {
         FeatureKind::Paper => {
             for (i, s) in window.iter().enumerate() {
-                emit(i, s);
+                if keep(i) {
+                    emit(i, s);
+                }
             }
         }
         FeatureKind::Invariant => {
@@ -180,6 +221,9 @@ fn transformed(
                     let newer = &window[i + 1];
                     roll_u -= wrap180(newer[roll] - s[roll]);
                     yaw_u -= wrap180(newer[yaw] - s[yaw]);
+                }
+                if !keep(i) {
+                    continue;
                 }
                 let [north, east, up] = offset.of(s);
                 let mut v = *s;
@@ -204,32 +248,44 @@ pub fn extract(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     assert_eq!(out.len(), spec.n_features(), "feature buffer length");
     let inv = spec.scales.map(|s| 1.0 / s as f64);
     let w = spec.window_samples;
-    let (long, recent) = out.split_at_mut(w * N_CHANNELS);
-    transformed(spec.kind, window, |i, v| {
-        let row = &mut long[i * N_CHANNELS..(i + 1) * N_CHANNELS];
-        for c in 0..N_CHANNELS {
-            row[c] = (v[c] * inv[c]) as f32;
+    let stride = spec.long_stride.max(1);
+    // The kept samples are w-1, w-1-stride, ...: those with (i - offset) % stride == 0.
+    let offset = (w - 1) % stride;
+    let r = spec.recent_samples;
+    let (long, recent) = out.split_at_mut(spec.long_samples() * N_CHANNELS);
+    let in_long = |i: usize| i >= offset && (i - offset) % stride == 0;
+    let keep = |i: usize| in_long(i) || (r > 0 && i >= w - r);
+    transformed(spec.kind, window, keep, |i, v| {
+        if in_long(i) {
+            let j = (i - offset) / stride;
+            let row = &mut long[j * N_CHANNELS..(j + 1) * N_CHANNELS];
+            for c in 0..N_CHANNELS {
+                row[c] = (v[c] * inv[c]) as f32;
+            }
+        }
+        if r > 0 && i >= w - r {
+            // Unscaled for now; made into changes below.
+            let row = &mut recent[(i + r - w) * N_CHANNELS..(i + r - w + 1) * N_CHANNELS];
+            for c in 0..N_CHANNELS {
+                row[c] = v[c] as f32;
+            }
         }
     });
-    let r = spec.recent_samples;
     if r == 0 {
         return;
     }
-    // Changes since the first recent sample, from the scaled long block: undo its scale, apply
-    // the recent one and the weight.
-    let mut gain = [0.0f32; N_CHANNELS];
-    for (g, (s, r)) in gain
-        .iter_mut()
-        .zip(spec.scales.iter().zip(&spec.recent_scales))
-    {
-        *g = s / r;
+    // Changes since the first recent sample, newest first so that the first row is read
+    // before it is overwritten.
+    let mut inv_r = [0.0f32; N_CHANNELS];
+    for (g, s) in inv_r.iter_mut().zip(&spec.recent_scales) {
+        *g = 1.0 / s;
     }
-    let first = (w - r) * N_CHANNELS;
-    for j in 0..r {
-        let src = (w - r + j) * N_CHANNELS;
+    let mut first = [0.0f32; N_CHANNELS];
+    first.copy_from_slice(&recent[..N_CHANNELS]);
+    for j in (0..r).rev() {
         for c in 0..N_CHANNELS {
-            recent[j * N_CHANNELS + c] =
-                ((long[src + c] - long[first + c]) * gain[c]).asinh() * spec.recent_weight;
+            let d = recent[j * N_CHANNELS + c] - first[c];
+            recent[j * N_CHANNELS + c] = compress(d * inv_r[c]) * spec.recent_weight;
         }
     }
 }
@@ -237,7 +293,7 @@ pub fn extract(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
 /// The transformed (unscaled) values of a window, oldest first (allocates; for training).
 pub fn transformed_window(kind: FeatureKind, window: &[Sample]) -> Vec<[f64; N_CHANNELS]> {
     let mut out = vec![[0.0; N_CHANNELS]; window.len()];
-    transformed(kind, window, |i, v| out[i] = *v);
+    transformed(kind, window, |_| true, |i, v| out[i] = *v);
     out
 }
 
@@ -253,7 +309,7 @@ pub struct ScaleFit {
 impl ScaleFit {
     /// Add every sample of one window.
     pub fn add(&mut self, kind: FeatureKind, window: &[Sample]) {
-        transformed(kind, window, |_, v| self.add_values(v));
+        transformed(kind, window, |_| true, |_, v| self.add_values(v));
     }
 
     /// Add one vector of channel values.
@@ -385,10 +441,11 @@ mod tests {
         let mut f = vec![0.0; spec.n_features()];
         extract(&spec, &w, &mut f);
         let t = transformed_window(FeatureKind::Invariant, &w);
-        let base = w.len() * N_CHANNELS;
+        let base = spec.long_samples() * N_CHANNELS;
         for j in 0..21 {
             for c in 0..N_CHANNELS {
-                let want = ((t[w.len() - 21 + j][c] - t[w.len() - 21][c]) / 0.5).asinh() * 2.0;
+                let x = (t[w.len() - 21 + j][c] - t[w.len() - 21][c]) / 0.5;
+                let want = x.asinh() * 2.0;
                 let got = f[base + j * N_CHANNELS + c] as f64;
                 assert!(
                     (got - want).abs() <= 1e-3 * want.abs().max(1.0),
@@ -398,6 +455,39 @@ mod tests {
         }
         spec.recent_samples = 1;
         assert!(spec.validate().is_err());
+    }
+
+    #[test]
+    fn the_fast_asinh_matches_the_library_one() {
+        let mut worst = 0.0f32;
+        for k in -200_000..=200_000 {
+            let x = k as f32 * 0.05 * (1.0 + (k as f32).abs() * 1e-4);
+            worst = worst.max((compress(x) - x.asinh()).abs());
+        }
+        assert!(worst < 2e-5, "{worst}");
+        assert_eq!(compress(0.0), 0.0);
+    }
+
+    #[test]
+    fn a_strided_window_keeps_every_nth_sample_ending_at_the_newest() {
+        let w = window_of(Origin::default());
+        let full = FeatureSpec::unscaled(FeatureKind::Invariant, w.len());
+        let mut strided = full.clone();
+        strided.long_stride = 4;
+        assert_eq!(strided.long_samples(), 251);
+        let mut a = vec![0.0; full.n_features()];
+        let mut b = vec![0.0; strided.n_features()];
+        extract(&full, &w, &mut a);
+        extract(&strided, &w, &mut b);
+        for j in 0..251 {
+            let i = 4 * j;
+            assert_eq!(
+                b[j * N_CHANNELS..(j + 1) * N_CHANNELS],
+                a[i * N_CHANNELS..(i + 1) * N_CHANNELS]
+            );
+        }
+        strided.long_stride = 0;
+        assert!(strided.validate().is_err());
     }
 
     #[test]

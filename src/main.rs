@@ -140,6 +140,9 @@ struct TrainArgs {
     /// Weight of the recent-change block.
     #[arg(long, default_value_t = 3.0)]
     recent_weight: f32,
+    /// Spacing of the samples kept in the 5 s window, s (0: every sample, as the paper).
+    #[arg(long, default_value_t = 0.02)]
+    long_period_s: f64,
     /// Write the training figures (CPVE, OOB error) and the test evaluation here.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -598,6 +601,7 @@ fn run_train(a: &TrainArgs) -> Result<u8> {
         cfg.onset = dataset::Onset::Range(x, y);
     }
     cfg.recent_weight = a.recent_weight;
+    cfg.long_period_s = a.long_period_s;
     cfg.progress = true;
     if a.flights_per_class == 0 || a.trees == 0 {
         bail!(UsageError(

@@ -36,7 +36,7 @@ use crate::telemetry::{Channel, N_CHANNELS};
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"DMGMODEL";
 /// Version of the layout and of the payload's field order.
-pub const FORMAT_VERSION: u16 = 2;
+pub const FORMAT_VERSION: u16 = 3;
 /// Header length in bytes.
 pub const HEADER_LEN: usize = 24;
 

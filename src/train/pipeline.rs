@@ -46,6 +46,9 @@ pub struct TrainConfig {
     pub recent_s: f64,
     /// Weight of the recent-change block.
     pub recent_weight: f32,
+    /// Spacing of the samples kept in the 5 s window block, s (0: every sample, as the paper;
+    /// the shipped models: 0.02, i.e. 50 Hz, which keeps the basis in cache at 200 Hz).
+    pub long_period_s: f64,
     /// Feature transform.
     pub features: FeatureKind,
     /// Window labelling.
@@ -79,6 +82,7 @@ impl TrainConfig {
             early_windows_s: vec![0.1, 0.2, 0.3, 0.4],
             recent_s: 0.5,
             recent_weight: 3.0,
+            long_period_s: 0.02,
             features: FeatureKind::Invariant,
             labeling: Labeling::Honest,
             cpve_threshold: 0.99,
@@ -219,6 +223,13 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
             cfg.recent_s
         )));
     }
+    if !(cfg.long_period_s >= 0.0 && cfg.long_period_s <= cfg.window_s) {
+        return Err(TrainError::Config(format!(
+            "window sample spacing {} s out of range",
+            cfg.long_period_s
+        )));
+    }
+    spec.long_stride = ((cfg.long_period_s * cfg.rate_hz).round() as usize).max(1);
     if cfg.recent_s > 0.0 {
         spec.recent_samples = ((cfg.recent_s * cfg.rate_hz).round() as usize + 1).max(2);
         spec.recent_weight = cfg.recent_weight;
