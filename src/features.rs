@@ -253,7 +253,7 @@ pub fn extract(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     let offset = (w - 1) % stride;
     let r = spec.recent_samples;
     let (long, recent) = out.split_at_mut(spec.long_samples() * N_CHANNELS);
-    let in_long = |i: usize| i >= offset && (i - offset) % stride == 0;
+    let in_long = |i: usize| i >= offset && (i - offset).is_multiple_of(stride);
     let keep = |i: usize| in_long(i) || (r > 0 && i >= w - r);
     transformed(spec.kind, window, keep, |i, v| {
         if in_long(i) {
