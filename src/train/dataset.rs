@@ -73,7 +73,19 @@ pub struct LabeledFlight {
 /// # Errors
 /// The first [`SimError`].
 pub fn simulate_set(spec: &SetSpec) -> Result<Vec<LabeledFlight>, SimError> {
+    simulate_set_with_progress(spec, &indicatif::ProgressBar::hidden())
+}
+
+/// [`simulate_set`], advancing `progress` by one per flight.
+///
+/// # Errors
+/// The first [`SimError`].
+pub fn simulate_set_with_progress(
+    spec: &SetSpec,
+    progress: &indicatif::ProgressBar,
+) -> Result<Vec<LabeledFlight>, SimError> {
     let n = spec.flights_per_class * DamageCase::ALL.len();
+    progress.set_length(n as u64);
     let design = latin_hypercube(n, spec.seed);
     let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0x6f6e_7365_7473_6565);
     let onsets: Vec<f64> = (0..n)
@@ -98,6 +110,7 @@ pub fn simulate_set(spec: &SetSpec) -> Result<Vec<LabeledFlight>, SimError> {
                 .wrapping_mul(0x9e37_79b9_7f4a_7c15)
                 .wrapping_add(i as u64);
             let run = sim::simulate(&fs)?;
+            progress.inc(1);
             Ok(LabeledFlight {
                 class,
                 onset_s: onsets[i],

@@ -166,6 +166,20 @@ fn stage(progress: bool, msg: &str) -> ProgressBar {
     pb
 }
 
+fn bar(progress: bool, msg: &str) -> ProgressBar {
+    let pb = if progress {
+        ProgressBar::new(0)
+    } else {
+        ProgressBar::hidden()
+    };
+    pb.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} [{elapsed_precise}] {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.set_message(msg.to_string());
+    pb
+}
+
 /// Run the training.
 ///
 /// # Errors
@@ -191,11 +205,8 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     let [train_seed, val_seed, test_seed, forest_seed] = cfg.seeds();
     let train_set = cfg.set(0, cfg.flights_per_class);
 
-    let pb = stage(
-        cfg.progress,
-        &format!("simulating {} training flights", 6 * cfg.flights_per_class),
-    );
-    let flights = dataset::simulate_set(&train_set)?;
+    let pb = bar(cfg.progress, "simulating the training flights");
+    let flights = dataset::simulate_set_with_progress(&train_set, &pb)?;
     pb.finish_with_message(format!("simulated {} training flights", flights.len()));
 
     let window_samples = (cfg.window_s * cfg.rate_hz).round() as usize + 1;
@@ -327,8 +338,12 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         evaluation: None,
     };
 
-    let pb = stage(cfg.progress, "scoring the validation flights tick by tick");
-    let validation = dataset::simulate_set(&cfg.set(1, cfg.validation_flights_per_class))?;
+    let pb = bar(
+        cfg.progress,
+        "simulating and scoring the validation flights tick by tick",
+    );
+    let validation =
+        dataset::simulate_set_with_progress(&cfg.set(1, cfg.validation_flights_per_class), &pb)?;
     let traces = evaluate::traces(&model, &validation, false);
     let (probs, steps) = evaluate::paper_grid();
     let (rule, grid) =
