@@ -152,8 +152,9 @@ struct AlertStats {
     log_errors: u64,
 }
 
+/// Median, 99th percentile and maximum (sorts in place, unstable: no allocation).
 fn percentiles(v: &mut [f64]) -> [f64; 3] {
-    v.sort_by(f64::total_cmp);
+    v.sort_unstable_by(f64::total_cmp);
     let q = |p: f64| {
         if v.is_empty() {
             f64::NAN
@@ -233,13 +234,13 @@ impl Daemon {
                 })?
         };
         let scorer = {
-            let (ring, sd) = (ring.clone(), shutdown.clone());
+            let (ring, drops, sd) = (ring.clone(), ring_drops.clone(), shutdown.clone());
             let max_age = config.scorer.max_age_s;
             let summary = config.scorer.summary_interval_s;
             let model = model.clone();
             std::thread::Builder::new()
                 .name("scorer".into())
-                .spawn(move || scorer_loop(model, max_age, summary, &ring, &tx, &sd))
+                .spawn(move || scorer_loop(model, max_age, summary, &ring, &drops, &tx, &sd))
                 .map_err(|source| DaemonError::Io {
                     what: "scorer thread".into(),
                     source,
@@ -438,16 +439,23 @@ fn scorer_loop(
     max_age_s: f64,
     summary_interval_s: f64,
     ring: &ArrayQueue<Handoff>,
+    ring_drops: &AtomicU64,
     tx: &Sender<Event>,
     shutdown: &Shutdown,
 ) -> ScorerStats {
     let period = Duration::from_secs_f64(model.tick_period_s);
     let mut core = ScorerCore::new(model, max_age_s);
     let mut stats = ScorerStats::default();
-    // Bounded statistics: the last hour of ticks at most.
-    let keep = (3600.0 / period.as_secs_f64()) as usize;
-    stats.compute_us.reserve(keep.min(1 << 20));
-    stats.lateness_us.reserve(keep.min(1 << 20));
+    // Bounded statistics: the last hour of ticks, overwritten in a ring.
+    let keep = ((3600.0 / period.as_secs_f64()) as usize).clamp(1, 1 << 20);
+    stats.compute_us.reserve(keep);
+    stats.lateness_us.reserve(keep);
+    // The summary interval's ticks, and scratch to take their percentiles without allocating.
+    let per_summary =
+        ((summary_interval_s / period.as_secs_f64()).ceil() as usize).clamp(1, 1 << 20);
+    let mut window_compute: Vec<f64> = Vec::with_capacity(per_summary);
+    let mut window_late: Vec<f64> = Vec::with_capacity(per_summary);
+    let period_ns = period.as_nanos().max(1) as u64;
     let start = Instant::now();
     let mut k: u64 = 1;
     let mut last_push: Option<Instant> = None;
@@ -458,7 +466,7 @@ fn scorer_loop(
         }
     };
     while !shutdown.is_triggered() {
-        let due = start + period * k as u32;
+        let due = start + Duration::from_nanos(period_ns.saturating_mul(k));
         let now = Instant::now();
         if due > now {
             std::thread::sleep(due - now);
@@ -490,6 +498,14 @@ fn scorer_loop(
         if stats.compute_us.len() < keep {
             stats.compute_us.push(cu);
             stats.lateness_us.push(lu);
+        } else {
+            let i = (stats.ticks as usize) % keep;
+            stats.compute_us[i] = cu;
+            stats.lateness_us[i] = lu;
+        }
+        if window_compute.len() < per_summary {
+            window_compute.push(cu);
+            window_late.push(lu);
         }
         if late > Duration::from_millis(1) {
             stats.late += 1;
@@ -513,14 +529,24 @@ fn scorer_loop(
         stats.detection = core.latched();
         if last_summary.elapsed().as_secs_f64() >= summary_interval_s {
             last_summary = Instant::now();
+            let [c50, c99, _] = percentiles(&mut window_compute);
+            let [_, l99, _] = percentiles(&mut window_late);
             tracing::info!(
                 ticks = stats.ticks,
                 overruns = stats.overruns,
                 skipped = stats.skipped,
-                state = %out.state,
+                compute_p50_us = c50,
+                compute_p99_us = c99,
+                lateness_p99_us = l99,
+                ring_drops = ring_drops.load(Ordering::Relaxed),
+                event_drops = stats.event_drops,
                 samples = core.samples,
+                breaks = core.breaks,
+                state = %out.state,
                 "Scorer summary"
             );
+            window_compute.clear();
+            window_late.clear();
         }
     }
     stats
