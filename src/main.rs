@@ -35,6 +35,9 @@ enum Command {
     Demo(DemoArgs),
     /// Run the monitoring daemon.
     Serve(ServeArgs),
+    /// Measure the scorer tick on this computer: alone, and inside the daemon while it ingests
+    /// 200 Hz MAVLink telemetry on loopback.
+    Bench(BenchArgs),
     /// Check a configuration and its model; print every problem (exit 64 on any).
     Validate(ServeArgs),
     /// Train a model with the paper's protocol and write it with its model card (.json beside it).
@@ -85,6 +88,22 @@ struct DemoArgs {
     /// Speed of the streamed flights (1.0: real time, about 50 s for the six flights).
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Model file (default: the embedded model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Ticks of the scorer alone.
+    #[arg(long, default_value_t = 20_000)]
+    ticks: usize,
+    /// Seconds of live ingest through the daemon (0: skip).
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f64,
+    /// Print the result as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -390,6 +409,118 @@ fn run_serve(a: &ServeArgs) -> Result<u8> {
         Err(DaemonError::Config(m)) => Err(UsageError(m).into()),
         Err(e) => Err(e.into()),
     }
+}
+
+fn run_bench(a: &BenchArgs) -> Result<u8> {
+    use damage_monitor::config::Config;
+    use damage_monitor::daemon::Daemon;
+    use damage_monitor::ingest::Continuity;
+    use damage_monitor::replay::{AutopilotEncoder, Pacing, WireFormat, send_flight};
+    use damage_monitor::scorer::ScorerCore;
+    use std::sync::Arc;
+    use std::time::Instant;
+    if a.ticks == 0 || !(a.seconds.is_finite() && (0.0..=3600.0).contains(&a.seconds)) {
+        bail!(UsageError(
+            "--ticks must be at least 1 and --seconds within 0..=3600".into()
+        ));
+    }
+    let model = Arc::new(match &a.model {
+        Some(p) => damage_monitor::model::Model::load(p)
+            .map_err(|e| UsageError(format!("{}: {e}", p.display())))?,
+        None => damage_monitor::model::shipped_model()?,
+    });
+    let budget_us = model.tick_period_s * 1e6;
+    // The scorer alone: a full window, then one tick per new sample.
+    let mut spec = FlightSpec::paper(DesignPoint::from_seed(1), DamageCase::Nominal);
+    spec.rate_hz = model.sample_rate_hz;
+    spec.duration_s = model.window_s + 2.0;
+    let f = sim::simulate(&spec)?.flight;
+    let mut core = ScorerCore::new(model.clone(), f64::INFINITY);
+    for (i, s) in f.samples.iter().enumerate() {
+        core.push(f.time_s(i), s, Continuity::Continuous);
+    }
+    let mut us = Vec::with_capacity(a.ticks);
+    let last = f.duration_s();
+    for _ in 0..a.ticks {
+        let t0 = Instant::now();
+        let o = core.tick(last);
+        std::hint::black_box(o);
+        us.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    us.sort_by(f64::total_cmp);
+    let q = |p: f64| us[((us.len() - 1) as f64 * p).round() as usize];
+    let alone = serde_json::json!({
+        "ticks": a.ticks, "median_us": q(0.5), "p99_us": q(0.99), "max_us": us[us.len() - 1],
+        "budget_share_median": q(0.5) / budget_us,
+    });
+    let mut live = serde_json::Value::Null;
+    if a.seconds > 0.0 {
+        let dir = std::env::temp_dir().join(format!("damage-monitor-bench-{}", std::process::id()));
+        fs::create_dir_all(&dir)?;
+        let mut cfg = Config::default();
+        cfg.ingest.listen = "udpin:127.0.0.1:0".into();
+        cfg.alerts.file = dir.join("alerts.jsonl");
+        let d = Daemon::start(&cfg, model.clone())?;
+        let mut spec = FlightSpec::paper(DesignPoint::from_seed(1), DamageCase::Nominal);
+        spec.duration_s = a.seconds;
+        let f = sim::simulate(&spec)?.flight;
+        let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
+        let sent = send_flight(
+            &sock,
+            d.local_addr(),
+            &f,
+            WireFormat::Mavlink,
+            Pacing::default(),
+            &mut AutopilotEncoder::new(1),
+        )?;
+        let r = d.stop();
+        let _ = fs::remove_dir_all(&dir);
+        live = serde_json::json!({
+            "seconds": a.seconds, "datagrams_sent": sent, "samples": r.ingest.samples,
+            "ticks": r.ticks, "overruns": r.overruns, "skipped_ticks": r.skipped_ticks,
+            "tick_compute_us": {"median": r.tick_compute_us[0], "p99": r.tick_compute_us[1], "max": r.tick_compute_us[2]},
+            "tick_lateness_us": {"median": r.tick_lateness_us[0], "p99": r.tick_lateness_us[1], "max": r.tick_lateness_us[2]},
+            "ring_drops": r.ring_drops,
+        });
+    }
+    let out = serde_json::json!({
+        "model": {"rate_hz": model.sample_rate_hz, "components": model.projection.n_components(), "trees": model.forest.n_trees(), "features": model.features.n_features()},
+        "tick_budget_us": budget_us, "scorer_alone": alone, "daemon_live": live,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "scorer alone, {} ticks: median {:.1} us, p99 {:.1} us, max {:.1} us ({:.3} % of the {:.0} us budget at the median)",
+            a.ticks,
+            q(0.5),
+            q(0.99),
+            us[us.len() - 1],
+            100.0 * q(0.5) / budget_us,
+            budget_us
+        );
+        if !live.is_null() {
+            println!(
+                "daemon ingesting 200 Hz MAVLink for {} s: {} ticks, {} overruns, {} skipped; compute median/p99/max {:.1}/{:.1}/{:.1} us; lateness median/p99/max {:.0}/{:.0}/{:.0} us; ring drops {}",
+                a.seconds,
+                live["ticks"],
+                live["overruns"],
+                live["skipped_ticks"],
+                live["tick_compute_us"]["median"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+                live["tick_compute_us"]["p99"].as_f64().unwrap_or(f64::NAN),
+                live["tick_compute_us"]["max"].as_f64().unwrap_or(f64::NAN),
+                live["tick_lateness_us"]["median"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+                live["tick_lateness_us"]["p99"].as_f64().unwrap_or(f64::NAN),
+                live["tick_lateness_us"]["max"].as_f64().unwrap_or(f64::NAN),
+                live["ring_drops"]
+            );
+        }
+    }
+    Ok(0)
 }
 
 fn run_demo(a: &DemoArgs) -> Result<u8> {
@@ -756,6 +887,7 @@ fn main() -> ExitCode {
         Command::Sim(a) => run_sim(a),
         Command::Demo(a) => run_demo(a),
         Command::Serve(a) => run_serve(a),
+        Command::Bench(a) => run_bench(a),
         Command::Validate(a) => run_validate(a),
         Command::Train(a) => run_train(a),
         Command::Evaluate(a) => run_evaluate(a),
