@@ -354,15 +354,24 @@ fn ingest_loop(
     let mut resampler = Resampler::new(rate_hz, cfg.max_gap_s);
     let mut buf = [0u8; 2048];
     let mut seen: Vec<SocketAddr> = Vec::new();
+    // A stream break whose sample was dropped (ring full) rides on the next sample instead.
+    let mut carry: Option<Continuity> = None;
     let mut push = |t: f64, s: &Sample, counters: &mut Counters| {
-        let c = resampler.push(t, s, |gt, gs| {
+        let c = resampler.push(t, s, |gt, gs, continuity| {
+            let continuity = match continuity {
+                Continuity::Continuous => carry.take().unwrap_or(Continuity::Continuous),
+                other => other,
+            };
             let h = Handoff {
                 t: gt,
                 sample: *gs,
-                continuity: Continuity::Continuous,
+                continuity,
             };
             if ring.push(h).is_err() {
                 drops.fetch_add(1, Ordering::Relaxed);
+                if continuity != Continuity::Continuous {
+                    carry = Some(continuity);
+                }
             } else {
                 counters.samples += 1;
             }
@@ -370,16 +379,7 @@ fn ingest_loop(
         match c {
             Continuity::Dropped => counters.out_of_order += 1,
             Continuity::Gap | Continuity::TimeJump => {
-                tracing::info!(?c, t, "Telemetry stream restarted");
-                // Tell the scorer the stream broke; the sample that restarted it follows.
-                let h = Handoff {
-                    t,
-                    sample: *s,
-                    continuity: c,
-                };
-                if ring.push(h).is_err() {
-                    drops.fetch_add(1, Ordering::Relaxed);
-                }
+                tracing::info!(?c, t, "Telemetry stream restarted")
             }
             Continuity::Continuous => {}
         }

@@ -393,6 +393,8 @@ pub struct Resampler {
     max_gap_s: f64,
     prev: Option<(f64, Sample)>,
     next_grid: f64,
+    /// A restart not yet passed on with a grid sample.
+    pending_break: Option<Continuity>,
 }
 
 fn lerp_sample(a: &Sample, b: &Sample, f: f64) -> Sample {
@@ -419,42 +421,63 @@ impl Resampler {
             max_gap_s,
             prev: None,
             next_grid: 0.0,
+            pending_break: None,
         }
     }
 
-    /// Feed one sample; grid samples (time, values) go to `emit`, oldest first.
-    pub fn push(&mut self, t: f64, s: &Sample, mut emit: impl FnMut(f64, &Sample)) -> Continuity {
+    /// Feed one sample; grid samples (time, values, continuity) go to `emit`, oldest first. The
+    /// first grid sample after a gap or a time jump carries it, so a consumer resets its
+    /// history before taking that sample.
+    pub fn push(
+        &mut self,
+        t: f64,
+        s: &Sample,
+        mut emit: impl FnMut(f64, &Sample, Continuity),
+    ) -> Continuity {
         let Some((pt, ps)) = self.prev else {
-            self.start(t, s, &mut emit);
+            self.start(t, s, Continuity::Continuous, &mut emit);
             return Continuity::Continuous;
         };
         if t < pt - self.period_s {
-            self.start(t, s, &mut emit);
+            self.start(t, s, Continuity::TimeJump, &mut emit);
             return Continuity::TimeJump;
         }
         if t <= pt {
             return Continuity::Dropped;
         }
         if t - pt > self.max_gap_s {
-            self.start(t, s, &mut emit);
+            self.start(t, s, Continuity::Gap, &mut emit);
             return Continuity::Gap;
         }
         while self.next_grid <= t + 1e-9 {
             let f = ((self.next_grid - pt) / (t - pt)).clamp(0.0, 1.0);
-            emit(self.next_grid, &lerp_sample(&ps, s, f));
+            let c = self.pending_break.take().unwrap_or(Continuity::Continuous);
+            emit(self.next_grid, &lerp_sample(&ps, s, f), c);
             self.next_grid += self.period_s;
         }
         self.prev = Some((t, *s));
         Continuity::Continuous
     }
 
-    fn start(&mut self, t: f64, s: &Sample, emit: &mut impl FnMut(f64, &Sample)) {
+    /// Restart the grid at `t`; the first grid sample after it carries `why`.
+    fn start(
+        &mut self,
+        t: f64,
+        s: &Sample,
+        why: Continuity,
+        emit: &mut impl FnMut(f64, &Sample, Continuity),
+    ) {
         // Grid points at whole multiples of the period, so every flight's grid is the same.
         let first = (t / self.period_s).ceil() * self.period_s;
         self.prev = Some((t, *s));
         self.next_grid = first;
+        self.pending_break = (why != Continuity::Continuous).then_some(why);
         if (first - t).abs() < 1e-9 {
-            emit(first, s);
+            emit(
+                first,
+                s,
+                self.pending_break.take().unwrap_or(Continuity::Continuous),
+            );
             self.next_grid += self.period_s;
         }
     }
@@ -597,23 +620,44 @@ mod tests {
             x
         };
         assert_eq!(
-            r.push(0.0, &s(0.0), |t, x| out.push((t, x[3]))),
+            r.push(0.0, &s(0.0), |t, x, _| out.push((t, x[3]))),
             Continuity::Continuous
         );
         assert_eq!(
-            r.push(0.033, &s(33.0), |t, x| out.push((t, x[3]))),
+            r.push(0.033, &s(33.0), |t, x, _| out.push((t, x[3]))),
             Continuity::Continuous
         );
         assert_eq!(
-            r.push(0.061, &s(61.0), |t, x| out.push((t, x[3]))),
+            r.push(0.061, &s(61.0), |t, x, _| out.push((t, x[3]))),
             Continuity::Continuous
         );
         let ts: Vec<f64> = out.iter().map(|p| (p.0 * 1000.0).round()).collect();
         assert_eq!(ts, vec![0.0, 20.0, 40.0, 60.0]);
         assert!((out[1].1 - 20.0).abs() < 1e-9 && (out[2].1 - 40.0).abs() < 1e-9);
-        assert_eq!(r.push(0.061, &s(1.0), |_, _| {}), Continuity::Dropped);
-        assert_eq!(r.push(0.5, &s(1.0), |_, _| {}), Continuity::Gap);
-        assert_eq!(r.push(0.1, &s(1.0), |_, _| {}), Continuity::TimeJump);
+        assert_eq!(r.push(0.061, &s(1.0), |_, _, _| {}), Continuity::Dropped);
+        let mut tags = Vec::new();
+        assert_eq!(
+            r.push(0.5, &s(1.0), |t, _, c| tags.push((t, c))),
+            Continuity::Gap
+        );
+        assert_eq!(
+            r.push(0.51, &s(1.0), |t, _, c| tags.push((t, c))),
+            Continuity::Continuous
+        );
+        // The gap is passed on with the first grid sample after it, on the grid.
+        assert_eq!(tags, vec![(0.5, Continuity::Gap)]);
+        tags.clear();
+        assert_eq!(
+            r.push(0.105, &s(1.0), |t, _, c| tags.push((t, c))),
+            Continuity::TimeJump
+        );
+        assert!(tags.is_empty(), "0.105 is off the grid: nothing yet");
+        r.push(0.121, &s(1.0), |t, _, c| tags.push((t, c)));
+        assert_eq!(tags.len(), 1);
+        assert!(
+            (tags[0].0 - 0.12).abs() < 1e-9 && tags[0].1 == Continuity::TimeJump,
+            "{tags:?}"
+        );
         // Yaw is interpolated the short way round 360.
         let mut r = Resampler::new(10.0, 1.0);
         let mut y = Vec::new();
@@ -621,8 +665,8 @@ mod tests {
         a[Channel::Yaw.index()] = 350.0;
         let mut b = a;
         b[Channel::Yaw.index()] = 10.0;
-        r.push(0.0, &a, |_, x| y.push(x[Channel::Yaw.index()]));
-        r.push(0.2, &b, |_, x| y.push(x[Channel::Yaw.index()]));
+        r.push(0.0, &a, |_, x, _| y.push(x[Channel::Yaw.index()]));
+        r.push(0.2, &b, |_, x, _| y.push(x[Channel::Yaw.index()]));
         assert_eq!(y.len(), 3);
         assert!(
             (y[1] - 0.0).abs() < 1e-9 || (y[1] - 360.0).abs() < 1e-9,
