@@ -354,6 +354,7 @@ fn ingest_loop(
     let mut resampler = Resampler::new(rate_hz, cfg.max_gap_s);
     let mut buf = [0u8; 2048];
     let mut seen: Vec<SocketAddr> = Vec::new();
+    let mut rejects = RejectLog::default();
     // A stream break whose sample was dropped (ring full) rides on the next sample instead.
     let mut carry: Option<Continuity> = None;
     let mut push = |t: f64, s: &Sample, counters: &mut Counters| {
@@ -430,8 +431,54 @@ fn ingest_loop(
                 push(*t, s, &mut counters);
             }
         }
+        rejects.note(&counters, from);
     }
     (counters, assembler.stale)
+}
+
+/// Logs rejected input once per kind, then at most once a minute per kind with the count since.
+#[derive(Debug, Default)]
+struct RejectLog {
+    last: [u64; 9],
+    logged_at: [Option<Instant>; 9],
+}
+
+impl RejectLog {
+    fn note(&mut self, c: &Counters, from: SocketAddr) {
+        let now = [
+            c.garbage_bytes,
+            c.truncated,
+            c.bad_crc,
+            c.unknown_message,
+            c.parse_error,
+            c.wrong_system,
+            c.non_finite,
+            c.bad_native,
+            c.out_of_order,
+        ];
+        const KIND: [&str; 9] = [
+            "garbage bytes",
+            "truncated frames",
+            "frames with a bad CRC",
+            "unknown messages",
+            "unparsable payloads",
+            "frames from another system",
+            "non-finite values",
+            "bad native frames",
+            "out-of-order or duplicated samples",
+        ];
+        for k in 0..9 {
+            if now[k] == self.last[k] {
+                continue;
+            }
+            let due = self.logged_at[k].is_none_or(|t| t.elapsed() >= Duration::from_secs(60));
+            if due {
+                tracing::warn!(%from, total = now[k], since_last_report = now[k] - self.last[k], "Rejected telemetry: {}", KIND[k]);
+                self.last[k] = now[k];
+                self.logged_at[k] = Some(Instant::now());
+            }
+        }
+    }
 }
 
 fn scorer_loop(
