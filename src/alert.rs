@@ -6,8 +6,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use mavlink::dialects::ardupilotmega::{
-    HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavSeverity, MavState, MavType,
-    STATUSTEXT_DATA,
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavMessage, MavModeFlag,
+    MavSeverity, MavState, MavType, NAMED_VALUE_FLOAT_DATA, STATUSTEXT_DATA,
 };
 use mavlink::{MavHeader, MavlinkVersion};
 use serde::Serialize;
@@ -99,6 +99,70 @@ pub fn heartbeat_frame(system_id: u8, sequence: u8, state: MonitorState) -> Vec<
         mavlink_version: 3,
     });
     encode(&msg, system_id, sequence)
+}
+
+/// NAMED_VALUE_FLOAT names of the class probabilities, in class order (at most 10 bytes).
+pub const PROBABILITY_NAMES: [&str; 6] = [
+    "dm_nominal",
+    "dm_wing",
+    "dm_elev",
+    "dm_stab",
+    "dm_rudder",
+    "dm_tail",
+];
+
+/// One NAMED_VALUE_FLOAT frame per class probability, appended to `out` (one datagram).
+pub fn probability_frames(
+    proba: &[f32],
+    time_boot_ms: u32,
+    system_id: u8,
+    sequence: &mut u8,
+    out: &mut Vec<u8>,
+) {
+    for (name, p) in PROBABILITY_NAMES.iter().zip(proba) {
+        let mut n = [0u8; 10];
+        n[..name.len()].copy_from_slice(name.as_bytes());
+        let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+            time_boot_ms,
+            value: *p,
+            name: n.into(),
+        });
+        out.extend(encode(&msg, system_id, *sequence));
+        *sequence = sequence.wrapping_add(1);
+    }
+}
+
+/// Message ids the daemon reads, for MAV_CMD_SET_MESSAGE_INTERVAL: ATTITUDE,
+/// GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA.
+pub const TELEMETRY_MESSAGE_IDS: [u32; 4] = [30, 33, 74, 11020];
+
+/// COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL frames asking `target_system` for each message the
+/// daemon reads at `rate_hz`, appended to `out`.
+pub fn message_interval_frames(
+    target_system: u8,
+    rate_hz: f64,
+    system_id: u8,
+    sequence: &mut u8,
+    out: &mut Vec<u8>,
+) {
+    let interval_us = (1e6 / rate_hz).round() as f32;
+    for id in TELEMETRY_MESSAGE_IDS {
+        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: id as f32,
+            param2: interval_us,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            target_system,
+            target_component: 1,
+            confirmation: 0,
+        });
+        out.extend(encode(&msg, system_id, *sequence));
+        *sequence = sequence.wrapping_add(1);
+    }
 }
 
 /// The append-only alert log. [`AlertLog::append`] returns only after the line is on disk

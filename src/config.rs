@@ -2,10 +2,11 @@
 //! key names, defaults that work out of the box (the embedded model, MAVLink on
 //! `udpin:127.0.0.1:14550`). [`Config::problems`] lists every problem at once (`validate`).
 
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
+
+use crate::link::Endpoint;
 
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Deserialize, Default)]
@@ -19,6 +20,43 @@ pub struct Config {
     pub scorer: ScorerConfig,
     /// Pilot alerts.
     pub alerts: AlertConfig,
+    /// Recording what is ingested.
+    pub record: RecordConfig,
+}
+
+/// Recording the ingested MAVLink frames to a .tlog.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordConfig {
+    /// The .tlog to append to; absent: no recording.
+    pub path: Option<PathBuf>,
+    /// Rotate the file when it would grow past this many bytes.
+    pub rotate_bytes: u64,
+    /// Rotated files kept (`path.1` newest ... `path.N`); older ones are deleted.
+    pub keep_files: usize,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        RecordConfig {
+            path: None,
+            rotate_bytes: 64 << 20,
+            keep_files: 8,
+        }
+    }
+}
+
+/// What drives the scorer's ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Clock {
+    /// An absolute schedule on the monotonic wall clock (flight).
+    #[default]
+    Wall,
+    /// Telemetry time: a tick whenever telemetry time passes the next tick time, so a
+    /// recording replayed faster than real time gets the decisions real time would give.
+    /// Ingest then waits for the scorer instead of dropping samples.
+    Telemetry,
 }
 
 /// Which model to load.
@@ -33,8 +71,9 @@ pub struct ModelConfig {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct IngestConfig {
-    /// Where to listen: `udpin:HOST:PORT`. MAVLink 1/2 and the simulator's native frames are
-    /// both accepted on it (told apart by their first byte).
+    /// The telemetry link: `udpin:HOST:PORT`, `udpout:HOST:PORT`, `tcpout:HOST:PORT`,
+    /// `tcpin:HOST:PORT` or `serial:DEVICE:BAUD`. MAVLink 1/2 and (on UDP) the simulator's
+    /// native frames are accepted (told apart by their first bytes).
     pub listen: String,
     /// MAVLink system id of the autopilot; frames from other systems are counted and dropped.
     pub autopilot_system_id: u8,
@@ -45,6 +84,9 @@ pub struct IngestConfig {
     pub stale_s: f64,
     /// A longer silence between samples restarts the window, s.
     pub max_gap_s: f64,
+    /// Ask the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL) to send ATTITUDE, GLOBAL_POSITION_INT,
+    /// VFR_HUD and AOA_SSA at this rate, Hz; 0: do not ask.
+    pub request_message_rate_hz: f64,
 }
 
 impl Default for IngestConfig {
@@ -55,6 +97,7 @@ impl Default for IngestConfig {
             queue_capacity: 4096,
             stale_s: 0.5,
             max_gap_s: 0.25,
+            request_message_rate_hz: 0.0,
         }
     }
 }
@@ -67,6 +110,8 @@ pub struct ScorerConfig {
     pub max_age_s: f64,
     /// Log a summary line this often, s.
     pub summary_interval_s: f64,
+    /// `wall` (flight) or `telemetry` (replays faster than real time).
+    pub clock: Clock,
 }
 
 impl Default for ScorerConfig {
@@ -74,6 +119,7 @@ impl Default for ScorerConfig {
         ScorerConfig {
             max_age_s: 0.5,
             summary_interval_s: 60.0,
+            clock: Clock::Wall,
         }
     }
 }
@@ -88,6 +134,9 @@ pub struct AlertConfig {
     pub repeat_interval_s: f64,
     /// MAVLink system id the daemon sends as (usually the autopilot's own system).
     pub system_id: u8,
+    /// Also send the class probabilities every tick as NAMED_VALUE_FLOAT (`dm_nominal`,
+    /// `dm_wing`, `dm_elev`, `dm_stab`, `dm_rudder`, `dm_tail`) for ground-station graphs.
+    pub named_value_float: bool,
 }
 
 impl Default for AlertConfig {
@@ -96,6 +145,7 @@ impl Default for AlertConfig {
             file: PathBuf::from("damage-monitor-alerts.jsonl"),
             repeat_interval_s: 5.0,
             system_id: 1,
+            named_value_float: false,
         }
     }
 }
@@ -129,13 +179,9 @@ pub enum ConfigError {
     },
 }
 
-/// Parse `udpin:HOST:PORT`.
-pub fn parse_listen(s: &str) -> Result<SocketAddr, String> {
-    let Some(addr) = s.strip_prefix("udpin:") else {
-        return Err(format!("ingest.listen `{s}`: expected udpin:HOST:PORT"));
-    };
-    addr.parse()
-        .map_err(|e| format!("ingest.listen `{s}`: {e}"))
+/// Parse the telemetry link (`ingest.listen`).
+pub fn parse_listen(s: &str) -> Result<Endpoint, String> {
+    s.parse::<Endpoint>().map_err(|e| format!("ingest.listen {e}"))
 }
 
 impl Config {
@@ -196,6 +242,23 @@ impl Config {
         if self.alerts.file.as_os_str().is_empty() {
             p.push("alerts.file must name a file".into());
         }
+        let r = self.ingest.request_message_rate_hz;
+        if !(r.is_finite() && (0.0..=1000.0).contains(&r)) {
+            p.push(format!(
+                "ingest.request_message_rate_hz must be 0 (off) or a rate up to 1000 Hz, got {r}"
+            ));
+        }
+        if let Some(path) = &self.record.path {
+            if path.as_os_str().is_empty() {
+                p.push("record.path must name a file (or be left out)".into());
+            }
+            if self.record.rotate_bytes < 4096 {
+                p.push(format!(
+                    "record.rotate_bytes must be at least 4096, got {}",
+                    self.record.rotate_bytes
+                ));
+            }
+        }
         p
     }
 }
@@ -219,7 +282,7 @@ mod tests {
             Config::from_toml_str("[ingest]\nlisten_port = 5\n", Path::new("a.toml")).unwrap_err();
         assert!(e.to_string().contains("listen_port"), "{e}");
         let e = Config::from_toml_str(
-            "[ingest]\nlisten = \"tcp:1.2.3.4\"\nqueue_capacity = 0\n[scorer]\nmax_age_s = -1\n",
+            "[ingest]\nlisten = \"quic:1.2.3.4:5\"\nqueue_capacity = 0\n[scorer]\nmax_age_s = -1\n",
             Path::new("b.toml"),
         )
         .unwrap_err();

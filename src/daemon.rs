@@ -3,35 +3,41 @@
 //! Three threads, one way:
 //!
 //! ```text
-//! ingest thread:  UDP socket -> decode (MAVLink / native) -> assemble -> resample
-//!                   -> ring (bounded lock-free queue, drop-newest when full, counted)
-//! scorer thread:  absolute 20 Hz schedule: drain ring -> ScorerCore::tick -> events
+//! ingest thread:  link (UDP, TCP, serial) -> ingest::Pipeline (decode MAVLink / native,
+//!                   assemble, resample) -> optional .tlog recording
+//!                   -> ring (bounded lock-free queue; WhenFull::DropNewest on the wall clock,
+//!                      WhenFull::Block on the telemetry clock; drops counted)
+//! scorer thread:  wall clock: absolute 20 Hz schedule: drain ring -> ScorerCore::tick
+//!                 telemetry clock: a tick whenever telemetry time passes the next tick time
 //!                   -> event queue (bounded, drop-newest when full, counted)
 //! alert thread:   event -> alert log (fsync) -> STATUSTEXT to the autopilot and every peer;
-//!                   latched alert repeated; own HEARTBEAT at 1 Hz
+//!                   latched alert repeated; own HEARTBEAT at 1 Hz; optional NAMED_VALUE_FLOAT
+//!                   probabilities and MAV_CMD_SET_MESSAGE_INTERVAL requests
 //! ```
 //!
 //! [`Daemon::start`] takes the configuration and the model and returns a handle; [`run`]
 //! blocks until its shutdown token is triggered. Both stop the same way: ingest stops, the
 //! scorer finishes its tick, the alert thread flushes what it has, and the report comes back.
 
-use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use crossbeam::channel::{Receiver, Sender, TrySendError, bounded};
-use crossbeam::queue::ArrayQueue;
 use mavlink::dialects::ardupilotmega::MavSeverity;
 
 use crate::alert::{self, AlertLog, AlertRecord};
-use crate::config::{Config, parse_listen};
-use crate::ingest::{self, Assembler, Continuity, Counters, Resampler};
+use crate::config::{Clock, Config, parse_listen};
+use crate::ingest::{Continuity, Counters, Pipeline};
+use crate::link::{self, LinkRx, LinkTx};
 use crate::model::Model;
-use crate::scorer::{Detection, MonitorState, ScorerCore};
+use crate::model::rule::MAX_CLASSES;
+use crate::replay::tlog::{self, Recorder};
+use crate::ring::{Ring, WhenFull};
+use crate::scorer::{Detection, MonitorState, ScorerCore, TelemetryClock, TickOutcome};
 use crate::telemetry::Sample;
-
 /// A shutdown token: cheap to clone, triggered once.
 #[derive(Debug, Clone, Default)]
 pub struct Shutdown(Arc<AtomicBool>);
@@ -84,6 +90,8 @@ struct Handoff {
 enum Event {
     State(MonitorState),
     Damage(Detection),
+    /// Class probabilities of one tick (telemetry time of its newest sample).
+    Proba(f64, [f32; MAX_CLASSES]),
 }
 
 /// What the daemon did, returned when it stops.
@@ -95,17 +103,21 @@ pub struct Report {
     pub stale_samples: u64,
     /// Samples dropped because the ring was full.
     pub ring_drops: u64,
+    /// Times ingest waited for the scorer (telemetry clock only).
+    pub ring_waits: u64,
     /// Ticks run.
     pub ticks: u64,
     /// Ticks whose compute exceeded the tick period.
     pub overruns: u64,
-    /// Ticks skipped because the scorer woke too late for them.
+    /// Ticks skipped because the scorer woke too late for them (wall clock) or inside a long
+    /// silence (telemetry clock).
     pub skipped_ticks: u64,
     /// Ticks that woke more than 1 ms late.
     pub late_ticks: u64,
     /// Tick compute time, microseconds: median, 99th percentile, maximum.
     pub tick_compute_us: [f64; 3],
-    /// Tick lateness, microseconds: median, 99th percentile, maximum.
+    /// Tick lateness, microseconds: median, 99th percentile, maximum (0 on the telemetry
+    /// clock).
     pub tick_lateness_us: [f64; 3],
     /// Events dropped because the alert queue was full.
     pub event_drops: u64,
@@ -115,10 +127,20 @@ pub struct Report {
     pub statustext_sent: u64,
     /// Alert-log writes that failed.
     pub alert_log_errors: u64,
+    /// Link read errors other than timeouts.
+    pub link_read_errors: u64,
+    /// TCP connections made or UDP peers first heard from.
+    pub link_connections: u64,
+    /// Frames recorded to the .tlog.
+    pub recorded_frames: u64,
+    /// Recording write errors.
+    pub record_errors: u64,
     /// Final state.
     pub state: Option<MonitorState>,
-    /// Latched detection at the end.
+    /// Latched detection at the end: class, probability, telemetry time.
     pub detection: Option<(String, f32, f64)>,
+    /// Every damage alert the scorer raised: class, probability, telemetry time.
+    pub alerts: Vec<(String, f32, f64)>,
 }
 
 /// A running daemon.
@@ -126,10 +148,20 @@ pub struct Report {
 pub struct Daemon {
     local: SocketAddr,
     shutdown: Shutdown,
-    ingest: Option<JoinHandle<(Counters, u64)>>,
+    ingest: Option<JoinHandle<IngestStats>>,
     scorer: Option<JoinHandle<ScorerStats>>,
     alerts: Option<JoinHandle<AlertStats>>,
-    ring_drops: Arc<AtomicU64>,
+    ring: Arc<Ring<Handoff>>,
+}
+
+#[derive(Debug, Default)]
+struct IngestStats {
+    counters: Counters,
+    stale: u64,
+    read_errors: u64,
+    connections: u64,
+    recorded: u64,
+    record_errors: u64,
 }
 
 #[derive(Debug, Default)]
@@ -143,6 +175,7 @@ struct ScorerStats {
     event_drops: u64,
     state: Option<MonitorState>,
     detection: Option<Detection>,
+    alerts: Vec<Detection>,
 }
 
 #[derive(Debug, Default)]
@@ -153,7 +186,7 @@ struct AlertStats {
 }
 
 /// Median, 99th percentile and maximum (sorts in place, unstable: no allocation).
-fn percentiles(v: &mut [f64]) -> [f64; 3] {
+pub fn percentiles(v: &mut [f64]) -> [f64; 3] {
     v.sort_unstable_by(f64::total_cmp);
     let q = |p: f64| {
         if v.is_empty() {
@@ -172,104 +205,103 @@ fn unix_now() -> f64 {
         .unwrap_or(0.0)
 }
 
+fn spawn<T: Send + 'static>(
+    name: &str,
+    f: impl FnOnce() -> T + Send + 'static,
+) -> Result<JoinHandle<T>, DaemonError> {
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn(f)
+        .map_err(|source| DaemonError::Io {
+            what: format!("{name} thread"),
+            source,
+        })
+}
+
 impl Daemon {
-    /// Bind, open the alert log and start the threads.
+    /// Open the link and the alert log (and the recording), and start the threads.
     ///
     /// # Errors
-    /// [`DaemonError::Config`] for a bad configuration, [`DaemonError::Io`] if the socket or the
-    /// alert log cannot be opened.
+    /// [`DaemonError::Config`] for a bad configuration, [`DaemonError::Io`] if the link, the
+    /// alert log or the recording cannot be opened.
     pub fn start(config: &Config, model: Arc<Model>) -> Result<Daemon, DaemonError> {
         let problems = config.problems();
         if !problems.is_empty() {
             return Err(DaemonError::Config(problems.join("; ")));
         }
-        let addr = parse_listen(&config.ingest.listen).map_err(DaemonError::Config)?;
-        let socket = UdpSocket::bind(addr).map_err(|source| DaemonError::Io {
-            what: format!("cannot bind {addr}"),
-            source,
+        let endpoint = parse_listen(&config.ingest.listen).map_err(DaemonError::Config)?;
+        let (rx, tx, local) = link::open(&endpoint).map_err(|e| DaemonError::Io {
+            what: format!("cannot open the telemetry link {}", e.endpoint),
+            source: e.source,
         })?;
-        if !addr.ip().is_loopback() {
-            tracing::warn!(%addr, "Listening on a non-loopback address: telemetry from the network is accepted");
+        if endpoint.is_exposed() {
+            tracing::warn!(link = %endpoint, "The telemetry link is not on loopback: telemetry from the network is accepted and alerts go onto it");
         }
-        socket
-            .set_read_timeout(Some(Duration::from_millis(20)))
-            .map_err(|source| DaemonError::Io {
-                what: "socket timeout".into(),
-                source,
-            })?;
-        let local = socket.local_addr().map_err(|source| DaemonError::Io {
-            what: "socket address".into(),
-            source,
-        })?;
-        let send_socket = socket.try_clone().map_err(|source| DaemonError::Io {
-            what: "socket clone".into(),
-            source,
-        })?;
         let log = AlertLog::open(&config.alerts.file).map_err(|source| DaemonError::Io {
             what: format!("cannot open the alert log {}", config.alerts.file.display()),
             source,
         })?;
+        let recorder = match &config.record.path {
+            Some(p) => Some(
+                Recorder::open(p, config.record.rotate_bytes, config.record.keep_files)
+                    .map_err(|source| DaemonError::Io {
+                        what: format!("cannot open the telemetry recording {}", p.display()),
+                        source,
+                    })?,
+            ),
+            None => None,
+        };
 
         let shutdown = Shutdown::new();
-        let ring = Arc::new(ArrayQueue::<Handoff>::new(config.ingest.queue_capacity));
-        let ring_drops = Arc::new(AtomicU64::new(0));
-        let peers: Arc<Mutex<Vec<SocketAddr>>> = Arc::new(Mutex::new(Vec::new()));
-        let (tx, rx) = bounded::<Event>(256);
+        let when_full = match config.scorer.clock {
+            Clock::Wall => WhenFull::DropNewest,
+            Clock::Telemetry => WhenFull::Block,
+        };
+        let ring = Arc::new(Ring::<Handoff>::new(config.ingest.queue_capacity, when_full));
+        let (etx, erx) = bounded::<Event>(1024);
 
         let ingest = {
-            let (ring, drops, peers, sd) = (
-                ring.clone(),
-                ring_drops.clone(),
-                peers.clone(),
-                shutdown.clone(),
+            let (ring, sd) = (ring.clone(), shutdown.clone());
+            let pipeline = Pipeline::new(
+                config.ingest.autopilot_system_id,
+                model.sample_rate_hz,
+                config.ingest.stale_s,
+                config.ingest.max_gap_s,
             );
-            let cfg = config.ingest.clone();
-            let rate = model.sample_rate_hz;
-            std::thread::Builder::new()
-                .name("ingest".into())
-                .spawn(move || ingest_loop(socket, &cfg, rate, &ring, &drops, &peers, &sd))
-                .map_err(|source| DaemonError::Io {
-                    what: "ingest thread".into(),
-                    source,
-                })?
+            spawn("ingest", move || ingest_loop(rx, pipeline, recorder, &ring, &sd))?
         };
         let scorer = {
-            let (ring, drops, sd) = (ring.clone(), ring_drops.clone(), shutdown.clone());
-            let max_age = config.scorer.max_age_s;
-            let summary = config.scorer.summary_interval_s;
+            let (ring, sd) = (ring.clone(), shutdown.clone());
+            let cfg = config.scorer.clone();
+            let proba = config.alerts.named_value_float;
             let model = model.clone();
-            std::thread::Builder::new()
-                .name("scorer".into())
-                .spawn(move || scorer_loop(model, max_age, summary, &ring, &drops, &tx, &sd))
-                .map_err(|source| DaemonError::Io {
-                    what: "scorer thread".into(),
-                    source,
-                })?
+            spawn("scorer", move || match cfg.clock {
+                Clock::Wall => wall_loop(model, &cfg, proba, &ring, &etx, &sd),
+                Clock::Telemetry => telemetry_loop(model, &cfg, proba, &ring, &etx, &sd),
+            })?
         };
         let alerts = {
             let cfg = config.alerts.clone();
-            let autopilot_sys = config.ingest.autopilot_system_id;
+            let autopilot = config.ingest.autopilot_system_id;
+            let rate = config.ingest.request_message_rate_hz;
             let sd = shutdown.clone();
-            std::thread::Builder::new()
-                .name("alerts".into())
-                .spawn(move || alert_loop(log, send_socket, &cfg, autopilot_sys, &rx, &peers, &sd))
-                .map_err(|source| DaemonError::Io {
-                    what: "alert thread".into(),
-                    source,
-                })?
+            spawn("alerts", move || {
+                alert_loop(log, tx, &cfg, autopilot, rate, &erx, &sd)
+            })?
         };
-        tracing::info!(%local, window = model.window_samples(), rate_hz = model.sample_rate_hz, "Monitoring started");
+        tracing::info!(link = %endpoint, %local, clock = ?config.scorer.clock, window = model.window_samples(), rate_hz = model.sample_rate_hz, "Monitoring started");
         Ok(Daemon {
             local,
             shutdown,
             ingest: Some(ingest),
             scorer: Some(scorer),
             alerts: Some(alerts),
-            ring_drops,
+            ring,
         })
     }
 
-    /// The address telemetry goes to.
+    /// The local address of the link (UDP: where telemetry goes; TCP listener: where clients
+    /// connect; otherwise unspecified).
     pub fn local_addr(&self) -> SocketAddr {
         self.local
     }
@@ -282,7 +314,7 @@ impl Daemon {
     /// Stop and report.
     pub fn stop(mut self) -> Report {
         self.shutdown.trigger();
-        let (ingest, stale) = self
+        let i = self
             .ingest
             .take()
             .and_then(|h| h.join().ok())
@@ -297,10 +329,12 @@ impl Daemon {
             .take()
             .and_then(|h| h.join().ok())
             .unwrap_or_default();
+        let d = |d: &Detection| (d.class.name().to_string(), d.probability, d.telemetry_t_s);
         Report {
-            ingest,
-            stale_samples: stale,
-            ring_drops: self.ring_drops.load(Ordering::SeqCst),
+            ingest: i.counters,
+            stale_samples: i.stale,
+            ring_drops: self.ring.drops(),
+            ring_waits: self.ring.waits(),
             ticks: s.ticks,
             overruns: s.overruns,
             skipped_ticks: s.skipped,
@@ -311,15 +345,18 @@ impl Daemon {
             damage_alerts: a.damage_alerts,
             statustext_sent: a.statustext_sent,
             alert_log_errors: a.log_errors,
+            link_read_errors: i.read_errors,
+            link_connections: i.connections,
+            recorded_frames: i.recorded,
+            record_errors: i.record_errors,
             state: s.state,
-            detection: s
-                .detection
-                .map(|d| (d.class.name().to_string(), d.probability, d.telemetry_t_s)),
+            detection: s.detection.as_ref().map(d),
+            alerts: s.alerts.iter().map(d).collect(),
         }
     }
 }
 
-/// Run until `shutdown` is triggered, calling `ready` once the socket is bound and the threads
+/// Run until `shutdown` is triggered, calling `ready` once the link is open and the threads
 /// run, and `alive` every 20 ms while running (the service's watchdog ping).
 ///
 /// # Errors
@@ -341,110 +378,74 @@ pub fn run(
 }
 
 fn ingest_loop(
-    socket: UdpSocket,
-    cfg: &crate::config::IngestConfig,
-    rate_hz: f64,
-    ring: &ArrayQueue<Handoff>,
-    drops: &AtomicU64,
-    peers: &Mutex<Vec<SocketAddr>>,
+    mut rx: LinkRx,
+    mut pipeline: Pipeline,
+    mut recorder: Option<Recorder>,
+    ring: &Ring<Handoff>,
     shutdown: &Shutdown,
-) -> (Counters, u64) {
-    let mut counters = Counters::default();
-    let mut assembler = Assembler::new(cfg.stale_s);
-    let mut resampler = Resampler::new(rate_hz, cfg.max_gap_s);
-    let mut buf = [0u8; 2048];
-    let mut seen: Vec<SocketAddr> = Vec::new();
+) -> IngestStats {
     let mut rejects = RejectLog::default();
     // A stream break whose sample was dropped (ring full) rides on the next sample instead.
     let mut carry: Option<Continuity> = None;
-    let mut push = |t: f64, s: &Sample, counters: &mut Counters| {
-        let c = resampler.push(t, s, |gt, gs, continuity| {
-            let continuity = match continuity {
-                Continuity::Continuous => carry.take().unwrap_or(Continuity::Continuous),
-                other => other,
-            };
-            let h = Handoff {
-                t: gt,
-                sample: *gs,
-                continuity,
-            };
-            if ring.push(h).is_err() {
-                drops.fetch_add(1, Ordering::Relaxed);
-                if continuity != Continuity::Continuous {
+    let mut restarts = (0u64, 0u64);
+    while !shutdown.is_triggered() {
+        let rec = &mut recorder;
+        rx.poll(
+            &mut pipeline,
+            |frame| {
+                if let Some(r) = rec.as_mut() {
+                    r.record(tlog::now_us(), frame);
+                }
+            },
+            |t, s, continuity| {
+                let continuity = match continuity {
+                    Continuity::Continuous => carry.take().unwrap_or(Continuity::Continuous),
+                    other => other,
+                };
+                let h = Handoff {
+                    t,
+                    sample: *s,
+                    continuity,
+                };
+                if !ring.push(h, shutdown) && continuity != Continuity::Continuous {
                     carry = Some(continuity);
                 }
-            } else {
-                counters.samples += 1;
-            }
-        });
-        match c {
-            Continuity::Dropped => counters.out_of_order += 1,
-            Continuity::Gap | Continuity::TimeJump => {
-                tracing::info!(?c, t, "Telemetry stream restarted")
-            }
-            Continuity::Continuous => {}
+            },
+        );
+        let c = &pipeline.counters;
+        if (c.gaps, c.time_jumps) != restarts {
+            restarts = (c.gaps, c.time_jumps);
+            tracing::info!(gaps = c.gaps, time_jumps = c.time_jumps, "Telemetry stream restarted");
         }
-    };
-    while !shutdown.is_triggered() {
-        let (n, from) = match socket.recv_from(&mut buf) {
-            Ok(x) => x,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                continue;
-            }
-            Err(e) => {
-                tracing::warn!(error = %e, "UDP receive failed");
-                std::thread::sleep(Duration::from_millis(10));
-                continue;
-            }
-        };
-        if !seen.contains(&from) && seen.len() < 16 {
-            seen.push(from);
-            if let Ok(mut p) = peers.lock() {
-                *p = seen.clone();
-            }
-        }
-        let d = &buf[..n];
-        if d.starts_with(&ingest::NATIVE_MAGIC) {
-            if let Some((t, s)) = ingest::decode_native(d, &mut counters) {
-                push(t, &s, &mut counters);
-            }
-        } else {
-            // Whole samples completed by this datagram (several ATTITUDE frames at most).
-            let mut samples: [Option<(f64, Sample)>; 8] = [None; 8];
-            let mut k = 0;
-            let mut values = Counters::default();
-            ingest::decode_mavlink(d, cfg.autopilot_system_id, &mut counters, |_, m| {
-                if let Some(x) = ingest::update_of(&m, &mut values).and_then(|u| assembler.push(u))
-                    && k < samples.len()
-                {
-                    samples[k] = Some(x);
-                    k += 1;
-                }
-            });
-            counters.non_finite += values.non_finite;
-            for (t, s) in samples.iter().flatten() {
-                push(*t, s, &mut counters);
-            }
-        }
-        rejects.note(&counters, from);
+        rejects.note(c);
     }
-    (counters, assembler.stale)
+    let mut stats = IngestStats {
+        counters: pipeline.counters,
+        stale: pipeline.assembler.stale,
+        read_errors: rx.read_errors,
+        connections: rx.connections,
+        ..IngestStats::default()
+    };
+    if let Some(mut r) = recorder {
+        if let Err(e) = r.sync() {
+            r.errors += 1;
+            tracing::error!(error = %e, path = %r.path().display(), "Cannot sync the telemetry recording");
+        }
+        stats.recorded = r.frames;
+        stats.record_errors = r.errors;
+    }
+    stats
 }
 
 /// Logs rejected input once per kind, then at most once a minute per kind with the count since.
 #[derive(Debug, Default)]
 struct RejectLog {
-    last: [u64; 9],
-    logged_at: [Option<Instant>; 9],
+    last: [u64; 10],
+    logged_at: [Option<Instant>; 10],
 }
 
 impl RejectLog {
-    fn note(&mut self, c: &Counters, from: SocketAddr) {
+    fn note(&mut self, c: &Counters) {
         let now = [
             c.garbage_bytes,
             c.truncated,
@@ -455,8 +456,9 @@ impl RejectLog {
             c.non_finite,
             c.bad_native,
             c.out_of_order,
+            c.flood,
         ];
-        const KIND: [&str; 9] = [
+        const KIND: [&str; 10] = [
             "garbage bytes",
             "truncated frames",
             "frames with a bad CRC",
@@ -466,14 +468,15 @@ impl RejectLog {
             "non-finite values",
             "bad native frames",
             "out-of-order or duplicated samples",
+            "samples beyond 16 in one read (flood)",
         ];
-        for k in 0..9 {
+        for k in 0..10 {
             if now[k] == self.last[k] {
                 continue;
             }
             let due = self.logged_at[k].is_none_or(|t| t.elapsed() >= Duration::from_secs(60));
             if due {
-                tracing::warn!(%from, total = now[k], since_last_report = now[k] - self.last[k], "Rejected telemetry: {}", KIND[k]);
+                tracing::warn!(total = now[k], since_last_report = now[k] - self.last[k], "Rejected telemetry: {}", KIND[k]);
                 self.last[k] = now[k];
                 self.logged_at[k] = Some(Instant::now());
             }
@@ -481,37 +484,147 @@ impl RejectLog {
     }
 }
 
-fn scorer_loop(
-    model: Arc<Model>,
-    max_age_s: f64,
+/// Tick bookkeeping shared by both clocks: bounded statistics, the summary line and the
+/// events for the alert thread. Nothing here allocates after construction.
+struct Book<'a> {
+    stats: ScorerStats,
+    keep: usize,
+    window_compute: Vec<f64>,
+    window_late: Vec<f64>,
+    per_summary: usize,
+    period: Duration,
+    tx: &'a Sender<Event>,
+    proba: bool,
+    ring: &'a Ring<Handoff>,
     summary_interval_s: f64,
-    ring: &ArrayQueue<Handoff>,
-    ring_drops: &AtomicU64,
+    last_summary: Instant,
+}
+
+impl<'a> Book<'a> {
+    fn new(
+        period: Duration,
+        summary_interval_s: f64,
+        proba: bool,
+        tx: &'a Sender<Event>,
+        ring: &'a Ring<Handoff>,
+    ) -> Book<'a> {
+        // Bounded statistics: the last hour of ticks, overwritten in a ring.
+        let keep = ((3600.0 / period.as_secs_f64()) as usize).clamp(1, 1 << 20);
+        let per_summary =
+            ((summary_interval_s / period.as_secs_f64()).ceil() as usize).clamp(1, 1 << 20);
+        let mut stats = ScorerStats::default();
+        stats.compute_us.reserve(keep);
+        stats.lateness_us.reserve(keep);
+        // Room for every alert of a long run without reallocating on the tick path.
+        stats.alerts.reserve(4096);
+        Book {
+            stats,
+            keep,
+            window_compute: Vec::with_capacity(per_summary),
+            window_late: Vec::with_capacity(per_summary),
+            per_summary,
+            period,
+            tx,
+            proba,
+            ring,
+            summary_interval_s,
+            last_summary: Instant::now(),
+        }
+    }
+
+    fn send(&mut self, e: Event) {
+        if let Err(TrySendError::Full(_)) = self.tx.try_send(e) {
+            self.stats.event_drops += 1;
+        }
+    }
+
+    /// Account for one tick and pass on what it decided.
+    fn tick(&mut self, core: &ScorerCore, out: &TickOutcome, compute: Duration, late: Duration) {
+        let st = &mut self.stats;
+        st.ticks += 1;
+        let cu = compute.as_secs_f64() * 1e6;
+        let lu = late.as_secs_f64() * 1e6;
+        if st.compute_us.len() < self.keep {
+            st.compute_us.push(cu);
+            st.lateness_us.push(lu);
+        } else {
+            let i = (st.ticks as usize) % self.keep;
+            st.compute_us[i] = cu;
+            st.lateness_us[i] = lu;
+        }
+        if self.window_compute.len() < self.per_summary {
+            self.window_compute.push(cu);
+            self.window_late.push(lu);
+        }
+        if late > Duration::from_millis(1) {
+            st.late += 1;
+        }
+        if compute > self.period {
+            st.overruns += 1;
+            tracing::warn!(
+                tick = st.ticks,
+                compute_us = cu,
+                lateness_us = lu,
+                "Tick overran its deadline"
+            );
+        }
+        st.state = Some(out.state);
+        st.detection = core.latched();
+        if out.changed_from.is_some() {
+            self.send(Event::State(out.state));
+        }
+        if let Some(d) = out.detection {
+            if self.stats.alerts.len() < self.stats.alerts.capacity() {
+                self.stats.alerts.push(d);
+            }
+            self.send(Event::Damage(d));
+        }
+        if self.proba
+            && let Some(p) = out.proba
+        {
+            self.send(Event::Proba(core.last_sample_t().unwrap_or(0.0), p));
+        }
+        if self.last_summary.elapsed().as_secs_f64() >= self.summary_interval_s {
+            self.last_summary = Instant::now();
+            let [c50, c99, _] = percentiles(&mut self.window_compute);
+            let [_, l99, _] = percentiles(&mut self.window_late);
+            tracing::info!(
+                ticks = self.stats.ticks,
+                overruns = self.stats.overruns,
+                skipped = self.stats.skipped,
+                compute_p50_us = c50,
+                compute_p99_us = c99,
+                lateness_p99_us = l99,
+                ring_drops = self.ring.drops(),
+                event_drops = self.stats.event_drops,
+                samples = core.samples,
+                breaks = core.breaks,
+                state = %out.state,
+                "Scorer summary"
+            );
+            self.window_compute.clear();
+            self.window_late.clear();
+        }
+    }
+}
+
+/// The flight clock: an absolute schedule (tick k is due at start + k periods, no drift);
+/// ticks whose time has passed entirely are counted as skipped, never run in a burst.
+fn wall_loop(
+    model: Arc<Model>,
+    cfg: &crate::config::ScorerConfig,
+    proba: bool,
+    ring: &Ring<Handoff>,
     tx: &Sender<Event>,
     shutdown: &Shutdown,
 ) -> ScorerStats {
     let period = Duration::from_secs_f64(model.tick_period_s);
-    let mut core = ScorerCore::new(model, max_age_s);
-    let mut stats = ScorerStats::default();
-    // Bounded statistics: the last hour of ticks, overwritten in a ring.
-    let keep = ((3600.0 / period.as_secs_f64()) as usize).clamp(1, 1 << 20);
-    stats.compute_us.reserve(keep);
-    stats.lateness_us.reserve(keep);
-    // The summary interval's ticks, and scratch to take their percentiles without allocating.
-    let per_summary =
-        ((summary_interval_s / period.as_secs_f64()).ceil() as usize).clamp(1, 1 << 20);
-    let mut window_compute: Vec<f64> = Vec::with_capacity(per_summary);
-    let mut window_late: Vec<f64> = Vec::with_capacity(per_summary);
+    let mut core = ScorerCore::new(model, cfg.max_age_s);
+    let mut book = Book::new(period, cfg.summary_interval_s, proba, tx, ring);
     let period_ns = period.as_nanos().max(1) as u64;
     let start = Instant::now();
     let mut k: u64 = 1;
     let mut last_push: Option<Instant> = None;
-    let mut last_summary = Instant::now();
-    let send = |e: Event, stats: &mut ScorerStats| {
-        if let Err(TrySendError::Full(_)) = tx.try_send(e) {
-            stats.event_drops += 1;
-        }
-    };
     while !shutdown.is_triggered() {
         let due = start + Duration::from_nanos(period_ns.saturating_mul(k));
         let now = Instant::now();
@@ -520,10 +633,9 @@ fn scorer_loop(
         }
         let woke = Instant::now();
         let late = woke.saturating_duration_since(due);
-        // Skip, never burst: ticks whose time has passed entirely are counted and dropped.
         let behind = (late.as_secs_f64() / period.as_secs_f64()).floor() as u64;
         if behind > 0 {
-            stats.skipped += behind;
+            book.stats.skipped += behind;
             k += behind;
         }
         k += 1;
@@ -532,94 +644,93 @@ fn scorer_loop(
             core.push(h.t, &h.sample, h.continuity);
             last_push = Some(t0);
         }
-        // Telemetry clock: the newest sample's time plus the wall time since it arrived.
+        // Telemetry time now: the newest sample's time plus the wall time since it arrived.
         let now_t = match (core.last_sample_t(), last_push) {
             (Some(t), Some(p)) => t + t0.duration_since(p).as_secs_f64(),
             _ => 0.0,
         };
         let out = core.tick(now_t);
         let compute = t0.elapsed();
-        stats.ticks += 1;
-        let cu = compute.as_secs_f64() * 1e6;
-        let lu = late.as_secs_f64() * 1e6;
-        if stats.compute_us.len() < keep {
-            stats.compute_us.push(cu);
-            stats.lateness_us.push(lu);
-        } else {
-            let i = (stats.ticks as usize) % keep;
-            stats.compute_us[i] = cu;
-            stats.lateness_us[i] = lu;
-        }
-        if window_compute.len() < per_summary {
-            window_compute.push(cu);
-            window_late.push(lu);
-        }
-        if late > Duration::from_millis(1) {
-            stats.late += 1;
-        }
-        if compute > period {
-            stats.overruns += 1;
-            tracing::warn!(
-                tick = stats.ticks,
-                compute_us = cu,
-                lateness_us = lu,
-                "Tick overran its deadline"
-            );
-        }
-        if out.changed_from.is_some() {
-            send(Event::State(out.state), &mut stats);
-        }
-        if let Some(d) = out.detection {
-            send(Event::Damage(d), &mut stats);
-        }
-        stats.state = Some(out.state);
-        stats.detection = core.latched();
-        if last_summary.elapsed().as_secs_f64() >= summary_interval_s {
-            last_summary = Instant::now();
-            let [c50, c99, _] = percentiles(&mut window_compute);
-            let [_, l99, _] = percentiles(&mut window_late);
-            tracing::info!(
-                ticks = stats.ticks,
-                overruns = stats.overruns,
-                skipped = stats.skipped,
-                compute_p50_us = c50,
-                compute_p99_us = c99,
-                lateness_p99_us = l99,
-                ring_drops = ring_drops.load(Ordering::Relaxed),
-                event_drops = stats.event_drops,
-                samples = core.samples,
-                breaks = core.breaks,
-                state = %out.state,
-                "Scorer summary"
-            );
-            window_compute.clear();
-            window_late.clear();
+        book.tick(&core, &out, compute, late);
+    }
+    book.stats
+}
+
+/// The telemetry clock: ticks fall on telemetry time (see [`TelemetryClock`]); ingest blocks
+/// instead of dropping, so every sample is scored whatever the replay speed.
+fn telemetry_loop(
+    model: Arc<Model>,
+    cfg: &crate::config::ScorerConfig,
+    proba: bool,
+    ring: &Ring<Handoff>,
+    tx: &Sender<Event>,
+    shutdown: &Shutdown,
+) -> ScorerStats {
+    let period = Duration::from_secs_f64(model.tick_period_s);
+    let mut clock = TelemetryClock::new(model.tick_period_s);
+    let mut core = ScorerCore::new(model, cfg.max_age_s);
+    let mut book = Book::new(period, cfg.summary_interval_s, proba, tx, ring);
+    loop {
+        let Some(h) = ring.pop() else {
+            // Drain what ingest handed over before stopping.
+            if shutdown.is_triggered() {
+                break;
+            }
+            std::thread::sleep(Duration::from_micros(500));
+            continue;
+        };
+        let mut outs: [Option<TickOutcome>; 4] = [None; 4];
+        let mut n = 0usize;
+        let mut extra = 0u64;
+        let t0 = Instant::now();
+        let before = clock.skipped;
+        clock.push(&mut core, h.t, &h.sample, h.continuity, |_, o| {
+            if n < outs.len() {
+                outs[n] = Some(*o);
+                n += 1;
+            } else {
+                extra += 1;
+            }
+        });
+        let compute = t0.elapsed() / (n as u32).max(1);
+        book.stats.skipped += clock.skipped - before;
+        // More than 4 ticks before one sample only happens in a silence; they are all the
+        // same DEGRADED tick, counted but not passed on again.
+        book.stats.skipped += extra;
+        for o in outs.iter().flatten() {
+            book.tick(&core, o, compute, Duration::ZERO);
         }
     }
-    stats
+    book.stats
+}
+
+fn damage_frame(d: &Detection, system_id: u8, seq: &mut u8) -> Vec<u8> {
+    *seq = seq.wrapping_add(1);
+    alert::statustext_frame(
+        MavSeverity::MAV_SEVERITY_CRITICAL,
+        &alert::damage_text(d),
+        system_id,
+        *seq,
+    )
 }
 
 fn alert_loop(
     mut log: AlertLog,
-    socket: UdpSocket,
+    link: LinkTx,
     cfg: &crate::config::AlertConfig,
-    _autopilot_sys: u8,
+    autopilot: u8,
+    request_rate_hz: f64,
     rx: &Receiver<Event>,
-    peers: &Mutex<Vec<SocketAddr>>,
     shutdown: &Shutdown,
 ) -> AlertStats {
     let mut stats = AlertStats::default();
     let mut seq: u8 = 0;
     let mut latched: Option<(Detection, Instant)> = None;
     let mut last_heartbeat = Instant::now() - Duration::from_secs(2);
+    let mut last_request: Option<Instant> = None;
     let mut state = MonitorState::WarmingUp;
-    let send = |frame: &[u8], stats: &mut AlertStats| {
-        let to = peers.lock().map(|p| p.clone()).unwrap_or_default();
-        for a in to {
-            let _ = socket.send_to(frame, a);
-        }
-        stats.statustext_sent += 1;
-    };
+    let started = Instant::now();
+    let mut buf = Vec::with_capacity(512);
     loop {
         let ev = rx.recv_timeout(Duration::from_millis(50));
         match ev {
@@ -632,7 +743,7 @@ fn alert_loop(
                     class: Some(d.class.name()),
                     probability: Some(d.probability),
                     telemetry_t_s: Some(d.telemetry_t_s),
-                    text: text.clone(),
+                    text,
                 };
                 // Durable first: the alert counts as sent once it is on disk.
                 if let Err(e) = log.append(&rec) {
@@ -645,16 +756,8 @@ fn alert_loop(
                     t = d.telemetry_t_s,
                     "DAMAGE detected"
                 );
-                seq = seq.wrapping_add(1);
-                send(
-                    &alert::statustext_frame(
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        &text,
-                        cfg.system_id,
-                        seq,
-                    ),
-                    &mut stats,
-                );
+                link.send(&damage_frame(&d, cfg.system_id, &mut seq));
+                stats.statustext_sent += 1;
                 stats.damage_alerts += 1;
                 latched = Some((d, Instant::now()));
             }
@@ -676,45 +779,51 @@ fn alert_loop(
                     }
                     tracing::info!(state = %s, "Monitor state changed");
                     seq = seq.wrapping_add(1);
-                    send(
-                        &alert::statustext_frame(
-                            alert::state_severity(s),
-                            &text,
-                            cfg.system_id,
-                            seq,
-                        ),
-                        &mut stats,
-                    );
+                    link.send(&alert::statustext_frame(
+                        alert::state_severity(s),
+                        &text,
+                        cfg.system_id,
+                        seq,
+                    ));
+                    stats.statustext_sent += 1;
                 }
                 if s == MonitorState::WarmingUp {
                     latched = None;
                 }
             }
+            Ok(Event::Proba(t, p)) => {
+                buf.clear();
+                let ms = (t * 1000.0).round().clamp(0.0, u32::MAX as f64) as u32;
+                alert::probability_frames(&p, ms, cfg.system_id, &mut seq, &mut buf);
+                link.send(&buf);
+            }
             Err(crossbeam::channel::RecvTimeoutError::Timeout) => {}
             Err(crossbeam::channel::RecvTimeoutError::Disconnected) => break,
         }
+        // Rate-limited repeat of the latched alert.
         if let Some((d, at)) = &mut latched
             && at.elapsed().as_secs_f64() >= cfg.repeat_interval_s
         {
             *at = Instant::now();
-            seq = seq.wrapping_add(1);
-            send(
-                &alert::statustext_frame(
-                    MavSeverity::MAV_SEVERITY_CRITICAL,
-                    &alert::damage_text(d),
-                    cfg.system_id,
-                    seq,
-                ),
-                &mut stats,
-            );
+            link.send(&damage_frame(d, cfg.system_id, &mut seq));
+            stats.statustext_sent += 1;
         }
         if last_heartbeat.elapsed() >= Duration::from_secs(1) {
             last_heartbeat = Instant::now();
             seq = seq.wrapping_add(1);
-            let hb = alert::heartbeat_frame(cfg.system_id, seq, state);
-            let to = peers.lock().map(|p| p.clone()).unwrap_or_default();
-            for a in to {
-                let _ = socket.send_to(&hb, a);
+            link.send(&alert::heartbeat_frame(cfg.system_id, seq, state));
+        }
+        // Ask for the message rates once the link is up, and again every minute (the
+        // autopilot may have rebooted).
+        if request_rate_hz > 0.0
+            && started.elapsed() >= Duration::from_secs(1)
+            && last_request.is_none_or(|t| t.elapsed() >= Duration::from_secs(60))
+        {
+            buf.clear();
+            alert::message_interval_frames(autopilot, request_rate_hz, cfg.system_id, &mut seq, &mut buf);
+            if link.send(&buf) > 0 {
+                last_request = Some(Instant::now());
+                tracing::info!(rate_hz = request_rate_hz, "Asked the autopilot for its telemetry rates");
             }
         }
         if shutdown.is_triggered() && rx.is_empty() {

@@ -68,6 +68,12 @@ pub struct Counters {
     pub bad_native: u64,
     /// Samples older than or as old as the last one (out of order, duplicated).
     pub out_of_order: u64,
+    /// Samples beyond 16 completed by one datagram or read (a flood), dropped.
+    pub flood: u64,
+    /// Silences longer than the allowed gap (the grid restarted).
+    pub gaps: u64,
+    /// Times that went backwards (a new flight or a replay restart; the grid restarted).
+    pub time_jumps: u64,
     /// Samples put on the grid.
     pub samples: u64,
 }
@@ -183,6 +189,21 @@ pub fn decode_mavlink(
     mut on_message: impl FnMut(MavHeader, MavMessage),
 ) {
     counters.datagrams += 1;
+    split_frames(buf, false, system_id, counters, |_, h, m| on_message(h, m));
+}
+
+/// The frame splitter under [`decode_mavlink`]: `on_frame` also gets each accepted frame's raw
+/// bytes (for recording). With `stream` set (TCP, serial) a frame cut short by the end of `buf`
+/// is not counted: the returned length tells how much of `buf` was consumed, and the caller
+/// keeps the rest for the next read. Without it (one datagram), the cut frame is counted as
+/// truncated and everything is consumed.
+pub fn split_frames(
+    buf: &[u8],
+    stream: bool,
+    system_id: u8,
+    counters: &mut Counters,
+    mut on_frame: impl FnMut(&[u8], MavHeader, MavMessage),
+) -> usize {
     let mut i = 0;
     while i < buf.len() {
         let (version, header_len, len_index) = match buf[i] {
@@ -194,16 +215,22 @@ pub fn decode_mavlink(
                 continue;
             }
         };
+        let cut = |counters: &mut Counters| {
+            if stream {
+                i
+            } else {
+                counters.truncated += 1;
+                buf.len()
+            }
+        };
         if i + header_len > buf.len() {
-            counters.truncated += 1;
-            return;
+            return cut(counters);
         }
         let payload_len = buf[i + len_index] as usize;
         let signed = version == MavlinkVersion::V2 && buf[i + 2] & 0x01 != 0;
         let frame_len = header_len + payload_len + 2 + if signed { 13 } else { 0 };
         if i + frame_len > buf.len() {
-            counters.truncated += 1;
-            return;
+            return cut(counters);
         }
         let frame = &buf[i..i + frame_len];
         let (sysid, compid, seq, msgid) = match version {
@@ -233,7 +260,8 @@ pub fn decode_mavlink(
             continue;
         }
         match MavMessage::parse(version, msgid, payload) {
-            Ok(m) => on_message(
+            Ok(m) => on_frame(
+                frame,
                 MavHeader {
                     system_id: sysid as u32,
                     component_id: compid,
@@ -245,6 +273,111 @@ pub fn decode_mavlink(
                 counters.unknown_message += 1
             }
             Err(_) => counters.parse_error += 1,
+        }
+    }
+    buf.len()
+}
+
+/// The whole pure ingest path for one telemetry source: datagrams or stream chunks in
+/// (MAVLink or native frames), samples on the model's grid out, every rejection counted.
+/// The daemon's ingest thread, offline scoring and the property tests all run this.
+#[derive(Debug, Clone)]
+pub struct Pipeline {
+    /// What was received and rejected.
+    pub counters: Counters,
+    /// Joins messages into samples.
+    pub assembler: Assembler,
+    resampler: Resampler,
+    system_id: u8,
+}
+
+impl Pipeline {
+    /// A pipeline for the autopilot `system_id` onto a grid of `rate_hz`, with the staleness
+    /// and gap limits of the configuration.
+    pub fn new(system_id: u8, rate_hz: f64, stale_s: f64, max_gap_s: f64) -> Pipeline {
+        Pipeline {
+            counters: Counters::default(),
+            assembler: Assembler::new(stale_s),
+            resampler: Resampler::new(rate_hz, max_gap_s),
+            system_id,
+        }
+    }
+
+    /// One datagram (MAVLink frames or one native frame, told apart by the first bytes).
+    /// `on_frame` sees each accepted MAVLink frame's bytes; grid samples go to `emit`.
+    pub fn datagram(
+        &mut self,
+        d: &[u8],
+        on_frame: impl FnMut(&[u8]),
+        emit: impl FnMut(f64, &Sample, Continuity),
+    ) {
+        if d.starts_with(&NATIVE_MAGIC) {
+            if let Some((t, s)) = decode_native(d, &mut self.counters) {
+                self.sample(t, &s, emit);
+            }
+        } else {
+            self.counters.datagrams += 1;
+            self.frames(d, false, on_frame, emit);
+        }
+    }
+
+    /// MAVLink bytes from a stream (TCP, serial); returns how many were consumed (the rest
+    /// is an incomplete frame to keep for the next read).
+    pub fn stream(
+        &mut self,
+        d: &[u8],
+        on_frame: impl FnMut(&[u8]),
+        emit: impl FnMut(f64, &Sample, Continuity),
+    ) -> usize {
+        self.frames(d, true, on_frame, emit)
+    }
+
+    fn frames(
+        &mut self,
+        d: &[u8],
+        stream: bool,
+        mut on_frame: impl FnMut(&[u8]),
+        mut emit: impl FnMut(f64, &Sample, Continuity),
+    ) -> usize {
+        // Whole samples completed by these bytes; assembled first, resampled after, so the
+        // splitter's borrow of the counters ends before the resampler's.
+        let mut values = Counters::default();
+        let mut done: [Option<(f64, Sample)>; 16] = [None; 16];
+        let mut k = 0;
+        let mut overflow = 0u64;
+        let asm = &mut self.assembler;
+        let used = split_frames(d, stream, self.system_id, &mut self.counters, |raw, _, m| {
+            on_frame(raw);
+            if let Some(x) = update_of(&m, &mut values).and_then(|u| asm.push(u)) {
+                if k < done.len() {
+                    done[k] = Some(x);
+                    k += 1;
+                } else {
+                    overflow += 1;
+                }
+            }
+        });
+        self.counters.non_finite += values.non_finite;
+        // More than 16 samples in one read: the oldest are kept, the rest counted as flood.
+        self.counters.flood += overflow;
+        for (t, s) in done.iter().flatten() {
+            self.sample(*t, s, &mut emit);
+        }
+        used
+    }
+
+    /// One whole sample (native frames arrive as samples).
+    pub fn sample(&mut self, t: f64, s: &Sample, mut emit: impl FnMut(f64, &Sample, Continuity)) {
+        let counters = &mut self.counters;
+        let c = self.resampler.push(t, s, |gt, gs, c| {
+            counters.samples += 1;
+            emit(gt, gs, c)
+        });
+        match c {
+            Continuity::Dropped => self.counters.out_of_order += 1,
+            Continuity::Gap => self.counters.gaps += 1,
+            Continuity::TimeJump => self.counters.time_jumps += 1,
+            Continuity::Continuous => {}
         }
     }
 }

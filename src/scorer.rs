@@ -225,6 +225,84 @@ impl ScorerCore {
     }
 }
 
+/// A clock driven by telemetry time instead of the wall clock: ticks fall on whole multiples
+/// of the tick period in telemetry time, and a tick at time T sees exactly the samples at or
+/// before T, as a wall-clock tick at T would. With it a recorded hour is scored in seconds with
+/// the decisions the wall clock would give (to within the phase of the wall schedule, one tick).
+#[derive(Debug, Clone)]
+pub struct TelemetryClock {
+    period_s: f64,
+    next_t: Option<f64>,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks not run inside a long silence (after the one that saw it go stale).
+    pub skipped: u64,
+}
+
+impl TelemetryClock {
+    /// A clock ticking every `period_s` of telemetry time.
+    pub fn new(period_s: f64) -> TelemetryClock {
+        TelemetryClock {
+            period_s,
+            next_t: None,
+            ticks: 0,
+            skipped: 0,
+        }
+    }
+
+    /// Feed one grid sample: first run the ticks due strictly before `t` (calling `on_tick`
+    /// with each tick's time and outcome), then push the sample. A time jump restarts the
+    /// schedule at the sample. In a silence longer than the allowed sample age only the ticks
+    /// up to the first that saw it go stale run; the rest are counted as skipped.
+    pub fn push(
+        &mut self,
+        core: &mut ScorerCore,
+        t: f64,
+        s: &Sample,
+        continuity: Continuity,
+        mut on_tick: impl FnMut(f64, &TickOutcome),
+    ) {
+        if continuity == Continuity::Dropped {
+            return;
+        }
+        if continuity == Continuity::TimeJump {
+            self.next_t = None;
+        }
+        let p = self.period_s;
+        let mut next = self.next_t.unwrap_or_else(|| (t / p).ceil() * p);
+        let stale_after = core.last_sample_t().map(|l| l + core.max_age_s);
+        while next < t - 1e-9 {
+            let out = core.tick(next);
+            self.ticks += 1;
+            on_tick(next, &out);
+            if stale_after.is_some_and(|s| next > s) {
+                // Nothing changes until the next sample: jump to the last tick before it.
+                let last = ((t - 1e-9) / p).floor() * p;
+                let k = ((last - next) / p).round().max(0.0);
+                self.skipped += k as u64;
+                next += (k + 1.0) * p;
+                break;
+            }
+            next += p;
+        }
+        self.next_t = Some(next);
+        core.push(t, s, continuity);
+    }
+
+    /// Run the ticks due up to and including telemetry time `t` (the end of a recording).
+    pub fn finish(&mut self, core: &mut ScorerCore, t: f64, mut on_tick: impl FnMut(f64, &TickOutcome)) {
+        let p = self.period_s;
+        let Some(mut next) = self.next_t else { return };
+        while next <= t + 1e-9 {
+            let out = core.tick(next);
+            self.ticks += 1;
+            on_tick(next, &out);
+            next += p;
+        }
+        self.next_t = Some(next);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -287,5 +365,42 @@ mod tests {
         core.push(0.0, &s, Continuity::TimeJump);
         assert_eq!(core.tick(0.0).state, MonitorState::WarmingUp);
         assert_eq!(core.breaks, 1);
+    }
+
+    #[test]
+    fn the_telemetry_clock_ticks_on_its_grid_and_gives_the_same_alert_as_hand_ticking() {
+        let model = Arc::new(shipped_model().unwrap());
+        let period = model.tick_period_s;
+        let f = sim::simulate(&FlightSpec::paper(DesignPoint::from_seed(11), DamageCase::Tail))
+            .unwrap()
+            .flight;
+        let mut core = ScorerCore::new(model.clone(), 0.5);
+        let mut clock = TelemetryClock::new(period);
+        let mut ticks = Vec::new();
+        for (i, s) in f.samples.iter().enumerate() {
+            clock.push(&mut core, f.time_s(i), s, Continuity::Continuous, |t, o| {
+                ticks.push((t, *o))
+            });
+        }
+        clock.finish(&mut core, f.time_s(f.samples.len() - 1), |t, o| ticks.push((t, *o)));
+        // One tick per period over the flight, on whole multiples of the period.
+        assert_eq!(ticks.len() as f64, (f.duration_s() / period).round() + 1.0);
+        assert!(ticks.iter().all(|(t, _)| ((t / period).round() * period - t).abs() < 1e-9));
+        let (hand, times) = run(DamageCase::Tail);
+        let d = |v: &mut dyn Iterator<Item = Option<Detection>>| v.flatten().next().unwrap();
+        let by_clock = d(&mut ticks.iter().map(|(_, o)| o.detection));
+        let by_hand = d(&mut hand.iter().map(|o| o.detection));
+        assert_eq!(by_clock, by_hand);
+        assert_eq!(times.len(), hand.len());
+        // A silence: one stale tick, the rest skipped, and a restart after it.
+        let mut core = ScorerCore::new(model, 0.5);
+        let mut clock = TelemetryClock::new(period);
+        let mut states = Vec::new();
+        let s = f.samples[0];
+        clock.push(&mut core, 0.0, &s, Continuity::Continuous, |_, _| {});
+        clock.push(&mut core, 100.0, &s, Continuity::Gap, |t, o| states.push((t, o.state)));
+        assert_eq!(states.last().unwrap().1, MonitorState::Degraded);
+        assert!(states.len() < 20, "{}", states.len());
+        assert_eq!(clock.ticks + clock.skipped, (100.0 / period) as u64);
     }
 }

@@ -1,0 +1,537 @@
+//! Recorded flights: the simulator's flights as an autopilot would send them (the 13 channels
+//! of a sample encoded as ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD and AOA_SSA at chosen rates,
+//! with a 1 Hz HEARTBEAT), MAVLink logs ([`tlog`]), a sender that paces frames onto UDP by
+//! their timestamps on an absolute schedule, and offline scoring of a recording on the
+//! telemetry clock through the daemon's own ingest and scorer.
+
+pub mod tlog;
+
+use std::net::{SocketAddr, UdpSocket};
+use std::path::Path;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::ardupilotmega::{
+    AOA_SSA_DATA, ATTITUDE_DATA, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MavAutopilot,
+    MavMessage, MavModeFlag, MavState, MavType, VFR_HUD_DATA,
+};
+use mavlink::{MavHeader, MavlinkVersion};
+
+use crate::config::Config;
+use crate::daemon::Shutdown;
+use crate::ingest::{Counters, Pipeline};
+use crate::model::Model;
+use crate::scorer::{Detection, MonitorState, ScorerCore, TelemetryClock};
+use crate::telemetry::{Channel, Flight, Sample};
+
+/// Encodes samples as an autopilot's MAVLink 2 stream.
+#[derive(Debug, Clone)]
+pub struct AutopilotEncoder {
+    /// System id the frames carry.
+    pub system_id: u8,
+    seq: u8,
+}
+
+impl AutopilotEncoder {
+    /// An encoder for system `system_id` (component 1, the autopilot).
+    pub fn new(system_id: u8) -> AutopilotEncoder {
+        AutopilotEncoder { system_id, seq: 0 }
+    }
+
+    fn frame(&mut self, msg: &MavMessage, out: &mut Vec<u8>) {
+        let h = MavHeader {
+            system_id: self.system_id as u32,
+            component_id: 1,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        let _ = mavlink::write_versioned_msg(out, MavlinkVersion::V2, h, msg);
+    }
+
+    /// The four messages of one sample at time `t_s` (since boot), appended to `out`, ATTITUDE
+    /// last so that it completes the sample at the receiver.
+    pub fn encode(&mut self, t_s: f64, s: &Sample, out: &mut Vec<u8>) {
+        self.encode_some(t_s, s, [true; 4], out);
+    }
+
+    /// A HEARTBEAT as a fixed-wing ArduPilot sends it.
+    pub fn heartbeat(&mut self, out: &mut Vec<u8>) {
+        self.frame(
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_FIXED_WING,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            }),
+            out,
+        );
+    }
+
+    /// Some of the four messages (`which`: GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA, ATTITUDE),
+    /// appended to `out` in that order.
+    pub fn encode_some(&mut self, t_s: f64, s: &Sample, which: [bool; 4], out: &mut Vec<u8>) {
+        let ms = (t_s * 1000.0).round().max(0.0) as u32;
+        let c = |ch: Channel| s[ch.index()];
+        // Ground velocity from the airspeed and flight-path angle along the heading (the
+        // sample carries no ground speed; only the flight-path angle is read back).
+        let v = c(Channel::Eas) * 0.514_444 * 100.0;
+        let (g, psi) = (c(Channel::Gamma).to_radians(), c(Channel::Yaw).to_radians());
+        let vh = v * g.cos();
+        if which[0] {
+        self.frame(
+            &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                time_boot_ms: ms,
+                lat: (c(Channel::Latitude) * 1e7).round() as i32,
+                lon: (c(Channel::Longitude) * 1e7).round() as i32,
+                alt: (c(Channel::Altitude) * 0.3048 * 1000.0).round() as i32,
+                relative_alt: 0,
+                vx: (vh * psi.cos()).round().clamp(-32767.0, 32767.0) as i16,
+                vy: (vh * psi.sin()).round().clamp(-32767.0, 32767.0) as i16,
+                vz: (-v * g.sin()).round().clamp(-32767.0, 32767.0) as i16,
+                hdg: (c(Channel::Yaw) * 100.0).round().clamp(0.0, 35999.0) as u16,
+            }),
+            out,
+        );
+        }
+        if which[1] {
+        self.frame(
+            &MavMessage::VFR_HUD(VFR_HUD_DATA {
+                airspeed: (c(Channel::Eas) * 0.514_444) as f32,
+                groundspeed: (c(Channel::Eas) * 0.514_444) as f32,
+                alt: (c(Channel::Altitude) * 0.3048) as f32,
+                climb: 0.0,
+                heading: c(Channel::Yaw).round() as i16,
+                throttle: 0,
+            }),
+            out,
+        );
+        }
+        if which[2] {
+        self.frame(
+            &MavMessage::AOA_SSA(AOA_SSA_DATA {
+                time_usec: (t_s * 1e6).round().max(0.0) as u64,
+                AOA: c(Channel::Alpha) as f32,
+                SSA: c(Channel::Beta) as f32,
+            }),
+            out,
+        );
+        }
+        if !which[3] {
+            return;
+        }
+        let r = |x: f64| x.to_radians() as f32;
+        let yaw = c(Channel::Yaw);
+        self.frame(
+            &MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: ms,
+                roll: r(c(Channel::Roll)),
+                pitch: r(c(Channel::Pitch)),
+                yaw: r(if yaw > 180.0 { yaw - 360.0 } else { yaw }),
+                rollspeed: r(c(Channel::P)),
+                pitchspeed: r(c(Channel::Q)),
+                yawspeed: r(c(Channel::R)),
+            }),
+            out,
+        );
+    }
+}
+
+/// How a flight is put on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WireFormat {
+    /// As an autopilot's MAVLink 2 messages, one datagram per sample.
+    Mavlink,
+    /// The simulator's native frames.
+    Native,
+}
+
+/// How a flight is paced onto the wire.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pacing {
+    /// Send every this many samples (1: all).
+    pub every: usize,
+    /// Speed factor (1.0: real time).
+    pub speed: f64,
+    /// Added to the flight's times on the wire, s (an autopilot's time since boot).
+    pub t_offset_s: f64,
+}
+
+impl Default for Pacing {
+    fn default() -> Self {
+        Pacing {
+            every: 1,
+            speed: 1.0,
+            t_offset_s: 0.0,
+        }
+    }
+}
+
+/// Send `flight` to `to` paced by its timestamps on an absolute schedule (no drift). Returns
+/// the datagrams sent.
+///
+/// # Errors
+/// The first socket error.
+pub fn send_flight(
+    socket: &UdpSocket,
+    to: SocketAddr,
+    flight: &Flight,
+    format: WireFormat,
+    pacing: Pacing,
+    encoder: &mut AutopilotEncoder,
+) -> std::io::Result<u64> {
+    let Pacing {
+        every,
+        speed,
+        t_offset_s,
+    } = pacing;
+    let start = Instant::now();
+    let mut sent = 0;
+    let mut buf = Vec::with_capacity(256);
+    for (i, s) in flight.samples.iter().enumerate().step_by(every.max(1)) {
+        let t = flight.time_s(i);
+        let due = start + Duration::from_secs_f64(((t - flight.t0_s) / speed).max(0.0));
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        buf.clear();
+        match format {
+            WireFormat::Mavlink => encoder.encode(t + t_offset_s, s, &mut buf),
+            WireFormat::Native => {
+                buf.extend_from_slice(&crate::ingest::encode_native(t + t_offset_s, s))
+            }
+        }
+        socket.send_to(&buf, to)?;
+        sent += 1;
+    }
+    Ok(sent)
+}
+
+/// The rates an autopilot stream sends its messages at, Hz. Each must divide the flight's
+/// sample rate; the defaults send everything at the sample rate (what the model was trained
+/// on) and HEARTBEAT at 1 Hz.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rates {
+    /// ATTITUDE (it carries the time and completes a sample).
+    pub attitude_hz: Option<f64>,
+    /// GLOBAL_POSITION_INT.
+    pub position_hz: Option<f64>,
+    /// VFR_HUD.
+    pub airspeed_hz: Option<f64>,
+    /// AOA_SSA.
+    pub air_data_hz: Option<f64>,
+}
+
+impl Default for Rates {
+    fn default() -> Self {
+        Rates {
+            attitude_hz: None,
+            position_hz: None,
+            airspeed_hz: None,
+            air_data_hz: None,
+        }
+    }
+}
+
+/// Every `k` samples for a rate of `hz` on a flight sampled at `rate_hz`.
+fn stride(rate_hz: f64, hz: Option<f64>, what: &str) -> Result<usize, String> {
+    let Some(hz) = hz else { return Ok(1) };
+    let k = rate_hz / hz;
+    if !(hz.is_finite() && hz > 0.0 && (k - k.round()).abs() < 1e-9 && k >= 1.0) {
+        return Err(format!(
+            "{what} rate {hz} Hz must divide the flight's sample rate {rate_hz} Hz"
+        ));
+    }
+    Ok(k.round() as usize)
+}
+
+/// The frames an autopilot would send for `flight`, each with its time (flight time plus
+/// `t_offset_s`, which is also the time since boot the frames carry): a HEARTBEAT every
+/// second and the four telemetry messages at `rates`. Frames of one instant are in send order
+/// (ATTITUDE last).
+///
+/// # Errors
+/// A rate that does not divide the flight's sample rate.
+pub fn autopilot_frames(
+    flight: &Flight,
+    rates: &Rates,
+    system_id: u8,
+    t_offset_s: f64,
+) -> Result<Vec<(f64, Vec<u8>)>, String> {
+    let strides = [
+        stride(flight.rate_hz, rates.position_hz, "GLOBAL_POSITION_INT")?,
+        stride(flight.rate_hz, rates.airspeed_hz, "VFR_HUD")?,
+        stride(flight.rate_hz, rates.air_data_hz, "AOA_SSA")?,
+        stride(flight.rate_hz, rates.attitude_hz, "ATTITUDE")?,
+    ];
+    let per_second = (flight.rate_hz.round() as usize).max(1);
+    let mut enc = AutopilotEncoder::new(system_id);
+    let mut out = Vec::new();
+    for (i, s) in flight.samples.iter().enumerate() {
+        let t = flight.time_s(i) + t_offset_s;
+        let mut one = |f: &mut dyn FnMut(&mut AutopilotEncoder, &mut Vec<u8>)| {
+            let mut b = Vec::with_capacity(64);
+            f(&mut enc, &mut b);
+            out.push((t, b));
+        };
+        if i % per_second == 0 {
+            one(&mut |e, b| e.heartbeat(b));
+        }
+        for (m, k) in strides.iter().enumerate() {
+            if i % k == 0 {
+                let mut which = [false; 4];
+                which[m] = true;
+                one(&mut |e, b| e.encode_some(t, s, which, b));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Send timed frames to `to`, each as its own datagram, paced by their times on an absolute
+/// schedule from the first (no drift; frames whose time has come go out together) at `speed`
+/// times real time, until done or `shutdown`. Returns the frames sent.
+///
+/// # Errors
+/// The first socket error.
+pub fn send_frames(
+    socket: &UdpSocket,
+    to: SocketAddr,
+    frames: &[(f64, Vec<u8>)],
+    speed: f64,
+    shutdown: &Shutdown,
+) -> std::io::Result<u64> {
+    let Some(t0) = frames.first().map(|f| f.0) else {
+        return Ok(0);
+    };
+    let start = Instant::now();
+    let mut sent = 0;
+    for (t, frame) in frames {
+        let due = start + Duration::from_secs_f64(((t - t0) / speed).max(0.0));
+        loop {
+            let now = Instant::now();
+            if due <= now || shutdown.is_triggered() {
+                break;
+            }
+            std::thread::sleep((due - now).min(Duration::from_millis(50)));
+        }
+        if shutdown.is_triggered() {
+            break;
+        }
+        socket.send_to(frame, to)?;
+        sent += 1;
+    }
+    Ok(sent)
+}
+
+/// A recording to replay or score: timed MAVLink frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recording {
+    /// (time, s; frame) in send order. For a .tlog the time is its receive timestamp; for a
+    /// CSV flight the flight's own time.
+    pub frames: Vec<(f64, Vec<u8>)>,
+    /// Bytes at the end of a .tlog that held no whole record.
+    pub truncated_tail_bytes: usize,
+}
+
+/// Why a recording could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    /// A .tlog problem.
+    #[error(transparent)]
+    Tlog(#[from] tlog::TlogError),
+    /// A CSV problem.
+    #[error("{path}: {message}")]
+    Csv {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What was wrong.
+        message: String,
+    },
+}
+
+/// Read a `.tlog` (MAVLink log) or a `.csv` (the simulator's flight, encoded as an autopilot
+/// stream for `system_id` at `rates`), told apart by the extension.
+///
+/// # Errors
+/// [`RecordingError`] naming the file and the problem.
+pub fn read_recording(
+    path: &Path,
+    system_id: u8,
+    rates: &Rates,
+) -> Result<Recording, RecordingError> {
+    let is_csv = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+    if is_csv {
+        let csv_err = |message: String| RecordingError::Csv {
+            path: path.to_path_buf(),
+            message,
+        };
+        let f = std::fs::File::open(path).map_err(|e| csv_err(e.to_string()))?;
+        let flight = Flight::read_csv(std::io::BufReader::new(f)).map_err(|e| csv_err(e.to_string()))?;
+        let frames = autopilot_frames(&flight, rates, system_id, 0.0).map_err(csv_err)?;
+        Ok(Recording {
+            frames,
+            truncated_tail_bytes: 0,
+        })
+    } else {
+        let t = tlog::read(path)?;
+        Ok(Recording {
+            frames: t
+                .frames
+                .into_iter()
+                .map(|(us, f)| (us as f64 * 1e-6, f))
+                .collect(),
+            truncated_tail_bytes: t.truncated_tail_bytes,
+        })
+    }
+}
+
+/// What scoring a recording on the telemetry clock decided.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct OfflineReport {
+    /// Ingest counters.
+    pub ingest: Counters,
+    /// Samples not made because a message group was stale.
+    pub stale_samples: u64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks skipped inside long silences.
+    pub skipped_ticks: u64,
+    /// Every damage alert: class, probability, telemetry time of the tick's newest sample.
+    pub alerts: Vec<OfflineAlert>,
+    /// Every state change: telemetry time of the tick, new state.
+    pub states: Vec<(f64, MonitorState)>,
+    /// Telemetry seconds scored (sum over continuous stretches).
+    pub telemetry_s: f64,
+    /// State at the end.
+    pub final_state: Option<MonitorState>,
+}
+
+/// One alert found offline.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct OfflineAlert {
+    /// Damage class.
+    pub class: &'static str,
+    /// Its probability.
+    pub probability: f32,
+    /// Telemetry time of the newest sample in the window, s.
+    pub telemetry_t_s: f64,
+    /// Telemetry time of the tick, s.
+    pub tick_t_s: f64,
+}
+
+impl From<(Detection, f64)> for OfflineAlert {
+    fn from((d, tick): (Detection, f64)) -> Self {
+        OfflineAlert {
+            class: d.class.name(),
+            probability: d.probability,
+            telemetry_t_s: d.telemetry_t_s,
+            tick_t_s: tick,
+        }
+    }
+}
+
+/// Score timed frames through the daemon's own pipeline (ingest with the configuration's
+/// system id and limits, the scorer with its maximum age) on the telemetry clock: the
+/// decisions the wall-clock daemon makes when the same frames arrive in real time.
+pub fn score_frames<'a>(
+    frames: impl IntoIterator<Item = &'a [u8]>,
+    model: Arc<Model>,
+    config: &Config,
+) -> OfflineReport {
+    let mut pipeline = Pipeline::new(
+        config.ingest.autopilot_system_id,
+        model.sample_rate_hz,
+        config.ingest.stale_s,
+        config.ingest.max_gap_s,
+    );
+    let mut clock = TelemetryClock::new(model.tick_period_s);
+    let mut core = ScorerCore::new(model, config.scorer.max_age_s);
+    let mut report = OfflineReport::default();
+    let mut last_t: Option<f64> = None;
+    let on_tick = |report: &mut OfflineReport, t: f64, o: &crate::scorer::TickOutcome| {
+        if o.changed_from.is_some() {
+            report.states.push((t, o.state));
+        }
+        if let Some(d) = o.detection {
+            report.alerts.push((d, t).into());
+        }
+        report.final_state = Some(o.state);
+    };
+    for f in frames {
+        pipeline.datagram(
+            f,
+            |_| {},
+            |t, s, c| {
+                if c == crate::ingest::Continuity::Continuous
+                    && let Some(l) = last_t
+                {
+                    report.telemetry_s += t - l;
+                }
+                last_t = Some(t);
+                clock.push(&mut core, t, s, c, |tt, o| on_tick(&mut report, tt, o));
+            },
+        );
+    }
+    if let Some(t) = last_t {
+        clock.finish(&mut core, t, |tt, o| on_tick(&mut report, tt, o));
+    }
+    report.ingest = pipeline.counters;
+    report.stale_samples = pipeline.assembler.stale;
+    report.ticks = clock.ticks;
+    report.skipped_ticks = clock.skipped;
+    report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ingest::{Assembler, Counters, decode_mavlink, update_of};
+    use crate::sim::{self, DamageCase, DesignPoint, FlightSpec};
+
+    #[test]
+    fn an_encoded_sample_decodes_back_within_the_wire_precision() {
+        let f = sim::simulate(&FlightSpec::paper(
+            DesignPoint::from_seed(5),
+            DamageCase::Wing,
+        ))
+        .unwrap()
+        .flight;
+        let mut enc = AutopilotEncoder::new(1);
+        let mut asm = Assembler::new(0.5);
+        let mut got = None;
+        for i in [1500usize, 1510] {
+            let mut buf = Vec::new();
+            enc.encode(f.time_s(i), &f.samples[i], &mut buf);
+            let mut c = Counters::default();
+            decode_mavlink(&buf, 1, &mut c, |_, m| {
+                if let Some(x) = update_of(&m, &mut Counters::default()).and_then(|u| asm.push(u)) {
+                    got = Some(x);
+                }
+            });
+            assert_eq!(c.frames, 4);
+        }
+        let (t, s) = got.unwrap();
+        assert!((t - f.time_s(1510)).abs() < 1e-3);
+        let want = f.samples[1510];
+        let tol = [
+            1e-6, 1e-6, 0.01, 0.01, 1e-4, 1e-4, 0.05, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3,
+        ];
+        for c in Channel::ALL {
+            let mut d = (s[c.index()] - want[c.index()]).abs();
+            if c == Channel::Yaw || c == Channel::Roll {
+                d = d.min(360.0 - d);
+            }
+            assert!(
+                d <= tol[c.index()],
+                "{c}: {} vs {}",
+                s[c.index()],
+                want[c.index()]
+            );
+        }
+    }
+}

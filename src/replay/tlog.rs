@@ -1,0 +1,332 @@
+//! MAVLink telemetry logs (`.tlog`), the format QGroundControl and MAVProxy write: each frame
+//! preceded by its 8-byte big-endian timestamp in microseconds since the Unix epoch (UTC).
+//!
+//! ```text
+//! offset size field
+//! 0      8    time the frame was received, us since 1970-01-01 UTC (u64, big-endian)
+//! 8      n    one MAVLink 1 (0xFE ...) or MAVLink 2 (0xFD ...) frame, as on the wire
+//! 8+n    ...  the next record
+//! ```
+//!
+//! [`read`] parses a whole log; [`Writer`] appends records; [`Recorder`] is the daemon's
+//! recording of what it ingests, with size-based rotation and an fsync on rotation and on
+//! shutdown.
+
+use std::fs::{File, OpenOptions};
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Why a log could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum TlogError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: io::Error,
+    },
+    /// A record does not start a MAVLink frame where one must start.
+    #[error(
+        "{path}: byte {offset}: expected a MAVLink frame start (0xFE or 0xFD) after the 8-byte timestamp, found {found:#04x}; not a .tlog or corrupt"
+    )]
+    BadFrame {
+        /// The file.
+        path: PathBuf,
+        /// Offset of the frame start.
+        offset: usize,
+        /// The byte found there.
+        found: u8,
+    },
+    /// The log holds no frame.
+    #[error("{path}: no MAVLink frames")]
+    Empty {
+        /// The file.
+        path: PathBuf,
+    },
+}
+
+/// A parsed log: every frame with its timestamp.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Tlog {
+    /// Frames in file order: (timestamp, us since the epoch; the frame's bytes).
+    pub frames: Vec<(u64, Vec<u8>)>,
+    /// Bytes at the end that did not hold a whole record (a recording cut off by a crash).
+    pub truncated_tail_bytes: usize,
+}
+
+/// Length of the frame starting at `b[0]`, if `b` holds its header.
+pub fn frame_len(b: &[u8]) -> Option<usize> {
+    match *b.first()? {
+        0xFE => Some(6 + *b.get(1)? as usize + 2),
+        0xFD => {
+            let signed = *b.get(2)? & 0x01 != 0;
+            Some(10 + *b.get(1)? as usize + 2 + if signed { 13 } else { 0 })
+        }
+        _ => None,
+    }
+}
+
+/// Parse a log held in memory (`path` names it in errors). A record cut short at the end is
+/// not an error: it is reported in [`Tlog::truncated_tail_bytes`].
+///
+/// # Errors
+/// [`TlogError::BadFrame`] where a frame must start and does not, [`TlogError::Empty`].
+pub fn parse(bytes: &[u8], path: &Path) -> Result<Tlog, TlogError> {
+    let mut out = Tlog::default();
+    let mut i = 0;
+    while i < bytes.len() {
+        if i + 8 + 3 > bytes.len() {
+            out.truncated_tail_bytes = bytes.len() - i;
+            break;
+        }
+        let mut ts = [0u8; 8];
+        ts.copy_from_slice(&bytes[i..i + 8]);
+        let start = i + 8;
+        let Some(n) = frame_len(&bytes[start..]) else {
+            return Err(TlogError::BadFrame {
+                path: path.to_path_buf(),
+                offset: start,
+                found: bytes[start],
+            });
+        };
+        if start + n > bytes.len() {
+            out.truncated_tail_bytes = bytes.len() - i;
+            break;
+        }
+        out.frames
+            .push((u64::from_be_bytes(ts), bytes[start..start + n].to_vec()));
+        i = start + n;
+    }
+    if out.frames.is_empty() {
+        return Err(TlogError::Empty {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(out)
+}
+
+/// Read and parse a log file.
+///
+/// # Errors
+/// As [`parse`], or [`TlogError::Io`].
+pub fn read(path: &Path) -> Result<Tlog, TlogError> {
+    let bytes = std::fs::read(path).map_err(|source| TlogError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse(&bytes, path)
+}
+
+/// Appends records to a log.
+#[derive(Debug)]
+pub struct Writer<W: Write> {
+    out: W,
+    /// Bytes written.
+    pub bytes: u64,
+}
+
+impl<W: Write> Writer<W> {
+    /// A writer onto `out`.
+    pub fn new(out: W) -> Writer<W> {
+        Writer { out, bytes: 0 }
+    }
+
+    /// One record.
+    ///
+    /// # Errors
+    /// The writer's error.
+    pub fn record(&mut self, t_us: u64, frame: &[u8]) -> io::Result<()> {
+        self.out.write_all(&t_us.to_be_bytes())?;
+        self.out.write_all(frame)?;
+        self.bytes += 8 + frame.len() as u64;
+        Ok(())
+    }
+
+    /// The underlying writer.
+    pub fn into_inner(self) -> W {
+        self.out
+    }
+
+    /// The underlying writer, borrowed.
+    pub fn get_mut(&mut self) -> &mut W {
+        &mut self.out
+    }
+}
+
+/// Now, us since the Unix epoch.
+pub fn now_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+/// The daemon's recording: appends to `path`; when it would grow past `rotate_bytes` it is
+/// fsynced, renamed to `path.1` (older ones shift to `.2`, `.3` ...; beyond `keep_files` they
+/// are deleted) and a fresh file is started. Write errors are counted, never fatal: recording
+/// must not stop monitoring.
+#[derive(Debug)]
+pub struct Recorder {
+    path: PathBuf,
+    rotate_bytes: u64,
+    keep_files: usize,
+    w: Option<Writer<BufWriter<File>>>,
+    /// Bytes in the current file.
+    pub file_bytes: u64,
+    /// Frames recorded.
+    pub frames: u64,
+    /// Files rotated out.
+    pub rotations: u64,
+    /// Write, sync or rename errors.
+    pub errors: u64,
+}
+
+impl Recorder {
+    /// Open (append to) `path`.
+    ///
+    /// # Errors
+    /// The file cannot be opened.
+    pub fn open(path: &Path, rotate_bytes: u64, keep_files: usize) -> io::Result<Recorder> {
+        let f = OpenOptions::new().create(true).append(true).open(path)?;
+        let file_bytes = f.metadata()?.len();
+        Ok(Recorder {
+            path: path.to_path_buf(),
+            rotate_bytes: rotate_bytes.max(1024),
+            keep_files,
+            w: Some(Writer::new(BufWriter::with_capacity(64 * 1024, f))),
+            file_bytes,
+            frames: 0,
+            rotations: 0,
+            errors: 0,
+        })
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Record one frame received at `t_us`.
+    pub fn record(&mut self, t_us: u64, frame: &[u8]) {
+        let n = 8 + frame.len() as u64;
+        if self.file_bytes > 0 && self.file_bytes + n > self.rotate_bytes {
+            self.rotate();
+        }
+        match self.w.as_mut().map(|w| w.record(t_us, frame)) {
+            Some(Ok(())) => {
+                self.file_bytes += n;
+                self.frames += 1;
+            }
+            _ => self.errors += 1,
+        }
+    }
+
+    fn rotated(&self, k: usize) -> PathBuf {
+        let mut s = self.path.clone().into_os_string();
+        s.push(format!(".{k}"));
+        PathBuf::from(s)
+    }
+
+    fn rotate(&mut self) {
+        if self.sync().is_err() {
+            self.errors += 1;
+        }
+        self.w = None;
+        if self.keep_files == 0 {
+            let _ = std::fs::remove_file(&self.path);
+        } else {
+            let _ = std::fs::remove_file(self.rotated(self.keep_files));
+            for k in (1..self.keep_files).rev() {
+                let from = self.rotated(k);
+                if from.exists() && std::fs::rename(&from, self.rotated(k + 1)).is_err() {
+                    self.errors += 1;
+                }
+            }
+            if std::fs::rename(&self.path, self.rotated(1)).is_err() {
+                self.errors += 1;
+            }
+        }
+        self.rotations += 1;
+        self.file_bytes = 0;
+        match OpenOptions::new().create(true).append(true).open(&self.path) {
+            Ok(f) => self.w = Some(Writer::new(BufWriter::with_capacity(64 * 1024, f))),
+            Err(e) => {
+                self.errors += 1;
+                tracing::error!(error = %e, path = %self.path.display(), "Cannot reopen the telemetry recording");
+            }
+        }
+    }
+
+    /// Flush and fsync the current file (on rotation and on shutdown).
+    ///
+    /// # Errors
+    /// The flush or sync error.
+    pub fn sync(&mut self) -> io::Result<()> {
+        if let Some(w) = self.w.as_mut() {
+            w.get_mut().flush()?;
+            w.get_mut().get_ref().sync_all()?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(seq: u8, len: u8) -> Vec<u8> {
+        let mut f = vec![0xFD, len, 0, 0, seq, 1, 1, 30, 0, 0];
+        f.extend(std::iter::repeat_n(7u8, len as usize + 2));
+        f
+    }
+
+    #[test]
+    fn records_round_trip_and_a_cut_tail_is_reported_not_fatal() {
+        let mut w = Writer::new(Vec::new());
+        w.record(1_700_000_000_000_000, &frame(0, 28)).unwrap();
+        w.record(1_700_000_000_005_000, &frame(1, 12)).unwrap();
+        let mut bytes = w.into_inner();
+        // The 8-byte big-endian timestamp comes first.
+        assert_eq!(&bytes[..8], &1_700_000_000_000_000u64.to_be_bytes());
+        assert_eq!(bytes[8], 0xFD);
+        let t = parse(&bytes, Path::new("a.tlog")).unwrap();
+        assert_eq!(t.frames.len(), 2);
+        assert_eq!(t.frames[1], (1_700_000_000_005_000, frame(1, 12)));
+        bytes.extend_from_slice(&[0, 0, 0, 1, 2, 3, 4, 5, 0xFD, 40]);
+        let t = parse(&bytes, Path::new("a.tlog")).unwrap();
+        assert_eq!((t.frames.len(), t.truncated_tail_bytes), (2, 10));
+        let e = parse(b"this is not a tlog at all", Path::new("b.csv")).unwrap_err();
+        assert!(e.to_string().contains("b.csv") && e.to_string().contains("byte 8"), "{e}");
+        assert!(matches!(parse(b"", Path::new("c")), Err(TlogError::Empty { .. })));
+    }
+
+    #[test]
+    fn the_recorder_rotates_by_size_and_keeps_the_newest_files() {
+        let dir = std::env::temp_dir().join(format!("dm-rec-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("ingest.tlog");
+        let mut r = Recorder::open(&path, 2000, 2).unwrap();
+        let f = frame(0, 40); // 52 bytes, 60 with the timestamp
+        for k in 0..200u64 {
+            r.record(k, &f);
+        }
+        r.sync().unwrap();
+        assert_eq!(r.frames, 200);
+        assert_eq!(r.errors, 0);
+        assert!(r.rotations >= 5, "{}", r.rotations);
+        let sizes: Vec<u64> = ["ingest.tlog", "ingest.tlog.1", "ingest.tlog.2"]
+            .iter()
+            .map(|n| std::fs::metadata(dir.join(n)).unwrap().len())
+            .collect();
+        assert!(sizes.iter().all(|s| *s <= 2000 && s % 60 == 0), "{sizes:?}");
+        assert!(!dir.join("ingest.tlog.3").exists());
+        // The newest frames are in the current file, and every file parses.
+        let cur = read(&path).unwrap();
+        assert_eq!(cur.frames.last().unwrap().0, 199);
+        assert!(read(&dir.join("ingest.tlog.2")).is_ok());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
