@@ -46,5 +46,6 @@ pub mod replay;
 pub mod ring;
 pub mod scorer;
 pub mod sim;
+pub mod soak;
 pub mod telemetry;
 pub mod train;

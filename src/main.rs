@@ -47,6 +47,108 @@ enum Command {
     /// Fly a Latin hypercube of design points in every class and summarise the trims and the
     /// damage signatures.
     Survey(SurveyArgs),
+    /// Send a recorded flight (.tlog or the simulator's .csv) to a UDP address, paced by its
+    /// timestamps.
+    Replay(ReplayArgs),
+    /// Score a recorded flight offline on the telemetry clock, through the daemon's own ingest
+    /// and scorer: the decisions `serve` makes when the same frames arrive live.
+    Score(ScoreArgs),
+    /// Soak the daemon: back-to-back simulated flights over loopback for a long stretch with a
+    /// core burning, then hours of nominal flight on the telemetry clock; writes a JSON report
+    /// and exits 1 if it falls short of the soak's bounds.
+    Soak(SoakArgs),
+}
+
+#[derive(clap::Args)]
+struct RatesArgs {
+    /// ATTITUDE rate, Hz (default: the flight's sample rate).
+    #[arg(long)]
+    attitude_hz: Option<f64>,
+    /// GLOBAL_POSITION_INT rate, Hz (default: the flight's sample rate).
+    #[arg(long)]
+    position_hz: Option<f64>,
+    /// VFR_HUD rate, Hz (default: the flight's sample rate).
+    #[arg(long)]
+    airspeed_hz: Option<f64>,
+    /// AOA_SSA rate, Hz (default: the flight's sample rate).
+    #[arg(long)]
+    air_data_hz: Option<f64>,
+}
+
+impl RatesArgs {
+    fn rates(&self) -> damage_monitor::replay::Rates {
+        damage_monitor::replay::Rates {
+            attitude_hz: self.attitude_hz,
+            position_hz: self.position_hz,
+            airspeed_hz: self.airspeed_hz,
+            air_data_hz: self.air_data_hz,
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct ReplayArgs {
+    /// The recording: a MAVLink .tlog, or a .csv from `sim --out`.
+    file: PathBuf,
+    /// Where to send: udpout:HOST:PORT.
+    #[arg(long)]
+    to: String,
+    /// Speed factor (1.0: real time).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Start again from the beginning at the end, until interrupted.
+    #[arg(long = "loop")]
+    repeat: bool,
+    /// System id a .csv flight is sent as.
+    #[arg(long, default_value_t = 1)]
+    system_id: u8,
+    #[command(flatten)]
+    rates: RatesArgs,
+}
+
+#[derive(clap::Args)]
+struct ScoreArgs {
+    /// The recording: a MAVLink .tlog, or a .csv from `sim --out`.
+    file: PathBuf,
+    /// The daemon's configuration (its ingest limits, system id, scorer age and model).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Model file (overrides the configuration's).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Print the whole report as JSON.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    rates: RatesArgs,
+}
+
+#[derive(clap::Args)]
+struct SoakArgs {
+    /// Wall-clock seconds of live flights.
+    #[arg(long, default_value_t = 600.0)]
+    duration_s: f64,
+    /// Where to write the JSON report.
+    #[arg(long)]
+    report: PathBuf,
+    /// Master seed of the flights.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Model file (default: the embedded anytime model, trained for damage at any time).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Turbulence in the live flights: none, light or moderate.
+    #[arg(long, default_value = "none")]
+    turbulence: Intensity,
+    /// Sensor noise in the live flights.
+    #[arg(long)]
+    sensor_noise: bool,
+    /// Do not burn a core meanwhile.
+    #[arg(long)]
+    no_burn: bool,
+    /// Hours of nominal flight scored afterwards on the telemetry clock.
+    #[arg(long, default_value_t = 10.0)]
+    nominal_hours: f64,
 }
 
 #[derive(clap::Args)]
@@ -78,6 +180,18 @@ struct SimArgs {
     /// Draw the nominal and the five damaged trajectories from this design point (PNG).
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Write the flight as an autopilot would send it, as a MAVLink .tlog (HEARTBEAT at 1 Hz,
+    /// the four telemetry messages at the chosen rates).
+    #[arg(long)]
+    tlog: Option<PathBuf>,
+    /// Stream the flight live to udpout:HOST:PORT as an autopilot would send it.
+    #[arg(long)]
+    to: Option<String>,
+    /// Speed of the live stream (1.0: real time).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    #[command(flatten)]
+    rates: RatesArgs,
 }
 
 #[derive(clap::Args)]
@@ -111,6 +225,16 @@ struct ServeArgs {
     /// The TOML configuration (see systemd/damage-monitor.toml); absent: the defaults.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// What drives the ticks (overrides `scorer.clock`): wall (flight) or telemetry (replays
+    /// faster than real time).
+    #[arg(long)]
+    clock: Option<ClockArg>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ClockArg {
+    Wall,
+    Telemetry,
 }
 
 #[derive(clap::Args)]
@@ -260,11 +384,13 @@ fn print_design(d: &DesignPoint) {
 }
 
 fn run_sim(a: &SimArgs) -> Result<u8> {
-    if a.out.is_none() && a.plot.is_none() {
+    if a.out.is_none() && a.plot.is_none() && a.tlog.is_none() && a.to.is_none() {
         bail!(UsageError(
-            "nothing to do: give --out FLIGHT.csv and/or --plot FIG.png".into()
+            "nothing to do: give --out FLIGHT.csv, --tlog FLIGHT.tlog, --to udpout:HOST:PORT and/or --plot FIG.png".into()
         ));
     }
+    let to = a.to.as_deref().map(udpout).transpose()?;
+    check_speed(a.speed)?;
     let spec = spec_of(a, a.damage);
     let run = sim::simulate(&spec).map_err(|e| UsageError(e.to_string()))?;
     print_design(&spec.design);
@@ -299,6 +425,27 @@ fn run_sim(a: &SimArgs) -> Result<u8> {
     if let Some(out) = &a.out {
         write_atomically(out, |w| f.write_csv(w))?;
         println!("wrote {}", out.display());
+    }
+    if a.tlog.is_some() || to.is_some() {
+        let frames = damage_monitor::replay::autopilot_frames(f, &a.rates.rates(), 1, 0.0)
+            .map_err(UsageError)?;
+        if let Some(path) = &a.tlog {
+            use damage_monitor::replay::tlog;
+            // Receive timestamps as if the flight were recorded now.
+            let t0 = tlog::now_us();
+            write_atomically(path, |w| {
+                let mut t = tlog::Writer::new(w);
+                for (ts, fr) in &frames {
+                    t.record(t0 + (ts * 1e6).round() as u64, fr)?;
+                }
+                Ok(())
+            })?;
+            println!("wrote {} ({} frames)", path.display(), frames.len());
+        }
+        if let Some(to) = to {
+            let sent = stream_frames(&frames, to, a.speed, false)?;
+            println!("sent {sent} frames to udpout:{to}");
+        }
     }
     if let Some(plot) = &a.plot {
         let mut runs = Vec::new();
@@ -360,7 +507,14 @@ fn run_validate(a: &ServeArgs) -> Result<u8> {
 fn run_serve(a: &ServeArgs) -> Result<u8> {
     use damage_monitor::daemon::{self, DaemonError, Shutdown};
     use signal_hook::consts::{SIGINT, SIGTERM};
-    let (config, model) = load_config_and_model(a)?;
+    let (mut config, model) = load_config_and_model(a)?;
+    match a.clock {
+        Some(ClockArg::Wall) => config.scorer.clock = damage_monitor::config::Clock::Wall,
+        Some(ClockArg::Telemetry) => {
+            config.scorer.clock = damage_monitor::config::Clock::Telemetry
+        }
+        None => {}
+    }
     // Logs to stderr (journald under systemd); RUST_LOG-style level from DAMAGE_MONITOR_LOG.
     let level = std::env::var("DAMAGE_MONITOR_LOG")
         .ok()
@@ -385,7 +539,10 @@ fn run_serve(a: &ServeArgs) -> Result<u8> {
         std::sync::Arc::new(model),
         shutdown,
         |addr| {
-            eprintln!("damage-monitor: listening on udpin:{addr}");
+            eprintln!(
+                "damage-monitor: {} ({addr}), clock {:?}",
+                config.ingest.listen, config.scorer.clock
+            );
             let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
         },
         || {
@@ -862,6 +1019,240 @@ fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     Ok(0)
 }
 
+fn check_speed(speed: f64) -> Result<()> {
+    if !(speed.is_finite() && speed > 0.0 && speed <= 10_000.0) {
+        bail!(UsageError(format!("--speed {speed} must be in (0, 10000]")));
+    }
+    Ok(())
+}
+
+fn udpout(s: &str) -> Result<std::net::SocketAddr> {
+    match s.parse::<damage_monitor::link::Endpoint>() {
+        Ok(damage_monitor::link::Endpoint::UdpOut(a)) => Ok(a),
+        Ok(other) => Err(UsageError(format!("--to {other}: expected udpout:HOST:PORT")).into()),
+        Err(e) => Err(UsageError(format!("--to {e}")).into()),
+    }
+}
+
+/// A shutdown token set by SIGINT/SIGTERM.
+fn interrupt_token() -> Result<damage_monitor::daemon::Shutdown> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let shutdown = damage_monitor::daemon::Shutdown::new();
+    for sig in [SIGTERM, SIGINT] {
+        signal_hook::flag::register_conditional_shutdown(sig, 1, shutdown.flag())
+            .context("signal handler")?;
+        signal_hook::flag::register(sig, shutdown.flag()).context("signal handler")?;
+    }
+    Ok(shutdown)
+}
+
+/// Send timed frames to `to` (once, or until interrupted with `repeat`); returns frames sent.
+fn stream_frames(
+    frames: &[(f64, Vec<u8>)],
+    to: std::net::SocketAddr,
+    speed: f64,
+    repeat: bool,
+) -> Result<u64> {
+    let bind: std::net::SocketAddr = if to.ip().is_loopback() {
+        (to.ip(), 0).into()
+    } else {
+        ([0, 0, 0, 0], 0).into()
+    };
+    let socket = std::net::UdpSocket::bind(bind).context("cannot open a UDP socket")?;
+    let shutdown = interrupt_token()?;
+    let mut sent = 0;
+    let mut passes = 0u64;
+    loop {
+        sent += damage_monitor::replay::send_frames(&socket, to, frames, speed, &shutdown)
+            .with_context(|| format!("cannot send to {to}"))?;
+        passes += 1;
+        if !repeat || shutdown.is_triggered() {
+            break;
+        }
+        eprintln!("pass {passes} done ({sent} frames so far); starting again");
+    }
+    Ok(sent)
+}
+
+fn run_replay(a: &ReplayArgs) -> Result<u8> {
+    let to = udpout(&a.to)?;
+    check_speed(a.speed)?;
+    let rec = damage_monitor::replay::read_recording(&a.file, a.system_id, &a.rates.rates())
+        .map_err(|e| UsageError(e.to_string()))?;
+    if rec.truncated_tail_bytes > 0 {
+        eprintln!(
+            "warning: {}: the last {} bytes hold no whole record (cut off); ignored",
+            a.file.display(),
+            rec.truncated_tail_bytes
+        );
+    }
+    let span = rec.frames.last().map(|f| f.0).unwrap_or(0.0) - rec.frames[0].0;
+    println!(
+        "replaying {} frames ({span:.1} s) from {} to udpout:{to} at {}x{}",
+        rec.frames.len(),
+        a.file.display(),
+        a.speed,
+        if a.repeat { ", looping" } else { "" }
+    );
+    let sent = stream_frames(&rec.frames, to, a.speed, a.repeat)?;
+    println!("sent {sent} frames");
+    Ok(0)
+}
+
+fn run_score(a: &ScoreArgs) -> Result<u8> {
+    let (config, model) = load_config_and_model(&ServeArgs {
+        config: a.config.clone(),
+        clock: None,
+    })?;
+    let model = match &a.model {
+        Some(p) => damage_monitor::model::Model::load(p)
+            .map_err(|e| UsageError(format!("model {}: {e}", p.display())))?,
+        None => model,
+    };
+    let rec = damage_monitor::replay::read_recording(
+        &a.file,
+        config.ingest.autopilot_system_id,
+        &a.rates.rates(),
+    )
+    .map_err(|e| UsageError(e.to_string()))?;
+    let r = damage_monitor::replay::score_frames(
+        rec.frames.iter().map(|f| f.1.as_slice()),
+        std::sync::Arc::new(model),
+        &config,
+    );
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(0);
+    }
+    println!(
+        "{}: {} frames, {} samples on the grid, {:.1} s of telemetry, {} ticks on the telemetry clock",
+        a.file.display(),
+        r.ingest.frames,
+        r.ingest.samples,
+        r.telemetry_s,
+        r.ticks
+    );
+    for (t, s) in &r.states {
+        println!("  t={t:9.3} s  {s}");
+    }
+    for al in &r.alerts {
+        println!(
+            "  ALERT DAMAGE {} p={:.2} at telemetry t={:.3} s (tick {:.3} s)",
+            al.class, al.probability, al.telemetry_t_s, al.tick_t_s
+        );
+    }
+    if r.alerts.is_empty() {
+        println!("  no damage alert");
+    }
+    println!(
+        "final state {}",
+        r.final_state.map(|s| s.name()).unwrap_or("none (no telemetry)")
+    );
+    Ok(0)
+}
+
+fn run_soak(a: &SoakArgs) -> Result<u8> {
+    use damage_monitor::soak::{self, SoakConfig};
+    if !(a.duration_s.is_finite() && a.duration_s > 0.0) {
+        bail!(UsageError(format!(
+            "--duration-s {} must be positive",
+            a.duration_s
+        )));
+    }
+    if !(a.nominal_hours.is_finite() && a.nominal_hours >= 0.0) {
+        bail!(UsageError(format!(
+            "--nominal-hours {} must be 0 or more",
+            a.nominal_hours
+        )));
+    }
+    let (model, name) = match &a.model {
+        Some(p) => (
+            damage_monitor::model::Model::load(p)
+                .map_err(|e| UsageError(format!("model {}: {e}", p.display())))?,
+            p.display().to_string(),
+        ),
+        None => (
+            damage_monitor::model::anytime_model().context("the embedded anytime model")?,
+            "embedded gtm-bank45-anytime".to_string(),
+        ),
+    };
+    let card = damage_monitor::model::card_detection_rate(&model);
+    let cfg = SoakConfig {
+        duration_s: a.duration_s,
+        seed: a.seed,
+        turbulence: a.turbulence,
+        sensor_noise: a.sensor_noise,
+        burn_cpu: !a.no_burn,
+        nominal_hours: a.nominal_hours,
+        ..SoakConfig::default()
+    };
+    let shutdown = interrupt_token()?;
+    println!(
+        "soak: {} s of live flights over loopback{}, then {} h of nominal flight on the telemetry clock; model {name}",
+        a.duration_s,
+        if cfg.burn_cpu { " with a core burning" } else { "" },
+        a.nominal_hours
+    );
+    let mut r = soak::run(
+        &cfg,
+        &damage_monitor::config::Config::default(),
+        std::sync::Arc::new(model),
+        card,
+        &shutdown,
+        |n, t| {
+            if n % 5 == 0 {
+                eprintln!("  {n} flights, {t:.0} s");
+            }
+        },
+    )?;
+    r.model = name;
+    write_json(&a.report, &r)?;
+    println!(
+        "flights {}, damage events {}, detected {}, missed {}, misclassified {}, false alarms {}; detection median {:.3} s, max {:.3} s",
+        r.flights,
+        r.damage_events,
+        r.detected,
+        r.missed,
+        r.misclassified,
+        r.false_alarms,
+        r.detection_s.median,
+        r.detection_s.max
+    );
+    println!(
+        "ticks {}, overruns {}, compute median/p99/max {:.1}/{:.1}/{:.1} us, lateness median/p99/max {:.1}/{:.1}/{:.1} us",
+        r.ticks,
+        r.overruns,
+        r.tick_compute_us.median,
+        r.tick_compute_us.p99,
+        r.tick_compute_us.max,
+        r.tick_lateness_us.median,
+        r.tick_lateness_us.p99,
+        r.tick_lateness_us.max
+    );
+    println!(
+        "datagrams sent {}, received {}, ring drops {}, rss {} -> {} KiB",
+        r.datagrams_sent, r.datagrams_received, r.ring_drops, r.rss_kib.start, r.rss_kib.end
+    );
+    println!(
+        "nominal: {} flights, {:.2} monitored hours, {} false alarms ({:.3} per flight hour), {:.0} s",
+        r.nominal.flights,
+        r.nominal.monitored_hours,
+        r.nominal.false_alarms,
+        r.nominal.false_alarms_per_flight_hour,
+        r.nominal.wall_s
+    );
+    println!("wrote {}", a.report.display());
+    if r.failures.is_empty() {
+        println!("soak passed");
+        Ok(0)
+    } else {
+        for f in &r.failures {
+            println!("FAIL: {f}");
+        }
+        Ok(1)
+    }
+}
+
 /// An error caused by the user's input: exit code 64.
 #[derive(Debug)]
 struct UsageError(String);
@@ -891,6 +1282,9 @@ fn main() -> ExitCode {
         Command::Validate(a) => run_validate(a),
         Command::Train(a) => run_train(a),
         Command::Evaluate(a) => run_evaluate(a),
+        Command::Replay(a) => run_replay(a),
+        Command::Score(a) => run_score(a),
+        Command::Soak(a) => run_soak(a),
         Command::Survey(a) => {
             if a.points == 0 {
                 Err(UsageError("--points must be at least 1".into()).into())

@@ -20,3 +20,28 @@ pub const SHIPPED_MODEL: &[u8] = include_bytes!("../../models/gtm-bank45.bin");
 pub fn shipped_model() -> Result<Model, LoadError> {
     Model::from_bytes(SHIPPED_MODEL)
 }
+
+/// The model trained for damage at any time in longer flights
+/// (`models/gtm-bank45-anytime.bin`, onsets 5-20 s in 25 s flights), embedded in the build; the
+/// soak test flies it.
+pub const ANYTIME_MODEL: &[u8] = include_bytes!("../../models/gtm-bank45-anytime.bin");
+
+/// Load the embedded anytime model.
+///
+/// # Errors
+/// As [`shipped_model`].
+pub fn anytime_model() -> Result<Model, LoadError> {
+    Model::from_bytes(ANYTIME_MODEL)
+}
+
+/// The share of damaged test flights the model card says were alerted with the right class
+/// (the confusion matrix's damaged diagonal); 1.0 when the model carries no evaluation.
+pub fn card_detection_rate(m: &Model) -> f64 {
+    let Some(e) = &m.evaluation else { return 1.0 };
+    let (mut right, mut all) = (0u64, 0u64);
+    for (i, row) in e.confusion.iter().enumerate().skip(1) {
+        right += u64::from(row.get(i).copied().unwrap_or(0));
+        all += row.iter().map(|&c| u64::from(c)).sum::<u64>();
+    }
+    if all == 0 { 1.0 } else { right as f64 / all as f64 }
+}

@@ -1,0 +1,588 @@
+//! Soak: the daemon on real loopback sockets for a long stretch, fed back-to-back simulated
+//! flights (every class, random design points, damage at a random time in longer flights,
+//! optional turbulence and sensor noise) while a thread burns the other core; then hours of
+//! nominal flight scored on the telemetry clock. The report says what was detected, missed,
+//! misclassified and falsely alarmed, how the tick held its deadline, whether anything was
+//! dropped, and whether memory grew.
+//!
+//! Ground truth: the generator notes the wall-clock span of each flight; every line of the
+//! daemon's own alert log (the durable record of what was sent to the pilot) is matched to the
+//! flight it falls in, and its telemetry time to that flight's onset.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::daemon::{Daemon, DaemonError, Shutdown, percentiles};
+use crate::ingest::{Counters, split_frames};
+use crate::model::Model;
+use crate::replay::{Rates, autopilot_frames, score_frames, send_frames};
+use crate::sim::{self, DamageCase, DesignPoint, FlightSpec, Intensity};
+
+/// What to soak.
+#[derive(Debug, Clone)]
+pub struct SoakConfig {
+    /// Wall-clock seconds of live flights.
+    pub duration_s: f64,
+    /// Master seed: the same seed flies the same flights.
+    pub seed: u64,
+    /// Turbulence in the live flights.
+    pub turbulence: Intensity,
+    /// Sensor noise in the live flights.
+    pub sensor_noise: bool,
+    /// Run a thread that burns a core meanwhile.
+    pub burn_cpu: bool,
+    /// Length of each live flight, s (drawn uniformly in this range).
+    pub flight_s: (f64, f64),
+    /// Hours of nominal flight scored afterwards on the telemetry clock (0: none).
+    pub nominal_hours: f64,
+    /// Length of each nominal flight, s.
+    pub nominal_flight_s: f64,
+    /// The daemon's alert log (created fresh).
+    pub alert_file: PathBuf,
+}
+
+impl Default for SoakConfig {
+    fn default() -> Self {
+        SoakConfig {
+            duration_s: 600.0,
+            seed: 1,
+            turbulence: Intensity::None,
+            sensor_noise: false,
+            burn_cpu: true,
+            flight_s: (20.0, 35.0),
+            nominal_hours: 10.0,
+            nominal_flight_s: 120.0,
+            alert_file: std::env::temp_dir()
+                .join(format!("damage-monitor-soak-{}.jsonl", std::process::id())),
+        }
+    }
+}
+
+/// Median, 99th percentile and maximum.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Spread {
+    /// Median.
+    pub median: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Maximum.
+    pub max: f64,
+}
+
+impl From<[f64; 3]> for Spread {
+    fn from([median, p99, max]: [f64; 3]) -> Self {
+        Spread { median, p99, max }
+    }
+}
+
+/// Resident memory at the start (daemon running, first flight generated) and at the end, KiB.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Rss {
+    /// At the start.
+    pub start: u64,
+    /// At the end.
+    pub end: u64,
+}
+
+/// The nominal hours scored on the telemetry clock.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct NominalHours {
+    /// Flights.
+    pub flights: usize,
+    /// Hours of telemetry scored (excluding each flight's first window, warming up).
+    pub monitored_hours: f64,
+    /// Alerts raised (all false).
+    pub false_alarms: u64,
+    /// False alarms per monitored flight hour.
+    pub false_alarms_per_flight_hour: f64,
+    /// Ticks scored.
+    pub ticks: u64,
+    /// Wall-clock seconds it took.
+    pub wall_s: f64,
+}
+
+/// One live flight and what the monitor made of it.
+#[derive(Debug, Clone, Serialize)]
+pub struct FlightOutcome {
+    /// The class flown.
+    pub class: &'static str,
+    /// Design-point seed.
+    pub design_seed: u64,
+    /// Length, s.
+    pub duration_s: f64,
+    /// Damage onset, s into the flight (damaged flights).
+    pub onset_s: Option<f64>,
+    /// Alerts raised during the flight: class and telemetry time.
+    pub alerts: Vec<(String, f64)>,
+    /// Detection delay after onset, s, when the right class was alerted after onset.
+    pub detection_s: Option<f64>,
+}
+
+/// The soak report.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SoakReport {
+    /// UTC date of the run (YYYY-MM-DD).
+    pub date_utc: String,
+    /// Model file or "embedded".
+    pub model: String,
+    /// Wall-clock seconds of live flights.
+    pub duration_s: f64,
+    /// Flights flown live.
+    pub flights: usize,
+    /// Damaged flights.
+    pub damage_events: usize,
+    /// Damage alerted with the right class after onset.
+    pub detected: usize,
+    /// Damaged flights with no alert.
+    pub missed: usize,
+    /// Damaged flights whose first alert named another class.
+    pub misclassified: usize,
+    /// Alerts in nominal flights or before the onset.
+    pub false_alarms: usize,
+    /// Detection delay after onset, s.
+    pub detection_s: Spread,
+    /// Detection rate the model card promises (its test set), for comparison.
+    pub card_detection_rate: f64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks over their deadline.
+    pub overruns: u64,
+    /// Ticks skipped.
+    pub skipped_ticks: u64,
+    /// Tick compute time, us.
+    pub tick_compute_us: Spread,
+    /// Tick lateness, us.
+    pub tick_lateness_us: Spread,
+    /// Datagrams the generator sent.
+    pub datagrams_sent: u64,
+    /// Datagrams the daemon received.
+    pub datagrams_received: u64,
+    /// STATUSTEXT damage alerts the generator (as the autopilot) received back.
+    pub statustext_damage_received: u64,
+    /// Samples dropped by the ring.
+    pub ring_drops: u64,
+    /// Rejected input (should be none: the generator sends clean telemetry).
+    pub rejected: u64,
+    /// Resident memory, KiB.
+    pub rss_kib: Rss,
+    /// Hours of nominal flight on the telemetry clock.
+    pub nominal: NominalHours,
+    /// Every live flight.
+    pub flight_log: Vec<FlightOutcome>,
+    /// Where the run falls short of the soak's bounds (empty: passed).
+    pub failures: Vec<String>,
+}
+
+/// Why a soak could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum SoakError {
+    /// The daemon did not start.
+    #[error(transparent)]
+    Daemon(#[from] DaemonError),
+    /// A socket or file problem.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was done.
+        what: String,
+        /// The error.
+        source: std::io::Error,
+    },
+}
+
+fn io(what: &str) -> impl Fn(std::io::Error) -> SoakError + '_ {
+    move |source| SoakError::Io {
+        what: what.into(),
+        source,
+    }
+}
+
+/// Resident set size of this process, KiB (Linux; 0 elsewhere).
+pub fn rss_kib() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|v| v.parse().ok())
+        })
+        .unwrap_or(0)
+}
+
+/// A seed derived from the master seed, a stream and an index (SplitMix64 mixing).
+fn derive(seed: u64, stream: u64, i: u64) -> u64 {
+    let mut z = seed
+        .wrapping_add(stream.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        .wrapping_add(i.wrapping_mul(0xD1B5_4A32_D192_ED03));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The live flight number `i`: every block of six flights flies each class once, in a random
+/// order.
+pub fn live_flight(cfg: &SoakConfig, i: u64) -> FlightSpec {
+    let block = i / 6;
+    let mut order = DamageCase::ALL;
+    let mut rng = ChaCha8Rng::seed_from_u64(derive(cfg.seed, 1, block));
+    for k in (1..order.len()).rev() {
+        order.swap(k, rng.random_range(0..=k));
+    }
+    let class = order[(i % 6) as usize];
+    let mut rng = ChaCha8Rng::seed_from_u64(derive(cfg.seed, 2, i));
+    let (lo, hi) = cfg.flight_s;
+    let duration_s = if hi > lo {
+        rng.random_range(lo..hi)
+    } else {
+        lo
+    };
+    let onset_s = rng.random_range(6.0..(duration_s - 4.0).max(6.5));
+    FlightSpec {
+        onset_s: (onset_s * 200.0).round() / 200.0,
+        duration_s,
+        turbulence: cfg.turbulence,
+        sensor_noise: cfg.sensor_noise,
+        noise_seed: derive(cfg.seed, 3, i),
+        ..FlightSpec::paper(DesignPoint::from_seed(derive(cfg.seed, 4, i)), class)
+    }
+}
+
+/// Run the soak: live flights through the daemon (on `config`, whose link is replaced by an
+/// ephemeral loopback port and whose alert log by `cfg.alert_file`), then the nominal hours.
+/// `progress` is called after each live flight with (flights, elapsed s).
+///
+/// # Errors
+/// [`SoakError`] if the daemon or the sockets cannot be set up.
+pub fn run(
+    cfg: &SoakConfig,
+    config: &Config,
+    model: Arc<Model>,
+    card_detection_rate: f64,
+    shutdown: &Shutdown,
+    mut progress: impl FnMut(usize, f64),
+) -> Result<SoakReport, SoakError> {
+    let mut config = config.clone();
+    config.ingest.listen = "udpin:127.0.0.1:0".into();
+    config.alerts.file = cfg.alert_file.clone();
+    let _ = std::fs::remove_file(&cfg.alert_file);
+    let daemon = Daemon::start(&config, model.clone())?;
+    let to: SocketAddr = daemon.local_addr();
+    let socket = UdpSocket::bind("127.0.0.1:0").map_err(io("generator socket"))?;
+    socket
+        .set_read_timeout(Some(Duration::from_millis(50)))
+        .map_err(io("generator socket"))?;
+    let stop = Arc::new(AtomicBool::new(false));
+
+    // The autopilot side: count the damage alerts the daemon sends back.
+    let received = Arc::new(AtomicU64::new(0));
+    let listener = {
+        let (s, stop, received) = (
+            socket.try_clone().map_err(io("generator socket"))?,
+            stop.clone(),
+            received.clone(),
+        );
+        let sys = config.alerts.system_id;
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 2048];
+            while !stop.load(Ordering::Relaxed) {
+                if let Ok((n, _)) = s.recv_from(&mut buf) {
+                    let mut c = Counters::default();
+                    split_frames(&buf[..n], false, sys, &mut c, |_, _, m| {
+                        if let mavlink::dialects::ardupilotmega::MavMessage::STATUSTEXT(t) = m
+                            && t.text.starts_with(b"DAMAGE")
+                        {
+                            received.fetch_add(1, Ordering::Relaxed);
+                        }
+                    });
+                }
+            }
+        })
+    };
+    let burner = cfg.burn_cpu.then(|| {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut x = 0x1234_5678_u64;
+            while !stop.load(Ordering::Relaxed) {
+                for _ in 0..100_000 {
+                    x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                }
+            }
+        })
+    });
+
+    let started = Instant::now();
+    let mut spans: Vec<(f64, f64, FlightSpec, u64)> = Vec::new();
+    let mut sent = 0u64;
+    let mut rss_start = 0;
+    let never = Shutdown::new();
+    let mut i = 0u64;
+    while started.elapsed().as_secs_f64() < cfg.duration_s && !shutdown.is_triggered() {
+        let spec = live_flight(cfg, i);
+        let design_seed = derive(cfg.seed, 4, i);
+        i += 1;
+        let Ok(run) = sim::simulate(&spec) else {
+            continue;
+        };
+        let frames = autopilot_frames(&run.flight, &Rates::default(), 1, 0.0)
+            .map_err(|e| io("flight frames")(std::io::Error::other(e)))?;
+        if rss_start == 0 {
+            rss_start = rss_kib();
+        }
+        let t0 = crate::replay::tlog::now_us() as f64 * 1e-6;
+        sent += send_frames(&socket, to, &frames, 1.0, &never).map_err(io("sending telemetry"))?;
+        spans.push((t0, crate::replay::tlog::now_us() as f64 * 1e-6, spec, design_seed));
+        progress(spans.len(), started.elapsed().as_secs_f64());
+    }
+    // Let the last alerts through, then stop everything.
+    std::thread::sleep(Duration::from_millis(500));
+    let rss_end = rss_kib();
+    let report = daemon.stop();
+    stop.store(true, Ordering::Relaxed);
+    let _ = listener.join();
+    if let Some(b) = burner {
+        let _ = b.join();
+    }
+    let duration_s = started.elapsed().as_secs_f64();
+
+    // Match every damage line of the alert log to its flight.
+    let log = std::fs::read_to_string(&cfg.alert_file).map_err(io("reading the alert log"))?;
+    let mut outcomes: Vec<FlightOutcome> = spans
+        .iter()
+        .map(|(_, _, s, seed)| FlightOutcome {
+            class: s.damage.name(),
+            design_seed: *seed,
+            duration_s: s.duration_s,
+            onset_s: (s.damage != DamageCase::Nominal).then_some(s.onset_s),
+            alerts: Vec::new(),
+            detection_s: None,
+        })
+        .collect();
+    let mut unmatched = 0usize;
+    for line in log.lines() {
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+            continue;
+        };
+        if v["kind"] != "damage" {
+            continue;
+        }
+        let (Some(at), Some(class), Some(t)) = (
+            v["time_unix_s"].as_f64(),
+            v["class"].as_str(),
+            v["telemetry_t_s"].as_f64(),
+        ) else {
+            continue;
+        };
+        let k = spans.iter().rposition(|(t0, _, _, _)| *t0 <= at);
+        match k {
+            Some(k) => outcomes[k].alerts.push((class.to_string(), t)),
+            None => unmatched += 1,
+        }
+    }
+    let mut r = SoakReport {
+        date_utc: utc_date(),
+        duration_s,
+        flights: outcomes.len(),
+        card_detection_rate,
+        false_alarms: unmatched,
+        ..SoakReport::default()
+    };
+    let mut delays = Vec::new();
+    for o in &mut outcomes {
+        match o.onset_s {
+            None => r.false_alarms += o.alerts.len(),
+            Some(onset) => {
+                r.damage_events += 1;
+                let before = o.alerts.iter().filter(|(_, t)| *t < onset).count();
+                r.false_alarms += before;
+                match o.alerts.iter().find(|(_, t)| *t >= onset) {
+                    None => r.missed += 1,
+                    Some((c, t)) if c == o.class => {
+                        r.detected += 1;
+                        o.detection_s = Some(t - onset);
+                        delays.push(t - onset);
+                    }
+                    Some(_) => r.misclassified += 1,
+                }
+            }
+        }
+    }
+    r.detection_s = percentiles(&mut delays).into();
+    r.flight_log = outcomes;
+    r.ticks = report.ticks;
+    r.overruns = report.overruns;
+    r.skipped_ticks = report.skipped_ticks;
+    r.tick_compute_us = report.tick_compute_us.into();
+    r.tick_lateness_us = report.tick_lateness_us.into();
+    r.datagrams_sent = sent;
+    r.datagrams_received = report.ingest.datagrams;
+    r.statustext_damage_received = received.load(Ordering::Relaxed);
+    r.ring_drops = report.ring_drops;
+    let c = &report.ingest;
+    r.rejected = c.garbage_bytes
+        + c.truncated
+        + c.bad_crc
+        + c.unknown_message
+        + c.parse_error
+        + c.wrong_system
+        + c.non_finite
+        + c.bad_native
+        + c.out_of_order
+        + c.flood;
+    r.rss_kib = Rss {
+        start: rss_start,
+        end: rss_end,
+    };
+    if cfg.nominal_hours > 0.0 && !shutdown.is_triggered() {
+        r.nominal = nominal_hours(cfg, &config, model);
+    }
+    r.failures = r.failures();
+    Ok(r)
+}
+
+/// Score `cfg.nominal_hours` of nominal flights through the daemon's pipeline on the
+/// telemetry clock (all cores).
+pub fn nominal_hours(cfg: &SoakConfig, config: &Config, model: Arc<Model>) -> NominalHours {
+    let t = Instant::now();
+    let n = ((cfg.nominal_hours * 3600.0) / cfg.nominal_flight_s).ceil() as u64;
+    let per: Vec<(f64, u64, u64)> = (0..n)
+        .into_par_iter()
+        .filter_map(|i| {
+            let spec = FlightSpec {
+                duration_s: cfg.nominal_flight_s,
+                onset_s: cfg.nominal_flight_s,
+                noise_seed: derive(cfg.seed, 5, i),
+                ..FlightSpec::paper(
+                    DesignPoint::from_seed(derive(cfg.seed, 6, i)),
+                    DamageCase::Nominal,
+                )
+            };
+            let run = sim::simulate(&spec).ok()?;
+            let frames = autopilot_frames(&run.flight, &Rates::default(), 1, 0.0).ok()?;
+            let rep = score_frames(frames.iter().map(|f| f.1.as_slice()), model.clone(), config);
+            let monitored = (rep.telemetry_s - model.window_s).max(0.0);
+            Some((monitored, rep.alerts.len() as u64, rep.ticks))
+        })
+        .collect();
+    let monitored_hours = per.iter().map(|p| p.0).sum::<f64>() / 3600.0;
+    let false_alarms = per.iter().map(|p| p.1).sum();
+    NominalHours {
+        flights: per.len(),
+        monitored_hours,
+        false_alarms,
+        false_alarms_per_flight_hour: if monitored_hours > 0.0 {
+            false_alarms as f64 / monitored_hours
+        } else {
+            f64::NAN
+        },
+        ticks: per.iter().map(|p| p.2).sum(),
+        wall_s: t.elapsed().as_secs_f64(),
+    }
+}
+
+impl SoakReport {
+    /// The soak's bounds: overruns at most 0.1 % of ticks, no ring drop, no datagram lost on
+    /// loopback, resident memory growth at most 5 MiB, the detection rate at least the model
+    /// card's, no missed or misclassified damage, no false alarm.
+    pub fn failures(&self) -> Vec<String> {
+        let mut f = Vec::new();
+        if self.overruns as f64 > 0.001 * self.ticks as f64 {
+            f.push(format!(
+                "{} overruns in {} ticks (bound 0.1 %)",
+                self.overruns, self.ticks
+            ));
+        }
+        if self.ring_drops > 0 {
+            f.push(format!("{} samples dropped by the ring", self.ring_drops));
+        }
+        if self.datagrams_received != self.datagrams_sent {
+            f.push(format!(
+                "{} datagrams sent, {} received",
+                self.datagrams_sent, self.datagrams_received
+            ));
+        }
+        let growth = self.rss_kib.end.saturating_sub(self.rss_kib.start);
+        if growth > 5 * 1024 {
+            f.push(format!("resident memory grew by {growth} KiB (bound 5120)"));
+        }
+        let rate = if self.damage_events > 0 {
+            self.detected as f64 / self.damage_events as f64
+        } else {
+            1.0
+        };
+        if rate < self.card_detection_rate - 1e-12 {
+            f.push(format!(
+                "detection rate {rate:.4} below the model card's {:.4}",
+                self.card_detection_rate
+            ));
+        }
+        if self.missed + self.misclassified > 0 {
+            f.push(format!(
+                "{} missed and {} misclassified damage events",
+                self.missed, self.misclassified
+            ));
+        }
+        if self.false_alarms > 0 {
+            f.push(format!("{} false alarms in live flights", self.false_alarms));
+        }
+        if self.nominal.false_alarms > 0 {
+            f.push(format!(
+                "{} false alarms in {:.1} nominal flight hours",
+                self.nominal.false_alarms, self.nominal.monitored_hours
+            ));
+        }
+        if self.damage_events == 0 {
+            f.push("no damage event was flown (soak too short)".into());
+        }
+        f
+    }
+}
+
+/// Today's UTC date, YYYY-MM-DD (civil-from-days, no time-zone database needed).
+pub fn utc_date() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0) as i64;
+    let z = secs.div_euclid(86_400) + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}-{m:02}-{d:02}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn live_flights_are_seeded_and_cover_every_class_each_block() {
+        let cfg = SoakConfig::default();
+        let a: Vec<_> = (0..12).map(|i| live_flight(&cfg, i)).collect();
+        let b: Vec<_> = (0..12).map(|i| live_flight(&cfg, i)).collect();
+        assert_eq!(a, b);
+        for block in a.chunks(6) {
+            let mut c: Vec<_> = block.iter().map(|s| s.damage.index()).collect();
+            c.sort_unstable();
+            assert_eq!(c, vec![0, 1, 2, 3, 4, 5]);
+        }
+        for s in &a {
+            assert!(s.duration_s >= 20.0 && s.duration_s < 35.0);
+            assert!(s.onset_s >= 6.0 && s.onset_s <= s.duration_s - 4.0 + 1e-9);
+        }
+        assert_eq!(utc_date().len(), 10);
+    }
+}
