@@ -53,6 +53,10 @@ enum Command {
     /// Score a recorded flight offline on the telemetry clock, through the daemon's own ingest
     /// and scorer: the decisions `serve` makes when the same frames arrive live.
     Score(ScoreArgs),
+    /// Write the training windows of the paper's protocol (raw features before the PCA, with
+    /// labels) and the test windows as .npy, with meta.json, for the peer comparison in
+    /// benches/peers/.
+    ExportWindows(ExportArgs),
     /// Soak the daemon: back-to-back simulated flights over loopback for a long stretch with a
     /// core burning, then hours of nominal flight on the telemetry clock; writes a JSON report
     /// and exits 1 if it falls short of the soak's bounds.
@@ -121,6 +125,19 @@ struct ScoreArgs {
     json: bool,
     #[command(flatten)]
     rates: RatesArgs,
+}
+
+#[derive(clap::Args)]
+struct ExportArgs {
+    /// Directory to write X_train.npy, y_train.npy, X_test.npy, y_test.npy and meta.json into.
+    #[arg(long)]
+    out: PathBuf,
+    /// Master seed (1: the shipped model's training windows).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Training flights per class.
+    #[arg(long, default_value_t = 100)]
+    flights_per_class: usize,
 }
 
 #[derive(clap::Args)]
@@ -286,6 +303,10 @@ struct TrainArgs {
     /// Spacing of the samples kept in the 5 s window, s (0: every sample, as the paper).
     #[arg(long, default_value_t = 0.02)]
     long_period_s: f64,
+    /// Use this alert rule, PROBABILITY:STEPS (e.g. the paper's 0.575:2), instead of the one
+    /// the validation search picks.
+    #[arg(long)]
+    rule: Option<String>,
     /// Write the training figures (CPVE, OOB error) and the test evaluation here.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -890,6 +911,16 @@ fn run_train(a: &TrainArgs) -> Result<u8> {
     }
     cfg.recent_weight = a.recent_weight;
     cfg.long_period_s = a.long_period_s;
+    if let Some(r) = &a.rule {
+        let bad = || UsageError(format!("--rule {r}: expected PROBABILITY:STEPS, e.g. 0.575:2"));
+        let (p, k) = r.split_once(':').ok_or_else(bad)?;
+        let rule = damage_monitor::model::rule::Rule {
+            probability: p.trim().parse().map_err(|_| bad())?,
+            steps: k.trim().parse().map_err(|_| bad())?,
+        };
+        rule.validate().map_err(|e| UsageError(format!("--rule {r}: {e}")))?;
+        cfg.fixed_rule = Some(rule);
+    }
     cfg.progress = true;
     if a.flights_per_class == 0 || a.trees == 0 {
         bail!(UsageError(
@@ -1285,6 +1316,31 @@ fn main() -> ExitCode {
         Command::Replay(a) => run_replay(a),
         Command::Score(a) => run_score(a),
         Command::Soak(a) => run_soak(a),
+        Command::ExportWindows(a) => {
+            use damage_monitor::train::{export, pipeline};
+            let mut cfg = pipeline::TrainConfig::paper(a.seed);
+            cfg.flights_per_class = a.flights_per_class;
+            cfg.validation_flights_per_class = a.flights_per_class.div_ceil(2);
+            cfg.test_flights_per_class = a.flights_per_class;
+            if a.flights_per_class == 0 {
+                Err(UsageError("--flights-per-class must be at least 1".into()).into())
+            } else {
+                export::export_windows(&cfg, &a.out)
+                    .map(|s| {
+                        println!(
+                            "wrote {} training and {} test windows of {} features ({} PCA components: {}) to {}",
+                            s.train_windows,
+                            s.test_windows,
+                            s.n_features,
+                            s.n_components,
+                            s.n_components_source,
+                            s.out_dir.display()
+                        );
+                        0
+                    })
+                    .map_err(anyhow::Error::from)
+            }
+        }
         Command::Survey(a) => {
             if a.points == 0 {
                 Err(UsageError("--points must be at least 1".into()).into())

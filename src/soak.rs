@@ -24,7 +24,7 @@ use crate::config::Config;
 use crate::daemon::{Daemon, DaemonError, Shutdown, percentiles};
 use crate::ingest::{Counters, split_frames};
 use crate::model::Model;
-use crate::replay::{Rates, autopilot_frames, score_frames, send_frames};
+use crate::replay::{Rates, autopilot_frames, group_by_time, score_frames, send_frames};
 use crate::sim::{self, DamageCase, DesignPoint, FlightSpec, Intensity};
 
 /// What to soak.
@@ -40,7 +40,9 @@ pub struct SoakConfig {
     pub sensor_noise: bool,
     /// Run a thread that burns a core meanwhile.
     pub burn_cpu: bool,
-    /// Length of each live flight, s (drawn uniformly in this range).
+    /// Length of each live flight, s (drawn uniformly in this range). The simulator flies open
+    /// loop (no autopilot), and its trimmed turn drifts after about 25 s; flights stay within
+    /// the 25 s the anytime model was trained on (see the README's soak section).
     pub flight_s: (f64, f64),
     /// Hours of nominal flight scored afterwards on the telemetry clock (0: none).
     pub nominal_hours: f64,
@@ -58,9 +60,9 @@ impl Default for SoakConfig {
             turbulence: Intensity::None,
             sensor_noise: false,
             burn_cpu: true,
-            flight_s: (20.0, 35.0),
+            flight_s: (15.0, 25.0),
             nominal_hours: 10.0,
-            nominal_flight_s: 120.0,
+            nominal_flight_s: 25.0,
             alert_file: std::env::temp_dir()
                 .join(format!("damage-monitor-soak-{}.jsonl", std::process::id())),
         }
@@ -245,7 +247,7 @@ pub fn live_flight(cfg: &SoakConfig, i: u64) -> FlightSpec {
     } else {
         lo
     };
-    let onset_s = rng.random_range(6.0..(duration_s - 4.0).max(6.5));
+    let onset_s = rng.random_range(6.0..(duration_s - 3.0).max(6.5));
     FlightSpec {
         onset_s: (onset_s * 200.0).round() / 200.0,
         duration_s,
@@ -332,8 +334,11 @@ pub fn run(
         let Ok(run) = sim::simulate(&spec) else {
             continue;
         };
-        let frames = autopilot_frames(&run.flight, &Rates::default(), 1, 0.0)
-            .map_err(|e| io("flight frames")(std::io::Error::other(e)))?;
+        // One datagram per instant: what the autopilot sends at that time.
+        let frames = group_by_time(
+            &autopilot_frames(&run.flight, &Rates::default(), 1, 0.0)
+                .map_err(|e| io("flight frames")(std::io::Error::other(e)))?,
+        );
         if rss_start == 0 {
             rss_start = rss_kib();
         }
@@ -452,7 +457,9 @@ pub fn run(
 /// telemetry clock (all cores).
 pub fn nominal_hours(cfg: &SoakConfig, config: &Config, model: Arc<Model>) -> NominalHours {
     let t = Instant::now();
-    let n = ((cfg.nominal_hours * 3600.0) / cfg.nominal_flight_s).ceil() as u64;
+    // Enough flights for the monitored hours (each flight's first window only warms up).
+    let monitored_per_flight = (cfg.nominal_flight_s - model.window_s).max(1.0);
+    let n = ((cfg.nominal_hours * 3600.0) / monitored_per_flight).ceil() as u64;
     let per: Vec<(f64, u64, u64)> = (0..n)
         .into_par_iter()
         .filter_map(|i| {
@@ -580,8 +587,8 @@ mod tests {
             assert_eq!(c, vec![0, 1, 2, 3, 4, 5]);
         }
         for s in &a {
-            assert!(s.duration_s >= 20.0 && s.duration_s < 35.0);
-            assert!(s.onset_s >= 6.0 && s.onset_s <= s.duration_s - 4.0 + 1e-9);
+            assert!(s.duration_s >= 15.0 && s.duration_s < 25.0);
+            assert!(s.onset_s >= 6.0 && s.onset_s <= s.duration_s - 3.0 + 1e-9);
         }
         assert_eq!(utc_date().len(), 10);
     }

@@ -13,7 +13,11 @@ mod util;
 mod cli;
 /// The daemon end to end on loopback.
 mod daemon;
+/// Recorded flights: .tlog, replay on both clocks, recording, kill -9.
+mod replay;
 /// The model file, the shipped model and a small end-to-end training.
 mod model_file;
+/// The soak: ten minutes of live flights and ten hours on the telemetry clock.
+mod soak;
 /// The simulator's physics against the public GTM figures and NASA's example runs.
 mod sim_physics;

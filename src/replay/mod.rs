@@ -290,6 +290,19 @@ pub fn autopilot_frames(
     Ok(out)
 }
 
+/// Join frames of the same instant into one datagram each (as an autopilot's router often
+/// sends them; a fifth of the datagrams of one frame per datagram).
+pub fn group_by_time(frames: &[(f64, Vec<u8>)]) -> Vec<(f64, Vec<u8>)> {
+    let mut out: Vec<(f64, Vec<u8>)> = Vec::new();
+    for (t, f) in frames {
+        match out.last_mut() {
+            Some((lt, buf)) if lt == t => buf.extend_from_slice(f),
+            _ => out.push((*t, f.clone())),
+        }
+    }
+    out
+}
+
 /// Send timed frames to `to`, each as its own datagram, paced by their times on an absolute
 /// schedule from the first (no drift; frames whose time has come go out together) at `speed`
 /// times real time, until done or `shutdown`. Returns the frames sent.

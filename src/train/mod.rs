@@ -4,9 +4,12 @@
 //! training and inference share one layout and nothing is converted between them.
 //! [`pipeline`] runs the paper's protocol end to end: [`dataset`] (flights and windows),
 //! [`pca`], [`forest`], and [`evaluate`] (tick-by-tick traces, threshold search, metrics).
+//! [`export`] writes the same training windows, before the PCA, as NumPy files for the peer
+//! benchmarks (`benches/peers/`).
 
 pub mod dataset;
 pub mod evaluate;
+pub mod export;
 pub mod forest;
 pub mod pca;
 pub mod pipeline;

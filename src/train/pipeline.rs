@@ -63,6 +63,9 @@ pub struct TrainConfig {
     pub sensor_noise: bool,
     /// Show progress bars.
     pub progress: bool,
+    /// Use this alert rule instead of the one the validation search picks (the search still
+    /// runs and its grid is reported).
+    pub fixed_rule: Option<Rule>,
 }
 
 impl TrainConfig {
@@ -90,6 +93,7 @@ impl TrainConfig {
             turbulence: crate::sim::Intensity::None,
             sensor_noise: false,
             progress: false,
+            fixed_rule: None,
         }
     }
 
@@ -151,7 +155,7 @@ pub enum TrainError {
     Model(String),
 }
 
-fn stage(progress: bool, msg: &str) -> ProgressBar {
+pub(crate) fn stage(progress: bool, msg: &str) -> ProgressBar {
     let pb = if progress {
         ProgressBar::new_spinner()
     } else {
@@ -166,7 +170,7 @@ fn stage(progress: bool, msg: &str) -> ProgressBar {
     pb
 }
 
-fn bar(progress: bool, msg: &str) -> ProgressBar {
+pub(crate) fn bar(progress: bool, msg: &str) -> ProgressBar {
     let pb = if progress {
         ProgressBar::new(0)
     } else {
@@ -180,11 +184,29 @@ fn bar(progress: bool, msg: &str) -> ProgressBar {
     pb
 }
 
-/// Run the training.
+/// The training flights and the window plan and feature spec fitted on them: everything
+/// [`train`] does before it stacks the window matrix, shared with [`super::export`].
+pub(crate) struct Prepared {
+    /// The training set.
+    pub(crate) train_set: SetSpec,
+    /// Its flights.
+    pub(crate) flights: Vec<LabeledFlight>,
+    /// Which windows of each flight are taken.
+    pub(crate) plan: dataset::WindowPlan,
+    /// The feature spec, scales fitted on the training windows.
+    pub(crate) spec: FeatureSpec,
+    /// Earliest onset, s.
+    pub(crate) onset_min_s: f64,
+    /// Latest onset, s.
+    pub(crate) onset_max_s: f64,
+}
+
+/// Check `cfg`, simulate the training flights and fit the feature spec: the first stages of
+/// [`train`], in its order.
 ///
 /// # Errors
-/// [`TrainError`] naming the stage that failed.
-pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
+/// [`TrainError::Config`] for a value out of range, [`TrainError::Sim`] from the simulator.
+pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
     let ratio = crate::sim::SIM_RATE_HZ / cfg.rate_hz;
     if !(cfg.rate_hz > 0.0 && (ratio - ratio.round()).abs() < 1e-9) {
         return Err(TrainError::Config(format!(
@@ -202,7 +224,6 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
             "window, window step and tick period must be positive".into(),
         ));
     }
-    let [train_seed, val_seed, test_seed, forest_seed] = cfg.seeds();
     let train_set = cfg.set(0, cfg.flights_per_class);
 
     let pb = bar(cfg.progress, "simulating the training flights");
@@ -251,6 +272,30 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         spec.recent_scales = recent;
     }
     spec.validate().map_err(TrainError::Config)?;
+    Ok(Prepared {
+        train_set,
+        flights,
+        plan,
+        spec,
+        onset_min_s,
+        onset_max_s,
+    })
+}
+
+/// Run the training.
+///
+/// # Errors
+/// [`TrainError`] naming the stage that failed.
+pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
+    let Prepared {
+        train_set,
+        flights,
+        plan,
+        spec,
+        onset_min_s,
+        onset_max_s,
+    } = prepare(cfg)?;
+    let [train_seed, val_seed, test_seed, forest_seed] = cfg.seeds();
     let pb = stage(cfg.progress, "building the window matrix");
     let w = dataset::windows(&flights, &spec, &plan, cfg.labeling);
     pb.finish_with_message(format!("window matrix {} x {}", w.n, w.p));
@@ -348,10 +393,15 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     let (probs, steps) = evaluate::paper_grid();
     let (rule, grid) =
         evaluate::search_thresholds(&validation, &traces, model.n_classes(), &probs, &steps);
-    model.rule = rule;
+    model.rule = cfg.fixed_rule.unwrap_or(rule);
     pb.finish_with_message(format!(
-        "learned rule: probability > {:.3} for {} ticks",
-        rule.probability, rule.steps
+        "learned rule: probability > {:.3} for {} ticks{}",
+        rule.probability,
+        rule.steps,
+        match cfg.fixed_rule {
+            Some(f) => format!("; using the given rule > {:.3} for {}", f.probability, f.steps),
+            None => String::new(),
+        }
     ));
     model
         .validate()

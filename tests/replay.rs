@@ -1,0 +1,236 @@
+//! Recorded flights: .tlog written by the simulator, replayed over UDP into the daemon on both
+//! clocks, recorded by the daemon, scored offline; and the alert log surviving a kill -9.
+
+use std::io::Read;
+use std::net::UdpSocket;
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use damage_monitor::config::{Clock, Config};
+use damage_monitor::daemon::{Daemon, Report};
+use damage_monitor::model::shipped_model;
+use damage_monitor::replay::{self, OfflineAlert, Rates, tlog};
+
+use crate::util::{Dir, run, stderr, stdout};
+
+const BIN: &str = env!("CARGO_BIN_EXE_damage-monitor");
+
+fn daemon(dir: &Dir, clock: Clock, record: bool) -> Daemon {
+    let mut cfg = Config::default();
+    cfg.ingest.listen = "udpin:127.0.0.1:0".into();
+    cfg.alerts.file = dir.join("alerts.jsonl");
+    cfg.scorer.clock = clock;
+    if record {
+        cfg.record.path = Some(dir.join("ingest.tlog"));
+    }
+    Daemon::start(&cfg, Arc::new(shipped_model().unwrap())).unwrap()
+}
+
+fn replay_into(file: &std::path::Path, d: &Daemon, speed: &str) -> String {
+    let to = format!("udpout:{}", d.local_addr());
+    let o = run(&["replay", file.to_str().unwrap(), "--to", &to, "--speed", speed]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    stdout(&o)
+}
+
+fn offline(file: &std::path::Path) -> Vec<OfflineAlert> {
+    let rec = replay::read_recording(file, 1, &Rates::default()).unwrap();
+    replay::score_frames(
+        rec.frames.iter().map(|f| f.1.as_slice()),
+        Arc::new(shipped_model().unwrap()),
+        &Config::default(),
+    )
+    .alerts
+}
+
+fn settle_and_stop(d: Daemon) -> Report {
+    std::thread::sleep(Duration::from_millis(300));
+    d.stop()
+}
+
+#[test]
+fn a_replayed_tlog_gets_the_offline_decision_on_both_clocks_and_its_recording_too() {
+    let dir = Dir::new("replay");
+    let tl = dir.join("wing.tlog");
+    // 12 s flight, damage at 7 s, as an autopilot sends it (HEARTBEAT, four messages at 200 Hz).
+    let o = run(&[
+        "sim", "--damage", "wing", "--seed", "31", "--duration-s", "12", "--onset-s", "7",
+        "--tlog", tl.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let t = tlog::read(&tl).unwrap();
+    assert_eq!(t.truncated_tail_bytes, 0);
+    // 2401 samples x 4 messages + 13 heartbeats.
+    assert_eq!(t.frames.len(), 2401 * 4 + 13);
+    let want = offline(&tl);
+    assert_eq!(want.len(), 1, "{want:?}");
+    assert_eq!(want[0].class, "wing");
+    assert!(want[0].telemetry_t_s > 7.0 && want[0].telemetry_t_s < 7.5);
+    // The CLI's offline score says the same.
+    let o = run(&["score", tl.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["alerts"][0]["class"], "wing");
+    assert_eq!(v["alerts"][0]["telemetry_t_s"].as_f64(), Some(want[0].telemetry_t_s));
+
+    // Wall clock, real time, recording what it ingests.
+    let d = daemon(&dir, Clock::Wall, true);
+    let out = replay_into(&tl, &d, "1");
+    assert!(out.contains(&format!("sent {}", t.frames.len())), "{out}");
+    let r = settle_and_stop(d);
+    assert_eq!(r.ingest.datagrams as usize, t.frames.len());
+    assert_eq!(r.alerts.len(), 1, "{r:?}");
+    assert_eq!(r.alerts[0].0, "wing");
+    let dt = (r.alerts[0].2 - want[0].telemetry_t_s).abs();
+    assert!(dt <= 0.05 + 1e-6, "wall {} vs offline {}", r.alerts[0].2, want[0].telemetry_t_s);
+    // The recording holds every frame, and scores exactly as the original.
+    assert_eq!(r.recorded_frames as usize, t.frames.len());
+    let recorded = tlog::read(&dir.join("ingest.tlog")).unwrap();
+    assert_eq!(recorded.frames.len(), t.frames.len());
+    assert!(recorded.frames.iter().zip(&t.frames).all(|(a, b)| a.1 == b.1));
+    assert_eq!(offline(&dir.join("ingest.tlog")), want);
+
+    // Telemetry clock, 40x real time: exactly the offline decision.
+    std::fs::remove_file(dir.join("alerts.jsonl")).unwrap();
+    let d = daemon(&dir, Clock::Telemetry, false);
+    let started = Instant::now();
+    replay_into(&tl, &d, "40");
+    assert!(started.elapsed() < Duration::from_secs(3));
+    let r = settle_and_stop(d);
+    assert_eq!((r.ring_drops, r.ingest.datagrams as usize), (0, t.frames.len()));
+    assert_eq!(r.alerts.len(), 1);
+    assert_eq!(r.alerts[0].0, "wing");
+    assert!((r.alerts[0].2 - want[0].telemetry_t_s).abs() < 1e-9);
+    let log = std::fs::read_to_string(dir.join("alerts.jsonl")).unwrap();
+    assert!(log.contains("\"class\":\"wing\""), "{log}");
+}
+
+#[test]
+fn a_csv_flight_replays_and_a_looping_replay_restarts_the_monitor_each_pass() {
+    let dir = Dir::new("replay-loop");
+    let csv = dir.join("tail.csv");
+    let o = run(&["sim", "--damage", "tail", "--seed", "8", "--out", csv.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let d = daemon(&dir, Clock::Telemetry, false);
+    let mut child = Command::new(BIN)
+        .args([
+            "replay", csv.to_str().unwrap(), "--to", &format!("udpout:{}", d.local_addr()),
+            "--speed", "16", "--loop",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Three passes of an 8 s flight at 16x: about 1.5 s.
+    std::thread::sleep(Duration::from_millis(1700));
+    let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status}");
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(err.contains("pass 2 done"), "{err}");
+    let r = settle_and_stop(d);
+    // Each pass starts again at t = 0: a time jump, a fresh window, a fresh alert.
+    assert!(r.ingest.time_jumps >= 2, "{r:?}");
+    assert!(r.alerts.len() >= 2, "{r:?}");
+    assert!(r.alerts.iter().all(|a| a.0 == "tail"), "{r:?}");
+    // One alert per pass; the pass cut short by the interrupt may not have reached its onset.
+    let (a, j) = (r.alerts.len() as u64, r.ingest.time_jumps);
+    assert!(a == j || a == j + 1, "{a} alerts, {j} time jumps");
+}
+
+#[test]
+fn bad_recordings_are_refused_naming_the_file_and_a_cut_tail_is_a_warning() {
+    let dir = Dir::new("replay-bad");
+    let junk = dir.join("junk.tlog");
+    std::fs::write(&junk, b"\x00\x00\x00\x00\x00\x00\x00\x01this is not mavlink").unwrap();
+    for cmd in ["replay", "score"] {
+        let mut args = vec![cmd, junk.to_str().unwrap()];
+        if cmd == "replay" {
+            args.extend(["--to", "udpout:127.0.0.1:9"]);
+        }
+        let o = run(&args);
+        assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+        assert!(stderr(&o).contains("junk.tlog") && stderr(&o).contains("byte 8"), "{}", stderr(&o));
+    }
+    let o = run(&["replay", junk.to_str().unwrap(), "--to", "tcpout:127.0.0.1:9"]);
+    assert_eq!(o.status.code(), Some(64));
+    assert!(stderr(&o).contains("udpout"), "{}", stderr(&o));
+    // A recording cut off mid-frame (a crash) still replays, with a warning.
+    let tl = dir.join("cut.tlog");
+    let o = run(&["sim", "--duration-s", "1", "--tlog", tl.to_str().unwrap()]);
+    assert!(o.status.success());
+    let mut b = std::fs::read(&tl).unwrap();
+    b.truncate(b.len() - 7);
+    std::fs::write(&tl, &b).unwrap();
+    let sink = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let o = run(&[
+        "replay", tl.to_str().unwrap(), "--to", &format!("udpout:{}", sink.local_addr().unwrap()),
+        "--speed", "100",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("hold no whole record"), "{}", stderr(&o));
+}
+
+/// The alert line is fsynced before the STATUSTEXT goes out: once the autopilot side has the
+/// alert, a kill -9 cannot take the line back.
+#[test]
+fn a_kill_9_right_after_an_alert_loses_no_alert_line() {
+    let dir = Dir::new("kill9");
+    let port = {
+        let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+        s.local_addr().unwrap().port()
+    };
+    let cfg = dir.join("c.toml");
+    let log = dir.join("alerts.jsonl");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[ingest]\nlisten = \"udpin:127.0.0.1:{port}\"\n[alerts]\nfile = \"{}\"\n",
+            log.display()
+        ),
+    )
+    .unwrap();
+    let mut child = Command::new(BIN)
+        .args(["serve", "--config", cfg.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(400));
+    let f = damage_monitor::sim::simulate(&damage_monitor::sim::FlightSpec::paper(
+        damage_monitor::sim::DesignPoint::from_seed(41),
+        damage_monitor::sim::DamageCase::Stabilizer,
+    ))
+    .unwrap()
+    .flight;
+    let frames = replay::group_by_time(&replay::autopilot_frames(&f, &Rates::default(), 1, 0.0).unwrap());
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(2))).unwrap();
+    let to: std::net::SocketAddr = ([127, 0, 0, 1], port).into();
+    let start = Instant::now();
+    let mut killed = false;
+    let mut buf = [0u8; 1024];
+    'send: for (t, fr) in &frames {
+        let due = start + Duration::from_secs_f64(*t);
+        while Instant::now() < due {
+            if let Ok((n, _)) = sock.recv_from(&mut buf)
+                && buf[..n].windows(13).any(|w| w == b"DAMAGE stabil")
+            {
+                child.kill().unwrap(); // SIGKILL
+                killed = true;
+                break 'send;
+            }
+        }
+        sock.send_to(fr, to).unwrap();
+    }
+    let _ = child.wait();
+    assert!(killed, "no alert reached the autopilot side");
+    let text = std::fs::read_to_string(&log).unwrap();
+    let damage: Vec<&str> = text.lines().filter(|l| l.contains("\"kind\":\"damage\"")).collect();
+    assert_eq!(damage.len(), 1, "{text}");
+    assert!(damage[0].contains("\"class\":\"stabilizer\""));
+    // Every line is whole JSON.
+    assert!(text.lines().all(|l| serde_json::from_str::<serde_json::Value>(l).is_ok()));
+}
