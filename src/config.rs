@@ -63,7 +63,8 @@ pub enum Clock {
 #[derive(Debug, Clone, PartialEq, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
-    /// Model file; empty or absent: the model embedded in the binary (`models/gtm-bank45.bin`).
+    /// Model file; empty or absent: the flight model embedded in the binary
+    /// (`models/gtm-bank45-anytime.bin`, trained for damage at any time in the flight).
     pub path: Option<PathBuf>,
 }
 

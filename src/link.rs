@@ -251,7 +251,7 @@ pub fn open(endpoint: &Endpoint) -> Result<(LinkRx, LinkTx, SocketAddr), LinkErr
             } else {
                 unspecified
             };
-            let socket = UdpSocket::bind(bind).map_err(&err)?;
+            let socket = udp_socket(bind).map_err(&err)?;
             socket.set_read_timeout(Some(POLL)).map_err(&err)?;
             let local = socket.local_addr().map_err(&err)?;
             let peers = if out { vec![*addr] } else { Vec::new() };
@@ -306,6 +306,21 @@ pub fn open(endpoint: &Endpoint) -> Result<(LinkRx, LinkTx, SocketAddr), LinkErr
         last_error_log: None,
     };
     Ok((rx, tx, local))
+}
+
+/// Receive buffer asked for on UDP links, bytes: bursts (a replay faster than real time, a
+/// router flushing its queue) wait in the kernel instead of being dropped there. The kernel
+/// caps it at `net.core.rmem_max`.
+pub const UDP_RECV_BUFFER: usize = 4 << 20;
+
+fn udp_socket(bind: SocketAddr) -> std::io::Result<UdpSocket> {
+    use socket2::{Domain, Protocol, Socket, Type};
+    let s = Socket::new(Domain::for_address(bind), Type::DGRAM, Some(Protocol::UDP))?;
+    if let Err(e) = s.set_recv_buffer_size(UDP_RECV_BUFFER) {
+        tracing::warn!(error = %e, "Cannot enlarge the UDP receive buffer");
+    }
+    s.bind(&bind.into())?;
+    Ok(s.into())
 }
 
 fn prepare(s: &TcpStream) -> std::io::Result<Box<dyn Write + Send>> {

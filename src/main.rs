@@ -498,7 +498,7 @@ fn load_config_and_model(
     let model = match &config.model.path {
         Some(p) if !p.as_os_str().is_empty() => damage_monitor::model::Model::load(p)
             .map_err(|e| UsageError(format!("model {}: {e}", p.display())))?,
-        _ => damage_monitor::model::shipped_model()
+        _ => damage_monitor::model::anytime_model()
             .map_err(|e| UsageError(format!("embedded model: {e}")))?,
     };
     Ok((config, model))
@@ -560,9 +560,15 @@ fn run_serve(a: &ServeArgs) -> Result<u8> {
         std::sync::Arc::new(model),
         shutdown,
         |addr| {
+            use damage_monitor::link::Endpoint;
+            let shown = match config.ingest.listen.parse::<Endpoint>() {
+                Ok(Endpoint::UdpIn(_)) => format!("udpin:{addr}"),
+                Ok(Endpoint::TcpIn(_)) => format!("tcpin:{addr}"),
+                _ => config.ingest.listen.clone(),
+            };
             eprintln!(
-                "damage-monitor: {} ({addr}), clock {:?}",
-                config.ingest.listen, config.scorer.clock
+                "damage-monitor: listening on {shown}, {:?} clock",
+                config.scorer.clock
             );
             let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
         },
@@ -715,7 +721,8 @@ fn run_demo(a: &DemoArgs) -> Result<u8> {
             a.speed
         )));
     }
-    let model = Arc::new(damage_monitor::model::shipped_model().context("the embedded model")?);
+    // The daemon's default: the flight model, trained for damage at any time.
+    let model = Arc::new(damage_monitor::model::anytime_model().context("the embedded model")?);
     let design = DesignPoint::from_seed(a.seed);
     let dir = std::env::temp_dir().join(format!("damage-monitor-demo-{}", std::process::id()));
     fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -725,7 +732,7 @@ fn run_demo(a: &DemoArgs) -> Result<u8> {
     let daemon = Daemon::start(&cfg, model.clone())?;
     let to = daemon.local_addr();
     println!(
-        "daemon listening on udpin:{to} with the embedded model ({} components, {} trees, alert when p > {:.3} for {} ticks of {} s)",
+        "daemon listening on udpin:{to} with the embedded flight model gtm-bank45-anytime ({} components, {} trees, alert when p > {:.3} for {} ticks of {} s)",
         model.projection.n_components(),
         model.forest.n_trees(),
         model.rule.probability,

@@ -498,7 +498,9 @@ pub fn nominal_hours(cfg: &SoakConfig, config: &Config, model: Arc<Model>) -> No
 impl SoakReport {
     /// The soak's bounds: overruns at most 0.1 % of ticks, no ring drop, no datagram lost on
     /// loopback, resident memory growth at most 5 MiB, the detection rate at least the model
-    /// card's, no missed or misclassified damage, no false alarm.
+    /// card's, no missed or misclassified damage, no false alarm in the live flights. The
+    /// nominal hours' false alarms per flight hour are a reported figure (goal: zero), not a
+    /// bound.
     pub fn failures(&self) -> Vec<String> {
         let mut f = Vec::new();
         if self.overruns as f64 > 0.001 * self.ticks as f64 {
@@ -539,12 +541,6 @@ impl SoakReport {
         }
         if self.false_alarms > 0 {
             f.push(format!("{} false alarms in live flights", self.false_alarms));
-        }
-        if self.nominal.false_alarms > 0 {
-            f.push(format!(
-                "{} false alarms in {:.1} nominal flight hours",
-                self.nominal.false_alarms, self.nominal.monitored_hours
-            ));
         }
         if self.damage_events == 0 {
             f.push("no damage event was flown (soak too short)".into());

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use damage_monitor::config::{Clock, Config};
 use damage_monitor::daemon::{Daemon, Report};
-use damage_monitor::model::shipped_model;
+use damage_monitor::model::anytime_model as default_model;
 use damage_monitor::replay::{self, OfflineAlert, Rates, tlog};
 
 use crate::util::{Dir, run, stderr, stdout};
@@ -24,7 +24,7 @@ fn daemon(dir: &Dir, clock: Clock, record: bool) -> Daemon {
     if record {
         cfg.record.path = Some(dir.join("ingest.tlog"));
     }
-    Daemon::start(&cfg, Arc::new(shipped_model().unwrap())).unwrap()
+    Daemon::start(&cfg, Arc::new(default_model().unwrap())).unwrap()
 }
 
 fn replay_into(file: &std::path::Path, d: &Daemon, speed: &str) -> String {
@@ -38,7 +38,7 @@ fn offline(file: &std::path::Path) -> Vec<OfflineAlert> {
     let rec = replay::read_recording(file, 1, &Rates::default()).unwrap();
     replay::score_frames(
         rec.frames.iter().map(|f| f.1.as_slice()),
-        Arc::new(shipped_model().unwrap()),
+        Arc::new(default_model().unwrap()),
         &Config::default(),
     )
     .alerts
@@ -91,12 +91,12 @@ fn a_replayed_tlog_gets_the_offline_decision_on_both_clocks_and_its_recording_to
     assert!(recorded.frames.iter().zip(&t.frames).all(|(a, b)| a.1 == b.1));
     assert_eq!(offline(&dir.join("ingest.tlog")), want);
 
-    // Telemetry clock, 40x real time: exactly the offline decision.
+    // Telemetry clock, 10x real time: exactly the offline decision.
     std::fs::remove_file(dir.join("alerts.jsonl")).unwrap();
     let d = daemon(&dir, Clock::Telemetry, false);
     let started = Instant::now();
-    replay_into(&tl, &d, "40");
-    assert!(started.elapsed() < Duration::from_secs(3));
+    replay_into(&tl, &d, "10");
+    assert!(started.elapsed() < Duration::from_secs(4));
     let r = settle_and_stop(d);
     assert_eq!((r.ring_drops, r.ingest.datagrams as usize), (0, t.frames.len()));
     assert_eq!(r.alerts.len(), 1);

@@ -15,6 +15,10 @@ mod cli;
 mod daemon;
 /// Recorded flights: .tlog, replay on both clocks, recording, kill -9.
 mod replay;
+/// Random and mutated datagrams through ingest (proptest).
+mod ingest_props;
+/// TCP, serial, a 10x flood, NAMED_VALUE_FLOAT and SET_MESSAGE_INTERVAL.
+mod transports;
 /// The model file, the shipped model and a small end-to-end training.
 mod model_file;
 /// The soak: ten minutes of live flights and ten hours on the telemetry clock.

@@ -1,0 +1,251 @@
+//! The other links: TCP (both directions) and a serial port (a pseudo-terminal), byte streams
+//! cut at odd places; a 10x telemetry flood; NAMED_VALUE_FLOAT and SET_MESSAGE_INTERVAL.
+
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use damage_monitor::config::Config;
+use damage_monitor::daemon::{Daemon, Report};
+use damage_monitor::model::shipped_model;
+use damage_monitor::replay::{Rates, autopilot_frames, group_by_time};
+use damage_monitor::sim::{self, DamageCase, DesignPoint, FlightSpec};
+use mavlink::dialects::ardupilotmega::MavMessage;
+
+use crate::util::Dir;
+
+fn start(dir: &Dir, listen: &str, tweak: impl FnOnce(&mut Config)) -> Daemon {
+    let mut cfg = Config::default();
+    cfg.ingest.listen = listen.into();
+    cfg.alerts.file = dir.join("alerts.jsonl");
+    tweak(&mut cfg);
+    Daemon::start(&cfg, Arc::new(shipped_model().unwrap())).unwrap()
+}
+
+fn flight_bytes(case: DamageCase, seed: u64) -> Vec<(f64, Vec<u8>)> {
+    let f = sim::simulate(&FlightSpec::paper(DesignPoint::from_seed(seed), case))
+        .unwrap()
+        .flight;
+    group_by_time(&autopilot_frames(&f, &Rates::default(), 1, 0.0).unwrap())
+}
+
+/// Write the flight in real time, each instant's bytes cut into 37-byte pieces so frames
+/// straddle reads.
+fn stream_out(w: &mut impl Write, frames: &[(f64, Vec<u8>)]) {
+    let start = Instant::now();
+    for (t, b) in frames {
+        let due = start + Duration::from_secs_f64(*t);
+        if let Some(d) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(d);
+        }
+        for piece in b.chunks(37) {
+            w.write_all(piece).unwrap();
+        }
+    }
+    w.flush().unwrap();
+}
+
+/// Every MAVLink message in `bytes`.
+fn messages(bytes: &[u8]) -> Vec<MavMessage> {
+    let mut r = mavlink::MavlinkReader::new(bytes);
+    let mut out = Vec::new();
+    while let Ok((_, m)) = r.read_any_message::<MavMessage>() {
+        out.push(m);
+    }
+    out
+}
+
+fn damage_texts(msgs: &[MavMessage]) -> Vec<String> {
+    msgs.iter()
+        .filter_map(|m| match m {
+            MavMessage::STATUSTEXT(s) => Some(
+                String::from_utf8_lossy(&s.text[..])
+                    .trim_end_matches('\0')
+                    .to_string(),
+            ),
+            _ => None,
+        })
+        .filter(|t| t.starts_with("DAMAGE"))
+        .collect()
+}
+
+fn read_all(mut r: impl Read + Send + 'static, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Vec<u8>> {
+    std::thread::spawn(move || {
+        let mut all = Vec::new();
+        let mut buf = [0u8; 4096];
+        while !stop.load(Ordering::SeqCst) {
+            match r.read(&mut buf) {
+                Ok(0) => break,
+                Ok(n) => all.extend_from_slice(&buf[..n]),
+                Err(_) => std::thread::sleep(Duration::from_millis(5)),
+            }
+        }
+        all
+    })
+}
+
+fn check(r: &Report, want: &str) {
+    assert_eq!(r.alerts.len(), 1, "{r:?}");
+    assert_eq!(r.alerts[0].0, want);
+    let c = &r.ingest;
+    assert_eq!((c.truncated, c.bad_crc, c.garbage_bytes), (0, 0, 0), "{c:?}");
+    assert!(c.samples >= 1590, "{c:?}");
+}
+
+#[test]
+fn tcp_in_and_out_carry_telemetry_in_and_alerts_back() {
+    let dir = Dir::new("tcp");
+    // tcpin: the daemon listens, the "autopilot" connects.
+    let d_in = start(&dir, "tcpin:127.0.0.1:0", |_| {});
+    let addr = d_in.local_addr();
+    // tcpout: the "autopilot" (SITL) listens, the daemon connects.
+    let server = TcpListener::bind("127.0.0.1:0").unwrap();
+    let dir2 = Dir::new("tcpout");
+    let d_out = start(&dir2, &format!("tcpout:{}", server.local_addr().unwrap()), |_| {});
+    let a = std::thread::spawn(move || {
+        let mut s = TcpStream::connect(addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let rx = read_all(s.try_clone().unwrap(), stop.clone());
+        stream_out(&mut s, &flight_bytes(DamageCase::Tail, 51));
+        std::thread::sleep(Duration::from_millis(300));
+        stop.store(true, Ordering::SeqCst);
+        rx.join().unwrap()
+    });
+    let b = std::thread::spawn(move || {
+        let (mut s, _) = server.accept().unwrap();
+        s.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let rx = read_all(s.try_clone().unwrap(), stop.clone());
+        stream_out(&mut s, &flight_bytes(DamageCase::Elevator, 52));
+        std::thread::sleep(Duration::from_millis(300));
+        stop.store(true, Ordering::SeqCst);
+        rx.join().unwrap()
+    });
+    let (back_in, back_out) = (a.join().unwrap(), b.join().unwrap());
+    let (r_in, r_out) = (d_in.stop(), d_out.stop());
+    check(&r_in, "tail");
+    check(&r_out, "elevator");
+    // One connection each while the flight streamed (the tcpout daemon may reconnect once more
+    // after the test's server closes its end, before the server socket goes).
+    assert_eq!(r_in.link_connections, 1, "{r_in:?}");
+    assert!((1..=2).contains(&r_out.link_connections), "{r_out:?}");
+    let (m_in, m_out) = (messages(&back_in), messages(&back_out));
+    assert!(damage_texts(&m_in).iter().any(|t| t.starts_with("DAMAGE tail")), "{m_in:?}");
+    assert!(damage_texts(&m_out).iter().any(|t| t.starts_with("DAMAGE elevator")));
+    assert!(m_in.iter().any(|m| matches!(m, MavMessage::HEARTBEAT(_))));
+}
+
+#[test]
+fn a_serial_port_carries_telemetry_in_and_alerts_back() {
+    let dir = Dir::new("serial");
+    let (mut master, slave) = serialport::TTYPort::pair().expect("a pseudo-terminal");
+    let path = serialport::SerialPort::name(&slave).unwrap();
+    drop(slave);
+    let d = start(&dir, &format!("serial:{path}:115200"), |_| {});
+    let stop = Arc::new(AtomicBool::new(false));
+    let rx = read_all(master.try_clone_native().unwrap(), stop.clone());
+    stream_out(&mut master, &flight_bytes(DamageCase::Rudder, 53));
+    std::thread::sleep(Duration::from_millis(300));
+    let r = d.stop();
+    stop.store(true, Ordering::SeqCst);
+    let back = rx.join().unwrap();
+    check(&r, "rudder");
+    assert!(damage_texts(&messages(&back)).iter().any(|t| t.starts_with("DAMAGE rudder")));
+}
+
+/// Every datagram ten times over (2000 datagrams a second): the duplicates are counted, the
+/// ring keeps up, the alert is the right one, once.
+#[test]
+fn a_10x_flood_of_duplicates_is_counted_and_changes_nothing() {
+    let dir = Dir::new("flood");
+    let d = start(&dir, "udpin:127.0.0.1:0", |_| {});
+    let to = d.local_addr();
+    let frames = flight_bytes(DamageCase::Wing, 54);
+    let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let start = Instant::now();
+    for (t, b) in &frames {
+        for k in 0..10 {
+            let due = start + Duration::from_secs_f64(t + k as f64 * 0.0005);
+            if let Some(w) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(w);
+            }
+            s.send_to(b, to).unwrap();
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let r = d.stop();
+    check(&r, "wing");
+    assert_eq!(r.ingest.datagrams, 10 * frames.len() as u64);
+    assert_eq!(r.ingest.out_of_order, 9 * 1601, "{:?}", r.ingest);
+    assert_eq!(r.ring_drops, 0);
+    assert_eq!(r.overruns, 0);
+}
+
+#[test]
+fn probabilities_and_message_rate_requests_go_out_when_configured() {
+    let dir = Dir::new("nvf");
+    let d = start(&dir, "udpin:127.0.0.1:0", |c| {
+        c.alerts.named_value_float = true;
+        c.ingest.request_message_rate_hz = 50.0;
+    });
+    let to = d.local_addr();
+    let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+    s.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let rx = {
+        let (s, stop) = (s.try_clone().unwrap(), stop.clone());
+        std::thread::spawn(move || {
+            let mut msgs = Vec::new();
+            let mut buf = [0u8; 4096];
+            while !stop.load(Ordering::SeqCst) {
+                if let Ok((n, _)) = s.recv_from(&mut buf) {
+                    msgs.extend(messages(&buf[..n]));
+                }
+            }
+            msgs
+        })
+    };
+    let start = Instant::now();
+    for (t, b) in flight_bytes(DamageCase::Nominal, 55).iter().take(1400) {
+        let due = start + Duration::from_secs_f64(*t);
+        if let Some(w) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(w);
+        }
+        s.send_to(b, to).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let r = d.stop();
+    stop.store(true, Ordering::SeqCst);
+    let msgs = rx.join().unwrap();
+    assert!(r.alerts.is_empty());
+    let nvf: Vec<_> = msgs
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::NAMED_VALUE_FLOAT(v) => Some(v),
+            _ => None,
+        })
+        .collect();
+    // Six per scored tick (the window fills at 5 s; the flight is 7 s long here).
+    assert!(nvf.len() >= 6 * 30, "{}", nvf.len());
+    let first = String::from_utf8_lossy(&nvf[0].name[..]).trim_end_matches('\0').to_string();
+    assert_eq!(first, "dm_nominal");
+    assert!(nvf.iter().all(|v| (0.0..=1.0).contains(&v.value)));
+    let asks: Vec<_> = msgs
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::COMMAND_LONG(c) => Some(c),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(asks.len(), 4, "{asks:?}");
+    assert!(asks.iter().all(|c| c.command
+        == mavlink::dialects::ardupilotmega::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+        && c.param2 == 20_000.0
+        && c.target_system == 1));
+    let mut ids: Vec<u32> = asks.iter().map(|c| c.param1 as u32).collect();
+    ids.sort_unstable();
+    assert_eq!(ids, vec![30, 33, 74, 11020]);
+}
