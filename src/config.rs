@@ -113,6 +113,13 @@ pub struct ScorerConfig {
     pub summary_interval_s: f64,
     /// `wall` (flight) or `telemetry` (replays faster than real time).
     pub clock: Clock,
+    /// Pin the scorer thread to this CPU and keep the daemon's other threads off it, so the
+    /// basis and the forest stay in that core's cache between ticks (Linux; absent: no pinning).
+    pub cpu: Option<usize>,
+    /// This long before each wall-clock tick, re-score the last window (deciding nothing) and
+    /// spin until the tick, so the tick itself finds the basis and the forest in cache, us; 0:
+    /// off. Costs one extra scoring and the spin per tick (about 0.6 % of a core at 300 us).
+    pub prewarm_us: f64,
 }
 
 impl Default for ScorerConfig {
@@ -121,6 +128,8 @@ impl Default for ScorerConfig {
             max_age_s: 0.5,
             summary_interval_s: 60.0,
             clock: Clock::Wall,
+            cpu: None,
+            prewarm_us: 300.0,
         }
     }
 }
@@ -248,6 +257,16 @@ impl Config {
             p.push(format!(
                 "ingest.request_message_rate_hz must be 0 (off) or a rate up to 1000 Hz, got {r}"
             ));
+        }
+        let w = self.scorer.prewarm_us;
+        if !(w.is_finite() && (0.0..=25_000.0).contains(&w)) {
+            p.push(format!("scorer.prewarm_us must be 0 (off) to 25000, got {w}"));
+        }
+        if let Some(c) = self.scorer.cpu {
+            let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+            if c >= n {
+                p.push(format!("scorer.cpu {c}: this computer has CPUs 0..{}", n - 1));
+            }
         }
         if let Some(path) = &self.record.path {
             if path.as_os_str().is_empty() {

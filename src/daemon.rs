@@ -205,6 +205,26 @@ fn unix_now() -> f64 {
         .unwrap_or(0.0)
 }
 
+/// Pin the calling thread to `cpu` (`only`) or to every CPU but `cpu` (not `only`). Linux
+/// only; elsewhere, or if the kernel refuses, it logs and carries on unpinned.
+fn pin(cpu: usize, only: bool) {
+    #[cfg(target_os = "linux")]
+    {
+        use nix::sched::{CpuSet, sched_setaffinity};
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let mut set = CpuSet::new();
+        let ok = (0..n)
+            .filter(|&c| (c == cpu) == only)
+            .map(|c| set.set(c).is_ok())
+            .fold(false, |a, b| a | b);
+        if ok && let Err(e) = sched_setaffinity(nix::unistd::Pid::from_raw(0), &set) {
+            tracing::warn!(cpu, error = %e, "Cannot set the thread's CPU affinity");
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    tracing::warn!(cpu, only, "CPU pinning is only supported on Linux");
+}
+
 fn spawn<T: Send + 'static>(
     name: &str,
     f: impl FnOnce() -> T + Send + 'static,
@@ -268,16 +288,27 @@ impl Daemon {
                 config.ingest.stale_s,
                 config.ingest.max_gap_s,
             );
-            spawn("ingest", move || ingest_loop(rx, pipeline, recorder, &ring, &sd))?
+            let cpu = config.scorer.cpu;
+            spawn("ingest", move || {
+                if let Some(c) = cpu {
+                    pin(c, false);
+                }
+                ingest_loop(rx, pipeline, recorder, &ring, &sd)
+            })?
         };
         let scorer = {
             let (ring, sd) = (ring.clone(), shutdown.clone());
             let cfg = config.scorer.clone();
             let proba = config.alerts.named_value_float;
             let model = model.clone();
-            spawn("scorer", move || match cfg.clock {
+            spawn("scorer", move || {
+                if let Some(c) = cfg.cpu {
+                    pin(c, true);
+                }
+                match cfg.clock {
                 Clock::Wall => wall_loop(model, &cfg, proba, &ring, &etx, &sd),
                 Clock::Telemetry => telemetry_loop(model, &cfg, proba, &ring, &etx, &sd),
+                }
             })?
         };
         let alerts = {
@@ -285,7 +316,11 @@ impl Daemon {
             let autopilot = config.ingest.autopilot_system_id;
             let rate = config.ingest.request_message_rate_hz;
             let sd = shutdown.clone();
+            let cpu = config.scorer.cpu;
             spawn("alerts", move || {
+                if let Some(c) = cpu {
+                    pin(c, false);
+                }
                 alert_loop(log, tx, &cfg, autopilot, rate, &erx, &sd)
             })?
         };
@@ -625,8 +660,22 @@ fn wall_loop(
     let start = Instant::now();
     let mut k: u64 = 1;
     let mut last_push: Option<Instant> = None;
+    let prewarm = Duration::from_secs_f64(cfg.prewarm_us * 1e-6);
     while !shutdown.is_triggered() {
         let due = start + Duration::from_nanos(period_ns.saturating_mul(k));
+        if !prewarm.is_zero() {
+            let warm_at = due.checked_sub(prewarm).unwrap_or(due);
+            let now = Instant::now();
+            if warm_at > now {
+                std::thread::sleep(warm_at - now);
+                core.prewarm();
+                // Spin the rest of the way: a sleep this short lets the core idle and lose
+                // what the prewarm brought in.
+                while Instant::now() < due {
+                    std::hint::spin_loop();
+                }
+            }
+        }
         let now = Instant::now();
         if due > now {
             std::thread::sleep(due - now);

@@ -232,6 +232,9 @@ struct BenchArgs {
     /// Seconds of live ingest through the daemon (0: skip).
     #[arg(long, default_value_t = 20.0)]
     seconds: f64,
+    /// Pin the daemon's scorer thread to this CPU (`scorer.cpu`) in the live part.
+    #[arg(long)]
+    scorer_cpu: Option<usize>,
     /// Print the result as JSON.
     #[arg(long)]
     json: bool,
@@ -644,6 +647,10 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
         let mut cfg = Config::default();
         cfg.ingest.listen = "udpin:127.0.0.1:0".into();
         cfg.alerts.file = dir.join("alerts.jsonl");
+        cfg.scorer.cpu = a.scorer_cpu;
+        if let Err(p) = cfg.problems().first().map_or(Ok(()), |p| Err(p.clone())) {
+            bail!(UsageError(p));
+        }
         let d = Daemon::start(&cfg, model.clone())?;
         let mut spec = FlightSpec::paper(DesignPoint::from_seed(1), DamageCase::Nominal);
         spec.duration_s = a.seconds;

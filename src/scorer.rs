@@ -164,6 +164,23 @@ impl ScorerCore {
         self.samples += 1;
     }
 
+    /// Score the current window without deciding anything (no rule, no state change), to pull
+    /// the basis, the forest and the buffers into this core's cache just before a tick. Does
+    /// nothing until a whole window has arrived. Allocation-free.
+    pub fn prewarm(&mut self) {
+        if self.len == self.ring.len() {
+            self.copy_window();
+            self.model.score(&self.window, &mut self.scratch);
+        }
+    }
+
+    fn copy_window(&mut self) {
+        let cap = self.ring.len();
+        let (older, newer) = self.ring.split_at(self.head);
+        self.window[..cap - self.head].copy_from_slice(newer);
+        self.window[cap - self.head..].copy_from_slice(older);
+    }
+
     /// One tick at telemetry-clock time `now_t` (the time the newest sample should have by
     /// now). Allocation-free.
     pub fn tick(&mut self, now_t: f64) -> TickOutcome {
@@ -181,10 +198,7 @@ impl ScorerCore {
             MonitorState::WarmingUp
         } else {
             // Copy the window out of the ring, oldest first.
-            let cap = self.ring.len();
-            let (older, newer) = self.ring.split_at(self.head);
-            self.window[..cap - self.head].copy_from_slice(newer);
-            self.window[cap - self.head..].copy_from_slice(older);
+            self.copy_window();
             self.model.score(&self.window, &mut self.scratch);
             let mut p = [0.0f32; MAX_CLASSES];
             let n = self.scratch.proba.len().min(MAX_CLASSES);
