@@ -88,6 +88,10 @@ pub struct IngestConfig {
     /// Ask the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL) to send ATTITUDE, GLOBAL_POSITION_INT,
     /// VFR_HUD and AOA_SSA at this rate, Hz; 0: do not ask.
     pub request_message_rate_hz: f64,
+    /// Require MAVLink 2 signing with the 32-byte key in this file (64 hex digits, as
+    /// MAVProxy's `signing setup` key; the file must not be readable by group or others).
+    /// Absent: no signing.
+    pub signing_key_file: Option<PathBuf>,
 }
 
 impl Default for IngestConfig {
@@ -99,6 +103,7 @@ impl Default for IngestConfig {
             stale_s: 0.5,
             max_gap_s: 0.25,
             request_message_rate_hz: 0.0,
+            signing_key_file: None,
         }
     }
 }
@@ -194,6 +199,42 @@ pub fn parse_listen(s: &str) -> Result<Endpoint, String> {
     s.parse::<Endpoint>().map_err(|e| format!("ingest.listen {e}"))
 }
 
+/// Read a MAVLink 2 signing key: 64 hex digits (surrounding whitespace ignored) in a file
+/// that group and others cannot read.
+///
+/// # Errors
+/// A message naming the file and the problem.
+pub fn load_signing_key(path: &Path) -> Result<[u8; 32], String> {
+    let name = path.display();
+    let meta = std::fs::metadata(path)
+        .map_err(|e| format!("ingest.signing_key_file {name}: {e}"))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = meta.permissions().mode();
+        if mode & 0o077 != 0 {
+            return Err(format!(
+                "ingest.signing_key_file {name}: readable by group or others (mode {:o}); chmod 600 it",
+                mode & 0o777
+            ));
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = meta;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("ingest.signing_key_file {name}: {e}"))?;
+    let hex = text.trim();
+    let bad = || format!("ingest.signing_key_file {name}: expected 64 hex digits (a 32-byte key)");
+    if hex.len() != 64 || !hex.is_ascii() {
+        return Err(bad());
+    }
+    let mut key = [0u8; 32];
+    for (k, b) in key.iter_mut().enumerate() {
+        *b = u8::from_str_radix(&hex[2 * k..2 * k + 2], 16).map_err(|_| bad())?;
+    }
+    Ok(key)
+}
+
 impl Config {
     /// Parse a configuration from TOML text (`path` names it in errors).
     ///
@@ -258,6 +299,11 @@ impl Config {
                 "ingest.request_message_rate_hz must be 0 (off) or a rate up to 1000 Hz, got {r}"
             ));
         }
+        if let Some(k) = &self.ingest.signing_key_file
+            && let Err(e) = load_signing_key(k)
+        {
+            p.push(e);
+        }
         let w = self.scorer.prewarm_us;
         if !(w.is_finite() && (0.0..=25_000.0).contains(&w)) {
             p.push(format!("scorer.prewarm_us must be 0 (off) to 25000, got {w}"));
@@ -314,5 +360,25 @@ mod tests {
                 && s.contains("max_age_s"),
             "{s}"
         );
+    }
+
+    #[test]
+    fn a_signing_key_must_be_private_and_64_hex_digits() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("dm-key-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let k = dir.join("key");
+        std::fs::write(&k, format!("{}\n", "ab".repeat(32))).unwrap();
+        std::fs::set_permissions(&k, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let e = load_signing_key(&k).unwrap_err();
+        assert!(e.contains("readable by group or others") && e.contains("644"), "{e}");
+        std::fs::set_permissions(&k, std::fs::Permissions::from_mode(0o600)).unwrap();
+        assert_eq!(load_signing_key(&k).unwrap(), [0xab; 32]);
+        std::fs::write(&k, "abcd").unwrap();
+        assert!(load_signing_key(&k).unwrap_err().contains("64 hex digits"));
+        let mut c = Config::default();
+        c.ingest.signing_key_file = Some(dir.join("missing"));
+        assert!(c.problems().iter().any(|p| p.contains("missing")));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -282,12 +282,17 @@ impl Daemon {
 
         let ingest = {
             let (ring, sd) = (ring.clone(), shutdown.clone());
-            let pipeline = Pipeline::new(
+            let mut pipeline = Pipeline::new(
                 config.ingest.autopilot_system_id,
                 model.sample_rate_hz,
                 config.ingest.stale_s,
                 config.ingest.max_gap_s,
             );
+            if let Some(k) = &config.ingest.signing_key_file {
+                let key = crate::config::load_signing_key(k).map_err(DaemonError::Config)?;
+                pipeline = pipeline.require_signing(key);
+                tracing::info!(key_file = %k.display(), "MAVLink 2 signing required on the telemetry link");
+            }
             let cpu = config.scorer.cpu;
             spawn("ingest", move || {
                 if let Some(c) = cpu {
@@ -475,8 +480,8 @@ fn ingest_loop(
 /// Logs rejected input once per kind, then at most once a minute per kind with the count since.
 #[derive(Debug, Default)]
 struct RejectLog {
-    last: [u64; 10],
-    logged_at: [Option<Instant>; 10],
+    last: [u64; 12],
+    logged_at: [Option<Instant>; 12],
 }
 
 impl RejectLog {
@@ -492,8 +497,10 @@ impl RejectLog {
             c.bad_native,
             c.out_of_order,
             c.flood,
+            c.unsigned,
+            c.bad_signature,
         ];
-        const KIND: [&str; 10] = [
+        const KIND: [&str; 12] = [
             "garbage bytes",
             "truncated frames",
             "frames with a bad CRC",
@@ -504,8 +511,10 @@ impl RejectLog {
             "bad native frames",
             "out-of-order or duplicated samples",
             "samples beyond 16 in one read (flood)",
+            "unsigned frames (signing required)",
+            "frames with a bad signature",
         ];
-        for k in 0..10 {
+        for k in 0..12 {
             if now[k] == self.last[k] {
                 continue;
             }

@@ -70,6 +70,10 @@ pub struct Counters {
     pub out_of_order: u64,
     /// Samples beyond 16 completed by one datagram or read (a flood), dropped.
     pub flood: u64,
+    /// Frames without a MAVLink 2 signature where signing is required.
+    pub unsigned: u64,
+    /// Signed frames whose signature or timestamp did not verify.
+    pub bad_signature: u64,
     /// Silences longer than the allowed gap (the grid restarted).
     pub gaps: u64,
     /// Times that went backwards (a new flight or a replay restart; the grid restarted).
@@ -202,6 +206,20 @@ pub fn split_frames(
     stream: bool,
     system_id: u8,
     counters: &mut Counters,
+    on_frame: impl FnMut(&[u8], MavHeader, MavMessage),
+) -> usize {
+    split_frames_signed(buf, stream, system_id, None, counters, on_frame)
+}
+
+/// [`split_frames`], and with `signing` set, only MAVLink 2 frames whose signature verifies
+/// with the shared key (and whose timestamp moves forward) are accepted; the others are
+/// counted as `unsigned` or `bad_signature`.
+pub fn split_frames_signed(
+    buf: &[u8],
+    stream: bool,
+    system_id: u8,
+    signing: Option<&mavlink::SigningData>,
+    counters: &mut Counters,
     mut on_frame: impl FnMut(&[u8], MavHeader, MavMessage),
 ) -> usize {
     let mut i = 0;
@@ -259,6 +277,18 @@ pub fn split_frames(
             counters.wrong_system += 1;
             continue;
         }
+        if let Some(sd) = signing {
+            if !signed {
+                counters.unsigned += 1;
+                continue;
+            }
+            let mut raw = mavlink::MAVLinkV2MessageRaw::new();
+            raw.as_mut_slice()[..frame.len()].copy_from_slice(frame);
+            if !sd.verify_signature(&raw) {
+                counters.bad_signature += 1;
+                continue;
+            }
+        }
         match MavMessage::parse(version, msgid, payload) {
             Ok(m) => on_frame(
                 frame,
@@ -281,7 +311,6 @@ pub fn split_frames(
 /// The whole pure ingest path for one telemetry source: datagrams or stream chunks in
 /// (MAVLink or native frames), samples on the model's grid out, every rejection counted.
 /// The daemon's ingest thread, offline scoring and the property tests all run this.
-#[derive(Debug, Clone)]
 pub struct Pipeline {
     /// What was received and rejected.
     pub counters: Counters,
@@ -289,6 +318,17 @@ pub struct Pipeline {
     pub assembler: Assembler,
     resampler: Resampler,
     system_id: u8,
+    signing: Option<mavlink::SigningData>,
+}
+
+impl std::fmt::Debug for Pipeline {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pipeline")
+            .field("counters", &self.counters)
+            .field("system_id", &self.system_id)
+            .field("signing", &self.signing.is_some())
+            .finish_non_exhaustive()
+    }
 }
 
 impl Pipeline {
@@ -300,7 +340,18 @@ impl Pipeline {
             assembler: Assembler::new(stale_s),
             resampler: Resampler::new(rate_hz, max_gap_s),
             system_id,
+            signing: None,
         }
+    }
+
+    /// Require MAVLink 2 signing with this 32-byte shared key: unsigned frames (MAVLink 1
+    /// included) and frames whose signature does not verify are counted and dropped. Native
+    /// frames carry no signature and are refused too (counted as `unsigned`).
+    pub fn require_signing(mut self, key: [u8; 32]) -> Pipeline {
+        self.signing = Some(mavlink::SigningData::from_config(mavlink::SigningConfig::new(
+            key, 0, false, false,
+        )));
+        self
     }
 
     /// One datagram (MAVLink frames or one native frame, told apart by the first bytes).
@@ -312,6 +363,11 @@ impl Pipeline {
         emit: impl FnMut(f64, &Sample, Continuity),
     ) {
         if d.starts_with(&NATIVE_MAGIC) {
+            if self.signing.is_some() {
+                self.counters.datagrams += 1;
+                self.counters.unsigned += 1;
+                return;
+            }
             if let Some((t, s)) = decode_native(d, &mut self.counters) {
                 self.sample(t, &s, emit);
             }
@@ -346,7 +402,8 @@ impl Pipeline {
         let mut k = 0;
         let mut overflow = 0u64;
         let asm = &mut self.assembler;
-        let used = split_frames(d, stream, self.system_id, &mut self.counters, |raw, _, m| {
+        let signing = self.signing.as_ref();
+        let used = split_frames_signed(d, stream, self.system_id, signing, &mut self.counters, |raw, _, m| {
             on_frame(raw);
             if let Some(x) = update_of(&m, &mut values).and_then(|u| asm.push(u)) {
                 if k < done.len() {
@@ -805,5 +862,45 @@ mod tests {
             (y[1] - 0.0).abs() < 1e-9 || (y[1] - 360.0).abs() < 1e-9,
             "{y:?}"
         );
+    }
+
+    #[test]
+    fn with_signing_required_only_frames_signed_with_the_key_get_through() {
+        let key = [7u8; 32];
+        let signed = |key: [u8; 32], ms: u32| {
+            let sd = mavlink::SigningData::from_config(mavlink::SigningConfig::new(
+                key, 0, true, false,
+            ));
+            let mut buf = Vec::new();
+            let h = MavHeader {
+                system_id: 1,
+                component_id: 1,
+                sequence: 1,
+            };
+            mavlink::write_versioned_msg_signed(
+                &mut buf,
+                MavlinkVersion::V2,
+                h,
+                &attitude(ms),
+                Some(&sd),
+            )
+            .unwrap();
+            buf
+        };
+        let mut p = Pipeline::new(1, 200.0, 0.5, 0.25).require_signing(key);
+        let mut n = 0;
+        let good = signed(key, 1000);
+        p.datagram(&good, |_| n += 1, |_, _, _| {});
+        assert_eq!((n, p.counters.bad_signature, p.counters.unsigned), (1, 0, 0));
+        // The same frame again: its timestamp does not move forward (a replay attack).
+        p.datagram(&good, |_| n += 1, |_, _, _| {});
+        assert_eq!((n, p.counters.bad_signature), (1, 1));
+        p.datagram(&signed([8u8; 32], 1010), |_| n += 1, |_, _, _| {});
+        assert_eq!((n, p.counters.bad_signature), (1, 2));
+        p.datagram(&frame(MavlinkVersion::V2, 1, &attitude(1020)), |_| n += 1, |_, _, _| {});
+        p.datagram(&frame(MavlinkVersion::V1, 1, &attitude(1030)), |_| n += 1, |_, _, _| {});
+        p.datagram(&encode_native(1.0, &[0.0; N_CHANNELS]), |_| n += 1, |_, _, _| {});
+        assert_eq!((n, p.counters.unsigned), (1, 3));
+        assert_eq!(p.counters.datagrams, 6);
     }
 }

@@ -173,6 +173,42 @@ fn bad_recordings_are_refused_naming_the_file_and_a_cut_tail_is_a_warning() {
     assert!(stderr(&o).contains("hold no whole record"), "{}", stderr(&o));
 }
 
+/// An autopilot's own uneven rates (ATTITUDE 50 Hz, position 5 Hz, airspeed 10 Hz, air data
+/// 25 Hz): scored to a reported state, no crash; too slow a position stream is reported stale.
+#[test]
+fn uneven_message_rates_end_in_a_reported_state() {
+    let dir = Dir::new("uneven");
+    let tl = dir.join("uneven.tlog");
+    let o = run(&[
+        "sim", "--damage", "elevator", "--seed", "12", "--duration-s", "12", "--onset-s", "8",
+        "--attitude-hz", "50", "--position-hz", "5", "--airspeed-hz", "10", "--air-data-hz", "25",
+        "--tlog", tl.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = run(&["score", tl.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!(v["final_state"].is_string(), "{v}");
+    assert!(v["ingest"]["samples"].as_u64().unwrap() > 1000, "{v}");
+    // Position at 1 Hz is older than stale_s (0.5 s) most of the time: samples are dropped as
+    // stale and counted, the monitor never leaves warm-up, and nothing is alerted.
+    let slow = dir.join("slow.tlog");
+    let o = run(&[
+        "sim", "--seed", "12", "--duration-s", "12", "--position-hz", "1", "--tlog",
+        slow.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = run(&["score", slow.to_str().unwrap(), "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!(v["stale_samples"].as_u64().unwrap() > 1000, "{v}");
+    assert!(v["alerts"].as_array().unwrap().is_empty());
+    assert_ne!(v["final_state"], "MONITORING");
+    // A rate that does not divide the flight's is refused, naming it.
+    let o = run(&["sim", "--attitude-hz", "30", "--tlog", slow.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(64));
+    assert!(stderr(&o).contains("ATTITUDE rate 30"), "{}", stderr(&o));
+}
+
 /// The alert line is fsynced before the STATUSTEXT goes out: once the autopilot side has the
 /// alert, a kill -9 cannot take the line back.
 #[test]
