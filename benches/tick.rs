@@ -7,16 +7,16 @@ use std::hint::black_box;
 use damage_monitor::model::{Scratch, shipped_model};
 use damage_monitor::sim::{self, DamageCase, DesignPoint, FlightSpec};
 
+/// The shipped model and a rudder flight at `rate_hz` whose last window is scored.
+fn setup(rate_hz: f64) -> (damage_monitor::model::Model, damage_monitor::telemetry::Flight) {
+    let mut spec = FlightSpec::paper(DesignPoint::from_seed(1), DamageCase::Rudder);
+    spec.rate_hz = rate_hz;
+    (shipped_model().unwrap(), sim::simulate(&spec).unwrap().flight)
+}
+
 fn tick(c: &mut Criterion) {
-    let model = shipped_model().unwrap();
-    let f = sim::simulate(&FlightSpec::paper(
-        DesignPoint::from_seed(1),
-        DamageCase::Rudder,
-    ))
-    .unwrap()
-    .flight;
-    let w = model.window_samples();
-    let window = &f.samples[f.samples.len() - w..];
+    let (model, f) = setup(200.0);
+    let window = &f.samples[f.samples.len() - model.window_samples()..];
     let mut scratch = Scratch::new(&model);
     let mut g = c.benchmark_group("tick");
     g.bench_function("score_window_200hz", |b| {
@@ -46,6 +46,68 @@ fn tick(c: &mut Criterion) {
             black_box(proba[0])
         })
     });
+    // Ingest: one datagram as an autopilot sends it (HEARTBEAT + the four messages, 5 frames),
+    // split, CRC-checked, mapped, assembled and resampled.
+    let frames = damage_monitor::replay::group_by_time(
+        &damage_monitor::replay::autopilot_frames(&f, &Default::default(), 1, 0.0).unwrap(),
+    );
+    let datagram = frames[0].1.clone();
+    let mut pipeline = damage_monitor::ingest::Pipeline::new(1, 200.0, 0.5, 0.25);
+    g.bench_function("mavlink_decode_one_datagram", |b| {
+        b.iter(|| {
+            let mut n = 0u32;
+            pipeline.datagram(black_box(&datagram), |_| n += 1, |_, _, _| {});
+            black_box(n)
+        })
+    });
+    g.finish();
+}
+
+/// How the cost grows: the projection against the number of components, the forest walk
+/// against the number of trees, and the whole tick against the window length (the 50 Hz model's
+/// 251-sample window beside the 200 Hz model's 1001).
+fn growth(c: &mut Criterion) {
+    let (model, f) = setup(200.0);
+    let window = &f.samples[f.samples.len() - model.window_samples()..];
+    let mut feats = vec![0.0f32; model.features.n_features()];
+    damage_monitor::features::extract(&model.features, window, &mut feats);
+    let mut g = c.benchmark_group("growth");
+    for k in [10, 20, 40] {
+        let p = model.projection.first_components(k);
+        let mut out = vec![0.0f32; k];
+        g.bench_function(format!("projection_{k}_components"), |b| {
+            b.iter(|| {
+                p.project(black_box(&feats), &mut out);
+                black_box(out[0])
+            })
+        });
+    }
+    let mut scores = vec![0.0f32; model.projection.n_components()];
+    model.projection.project(&feats, &mut scores);
+    let mut proba = vec![0.0f32; model.n_classes()];
+    for k in [25, 50, 100, 200] {
+        let forest = model.forest.first_trees(k);
+        g.bench_function(format!("forest_{k}_trees"), |b| {
+            b.iter(|| {
+                forest.predict_proba(black_box(&scores), &mut proba);
+                black_box(proba[0])
+            })
+        });
+    }
+    let m50 = damage_monitor::model::Model::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/gtm-bank45-50hz.bin"
+    )))
+    .unwrap();
+    let (_, f50) = setup(50.0);
+    let w50 = &f50.samples[f50.samples.len() - m50.window_samples()..];
+    let mut scratch = Scratch::new(&m50);
+    g.bench_function(format!("tick_window_{}_samples_50hz", m50.window_samples()), |b| {
+        b.iter(|| {
+            m50.score(black_box(w50), &mut scratch);
+            black_box(scratch.proba[0])
+        })
+    });
     g.finish();
 }
 
@@ -53,6 +115,6 @@ criterion_group! {
     name = benches;
     // No HTML plots: criterion's plotters text would need a system font.
     config = Criterion::default().without_plots();
-    targets = tick
+    targets = tick, growth
 }
 criterion_main!(benches);

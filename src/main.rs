@@ -11,6 +11,35 @@ use clap::{Parser, Subcommand};
 use damage_monitor::sim::{self, DamageCase, DesignPoint, FlightSpec, Intensity};
 use damage_monitor::telemetry::Channel;
 
+/// Counts every allocation the process makes, so `bench` can report allocations per tick. It
+/// forwards to the system allocator; the cost is one relaxed atomic add per allocation.
+struct CountingAlloc;
+
+static ALLOCATIONS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+// SAFETY: every call is forwarded unchanged to the system allocator; the counter never
+// allocates.
+#[allow(unsafe_code)]
+unsafe impl std::alloc::GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        // SAFETY: forwarded with the caller's layout.
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        // SAFETY: forwarded with the caller's pointer and layout.
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        // SAFETY: forwarded with the caller's arguments.
+        unsafe { std::alloc::System.realloc(ptr, layout, new) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
 /// Exit code for a bad command line, configuration or model (sysexits EX_USAGE), so systemd
 /// does not restart a service that cannot start.
 const EX_USAGE: u8 = 64;
@@ -306,6 +335,10 @@ struct TrainArgs {
     /// Spacing of the samples kept in the 5 s window, s (0: every sample, as the paper).
     #[arg(long, default_value_t = 0.02)]
     long_period_s: f64,
+    /// Scoring rate the model is trained and evaluated for, Hz (the daemon ticks at the
+    /// model's rate; 20: the paper's).
+    #[arg(long, default_value_t = 20.0)]
+    tick_hz: f64,
     /// Use this alert rule, PROBABILITY:STEPS (e.g. the paper's 0.575:2), instead of the one
     /// the validation search picks.
     #[arg(long)]
@@ -628,16 +661,21 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
     }
     let mut us = Vec::with_capacity(a.ticks);
     let last = f.duration_s();
+    // Nothing else runs in this process now, so every allocation counted is the tick's.
+    let allocs_before = ALLOCATIONS.load(std::sync::atomic::Ordering::Relaxed);
     for _ in 0..a.ticks {
         let t0 = Instant::now();
         let o = core.tick(last);
         std::hint::black_box(o);
         us.push(t0.elapsed().as_secs_f64() * 1e6);
     }
+    let allocs = ALLOCATIONS.load(std::sync::atomic::Ordering::Relaxed) - allocs_before;
+    let allocs_per_tick = allocs as f64 / a.ticks as f64;
     us.sort_by(f64::total_cmp);
     let q = |p: f64| us[((us.len() - 1) as f64 * p).round() as usize];
     let alone = serde_json::json!({
         "ticks": a.ticks, "median_us": q(0.5), "p99_us": q(0.99), "max_us": us[us.len() - 1],
+        "allocations_per_tick": allocs_per_tick, "budget_share_median": q(0.5) / budget_us,
         "budget_share_median": q(0.5) / budget_us,
     });
     let mut live = serde_json::Value::Null;
@@ -682,13 +720,14 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         println!(
-            "scorer alone, {} ticks: median {:.1} us, p99 {:.1} us, max {:.1} us ({:.3} % of the {:.0} us budget at the median)",
+            "scorer alone, {} ticks: median {:.1} us, p99 {:.1} us, max {:.1} us ({:.3} % of the {:.0} us budget at the median), {} allocations per tick",
             a.ticks,
             q(0.5),
             q(0.99),
             us[us.len() - 1],
             100.0 * q(0.5) / budget_us,
-            budget_us
+            budget_us,
+            allocs_per_tick
         );
         if !live.is_null() {
             println!(
@@ -905,6 +944,13 @@ fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.validation_flights_per_class = a.flights_per_class.div_ceil(2);
     cfg.test_flights_per_class = a.flights_per_class;
     cfg.rate_hz = a.rate_hz;
+    if !(a.tick_hz.is_finite() && a.tick_hz > 0.0 && a.tick_hz <= a.rate_hz) {
+        bail!(UsageError(format!(
+            "--tick-hz {} must be positive and at most the telemetry rate {} Hz",
+            a.tick_hz, a.rate_hz
+        )));
+    }
+    cfg.tick_period_s = 1.0 / a.tick_hz;
     cfg.features = a.features;
     cfg.labeling = if a.paper_labels {
         dataset::Labeling::Paper

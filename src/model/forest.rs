@@ -261,6 +261,17 @@ pub fn majority_class(votes: &[u32]) -> usize {
 }
 
 impl Forest {
+    /// The forest of its first `k` trees (all of them if `k` is larger), for measuring how the
+    /// walk's cost grows with the number of trees.
+    pub fn first_trees(&self, k: usize) -> Forest {
+        Forest {
+            nodes: self.nodes.clone(),
+            tree_roots: self.tree_roots[..k.clamp(1, self.tree_roots.len())].to_vec(),
+            n_classes: self.n_classes,
+            n_features: self.n_features,
+        }
+    }
+
     /// Assembles a forest from its node array, the index of each tree's root, and its
     /// dimensions, after checking them with [`Forest::validate`].
     pub fn from_parts(

@@ -245,6 +245,19 @@ impl Projection {
         }
     }
 
+    /// The projection onto its first `k` components (at least 1, at most all), for measuring
+    /// how the projection's cost grows with the number of components.
+    pub fn first_components(&self, k: usize) -> Projection {
+        let k = k.clamp(1, self.n_components);
+        Projection::new(
+            self.mean.clone(),
+            self.basis[..k * self.n_features].to_vec(),
+            k,
+            self.n_features,
+        )
+        .expect("a prefix of a valid basis is valid")
+    }
+
     /// Like [`Projection::project`], but returns an error instead of panicking on a length
     /// mismatch.
     ///
