@@ -480,8 +480,8 @@ fn ingest_loop(
 /// Logs rejected input once per kind, then at most once a minute per kind with the count since.
 #[derive(Debug, Default)]
 struct RejectLog {
-    last: [u64; 12],
-    logged_at: [Option<Instant>; 12],
+    last: [u64; 11],
+    logged_at: [Option<Instant>; 11],
 }
 
 impl RejectLog {
@@ -496,11 +496,10 @@ impl RejectLog {
             c.non_finite,
             c.bad_native,
             c.out_of_order,
-            c.flood,
             c.unsigned,
             c.bad_signature,
         ];
-        const KIND: [&str; 12] = [
+        const KIND: [&str; 11] = [
             "garbage bytes",
             "truncated frames",
             "frames with a bad CRC",
@@ -510,11 +509,10 @@ impl RejectLog {
             "non-finite values",
             "bad native frames",
             "out-of-order or duplicated samples",
-            "samples beyond 16 in one read (flood)",
             "unsigned frames (signing required)",
             "frames with a bad signature",
         ];
-        for k in 0..12 {
+        for k in 0..11 {
             if now[k] == self.last[k] {
                 continue;
             }

@@ -68,8 +68,6 @@ pub struct Counters {
     pub bad_native: u64,
     /// Samples older than or as old as the last one (out of order, duplicated).
     pub out_of_order: u64,
-    /// Samples beyond 16 completed by one datagram or read (a flood), dropped.
-    pub flood: u64,
     /// Frames without a MAVLink 2 signature where signing is required.
     pub unsigned: u64,
     /// Signed frames whose signature or timestamp did not verify.
@@ -395,47 +393,53 @@ impl Pipeline {
         mut on_frame: impl FnMut(&[u8]),
         mut emit: impl FnMut(f64, &Sample, Continuity),
     ) -> usize {
-        // Whole samples completed by these bytes; assembled first, resampled after, so the
-        // splitter's borrow of the counters ends before the resampler's.
+        // Each sample goes to the resampler as soon as its ATTITUDE completes it, however many
+        // one read holds (a TCP reader that fell behind gets dozens). The sample counters are
+        // kept apart while the splitter holds the frame counters, and added after.
         let mut values = Counters::default();
-        let mut done: [Option<(f64, Sample)>; 16] = [None; 16];
-        let mut k = 0;
-        let mut overflow = 0u64;
         let asm = &mut self.assembler;
+        let rs = &mut self.resampler;
         let signing = self.signing.as_ref();
         let used = split_frames_signed(d, stream, self.system_id, signing, &mut self.counters, |raw, _, m| {
             on_frame(raw);
-            if let Some(x) = update_of(&m, &mut values).and_then(|u| asm.push(u)) {
-                if k < done.len() {
-                    done[k] = Some(x);
-                    k += 1;
-                } else {
-                    overflow += 1;
-                }
+            if let Some((t, s)) = update_of(&m, &mut values).and_then(|u| asm.push(u)) {
+                resample(rs, &mut values, t, &s, &mut emit);
             }
         });
-        self.counters.non_finite += values.non_finite;
-        // More than 16 samples in one read: the oldest are kept, the rest counted as flood.
-        self.counters.flood += overflow;
-        for (t, s) in done.iter().flatten() {
-            self.sample(*t, s, &mut emit);
-        }
+        let c = &mut self.counters;
+        c.non_finite += values.non_finite;
+        c.samples += values.samples;
+        c.out_of_order += values.out_of_order;
+        c.gaps += values.gaps;
+        c.time_jumps += values.time_jumps;
         used
     }
 
     /// One whole sample (native frames arrive as samples).
     pub fn sample(&mut self, t: f64, s: &Sample, mut emit: impl FnMut(f64, &Sample, Continuity)) {
-        let counters = &mut self.counters;
-        let c = self.resampler.push(t, s, |gt, gs, c| {
-            counters.samples += 1;
-            emit(gt, gs, c)
-        });
-        match c {
-            Continuity::Dropped => self.counters.out_of_order += 1,
-            Continuity::Gap => self.counters.gaps += 1,
-            Continuity::TimeJump => self.counters.time_jumps += 1,
-            Continuity::Continuous => {}
-        }
+        resample(&mut self.resampler, &mut self.counters, t, s, &mut emit);
+    }
+}
+
+/// Put one whole sample through the resampler, counting grid samples and stream breaks.
+fn resample(
+    rs: &mut Resampler,
+    counters: &mut Counters,
+    t: f64,
+    s: &Sample,
+    emit: &mut impl FnMut(f64, &Sample, Continuity),
+) {
+    let mut made = 0;
+    let c = rs.push(t, s, |gt, gs, c| {
+        made += 1;
+        emit(gt, gs, c)
+    });
+    counters.samples += made;
+    match c {
+        Continuity::Dropped => counters.out_of_order += 1,
+        Continuity::Gap => counters.gaps += 1,
+        Continuity::TimeJump => counters.time_jumps += 1,
+        Continuity::Continuous => {}
     }
 }
 
@@ -902,5 +906,34 @@ mod tests {
         p.datagram(&encode_native(1.0, &[0.0; N_CHANNELS]), |_| n += 1, |_, _, _| {});
         assert_eq!((n, p.counters.unsigned), (1, 3));
         assert_eq!(p.counters.datagrams, 6);
+    }
+
+    #[test]
+    fn a_stream_read_holding_many_samples_loses_none() {
+        // 60 samples at 200 Hz in one 8 KiB chunk, as a TCP reader that fell behind gets them,
+        // give exactly what the same bytes give one sample per read.
+        let mut enc = crate::replay::AutopilotEncoder::new(1);
+        let mut chunks = Vec::new();
+        for i in 0..60 {
+            let mut s = [0.0; N_CHANNELS];
+            s[Channel::Eas.index()] = 80.0;
+            s[Channel::Roll.index()] = 45.0;
+            let mut b = Vec::new();
+            enc.encode(10.0 + i as f64 * 0.005, &s, &mut b);
+            chunks.push(b);
+        }
+        let bytes = chunks.concat();
+        let mut p = Pipeline::new(1, 200.0, 0.5, 0.25);
+        let mut got = Vec::new();
+        let used = p.stream(&bytes, |_| {}, |t, _, _| got.push(t));
+        assert_eq!(used, bytes.len());
+        let mut q = Pipeline::new(1, 200.0, 0.5, 0.25);
+        let mut want = Vec::new();
+        for c in &chunks {
+            q.stream(c, |_| {}, |t, _, _| want.push(t));
+        }
+        assert_eq!(got, want);
+        assert!(got.len() >= 57, "{}", got.len());
+        assert_eq!(p.counters, q.counters);
     }
 }

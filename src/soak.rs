@@ -440,8 +440,7 @@ pub fn run(
         + c.wrong_system
         + c.non_finite
         + c.bad_native
-        + c.out_of_order
-        + c.flood;
+        + c.out_of_order;
     r.rss_kib = Rss {
         start: rss_start,
         end: rss_end,
