@@ -8,10 +8,18 @@ use damage_monitor::model::{Scratch, shipped_model};
 use damage_monitor::sim::{self, DamageCase, DesignPoint, FlightSpec};
 
 /// The shipped model and a rudder flight at `rate_hz` whose last window is scored.
-fn setup(rate_hz: f64) -> (damage_monitor::model::Model, damage_monitor::telemetry::Flight) {
+fn setup(
+    rate_hz: f64,
+) -> (
+    damage_monitor::model::Model,
+    damage_monitor::telemetry::Flight,
+) {
     let mut spec = FlightSpec::paper(DesignPoint::from_seed(1), DamageCase::Rudder);
     spec.rate_hz = rate_hz;
-    (shipped_model().unwrap(), sim::simulate(&spec).unwrap().flight)
+    (
+        shipped_model().unwrap(),
+        sim::simulate(&spec).unwrap().flight,
+    )
 }
 
 fn tick(c: &mut Criterion) {
@@ -102,12 +110,15 @@ fn growth(c: &mut Criterion) {
     let (_, f50) = setup(50.0);
     let w50 = &f50.samples[f50.samples.len() - m50.window_samples()..];
     let mut scratch = Scratch::new(&m50);
-    g.bench_function(format!("tick_window_{}_samples_50hz", m50.window_samples()), |b| {
-        b.iter(|| {
-            m50.score(black_box(w50), &mut scratch);
-            black_box(scratch.proba[0])
-        })
-    });
+    g.bench_function(
+        format!("tick_window_{}_samples_50hz", m50.window_samples()),
+        |b| {
+            b.iter(|| {
+                m50.score(black_box(w50), &mut scratch);
+                black_box(scratch.proba[0])
+            })
+        },
+    );
     g.finish();
 }
 

@@ -35,7 +35,13 @@ fn stages(c: &mut Criterion) {
     });
     let w = dataset::windows(&flights, &spec, &plan, Labeling::Honest);
     g.bench_function(format!("pca_fit_{}x{}", w.n, w.p), |b| {
-        b.iter(|| black_box(pca::fit_pca(&w.x, w.n, w.p, 0.99, None).unwrap().n_components))
+        b.iter(|| {
+            black_box(
+                pca::fit_pca(&w.x, w.n, w.p, 0.99, None)
+                    .unwrap()
+                    .n_components,
+            )
+        })
     });
     let fitted = pca::fit_pca(&w.x, w.n, w.p, 0.99, None).unwrap();
     let projection = fitted.to_projection().unwrap();

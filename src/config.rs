@@ -196,7 +196,8 @@ pub enum ConfigError {
 
 /// Parse the telemetry link (`ingest.listen`).
 pub fn parse_listen(s: &str) -> Result<Endpoint, String> {
-    s.parse::<Endpoint>().map_err(|e| format!("ingest.listen {e}"))
+    s.parse::<Endpoint>()
+        .map_err(|e| format!("ingest.listen {e}"))
 }
 
 /// Read a MAVLink 2 signing key: 64 hex digits (surrounding whitespace ignored) in a file
@@ -206,8 +207,8 @@ pub fn parse_listen(s: &str) -> Result<Endpoint, String> {
 /// A message naming the file and the problem.
 pub fn load_signing_key(path: &Path) -> Result<[u8; 32], String> {
     let name = path.display();
-    let meta = std::fs::metadata(path)
-        .map_err(|e| format!("ingest.signing_key_file {name}: {e}"))?;
+    let meta =
+        std::fs::metadata(path).map_err(|e| format!("ingest.signing_key_file {name}: {e}"))?;
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
@@ -306,12 +307,17 @@ impl Config {
         }
         let w = self.scorer.prewarm_us;
         if !(w.is_finite() && (0.0..=25_000.0).contains(&w)) {
-            p.push(format!("scorer.prewarm_us must be 0 (off) to 25000, got {w}"));
+            p.push(format!(
+                "scorer.prewarm_us must be 0 (off) to 25000, got {w}"
+            ));
         }
         if let Some(c) = self.scorer.cpu {
             let n = std::thread::available_parallelism().map_or(1, |n| n.get());
             if c >= n {
-                p.push(format!("scorer.cpu {c}: this computer has CPUs 0..{}", n - 1));
+                p.push(format!(
+                    "scorer.cpu {c}: this computer has CPUs 0..{}",
+                    n - 1
+                ));
             }
         }
         if let Some(path) = &self.record.path {
@@ -371,7 +377,10 @@ mod tests {
         std::fs::write(&k, format!("{}\n", "ab".repeat(32))).unwrap();
         std::fs::set_permissions(&k, std::fs::Permissions::from_mode(0o644)).unwrap();
         let e = load_signing_key(&k).unwrap_err();
-        assert!(e.contains("readable by group or others") && e.contains("644"), "{e}");
+        assert!(
+            e.contains("readable by group or others") && e.contains("644"),
+            "{e}"
+        );
         std::fs::set_permissions(&k, std::fs::Permissions::from_mode(0o600)).unwrap();
         assert_eq!(load_signing_key(&k).unwrap(), [0xab; 32]);
         std::fs::write(&k, "abcd").unwrap();

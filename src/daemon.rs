@@ -263,11 +263,12 @@ impl Daemon {
         })?;
         let recorder = match &config.record.path {
             Some(p) => Some(
-                Recorder::open(p, config.record.rotate_bytes, config.record.keep_files)
-                    .map_err(|source| DaemonError::Io {
+                Recorder::open(p, config.record.rotate_bytes, config.record.keep_files).map_err(
+                    |source| DaemonError::Io {
                         what: format!("cannot open the telemetry recording {}", p.display()),
                         source,
-                    })?,
+                    },
+                )?,
             ),
             None => None,
         };
@@ -277,7 +278,10 @@ impl Daemon {
             Clock::Wall => WhenFull::DropNewest,
             Clock::Telemetry => WhenFull::Block,
         };
-        let ring = Arc::new(Ring::<Handoff>::new(config.ingest.queue_capacity, when_full));
+        let ring = Arc::new(Ring::<Handoff>::new(
+            config.ingest.queue_capacity,
+            when_full,
+        ));
         let (etx, erx) = bounded::<Event>(1024);
 
         let ingest = {
@@ -311,8 +315,8 @@ impl Daemon {
                     pin(c, true);
                 }
                 match cfg.clock {
-                Clock::Wall => wall_loop(model, &cfg, proba, &ring, &etx, &sd),
-                Clock::Telemetry => telemetry_loop(model, &cfg, proba, &ring, &etx, &sd),
+                    Clock::Wall => wall_loop(model, &cfg, proba, &ring, &etx, &sd),
+                    Clock::Telemetry => telemetry_loop(model, &cfg, proba, &ring, &etx, &sd),
                 }
             })?
         };
@@ -455,7 +459,11 @@ fn ingest_loop(
         let c = &pipeline.counters;
         if (c.gaps, c.time_jumps) != restarts {
             restarts = (c.gaps, c.time_jumps);
-            tracing::info!(gaps = c.gaps, time_jumps = c.time_jumps, "Telemetry stream restarted");
+            tracing::info!(
+                gaps = c.gaps,
+                time_jumps = c.time_jumps,
+                "Telemetry stream restarted"
+            );
         }
         rejects.note(c);
     }
@@ -518,7 +526,12 @@ impl RejectLog {
             }
             let due = self.logged_at[k].is_none_or(|t| t.elapsed() >= Duration::from_secs(60));
             if due {
-                tracing::warn!(total = now[k], since_last_report = now[k] - self.last[k], "Rejected telemetry: {}", KIND[k]);
+                tracing::warn!(
+                    total = now[k],
+                    since_last_report = now[k] - self.last[k],
+                    "Rejected telemetry: {}",
+                    KIND[k]
+                );
                 self.last[k] = now[k];
                 self.logged_at[k] = Some(Instant::now());
             }
@@ -876,10 +889,19 @@ fn alert_loop(
             && last_request.is_none_or(|t| t.elapsed() >= Duration::from_secs(60))
         {
             buf.clear();
-            alert::message_interval_frames(autopilot, request_rate_hz, cfg.system_id, &mut seq, &mut buf);
+            alert::message_interval_frames(
+                autopilot,
+                request_rate_hz,
+                cfg.system_id,
+                &mut seq,
+                &mut buf,
+            );
             if link.send(&buf) > 0 {
                 last_request = Some(Instant::now());
-                tracing::info!(rate_hz = request_rate_hz, "Asked the autopilot for its telemetry rates");
+                tracing::info!(
+                    rate_hz = request_rate_hz,
+                    "Asked the autopilot for its telemetry rates"
+                );
             }
         }
         if shutdown.is_triggered() && rx.is_empty() {

@@ -346,9 +346,9 @@ impl Pipeline {
     /// included) and frames whose signature does not verify are counted and dropped. Native
     /// frames carry no signature and are refused too (counted as `unsigned`).
     pub fn require_signing(mut self, key: [u8; 32]) -> Pipeline {
-        self.signing = Some(mavlink::SigningData::from_config(mavlink::SigningConfig::new(
-            key, 0, false, false,
-        )));
+        self.signing = Some(mavlink::SigningData::from_config(
+            mavlink::SigningConfig::new(key, 0, false, false),
+        ));
         self
     }
 
@@ -400,12 +400,19 @@ impl Pipeline {
         let asm = &mut self.assembler;
         let rs = &mut self.resampler;
         let signing = self.signing.as_ref();
-        let used = split_frames_signed(d, stream, self.system_id, signing, &mut self.counters, |raw, _, m| {
-            on_frame(raw);
-            if let Some((t, s)) = update_of(&m, &mut values).and_then(|u| asm.push(u)) {
-                resample(rs, &mut values, t, &s, &mut emit);
-            }
-        });
+        let used = split_frames_signed(
+            d,
+            stream,
+            self.system_id,
+            signing,
+            &mut self.counters,
+            |raw, _, m| {
+                on_frame(raw);
+                if let Some((t, s)) = update_of(&m, &mut values).and_then(|u| asm.push(u)) {
+                    resample(rs, &mut values, t, &s, &mut emit);
+                }
+            },
+        );
         let c = &mut self.counters;
         c.non_finite += values.non_finite;
         c.samples += values.samples;
@@ -872,9 +879,8 @@ mod tests {
     fn with_signing_required_only_frames_signed_with_the_key_get_through() {
         let key = [7u8; 32];
         let signed = |key: [u8; 32], ms: u32| {
-            let sd = mavlink::SigningData::from_config(mavlink::SigningConfig::new(
-                key, 0, true, false,
-            ));
+            let sd =
+                mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 0, true, false));
             let mut buf = Vec::new();
             let h = MavHeader {
                 system_id: 1,
@@ -895,15 +901,30 @@ mod tests {
         let mut n = 0;
         let good = signed(key, 1000);
         p.datagram(&good, |_| n += 1, |_, _, _| {});
-        assert_eq!((n, p.counters.bad_signature, p.counters.unsigned), (1, 0, 0));
+        assert_eq!(
+            (n, p.counters.bad_signature, p.counters.unsigned),
+            (1, 0, 0)
+        );
         // The same frame again: its timestamp does not move forward (a replay attack).
         p.datagram(&good, |_| n += 1, |_, _, _| {});
         assert_eq!((n, p.counters.bad_signature), (1, 1));
         p.datagram(&signed([8u8; 32], 1010), |_| n += 1, |_, _, _| {});
         assert_eq!((n, p.counters.bad_signature), (1, 2));
-        p.datagram(&frame(MavlinkVersion::V2, 1, &attitude(1020)), |_| n += 1, |_, _, _| {});
-        p.datagram(&frame(MavlinkVersion::V1, 1, &attitude(1030)), |_| n += 1, |_, _, _| {});
-        p.datagram(&encode_native(1.0, &[0.0; N_CHANNELS]), |_| n += 1, |_, _, _| {});
+        p.datagram(
+            &frame(MavlinkVersion::V2, 1, &attitude(1020)),
+            |_| n += 1,
+            |_, _, _| {},
+        );
+        p.datagram(
+            &frame(MavlinkVersion::V1, 1, &attitude(1030)),
+            |_| n += 1,
+            |_, _, _| {},
+        );
+        p.datagram(
+            &encode_native(1.0, &[0.0; N_CHANNELS]),
+            |_| n += 1,
+            |_, _, _| {},
+        );
         assert_eq!((n, p.counters.unsigned), (1, 3));
         assert_eq!(p.counters.datagrams, 6);
     }

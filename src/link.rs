@@ -57,7 +57,9 @@ impl FromStr for Endpoint {
                 .map_err(|e| format!("`{s}`: `{a}` is not HOST:PORT with a numeric address ({e})"))
         };
         let (kind, rest) = s.split_once(':').ok_or_else(|| {
-            format!("`{s}`: expected udpin:, udpout:, tcpout:, tcpin:HOST:PORT or serial:DEVICE:BAUD")
+            format!(
+                "`{s}`: expected udpin:, udpout:, tcpout:, tcpin:HOST:PORT or serial:DEVICE:BAUD"
+            )
         })?;
         match kind {
             "udpin" | "udp" => Ok(Endpoint::UdpIn(addr(rest)?)),
@@ -68,11 +70,9 @@ impl FromStr for Endpoint {
                 let (device, baud) = rest
                     .rsplit_once(':')
                     .ok_or_else(|| format!("`{s}`: expected serial:DEVICE:BAUD"))?;
-                let baud: u32 = baud
-                    .parse()
-                    .ok()
-                    .filter(|b| *b > 0)
-                    .ok_or_else(|| format!("`{s}`: baud rate `{baud}` is not a positive integer"))?;
+                let baud: u32 = baud.parse().ok().filter(|b| *b > 0).ok_or_else(|| {
+                    format!("`{s}`: baud rate `{baud}` is not a positive integer")
+                })?;
                 if device.is_empty() {
                     return Err(format!("`{s}`: no serial device"));
                 }
@@ -194,7 +194,10 @@ impl LinkTx {
             }
             TxKind::Stream(w) => {
                 let Ok(mut w) = w.lock() else { return 0 };
-                match w.as_mut().map(|s| s.write_all(frame).and_then(|()| s.flush())) {
+                match w
+                    .as_mut()
+                    .map(|s| s.write_all(frame).and_then(|()| s.flush()))
+                {
                     Some(Ok(())) => 1,
                     Some(Err(_)) => {
                         // The reader notices the broken connection and replaces it.
@@ -436,14 +439,20 @@ impl LinkRx {
                 let pending = self.pending;
                 match port.read(&mut self.buf[pending..]) {
                     Ok(0) => std::thread::sleep(POLL),
-                    Ok(n) => consume(&mut self.buf, &mut self.pending, n, pipeline, on_frame, emit),
+                    Ok(n) => consume(
+                        &mut self.buf,
+                        &mut self.pending,
+                        n,
+                        pipeline,
+                        on_frame,
+                        emit,
+                    ),
                     Err(e) if is_timeout(&e) => {}
                     Err(e) => note_error(&mut self.read_errors, &mut self.last_error_log, &e),
                 }
             }
         }
     }
-
 }
 
 /// Count a read error, log it at most once a minute, and back off a little.
@@ -459,7 +468,9 @@ fn note_error(errors: &mut u64, last_log: &mut Option<Instant>, e: &std::io::Err
 fn is_timeout(e: &std::io::Error) -> bool {
     matches!(
         e.kind(),
-        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut | std::io::ErrorKind::Interrupted
+        std::io::ErrorKind::WouldBlock
+            | std::io::ErrorKind::TimedOut
+            | std::io::ErrorKind::Interrupted
     )
 }
 

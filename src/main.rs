@@ -567,9 +567,7 @@ fn run_serve(a: &ServeArgs) -> Result<u8> {
     let (mut config, model) = load_config_and_model(a)?;
     match a.clock {
         Some(ClockArg::Wall) => config.scorer.clock = damage_monitor::config::Clock::Wall,
-        Some(ClockArg::Telemetry) => {
-            config.scorer.clock = damage_monitor::config::Clock::Telemetry
-        }
+        Some(ClockArg::Telemetry) => config.scorer.clock = damage_monitor::config::Clock::Telemetry,
         None => {}
     }
     // Logs to stderr (journald under systemd); RUST_LOG-style level from DAMAGE_MONITOR_LOG.
@@ -972,13 +970,18 @@ fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.recent_weight = a.recent_weight;
     cfg.long_period_s = a.long_period_s;
     if let Some(r) = &a.rule {
-        let bad = || UsageError(format!("--rule {r}: expected PROBABILITY:STEPS, e.g. 0.575:2"));
+        let bad = || {
+            UsageError(format!(
+                "--rule {r}: expected PROBABILITY:STEPS, e.g. 0.575:2"
+            ))
+        };
         let (p, k) = r.split_once(':').ok_or_else(bad)?;
         let rule = damage_monitor::model::rule::Rule {
             probability: p.trim().parse().map_err(|_| bad())?,
             steps: k.trim().parse().map_err(|_| bad())?,
         };
-        rule.validate().map_err(|e| UsageError(format!("--rule {r}: {e}")))?;
+        rule.validate()
+            .map_err(|e| UsageError(format!("--rule {r}: {e}")))?;
         cfg.fixed_rule = Some(rule);
     }
     cfg.progress = true;
@@ -1237,7 +1240,9 @@ fn run_score(a: &ScoreArgs) -> Result<u8> {
     }
     println!(
         "final state {}",
-        r.final_state.map(|s| s.name()).unwrap_or("none (no telemetry)")
+        r.final_state
+            .map(|s| s.name())
+            .unwrap_or("none (no telemetry)")
     );
     Ok(0)
 }
@@ -1281,7 +1286,11 @@ fn run_soak(a: &SoakArgs) -> Result<u8> {
     println!(
         "soak: {} s of live flights over loopback{}, then {} h of nominal flight on the telemetry clock; model {name}",
         a.duration_s,
-        if cfg.burn_cpu { " with a core burning" } else { "" },
+        if cfg.burn_cpu {
+            " with a core burning"
+        } else {
+            ""
+        },
         a.nominal_hours
     );
     let mut r = soak::run(

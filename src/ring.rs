@@ -100,7 +100,10 @@ mod tests {
         let sd = Shutdown::new();
         assert!(r.push(1, &sd) && r.push(2, &sd));
         assert!(!r.push(3, &sd));
-        assert_eq!((r.drops(), r.pop(), r.pop(), r.pop()), (1, Some(1), Some(2), None));
+        assert_eq!(
+            (r.drops(), r.pop(), r.pop(), r.pop()),
+            (1, Some(1), Some(2), None)
+        );
     }
 
     #[test]

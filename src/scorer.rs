@@ -304,7 +304,12 @@ impl TelemetryClock {
     }
 
     /// Run the ticks due up to and including telemetry time `t` (the end of a recording).
-    pub fn finish(&mut self, core: &mut ScorerCore, t: f64, mut on_tick: impl FnMut(f64, &TickOutcome)) {
+    pub fn finish(
+        &mut self,
+        core: &mut ScorerCore,
+        t: f64,
+        mut on_tick: impl FnMut(f64, &TickOutcome),
+    ) {
         let p = self.period_s;
         let Some(mut next) = self.next_t else { return };
         while next <= t + 1e-9 {
@@ -385,9 +390,12 @@ mod tests {
     fn the_telemetry_clock_ticks_on_its_grid_and_gives_the_same_alert_as_hand_ticking() {
         let model = Arc::new(shipped_model().unwrap());
         let period = model.tick_period_s;
-        let f = sim::simulate(&FlightSpec::paper(DesignPoint::from_seed(11), DamageCase::Tail))
-            .unwrap()
-            .flight;
+        let f = sim::simulate(&FlightSpec::paper(
+            DesignPoint::from_seed(11),
+            DamageCase::Tail,
+        ))
+        .unwrap()
+        .flight;
         let mut core = ScorerCore::new(model.clone(), 0.5);
         let mut clock = TelemetryClock::new(period);
         let mut ticks = Vec::new();
@@ -396,10 +404,16 @@ mod tests {
                 ticks.push((t, *o))
             });
         }
-        clock.finish(&mut core, f.time_s(f.samples.len() - 1), |t, o| ticks.push((t, *o)));
+        clock.finish(&mut core, f.time_s(f.samples.len() - 1), |t, o| {
+            ticks.push((t, *o))
+        });
         // One tick per period over the flight, on whole multiples of the period.
         assert_eq!(ticks.len() as f64, (f.duration_s() / period).round() + 1.0);
-        assert!(ticks.iter().all(|(t, _)| ((t / period).round() * period - t).abs() < 1e-9));
+        assert!(
+            ticks
+                .iter()
+                .all(|(t, _)| ((t / period).round() * period - t).abs() < 1e-9)
+        );
         let (hand, times) = run(DamageCase::Tail);
         let d = |v: &mut dyn Iterator<Item = Option<Detection>>| v.flatten().next().unwrap();
         let by_clock = d(&mut ticks.iter().map(|(_, o)| o.detection));
@@ -412,7 +426,9 @@ mod tests {
         let mut states = Vec::new();
         let s = f.samples[0];
         clock.push(&mut core, 0.0, &s, Continuity::Continuous, |_, _| {});
-        clock.push(&mut core, 100.0, &s, Continuity::Gap, |t, o| states.push((t, o.state)));
+        clock.push(&mut core, 100.0, &s, Continuity::Gap, |t, o| {
+            states.push((t, o.state))
+        });
         assert_eq!(states.last().unwrap().1, MonitorState::Degraded);
         assert!(states.len() < 20, "{}", states.len());
         assert_eq!(clock.ticks + clock.skipped, (100.0 / period) as u64);

@@ -344,7 +344,12 @@ pub fn run(
         }
         let t0 = crate::replay::tlog::now_us() as f64 * 1e-6;
         sent += send_frames(&socket, to, &frames, 1.0, &never).map_err(io("sending telemetry"))?;
-        spans.push((t0, crate::replay::tlog::now_us() as f64 * 1e-6, spec, design_seed));
+        spans.push((
+            t0,
+            crate::replay::tlog::now_us() as f64 * 1e-6,
+            spec,
+            design_seed,
+        ));
         progress(spans.len(), started.elapsed().as_secs_f64());
     }
     // Let the last alerts through, then stop everything.
@@ -539,7 +544,10 @@ impl SoakReport {
             ));
         }
         if self.false_alarms > 0 {
-            f.push(format!("{} false alarms in live flights", self.false_alarms));
+            f.push(format!(
+                "{} false alarms in live flights",
+                self.false_alarms
+            ));
         }
         if self.damage_events == 0 {
             f.push("no damage event was flown (soak too short)".into());

@@ -24,15 +24,22 @@ fn feed(datagrams: &[Vec<u8>]) -> Pipeline {
     let mut p = Pipeline::new(1, 200.0, 0.5, 0.25);
     let mut last: Option<f64> = None;
     for d in datagrams {
-        p.datagram(d, |_| {}, |t, s, c| {
-            assert!(t.is_finite() && s.iter().all(|v| v.is_finite()), "{t} {s:?}");
-            if c == Continuity::Continuous
-                && let Some(l) = last
-            {
-                assert!(t > l, "{t} after {l}");
-            }
-            last = Some(t);
-        });
+        p.datagram(
+            d,
+            |_| {},
+            |t, s, c| {
+                assert!(
+                    t.is_finite() && s.iter().all(|v| v.is_finite()),
+                    "{t} {s:?}"
+                );
+                if c == Continuity::Continuous
+                    && let Some(l) = last
+                {
+                    assert!(t > l, "{t} after {l}");
+                }
+                last = Some(t);
+            },
+        );
     }
     p
 }

@@ -29,7 +29,14 @@ fn daemon(dir: &Dir, clock: Clock, record: bool) -> Daemon {
 
 fn replay_into(file: &std::path::Path, d: &Daemon, speed: &str) -> String {
     let to = format!("udpout:{}", d.local_addr());
-    let o = run(&["replay", file.to_str().unwrap(), "--to", &to, "--speed", speed]);
+    let o = run(&[
+        "replay",
+        file.to_str().unwrap(),
+        "--to",
+        &to,
+        "--speed",
+        speed,
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     stdout(&o)
 }
@@ -55,8 +62,17 @@ fn a_replayed_tlog_gets_the_offline_decision_on_both_clocks_and_its_recording_to
     let tl = dir.join("wing.tlog");
     // 12 s flight, damage at 7 s, as an autopilot sends it (HEARTBEAT, four messages at 200 Hz).
     let o = run(&[
-        "sim", "--damage", "wing", "--seed", "31", "--duration-s", "12", "--onset-s", "7",
-        "--tlog", tl.to_str().unwrap(),
+        "sim",
+        "--damage",
+        "wing",
+        "--seed",
+        "31",
+        "--duration-s",
+        "12",
+        "--onset-s",
+        "7",
+        "--tlog",
+        tl.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let t = tlog::read(&tl).unwrap();
@@ -72,7 +88,10 @@ fn a_replayed_tlog_gets_the_offline_decision_on_both_clocks_and_its_recording_to
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["alerts"][0]["class"], "wing");
-    assert_eq!(v["alerts"][0]["telemetry_t_s"].as_f64(), Some(want[0].telemetry_t_s));
+    assert_eq!(
+        v["alerts"][0]["telemetry_t_s"].as_f64(),
+        Some(want[0].telemetry_t_s)
+    );
 
     // Wall clock, real time, recording what it ingests.
     let d = daemon(&dir, Clock::Wall, true);
@@ -83,12 +102,23 @@ fn a_replayed_tlog_gets_the_offline_decision_on_both_clocks_and_its_recording_to
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].0, "wing");
     let dt = (r.alerts[0].2 - want[0].telemetry_t_s).abs();
-    assert!(dt <= 0.05 + 1e-6, "wall {} vs offline {}", r.alerts[0].2, want[0].telemetry_t_s);
+    assert!(
+        dt <= 0.05 + 1e-6,
+        "wall {} vs offline {}",
+        r.alerts[0].2,
+        want[0].telemetry_t_s
+    );
     // The recording holds every frame, and scores exactly as the original.
     assert_eq!(r.recorded_frames as usize, t.frames.len());
     let recorded = tlog::read(&dir.join("ingest.tlog")).unwrap();
     assert_eq!(recorded.frames.len(), t.frames.len());
-    assert!(recorded.frames.iter().zip(&t.frames).all(|(a, b)| a.1 == b.1));
+    assert!(
+        recorded
+            .frames
+            .iter()
+            .zip(&t.frames)
+            .all(|(a, b)| a.1 == b.1)
+    );
     assert_eq!(offline(&dir.join("ingest.tlog")), want);
 
     // Telemetry clock, 10x real time: exactly the offline decision.
@@ -98,7 +128,10 @@ fn a_replayed_tlog_gets_the_offline_decision_on_both_clocks_and_its_recording_to
     replay_into(&tl, &d, "10");
     assert!(started.elapsed() < Duration::from_secs(4));
     let r = settle_and_stop(d);
-    assert_eq!((r.ring_drops, r.ingest.datagrams as usize), (0, t.frames.len()));
+    assert_eq!(
+        (r.ring_drops, r.ingest.datagrams as usize),
+        (0, t.frames.len())
+    );
     assert_eq!(r.alerts.len(), 1);
     assert_eq!(r.alerts[0].0, "wing");
     assert!((r.alerts[0].2 - want[0].telemetry_t_s).abs() < 1e-9);
@@ -110,13 +143,26 @@ fn a_replayed_tlog_gets_the_offline_decision_on_both_clocks_and_its_recording_to
 fn a_csv_flight_replays_and_a_looping_replay_restarts_the_monitor_each_pass() {
     let dir = Dir::new("replay-loop");
     let csv = dir.join("tail.csv");
-    let o = run(&["sim", "--damage", "tail", "--seed", "8", "--out", csv.to_str().unwrap()]);
+    let o = run(&[
+        "sim",
+        "--damage",
+        "tail",
+        "--seed",
+        "8",
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let d = daemon(&dir, Clock::Telemetry, false);
     let mut child = Command::new(BIN)
         .args([
-            "replay", csv.to_str().unwrap(), "--to", &format!("udpout:{}", d.local_addr()),
-            "--speed", "16", "--loop",
+            "replay",
+            csv.to_str().unwrap(),
+            "--to",
+            &format!("udpout:{}", d.local_addr()),
+            "--speed",
+            "16",
+            "--loop",
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -124,11 +170,18 @@ fn a_csv_flight_replays_and_a_looping_replay_restarts_the_monitor_each_pass() {
         .unwrap();
     // Three passes of an 8 s flight at 16x: about 1.5 s.
     std::thread::sleep(Duration::from_millis(1700));
-    let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
+    let _ = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
     let status = child.wait().unwrap();
     assert!(status.success(), "{status}");
     let mut err = String::new();
-    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
     assert!(err.contains("pass 2 done"), "{err}");
     let r = settle_and_stop(d);
     // Each pass starts again at t = 0: a time jump, a fresh window, a fresh alert.
@@ -144,7 +197,11 @@ fn a_csv_flight_replays_and_a_looping_replay_restarts_the_monitor_each_pass() {
 fn bad_recordings_are_refused_naming_the_file_and_a_cut_tail_is_a_warning() {
     let dir = Dir::new("replay-bad");
     let junk = dir.join("junk.tlog");
-    std::fs::write(&junk, b"\x00\x00\x00\x00\x00\x00\x00\x01this is not mavlink").unwrap();
+    std::fs::write(
+        &junk,
+        b"\x00\x00\x00\x00\x00\x00\x00\x01this is not mavlink",
+    )
+    .unwrap();
     for cmd in ["replay", "score"] {
         let mut args = vec![cmd, junk.to_str().unwrap()];
         if cmd == "replay" {
@@ -152,9 +209,18 @@ fn bad_recordings_are_refused_naming_the_file_and_a_cut_tail_is_a_warning() {
         }
         let o = run(&args);
         assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
-        assert!(stderr(&o).contains("junk.tlog") && stderr(&o).contains("byte 8"), "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains("junk.tlog") && stderr(&o).contains("byte 8"),
+            "{}",
+            stderr(&o)
+        );
     }
-    let o = run(&["replay", junk.to_str().unwrap(), "--to", "tcpout:127.0.0.1:9"]);
+    let o = run(&[
+        "replay",
+        junk.to_str().unwrap(),
+        "--to",
+        "tcpout:127.0.0.1:9",
+    ]);
     assert_eq!(o.status.code(), Some(64));
     assert!(stderr(&o).contains("udpout"), "{}", stderr(&o));
     // A recording cut off mid-frame (a crash) still replays, with a warning.
@@ -166,11 +232,19 @@ fn bad_recordings_are_refused_naming_the_file_and_a_cut_tail_is_a_warning() {
     std::fs::write(&tl, &b).unwrap();
     let sink = UdpSocket::bind("127.0.0.1:0").unwrap();
     let o = run(&[
-        "replay", tl.to_str().unwrap(), "--to", &format!("udpout:{}", sink.local_addr().unwrap()),
-        "--speed", "100",
+        "replay",
+        tl.to_str().unwrap(),
+        "--to",
+        &format!("udpout:{}", sink.local_addr().unwrap()),
+        "--speed",
+        "100",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains("hold no whole record"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("hold no whole record"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 /// An autopilot's own uneven rates (ATTITUDE 50 Hz, position 5 Hz, airspeed 10 Hz, air data
@@ -180,9 +254,25 @@ fn uneven_message_rates_end_in_a_reported_state() {
     let dir = Dir::new("uneven");
     let tl = dir.join("uneven.tlog");
     let o = run(&[
-        "sim", "--damage", "elevator", "--seed", "12", "--duration-s", "12", "--onset-s", "8",
-        "--attitude-hz", "50", "--position-hz", "5", "--airspeed-hz", "10", "--air-data-hz", "25",
-        "--tlog", tl.to_str().unwrap(),
+        "sim",
+        "--damage",
+        "elevator",
+        "--seed",
+        "12",
+        "--duration-s",
+        "12",
+        "--onset-s",
+        "8",
+        "--attitude-hz",
+        "50",
+        "--position-hz",
+        "5",
+        "--airspeed-hz",
+        "10",
+        "--air-data-hz",
+        "25",
+        "--tlog",
+        tl.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let o = run(&["score", tl.to_str().unwrap(), "--json"]);
@@ -194,7 +284,14 @@ fn uneven_message_rates_end_in_a_reported_state() {
     // stale and counted, the monitor never leaves warm-up, and nothing is alerted.
     let slow = dir.join("slow.tlog");
     let o = run(&[
-        "sim", "--seed", "12", "--duration-s", "12", "--position-hz", "1", "--tlog",
+        "sim",
+        "--seed",
+        "12",
+        "--duration-s",
+        "12",
+        "--position-hz",
+        "1",
+        "--tlog",
         slow.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -204,7 +301,13 @@ fn uneven_message_rates_end_in_a_reported_state() {
     assert!(v["alerts"].as_array().unwrap().is_empty());
     assert_ne!(v["final_state"], "MONITORING");
     // A rate that does not divide the flight's is refused, naming it.
-    let o = run(&["sim", "--attitude-hz", "30", "--tlog", slow.to_str().unwrap()]);
+    let o = run(&[
+        "sim",
+        "--attitude-hz",
+        "30",
+        "--tlog",
+        slow.to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(64));
     assert!(stderr(&o).contains("ATTITUDE rate 30"), "{}", stderr(&o));
 }
@@ -241,9 +344,11 @@ fn a_kill_9_right_after_an_alert_loses_no_alert_line() {
     ))
     .unwrap()
     .flight;
-    let frames = replay::group_by_time(&replay::autopilot_frames(&f, &Rates::default(), 1, 0.0).unwrap());
+    let frames =
+        replay::group_by_time(&replay::autopilot_frames(&f, &Rates::default(), 1, 0.0).unwrap());
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    sock.set_read_timeout(Some(Duration::from_millis(2))).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(2)))
+        .unwrap();
     let to: std::net::SocketAddr = ([127, 0, 0, 1], port).into();
     let start = Instant::now();
     let mut killed = false;
@@ -264,9 +369,15 @@ fn a_kill_9_right_after_an_alert_loses_no_alert_line() {
     let _ = child.wait();
     assert!(killed, "no alert reached the autopilot side");
     let text = std::fs::read_to_string(&log).unwrap();
-    let damage: Vec<&str> = text.lines().filter(|l| l.contains("\"kind\":\"damage\"")).collect();
+    let damage: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains("\"kind\":\"damage\""))
+        .collect();
     assert_eq!(damage.len(), 1, "{text}");
     assert!(damage[0].contains("\"class\":\"stabilizer\""));
     // Every line is whole JSON.
-    assert!(text.lines().all(|l| serde_json::from_str::<serde_json::Value>(l).is_ok()));
+    assert!(
+        text.lines()
+            .all(|l| serde_json::from_str::<serde_json::Value>(l).is_ok())
+    );
 }

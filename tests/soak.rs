@@ -55,5 +55,7 @@ fn the_daemon_holds_its_deadline_and_detects_every_damage_event_for_ten_minutes(
     // Reported against the goal of zero (not a bound): see the README's soak section.
     assert!(v["nominal"]["false_alarms"].is_u64());
     assert!(v["nominal"]["false_alarms_per_flight_hour"].is_f64());
-    assert!(v["nominal"]["monitored_hours"].as_f64().unwrap() >= hours.parse::<f64>().unwrap() - 1e-9);
+    assert!(
+        v["nominal"]["monitored_hours"].as_f64().unwrap() >= hours.parse::<f64>().unwrap() - 1e-9
+    );
 }

@@ -13,15 +13,15 @@ mod util;
 mod cli;
 /// The daemon end to end on loopback.
 mod daemon;
-/// Recorded flights: .tlog, replay on both clocks, recording, kill -9.
-mod replay;
 /// Random and mutated datagrams through ingest (proptest).
 mod ingest_props;
-/// TCP, serial, a 10x flood, NAMED_VALUE_FLOAT and SET_MESSAGE_INTERVAL.
-mod transports;
 /// The model file, the shipped model and a small end-to-end training.
 mod model_file;
-/// The soak: ten minutes of live flights and ten hours on the telemetry clock.
-mod soak;
+/// Recorded flights: .tlog, replay on both clocks, recording, kill -9.
+mod replay;
 /// The simulator's physics against the public GTM figures and NASA's example runs.
 mod sim_physics;
+/// The soak: ten minutes of live flights and ten hours on the telemetry clock.
+mod soak;
+/// TCP, serial, a 10x flood, NAMED_VALUE_FLOAT and SET_MESSAGE_INTERVAL.
+mod transports;

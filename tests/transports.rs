@@ -71,7 +71,10 @@ fn damage_texts(msgs: &[MavMessage]) -> Vec<String> {
         .collect()
 }
 
-fn read_all(mut r: impl Read + Send + 'static, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Vec<u8>> {
+fn read_all(
+    mut r: impl Read + Send + 'static,
+    stop: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<Vec<u8>> {
     std::thread::spawn(move || {
         let mut all = Vec::new();
         let mut buf = [0u8; 4096];
@@ -90,7 +93,11 @@ fn check(r: &Report, want: &str) {
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].0, want);
     let c = &r.ingest;
-    assert_eq!((c.truncated, c.bad_crc, c.garbage_bytes), (0, 0, 0), "{c:?}");
+    assert_eq!(
+        (c.truncated, c.bad_crc, c.garbage_bytes),
+        (0, 0, 0),
+        "{c:?}"
+    );
     assert!(c.samples >= 1590, "{c:?}");
 }
 
@@ -103,7 +110,11 @@ fn tcp_in_and_out_carry_telemetry_in_and_alerts_back() {
     // tcpout: the "autopilot" (SITL) listens, the daemon connects.
     let server = TcpListener::bind("127.0.0.1:0").unwrap();
     let dir2 = Dir::new("tcpout");
-    let d_out = start(&dir2, &format!("tcpout:{}", server.local_addr().unwrap()), |_| {});
+    let d_out = start(
+        &dir2,
+        &format!("tcpout:{}", server.local_addr().unwrap()),
+        |_| {},
+    );
     let a = std::thread::spawn(move || {
         let mut s = TcpStream::connect(addr).unwrap();
         s.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
@@ -133,8 +144,17 @@ fn tcp_in_and_out_carry_telemetry_in_and_alerts_back() {
     assert_eq!(r_in.link_connections, 1, "{r_in:?}");
     assert!((1..=2).contains(&r_out.link_connections), "{r_out:?}");
     let (m_in, m_out) = (messages(&back_in), messages(&back_out));
-    assert!(damage_texts(&m_in).iter().any(|t| t.starts_with("DAMAGE tail")), "{m_in:?}");
-    assert!(damage_texts(&m_out).iter().any(|t| t.starts_with("DAMAGE elevator")));
+    assert!(
+        damage_texts(&m_in)
+            .iter()
+            .any(|t| t.starts_with("DAMAGE tail")),
+        "{m_in:?}"
+    );
+    assert!(
+        damage_texts(&m_out)
+            .iter()
+            .any(|t| t.starts_with("DAMAGE elevator"))
+    );
     assert!(m_in.iter().any(|m| matches!(m, MavMessage::HEARTBEAT(_))));
 }
 
@@ -153,7 +173,11 @@ fn a_serial_port_carries_telemetry_in_and_alerts_back() {
     stop.store(true, Ordering::SeqCst);
     let back = rx.join().unwrap();
     check(&r, "rudder");
-    assert!(damage_texts(&messages(&back)).iter().any(|t| t.starts_with("DAMAGE rudder")));
+    assert!(
+        damage_texts(&messages(&back))
+            .iter()
+            .any(|t| t.starts_with("DAMAGE rudder"))
+    );
 }
 
 /// Every datagram ten times over (2000 datagrams a second): the duplicates are counted, the
@@ -230,7 +254,9 @@ fn probabilities_and_message_rate_requests_go_out_when_configured() {
         .collect();
     // Six per scored tick (the window fills at 5 s; the flight is 7 s long here).
     assert!(nvf.len() >= 6 * 30, "{}", nvf.len());
-    let first = String::from_utf8_lossy(&nvf[0].name[..]).trim_end_matches('\0').to_string();
+    let first = String::from_utf8_lossy(&nvf[0].name[..])
+        .trim_end_matches('\0')
+        .to_string();
     assert_eq!(first, "dm_nominal");
     assert!(nvf.iter().all(|v| (0.0..=1.0).contains(&v.value)));
     let asks: Vec<_> = msgs

@@ -3,7 +3,7 @@
 //! panic, must count the datagram, and may only emit finite, time-ordered samples.
 #![no_main]
 
-use damage_monitor::ingest::{Continuity, Pipeline, decode_native, Counters};
+use damage_monitor::ingest::{Continuity, Counters, Pipeline, decode_native};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

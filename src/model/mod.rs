@@ -43,5 +43,9 @@ pub fn card_detection_rate(m: &Model) -> f64 {
         right += u64::from(row.get(i).copied().unwrap_or(0));
         all += row.iter().map(|&c| u64::from(c)).sum::<u64>();
     }
-    if all == 0 { 1.0 } else { right as f64 / all as f64 }
+    if all == 0 {
+        1.0
+    } else {
+        right as f64 / all as f64
+    }
 }

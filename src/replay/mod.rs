@@ -80,43 +80,43 @@ impl AutopilotEncoder {
         let (g, psi) = (c(Channel::Gamma).to_radians(), c(Channel::Yaw).to_radians());
         let vh = v * g.cos();
         if which[0] {
-        self.frame(
-            &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                time_boot_ms: ms,
-                lat: (c(Channel::Latitude) * 1e7).round() as i32,
-                lon: (c(Channel::Longitude) * 1e7).round() as i32,
-                alt: (c(Channel::Altitude) * 0.3048 * 1000.0).round() as i32,
-                relative_alt: 0,
-                vx: (vh * psi.cos()).round().clamp(-32767.0, 32767.0) as i16,
-                vy: (vh * psi.sin()).round().clamp(-32767.0, 32767.0) as i16,
-                vz: (-v * g.sin()).round().clamp(-32767.0, 32767.0) as i16,
-                hdg: (c(Channel::Yaw) * 100.0).round().clamp(0.0, 35999.0) as u16,
-            }),
-            out,
-        );
+            self.frame(
+                &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms: ms,
+                    lat: (c(Channel::Latitude) * 1e7).round() as i32,
+                    lon: (c(Channel::Longitude) * 1e7).round() as i32,
+                    alt: (c(Channel::Altitude) * 0.3048 * 1000.0).round() as i32,
+                    relative_alt: 0,
+                    vx: (vh * psi.cos()).round().clamp(-32767.0, 32767.0) as i16,
+                    vy: (vh * psi.sin()).round().clamp(-32767.0, 32767.0) as i16,
+                    vz: (-v * g.sin()).round().clamp(-32767.0, 32767.0) as i16,
+                    hdg: (c(Channel::Yaw) * 100.0).round().clamp(0.0, 35999.0) as u16,
+                }),
+                out,
+            );
         }
         if which[1] {
-        self.frame(
-            &MavMessage::VFR_HUD(VFR_HUD_DATA {
-                airspeed: (c(Channel::Eas) * 0.514_444) as f32,
-                groundspeed: (c(Channel::Eas) * 0.514_444) as f32,
-                alt: (c(Channel::Altitude) * 0.3048) as f32,
-                climb: 0.0,
-                heading: c(Channel::Yaw).round() as i16,
-                throttle: 0,
-            }),
-            out,
-        );
+            self.frame(
+                &MavMessage::VFR_HUD(VFR_HUD_DATA {
+                    airspeed: (c(Channel::Eas) * 0.514_444) as f32,
+                    groundspeed: (c(Channel::Eas) * 0.514_444) as f32,
+                    alt: (c(Channel::Altitude) * 0.3048) as f32,
+                    climb: 0.0,
+                    heading: c(Channel::Yaw).round() as i16,
+                    throttle: 0,
+                }),
+                out,
+            );
         }
         if which[2] {
-        self.frame(
-            &MavMessage::AOA_SSA(AOA_SSA_DATA {
-                time_usec: (t_s * 1e6).round().max(0.0) as u64,
-                AOA: c(Channel::Alpha) as f32,
-                SSA: c(Channel::Beta) as f32,
-            }),
-            out,
-        );
+            self.frame(
+                &MavMessage::AOA_SSA(AOA_SSA_DATA {
+                    time_usec: (t_s * 1e6).round().max(0.0) as u64,
+                    AOA: c(Channel::Alpha) as f32,
+                    SSA: c(Channel::Beta) as f32,
+                }),
+                out,
+            );
         }
         if !which[3] {
             return;
@@ -384,7 +384,8 @@ pub fn read_recording(
             message,
         };
         let f = std::fs::File::open(path).map_err(|e| csv_err(e.to_string()))?;
-        let flight = Flight::read_csv(std::io::BufReader::new(f)).map_err(|e| csv_err(e.to_string()))?;
+        let flight =
+            Flight::read_csv(std::io::BufReader::new(f)).map_err(|e| csv_err(e.to_string()))?;
         let frames = autopilot_frames(&flight, rates, system_id, 0.0).map_err(csv_err)?;
         Ok(Recording {
             frames,

@@ -250,7 +250,11 @@ impl Recorder {
         }
         self.rotations += 1;
         self.file_bytes = 0;
-        match OpenOptions::new().create(true).append(true).open(&self.path) {
+        match OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.path)
+        {
             Ok(f) => self.w = Some(Writer::new(BufWriter::with_capacity(64 * 1024, f))),
             Err(e) => {
                 self.errors += 1;
@@ -298,8 +302,14 @@ mod tests {
         let t = parse(&bytes, Path::new("a.tlog")).unwrap();
         assert_eq!((t.frames.len(), t.truncated_tail_bytes), (2, 10));
         let e = parse(b"this is not a tlog at all", Path::new("b.csv")).unwrap_err();
-        assert!(e.to_string().contains("b.csv") && e.to_string().contains("byte 8"), "{e}");
-        assert!(matches!(parse(b"", Path::new("c")), Err(TlogError::Empty { .. })));
+        assert!(
+            e.to_string().contains("b.csv") && e.to_string().contains("byte 8"),
+            "{e}"
+        );
+        assert!(matches!(
+            parse(b"", Path::new("c")),
+            Err(TlogError::Empty { .. })
+        ));
     }
 
     #[test]

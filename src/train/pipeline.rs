@@ -399,7 +399,10 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         rule.probability,
         rule.steps,
         match cfg.fixed_rule {
-            Some(f) => format!("; using the given rule > {:.3} for {}", f.probability, f.steps),
+            Some(f) => format!(
+                "; using the given rule > {:.3} for {}",
+                f.probability, f.steps
+            ),
             None => String::new(),
         }
     ));
