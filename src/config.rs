@@ -125,6 +125,11 @@ pub struct ScorerConfig {
     /// spin until the tick, so the tick itself finds the basis and the forest in cache, us; 0:
     /// off. Costs one extra scoring and the spin per tick (about 0.6 % of a core at 300 us).
     pub prewarm_us: f64,
+    /// Run the scorer thread under SCHED_FIFO at this priority (1..=99), so ingest and the
+    /// alert sender cannot preempt a tick mid-computation (Linux; needs CAP_SYS_NICE or a
+    /// RLIMIT_RTPRIO at least this high, which the shipped unit grants; absent: normal
+    /// scheduling). If the kernel refuses, the daemon logs a WARN and runs unprioritised.
+    pub realtime_priority: Option<u8>,
 }
 
 impl Default for ScorerConfig {
@@ -135,6 +140,7 @@ impl Default for ScorerConfig {
             clock: Clock::Wall,
             cpu: None,
             prewarm_us: 300.0,
+            realtime_priority: None,
         }
     }
 }
@@ -311,6 +317,13 @@ impl Config {
                 "scorer.prewarm_us must be 0 (off) to 25000, got {w}"
             ));
         }
+        if let Some(r) = self.scorer.realtime_priority
+            && !(1..=99).contains(&r)
+        {
+            p.push(format!(
+                "scorer.realtime_priority must be 1 to 99 (SCHED_FIFO), got {r}"
+            ));
+        }
         if let Some(c) = self.scorer.cpu {
             let n = std::thread::available_parallelism().map_or(1, |n| n.get());
             if c >= n {
@@ -346,6 +359,21 @@ mod tests {
         let example = include_str!("../systemd/damage-monitor.toml");
         let c = Config::from_toml_str(example, Path::new("damage-monitor.toml")).unwrap();
         assert_eq!(c.ingest.listen, "udpin:127.0.0.1:14550");
+        assert_eq!(c.scorer.realtime_priority, Some(10));
+    }
+
+    #[test]
+    fn a_realtime_priority_outside_sched_fifo_is_refused() {
+        for (v, ok) in [(0, false), (1, true), (99, true), (100, false)] {
+            let r = Config::from_toml_str(
+                &format!("[scorer]\nrealtime_priority = {v}\n"),
+                Path::new("rt.toml"),
+            );
+            assert_eq!(r.is_ok(), ok, "{v}: {r:?}");
+            if let Err(e) = r {
+                assert!(e.to_string().contains("realtime_priority"), "{e}");
+            }
+        }
     }
 
     #[test]

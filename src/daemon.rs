@@ -225,6 +225,28 @@ fn pin(cpu: usize, only: bool) {
     tracing::warn!(cpu, only, "CPU pinning is only supported on Linux");
 }
 
+/// Put the calling thread under SCHED_FIFO at `priority`. Linux only; if the kernel refuses
+/// (no CAP_SYS_NICE and RLIMIT_RTPRIO too low), it logs and carries on.
+fn realtime(priority: u8) {
+    #[cfg(target_os = "linux")]
+    {
+        let param = libc::sched_param {
+            sched_priority: i32::from(priority),
+        };
+        // SAFETY: `param` is a valid sched_param that outlives the call; pid 0 is this thread.
+        #[allow(unsafe_code)]
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc != 0 {
+            let e = std::io::Error::last_os_error();
+            tracing::warn!(priority, error = %e, "Cannot run the scorer under SCHED_FIFO (needs CAP_SYS_NICE or LimitRTPRIO)");
+        } else {
+            tracing::info!(priority, "Scorer thread runs under SCHED_FIFO");
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    tracing::warn!(priority, "Real-time scheduling is only supported on Linux");
+}
+
 fn spawn<T: Send + 'static>(
     name: &str,
     f: impl FnOnce() -> T + Send + 'static,
@@ -313,6 +335,9 @@ impl Daemon {
             spawn("scorer", move || {
                 if let Some(c) = cfg.cpu {
                     pin(c, true);
+                }
+                if let Some(p) = cfg.realtime_priority {
+                    realtime(p);
                 }
                 match cfg.clock {
                     Clock::Wall => wall_loop(model, &cfg, proba, &ring, &etx, &sd),

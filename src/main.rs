@@ -252,7 +252,7 @@ struct DemoArgs {
 
 #[derive(clap::Args)]
 struct BenchArgs {
-    /// Model file (default: the embedded model).
+    /// Model file (default: the embedded anytime model, which `serve` runs).
     #[arg(long)]
     model: Option<PathBuf>,
     /// Ticks of the scorer alone.
@@ -264,6 +264,13 @@ struct BenchArgs {
     /// Pin the daemon's scorer thread to this CPU (`scorer.cpu`) in the live part.
     #[arg(long)]
     scorer_cpu: Option<usize>,
+    /// Run the daemon's scorer thread under SCHED_FIFO at this priority
+    /// (`scorer.realtime_priority`) in the live part.
+    #[arg(long)]
+    realtime_priority: Option<u8>,
+    /// `scorer.prewarm_us` in the live part (default: the config's default).
+    #[arg(long)]
+    prewarm_us: Option<f64>,
     /// Print the result as JSON.
     #[arg(long)]
     json: bool,
@@ -645,25 +652,39 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
     let model = Arc::new(match &a.model {
         Some(p) => damage_monitor::model::Model::load(p)
             .map_err(|e| UsageError(format!("{}: {e}", p.display())))?,
-        None => damage_monitor::model::shipped_model()?,
+        None => damage_monitor::model::anytime_model()?,
     });
     let budget_us = model.tick_period_s * 1e6;
-    // The scorer alone: a full window, then one tick per new sample.
+    // The scorer alone: a full window, then per tick the tick's worth of new samples (10 at
+    // 200 Hz and 20 Hz) and one tick, as in flight: each tick scores a new window, so the
+    // branch predictors cannot learn one window's forest paths. The flight (60 s past the
+    // window) is replayed from its start, time running on, when the ticks outlast it.
     let mut spec = FlightSpec::paper(DesignPoint::from_seed(1), DamageCase::Nominal);
     spec.rate_hz = model.sample_rate_hz;
-    spec.duration_s = model.window_s + 2.0;
+    spec.duration_s = model.window_s + 60.0;
     let f = sim::simulate(&spec)?.flight;
     let mut core = ScorerCore::new(model.clone(), f64::INFINITY);
-    for (i, s) in f.samples.iter().enumerate() {
-        core.push(f.time_s(i), s, Continuity::Continuous);
+    let w = model.window_samples();
+    for i in 0..w {
+        core.push(f.time_s(i), &f.samples[i], Continuity::Continuous);
     }
+    let per_tick = ((model.tick_period_s * model.sample_rate_hz).round() as usize).max(1);
+    let dt = 1.0 / model.sample_rate_hz;
+    let (mut next, mut t) = (w, f.time_s(w - 1));
     let mut us = Vec::with_capacity(a.ticks);
-    let last = f.duration_s();
     // Nothing else runs in this process now, so every allocation counted is the tick's.
     let allocs_before = ALLOCATIONS.load(std::sync::atomic::Ordering::Relaxed);
     for _ in 0..a.ticks {
+        for _ in 0..per_tick {
+            if next == f.samples.len() {
+                next = 0;
+            }
+            t += dt;
+            core.push(t, &f.samples[next], Continuity::Continuous);
+            next += 1;
+        }
         let t0 = Instant::now();
-        let o = core.tick(last);
+        let o = core.tick(t);
         std::hint::black_box(o);
         us.push(t0.elapsed().as_secs_f64() * 1e6);
     }
@@ -684,6 +705,10 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
         cfg.ingest.listen = "udpin:127.0.0.1:0".into();
         cfg.alerts.file = dir.join("alerts.jsonl");
         cfg.scorer.cpu = a.scorer_cpu;
+        cfg.scorer.realtime_priority = a.realtime_priority;
+        if let Some(w) = a.prewarm_us {
+            cfg.scorer.prewarm_us = w;
+        }
         if let Err(p) = cfg.problems().first().map_or(Ok(()), |p| Err(p.clone())) {
             bail!(UsageError(p));
         }

@@ -212,7 +212,7 @@ pub fn send_flight(
 /// The rates an autopilot stream sends its messages at, Hz. Each must divide the flight's
 /// sample rate; the defaults send everything at the sample rate (what the model was trained
 /// on) and HEARTBEAT at 1 Hz.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Rates {
     /// ATTITUDE (it carries the time and completes a sample).
     pub attitude_hz: Option<f64>,
@@ -222,17 +222,6 @@ pub struct Rates {
     pub airspeed_hz: Option<f64>,
     /// AOA_SSA.
     pub air_data_hz: Option<f64>,
-}
-
-impl Default for Rates {
-    fn default() -> Self {
-        Rates {
-            attitude_hz: None,
-            position_hz: None,
-            airspeed_hz: None,
-            air_data_hz: None,
-        }
-    }
 }
 
 /// Every `k` samples for a rate of `hz` on a flight sampled at `rate_hz`.
