@@ -141,6 +141,9 @@ pub struct Report {
     pub detection: Option<(String, f32, f64)>,
     /// Every damage alert the scorer raised: class, probability, telemetry time.
     pub alerts: Vec<(String, f32, f64)>,
+    /// Why the telemetry could not be (fully) used ([`Pipeline::diagnosis`]); empty when every
+    /// ATTITUDE made a sample.
+    pub diagnosis: Vec<String>,
 }
 
 /// A running daemon.
@@ -158,6 +161,7 @@ pub struct Daemon {
 struct IngestStats {
     counters: Counters,
     stale: u64,
+    diagnosis: Vec<String>,
     read_errors: u64,
     connections: u64,
     recorded: u64,
@@ -402,6 +406,7 @@ impl Daemon {
         Report {
             ingest: i.counters,
             stale_samples: i.stale,
+            diagnosis: i.diagnosis,
             ring_drops: self.ring.drops(),
             ring_waits: self.ring.waits(),
             ticks: s.ticks,
@@ -457,6 +462,8 @@ fn ingest_loop(
     // A stream break whose sample was dropped (ring full) rides on the next sample instead.
     let mut carry: Option<Continuity> = None;
     let mut restarts = (0u64, 0u64);
+    // Unusable telemetry is diagnosed at once, then at most once a minute while it lasts.
+    let mut unusable = (0u64, None::<Instant>);
     while !shutdown.is_triggered() {
         let rec = &mut recorder;
         rx.poll(
@@ -469,6 +476,7 @@ fn ingest_loop(
             |t, s, continuity| {
                 let continuity = match continuity {
                     Continuity::Continuous => carry.take().unwrap_or(Continuity::Continuous),
+                    // A carried break waits for the next real sample.
                     other => other,
                 };
                 let h = Handoff {
@@ -476,7 +484,8 @@ fn ingest_loop(
                     sample: *s,
                     continuity,
                 };
-                if !ring.push(h, shutdown) && continuity != Continuity::Continuous {
+                let restart = matches!(continuity, Continuity::Gap | Continuity::TimeJump);
+                if !ring.push(h, shutdown) && restart {
                     carry = Some(continuity);
                 }
             },
@@ -491,10 +500,26 @@ fn ingest_loop(
             );
         }
         rejects.note(c);
+        let stale = pipeline.assembler.stale;
+        if stale != unusable.0
+            && unusable
+                .1
+                .is_none_or(|t| t.elapsed() >= Duration::from_secs(60))
+        {
+            let since = stale - unusable.0;
+            unusable = (stale, Some(Instant::now()));
+            tracing::warn!(
+                total = stale,
+                since_last_report = since,
+                diagnosis = %pipeline.diagnosis().join("; "),
+                "Telemetry arrives but makes no sample"
+            );
+        }
     }
     let mut stats = IngestStats {
         counters: pipeline.counters,
         stale: pipeline.assembler.stale,
+        diagnosis: pipeline.diagnosis(),
         read_errors: rx.read_errors,
         connections: rx.connections,
         ..IngestStats::default()
@@ -739,7 +764,7 @@ fn wall_loop(
             last_push = Some(t0);
         }
         // Telemetry time now: the newest sample's time plus the wall time since it arrived.
-        let now_t = match (core.last_sample_t(), last_push) {
+        let now_t = match (core.last_heard_t(), last_push) {
             (Some(t), Some(p)) => t + t0.duration_since(p).as_secs_f64(),
             _ => 0.0,
         };

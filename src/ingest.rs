@@ -316,6 +316,7 @@ pub struct Pipeline {
     pub assembler: Assembler,
     resampler: Resampler,
     system_id: u8,
+    max_gap_s: f64,
     signing: Option<mavlink::SigningData>,
 }
 
@@ -338,6 +339,7 @@ impl Pipeline {
             assembler: Assembler::new(stale_s),
             resampler: Resampler::new(rate_hz, max_gap_s),
             system_id,
+            max_gap_s,
             signing: None,
         }
     }
@@ -408,8 +410,17 @@ impl Pipeline {
             &mut self.counters,
             |raw, _, m| {
                 on_frame(raw);
-                if let Some((t, s)) = update_of(&m, &mut values).and_then(|u| asm.push(u)) {
-                    resample(rs, &mut values, t, &s, &mut emit);
+                let Some(u) = update_of(&m, &mut values) else {
+                    return;
+                };
+                let attitude_t = match u {
+                    Update::Attitude { t_s, .. } => Some(t_s),
+                    _ => None,
+                };
+                match (asm.push(u), attitude_t) {
+                    (Some((t, s)), _) => resample(rs, &mut values, t, &s, &mut emit),
+                    (None, Some(t)) => emit(t, &asm.latest, Continuity::Unusable),
+                    (None, None) => {}
                 }
             },
         );
@@ -420,6 +431,72 @@ impl Pipeline {
         c.gaps += values.gaps;
         c.time_jumps += values.time_jumps;
         used
+    }
+
+    /// Why the telemetry so far cannot be (fully) used, one plain sentence per problem, each
+    /// naming the message and the configuration key involved; empty when every sample could be
+    /// made. Native frames are whole samples and never need a diagnosis.
+    pub fn diagnosis(&self) -> Vec<String> {
+        let c = &self.counters;
+        let h = &self.assembler.health;
+        let mut out = Vec::new();
+        if h.count.iter().all(|&n| n == 0) {
+            // No channel message from the autopilot (native frames only need none).
+            if c.samples > 0 {
+            } else if c.wrong_system > 0 {
+                out.push(format!(
+                    "no frame from system {} (ingest.autopilot_system_id); {} came from other systems",
+                    self.system_id, c.wrong_system
+                ));
+            } else if c.frames > 0 {
+                out.push(format!(
+                    "{} frames but none of ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA",
+                    c.frames
+                ));
+            } else if c.datagrams > 0 {
+                out.push(format!(
+                    "{} datagrams but no valid frame in them (see the rejection counters)",
+                    c.datagrams
+                ));
+            }
+            return out;
+        }
+        for (g, (msg, what)) in GROUPS.iter().enumerate() {
+            if h.count[g] == 0 {
+                out.push(format!("{msg} ({what}) never received"));
+                continue;
+            }
+            let Some(dt) = h.interval_s(g) else { continue };
+            let (limit, key) = if g == 0 {
+                (self.max_gap_s, "ingest.max_gap_s")
+            } else {
+                (self.assembler.stale_s, "ingest.stale_s")
+            };
+            if dt > limit {
+                out.push(format!(
+                    "{msg} arrives every {dt:.2} s ({:.1} Hz): slower than {key} = {limit} s allows",
+                    1.0 / dt
+                ));
+            }
+        }
+        if let Some(dt) = h.interval_s(0)
+            && dt > 2.0 * self.resampler.period_s
+            && !out.is_empty()
+        {
+            out.push(format!(
+                "ATTITUDE at {:.1} Hz (median interval {dt:.3} s) against the model's {:.0} Hz grid: the resampler interpolates across {:.0} grid samples",
+                1.0 / dt,
+                1.0 / self.resampler.period_s,
+                dt / self.resampler.period_s
+            ));
+        }
+        if self.assembler.stale > 0 {
+            out.push(format!(
+                "{} of {} ATTITUDE messages made no sample: another message group was stale or missing (ingest.stale_s = {} s)",
+                self.assembler.stale, h.count[0], self.assembler.stale_s
+            ));
+        }
+        out
     }
 
     /// One whole sample (native frames arrive as samples).
@@ -446,7 +523,7 @@ fn resample(
         Continuity::Dropped => counters.out_of_order += 1,
         Continuity::Gap => counters.gaps += 1,
         Continuity::TimeJump => counters.time_jumps += 1,
-        Continuity::Continuous => {}
+        Continuity::Continuous | Continuity::Unusable => {}
     }
 }
 
@@ -489,14 +566,88 @@ pub fn decode_native(buf: &[u8], counters: &mut Counters) -> Option<(f64, Sample
 /// Joins MAVLink updates into whole samples, one per ATTITUDE message.
 #[derive(Debug, Clone)]
 pub struct Assembler {
+    /// The latest value of every channel (what the next sample is made of).
+    pub latest: Sample,
     /// A message group older than this (telemetry time) makes the sample stale.
     pub stale_s: f64,
-    latest: Sample,
     /// Telemetry time at which each group (position, airspeed, air data) last arrived.
     heard: [Option<f64>; 3],
     last_t: Option<f64>,
+    /// Groups heard since the last ATTITUDE: at the first ATTITUDE of a stream (or after
+    /// time went back) they are as new as it is.
+    since_attitude: [bool; 3],
     /// Samples not made because a group was stale or never heard.
     pub stale: u64,
+    /// What arrived, per message group, for [`Pipeline::diagnosis`].
+    pub health: Health,
+}
+
+/// Message groups in the order [`Health`] counts them.
+pub const GROUPS: [(&str, &str); 4] = [
+    ("ATTITUDE", "roll, pitch, yaw, p, q, r"),
+    (
+        "GLOBAL_POSITION_INT",
+        "latitude, longitude, altitude, flight-path angle",
+    ),
+    ("VFR_HUD", "equivalent airspeed"),
+    ("AOA_SSA", "angle of attack, sideslip"),
+];
+
+/// Intervals kept per message group for [`Health::interval_s`].
+const INTERVALS: usize = 64;
+
+/// Per message group (see [`GROUPS`]): how many arrived and their recent spacing in telemetry
+/// time, so a stream the model cannot use says which message is missing or too slow.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Health {
+    /// Messages of each group accepted.
+    pub count: [u64; 4],
+    /// Telemetry time (of the newest ATTITUDE) when each group last arrived, s; none until an
+    /// ATTITUDE has given the time.
+    pub last_t_s: [Option<f64>; 4],
+    #[serde(skip)]
+    intervals: [[f64; INTERVALS]; 4],
+    #[serde(skip)]
+    n_intervals: [usize; 4],
+}
+
+impl Default for Health {
+    fn default() -> Self {
+        Health {
+            count: [0; 4],
+            last_t_s: [None; 4],
+            intervals: [[0.0; INTERVALS]; 4],
+            n_intervals: [0; 4],
+        }
+    }
+}
+
+impl Health {
+    fn heard(&mut self, g: usize, t: Option<f64>) {
+        self.count[g] += 1;
+        let Some(t) = t else { return };
+        if let Some(l) = self.last_t_s[g]
+            && t > l
+        {
+            self.intervals[g][self.n_intervals[g] % INTERVALS] = t - l;
+            self.n_intervals[g] += 1;
+        }
+        self.last_t_s[g] = Some(t);
+    }
+
+    /// Median of the last 64 intervals between messages of group `g` in telemetry time (so
+    /// one long pause does not skew it), once at least one was measured. For the other groups
+    /// the times are those of the newest ATTITUDE, so their intervals come in its steps.
+    pub fn interval_s(&self, g: usize) -> Option<f64> {
+        let n = self.n_intervals[g].min(INTERVALS);
+        if n == 0 {
+            return None;
+        }
+        let mut v = self.intervals[g];
+        let v = &mut v[..n];
+        v.sort_by(f64::total_cmp);
+        Some(v[n / 2])
+    }
 }
 
 impl Assembler {
@@ -507,7 +658,9 @@ impl Assembler {
             latest: [0.0; N_CHANNELS],
             heard: [None; 3],
             last_t: None,
+            since_attitude: [false; 3],
             stale: 0,
+            health: Health::default(),
         }
     }
 
@@ -525,11 +678,15 @@ impl Assembler {
                 self.latest[Channel::Altitude.index()] = altitude_ft;
                 self.latest[Channel::Gamma.index()] = gamma_deg;
                 self.heard[0] = Some(now);
+                self.since_attitude[0] = true;
+                self.health.heard(1, self.last_t);
                 None
             }
             Update::Airspeed { eas_kt } => {
                 self.latest[Channel::Eas.index()] = eas_kt;
                 self.heard[1] = Some(now);
+                self.since_attitude[1] = true;
+                self.health.heard(2, self.last_t);
                 None
             }
             Update::AirData {
@@ -539,6 +696,8 @@ impl Assembler {
                 self.latest[Channel::Alpha.index()] = alpha_deg;
                 self.latest[Channel::Beta.index()] = beta_deg;
                 self.heard[2] = Some(now);
+                self.since_attitude[2] = true;
+                self.health.heard(3, self.last_t);
                 None
             }
             Update::Attitude {
@@ -552,11 +711,18 @@ impl Assembler {
                 self.latest[Channel::P.index()] = rates_dps[0];
                 self.latest[Channel::Q.index()] = rates_dps[1];
                 self.latest[Channel::R.index()] = rates_dps[2];
-                if self.last_t.is_some_and(|l| t_s < l) {
-                    // Time went back (a reboot or a new replay): forget the other groups.
-                    self.heard = [None; 3];
+                if self.last_t.is_none_or(|l| t_s < l - self.stale_s) {
+                    // The first ATTITUDE, or time went back by more than the staleness limit (a
+                    // reboot or a new replay; a smaller step back is a reordered datagram, which
+                    // the resampler drops): the groups heard since the last ATTITUDE belong to
+                    // this one, the rest are forgotten.
+                    for (h, &new) in self.heard.iter_mut().zip(&self.since_attitude) {
+                        *h = new.then_some(t_s);
+                    }
                 }
+                self.since_attitude = [false; 3];
                 self.last_t = Some(t_s);
+                self.health.heard(0, Some(t_s));
                 let fresh = self
                     .heard
                     .iter()
@@ -579,11 +745,16 @@ pub enum Continuity {
     Continuous,
     /// More than the allowed gap since the last sample: the grid restarts here.
     Gap,
-    /// Time went backwards by more than a sample (a new flight or a replay restart): the grid
-    /// restarts here.
+    /// Time went backwards by more than the allowed gap (a new flight or a replay restart):
+    /// the grid restarts here. A smaller step back is `Dropped`.
     TimeJump,
     /// Older than or as old as the last sample: dropped.
     Dropped,
+    /// Not a grid sample: an ATTITUDE arrived at this telemetry time but no sample could be
+    /// made (a message group stale or never heard; the values are the latest known, not to be
+    /// scored). Telemetry is arriving but is unusable: the scorer reports DEGRADED, not
+    /// WARMING_UP, and [`Pipeline::diagnosis`] says why.
+    Unusable,
 }
 
 /// Puts irregular samples onto the model's uniform grid by linear interpolation between
@@ -639,7 +810,9 @@ impl Resampler {
             self.start(t, s, Continuity::Continuous, &mut emit);
             return Continuity::Continuous;
         };
-        if t < pt - self.period_s {
+        // Back by more than the allowed gap: a new flight or a replay restart. A smaller step
+        // back is a reordered or repeated datagram and is dropped below.
+        if t < pt - self.max_gap_s.max(self.period_s) {
             self.start(t, s, Continuity::TimeJump, &mut emit);
             return Continuity::TimeJump;
         }
@@ -956,5 +1129,68 @@ mod tests {
         assert_eq!(got, want);
         assert!(got.len() >= 57, "{}", got.len());
         assert_eq!(p.counters, q.counters);
+    }
+
+    #[test]
+    fn attitude_without_air_data_is_unusable_and_the_diagnosis_names_the_message() {
+        // ATTITUDE and VFR_HUD at 4 Hz, no position, no AOA_SSA: every ATTITUDE is passed on as
+        // Unusable (no grid sample), and the diagnosis names both missing messages and the rate.
+        let mut p = Pipeline::new(1, 200.0, 0.5, 0.25);
+        let mut got = Vec::new();
+        for i in 0..20u32 {
+            let hud = MavMessage::VFR_HUD(VFR_HUD_DATA {
+                airspeed: 40.0,
+                ..VFR_HUD_DATA::default()
+            });
+            let mut d = frame(MavlinkVersion::V2, 1, &hud);
+            d.extend(frame(MavlinkVersion::V2, 1, &attitude(1000 + 250 * i)));
+            p.datagram(&d, |_| {}, |t, _, c| got.push((t, c)));
+        }
+        assert_eq!(got.len(), 20);
+        assert!(
+            got.iter().all(|&(_, c)| c == Continuity::Unusable),
+            "{got:?}"
+        );
+        assert!((got[19].0 - 5.75).abs() < 1e-9);
+        assert_eq!(p.counters.samples, 0);
+        assert_eq!(p.assembler.stale, 20);
+        assert_eq!(p.assembler.health.count, [20, 0, 20, 0]);
+        assert_eq!(p.assembler.health.interval_s(0), Some(0.25));
+        let d = p.diagnosis().join("\n");
+        assert!(d.contains("GLOBAL_POSITION_INT (latitude"), "{d}");
+        assert!(
+            d.contains("AOA_SSA (angle of attack, sideslip) never received"),
+            "{d}"
+        );
+        assert!(
+            d.contains("ATTITUDE at 4.0 Hz") && d.contains("50 grid samples"),
+            "{d}"
+        );
+        assert!(
+            d.contains("20 of 20 ATTITUDE messages made no sample"),
+            "{d}"
+        );
+        // Frames from another system only: that is the diagnosis.
+        let mut q = Pipeline::new(1, 200.0, 0.5, 0.25);
+        q.datagram(
+            &frame(MavlinkVersion::V2, 9, &attitude(1000)),
+            |_| {},
+            |_, _, _| {},
+        );
+        let d = q.diagnosis().join("\n");
+        assert!(
+            d.contains("no frame from system 1") && d.contains("1 came from other"),
+            "{d}"
+        );
+        // A healthy stream needs no diagnosis.
+        let mut enc = crate::replay::AutopilotEncoder::new(1);
+        let mut r = Pipeline::new(1, 200.0, 0.5, 0.25);
+        for i in 0..50 {
+            let mut b = Vec::new();
+            enc.encode(10.0 + i as f64 * 0.005, &[1.0; N_CHANNELS], &mut b);
+            r.datagram(&b, |_| {}, |_, _, _| {});
+        }
+        assert!(r.counters.samples > 40);
+        assert_eq!(r.diagnosis(), Vec::<String>::new());
     }
 }

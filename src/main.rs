@@ -1263,6 +1263,9 @@ fn run_score(a: &ScoreArgs) -> Result<u8> {
     if r.alerts.is_empty() {
         println!("  no damage alert");
     }
+    for d in &r.diagnosis {
+        println!("  telemetry: {d}");
+    }
     println!(
         "final state {}",
         r.final_state

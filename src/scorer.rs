@@ -8,8 +8,9 @@
 //!
 //! States: `WarmingUp` until the history holds a whole window of contiguous samples;
 //! `Monitoring` while fresh samples arrive; `Degraded` when the newest sample is older than
-//! the allowed age (telemetry stopped or fell behind) or the stream broke (gap, time jump), which
-//! also empties the history; `Alert` once the rule fires, latched with its class until the
+//! the allowed age (telemetry stopped or fell behind, or arrives but makes no sample because a
+//! message group is stale or missing) or the stream broke (gap, time jump), which also empties
+//! the history; `Alert` once the rule fires, latched with its class until the
 //! stream restarts.
 
 use std::fmt;
@@ -89,6 +90,8 @@ pub struct ScorerCore {
     state: MonitorState,
     latched: Option<Detection>,
     last_sample_t: Option<f64>,
+    /// Telemetry time of the newest ATTITUDE that made no sample ([`Continuity::Unusable`]).
+    last_unusable_t: Option<f64>,
     /// A window whose newest sample is older than this (telemetry time behind the clock) is
     /// not scored.
     pub max_age_s: f64,
@@ -113,6 +116,7 @@ impl ScorerCore {
             state: MonitorState::WarmingUp,
             latched: None,
             last_sample_t: None,
+            last_unusable_t: None,
             max_age_s,
             samples: 0,
             breaks: 0,
@@ -140,11 +144,24 @@ impl ScorerCore {
         self.last_sample_t
     }
 
+    /// Telemetry time of the newest thing heard: a sample or an unusable ATTITUDE.
+    pub fn last_heard_t(&self) -> Option<f64> {
+        match (self.last_sample_t, self.last_unusable_t) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            (a, b) => a.or(b),
+        }
+    }
+
     /// Add one grid sample. A gap or a time jump empties the history first (and a time jump,
-    /// a new flight, also releases a latched alert).
+    /// a new flight, also releases a latched alert). An unusable ATTITUDE only notes that
+    /// telemetry is arriving: it is not history.
     pub fn push(&mut self, t: f64, s: &Sample, continuity: Continuity) {
         match continuity {
             Continuity::Dropped => return,
+            Continuity::Unusable => {
+                self.last_unusable_t = Some(t);
+                return;
+            }
             Continuity::Gap | Continuity::TimeJump => {
                 self.breaks += 1;
                 self.len = 0;
@@ -191,7 +208,10 @@ impl ScorerCore {
             .last_sample_t
             .is_some_and(|t| now_t - t <= self.max_age_s);
         let full = self.len == self.ring.len();
-        let next = if !fresh && self.last_sample_t.is_some() {
+        // Heard from the autopilot (a sample, or an ATTITUDE that made none) but nothing fresh
+        // to score: DEGRADED. WARMING_UP is only for a fresh stream still filling its window.
+        let heard = self.last_sample_t.is_some() || self.last_unusable_t.is_some();
+        let next = if !fresh && heard {
             self.rule.reset();
             MonitorState::Degraded
         } else if !full {
@@ -284,7 +304,7 @@ impl TelemetryClock {
         }
         let p = self.period_s;
         let mut next = self.next_t.unwrap_or_else(|| (t / p).ceil() * p);
-        let stale_after = core.last_sample_t().map(|l| l + core.max_age_s);
+        let stale_after = core.last_heard_t().map(|l| l + core.max_age_s);
         while next < t - 1e-9 {
             let out = core.tick(next);
             self.ticks += 1;
@@ -347,6 +367,34 @@ mod tests {
             }
         }
         (out, times)
+    }
+
+    #[test]
+    fn telemetry_that_makes_no_sample_is_degraded_not_warming_up() {
+        let model = Arc::new(shipped_model().unwrap());
+        let mut core = ScorerCore::new(model, 0.5);
+        // Nothing heard: warming up.
+        assert_eq!(core.tick(1.0).state, MonitorState::WarmingUp);
+        // ATTITUDE arriving but unusable: degraded, and the clock knows telemetry time.
+        core.push(
+            1.0,
+            &[0.0; crate::telemetry::N_CHANNELS],
+            Continuity::Unusable,
+        );
+        assert_eq!(core.last_sample_t(), None);
+        assert_eq!(core.last_heard_t(), Some(1.0));
+        let o = core.tick(1.05);
+        assert_eq!(o.state, MonitorState::Degraded);
+        assert_eq!(o.changed_from, Some(MonitorState::WarmingUp));
+        assert_eq!(core.samples, 0);
+        // Samples then come: warming up again while the window fills.
+        core.push(
+            2.0,
+            &[0.0; crate::telemetry::N_CHANNELS],
+            Continuity::Continuous,
+        );
+        assert_eq!(core.tick(2.0).state, MonitorState::WarmingUp);
+        assert_eq!(core.last_heard_t(), Some(2.0));
     }
 
     #[test]

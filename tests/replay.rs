@@ -299,7 +299,8 @@ fn uneven_message_rates_end_in_a_reported_state() {
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert!(v["stale_samples"].as_u64().unwrap() > 1000, "{v}");
     assert!(v["alerts"].as_array().unwrap().is_empty());
-    assert_ne!(v["final_state"], "MONITORING");
+    assert_ne!(v["final_state"], "Monitoring", "{v}");
+    assert_ne!(v["final_state"], "Alert", "{v}");
     // A rate that does not divide the flight's is refused, naming it.
     let o = run(&[
         "sim",
@@ -310,6 +311,63 @@ fn uneven_message_rates_end_in_a_reported_state() {
     ]);
     assert_eq!(o.status.code(), Some(64));
     assert!(stderr(&o).contains("ATTITUDE rate 30"), "{}", stderr(&o));
+}
+
+/// A real autopilot's telemetry (tests/data/README.md): ArduPilot at its own uneven rates,
+/// `time_boot_ms` jumping, a ground station's frames mixed in, and no AOA_SSA. Offline and
+/// replayed live into the daemon it ends DEGRADED with the missing message named; nothing is
+/// alerted and every frame is accounted for.
+#[test]
+fn a_real_ardupilot_log_ends_degraded_naming_what_is_missing() {
+    let log = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/ardupilot-mavproxy.tlog"
+    );
+    let o = run(&["score", log, "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["final_state"], "Degraded", "{v}");
+    assert!(v["alerts"].as_array().unwrap().is_empty(), "{v}");
+    assert_eq!(v["ingest"]["frames"], 1426, "{v}");
+    // The ground station's PARAM_REQUEST_READ etc. (system 255) are not the autopilot's.
+    assert_eq!(v["ingest"]["wrong_system"], 290, "{v}");
+    assert_eq!(v["ingest"]["bad_crc"], 0, "{v}");
+    assert_eq!(v["stale_samples"], 36, "{v}");
+    assert_eq!(v["health"]["count"][0], 36, "{v}");
+    let diag = v["diagnosis"].to_string();
+    assert!(
+        diag.contains("AOA_SSA (angle of attack, sideslip) never received"),
+        "{diag}"
+    );
+    assert!(diag.contains("ATTITUDE at 4.0 Hz"), "{diag}");
+    // The human-readable report says the same.
+    let o = run(&["score", log]);
+    let out = stdout(&o);
+    assert!(
+        out.contains("final state DEGRADED") && out.contains("AOA_SSA"),
+        "{out}"
+    );
+
+    // Replayed live at 4x into the wall-clock daemon.
+    let dir = Dir::new("ardupilot");
+    let d = daemon(&dir, Clock::Wall, false);
+    let sent = replay_into(std::path::Path::new(log), &d, "4");
+    assert!(sent.contains("1426"), "{sent}");
+    let r = settle_and_stop(d);
+    assert_eq!(r.ingest.frames, 1426, "{r:?}");
+    assert_eq!(r.ingest.wrong_system, 290, "{r:?}");
+    assert_eq!(r.stale_samples, 36, "{r:?}");
+    assert_eq!(
+        r.state,
+        Some(damage_monitor::scorer::MonitorState::Degraded),
+        "{r:?}"
+    );
+    assert!(r.alerts.is_empty() && r.damage_alerts == 0, "{r:?}");
+    assert!(
+        r.diagnosis.iter().any(|d| d.contains("AOA_SSA")),
+        "{:?}",
+        r.diagnosis
+    );
 }
 
 /// The alert line is fsynced before the STATUSTEXT goes out: once the autopilot side has the

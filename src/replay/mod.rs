@@ -412,6 +412,10 @@ pub struct OfflineReport {
     pub telemetry_s: f64,
     /// State at the end.
     pub final_state: Option<MonitorState>,
+    /// Why the telemetry could not be (fully) used ([`Pipeline::diagnosis`]).
+    pub diagnosis: Vec<String>,
+    /// What arrived per message group.
+    pub health: crate::ingest::Health,
 }
 
 /// One alert found offline.
@@ -485,6 +489,8 @@ pub fn score_frames<'a>(
     }
     report.ingest = pipeline.counters;
     report.stale_samples = pipeline.assembler.stale;
+    report.diagnosis = pipeline.diagnosis();
+    report.health = pipeline.assembler.health;
     report.ticks = clock.ticks;
     report.skipped_ticks = clock.skipped;
     report
