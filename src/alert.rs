@@ -58,47 +58,140 @@ pub fn state_severity(s: MonitorState) -> MavSeverity {
     }
 }
 
-fn encode(msg: &MavMessage, system_id: u8, sequence: u8) -> Vec<u8> {
-    let mut buf = Vec::with_capacity(64);
-    let header = MavHeader {
-        system_id: system_id as u32,
-        component_id: COMPONENT_ID,
-        sequence,
-    };
-    // Writing into a Vec cannot fail.
-    let _ = mavlink::write_versioned_msg(&mut buf, MavlinkVersion::V2, header, msg);
-    buf
+/// Builds every MAVLink frame the daemon sends, as system `system_id`, component
+/// [`COMPONENT_ID`], with one running sequence number; with a key ([`Framer::signed`]) every
+/// frame carries a MAVLink 2 signature, so an autopilot that requires signing accepts it.
+pub struct Framer {
+    system_id: u8,
+    sequence: u8,
+    signing: Option<mavlink::SigningData>,
 }
 
-/// A MAVLink 2 STATUSTEXT frame.
-pub fn statustext_frame(severity: MavSeverity, text: &str, system_id: u8, sequence: u8) -> Vec<u8> {
-    let mut bytes = [0u8; 50];
-    let t = text.trim_end_matches('\t').as_bytes();
-    let n = t.len().min(50);
-    bytes[..n].copy_from_slice(&t[..n]);
-    let msg = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-        severity,
-        text: bytes.into(),
-    });
-    encode(&msg, system_id, sequence)
+impl std::fmt::Debug for Framer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Framer")
+            .field("system_id", &self.system_id)
+            .field("sequence", &self.sequence)
+            .field("signed", &self.signing.is_some())
+            .finish()
+    }
 }
 
-/// The daemon's HEARTBEAT (an onboard controller, no autopilot).
-pub fn heartbeat_frame(system_id: u8, sequence: u8, state: MonitorState) -> Vec<u8> {
-    let system_status = match state {
-        MonitorState::Alert => MavState::MAV_STATE_CRITICAL,
-        MonitorState::Degraded | MonitorState::WarmingUp => MavState::MAV_STATE_STANDBY,
-        MonitorState::Monitoring => MavState::MAV_STATE_ACTIVE,
-    };
-    let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status,
-        mavlink_version: 3,
-    });
-    encode(&msg, system_id, sequence)
+impl Framer {
+    /// Unsigned frames from `system_id`; the first has sequence number 0.
+    pub fn new(system_id: u8) -> Framer {
+        Framer {
+            system_id,
+            sequence: 0,
+            signing: None,
+        }
+    }
+
+    /// Sign every frame with this 32-byte key (link id 0; the signature timestamp is the
+    /// crate's: 10 us units since 2015, never repeating).
+    pub fn signed(mut self, key: [u8; 32]) -> Framer {
+        self.signing = Some(mavlink::SigningData::from_config(
+            mavlink::SigningConfig::new(key, 0, true, false),
+        ));
+        self
+    }
+
+    /// Whether frames are signed.
+    pub fn is_signed(&self) -> bool {
+        self.signing.is_some()
+    }
+
+    /// Append one frame of `msg` to `out`, taking the next sequence number.
+    pub fn encode_into(&mut self, msg: &MavMessage, out: &mut Vec<u8>) {
+        let header = MavHeader {
+            system_id: self.system_id as u32,
+            component_id: COMPONENT_ID,
+            sequence: self.sequence,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        // Writing into a Vec cannot fail.
+        let _ = mavlink::write_versioned_msg_signed(
+            out,
+            MavlinkVersion::V2,
+            header,
+            msg,
+            self.signing.as_ref(),
+        );
+    }
+
+    fn encode(&mut self, msg: &MavMessage) -> Vec<u8> {
+        let mut buf = Vec::with_capacity(80);
+        self.encode_into(msg, &mut buf);
+        buf
+    }
+
+    /// A STATUSTEXT frame (the text cut to 50 bytes, trailing tabs removed).
+    pub fn statustext(&mut self, severity: MavSeverity, text: &str) -> Vec<u8> {
+        let mut bytes = [0u8; 50];
+        let t = text.trim_end_matches('\t').as_bytes();
+        let n = t.len().min(50);
+        bytes[..n].copy_from_slice(&t[..n]);
+        let msg = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: bytes.into(),
+        });
+        self.encode(&msg)
+    }
+
+    /// The daemon's HEARTBEAT (an onboard controller, no autopilot).
+    pub fn heartbeat(&mut self, state: MonitorState) -> Vec<u8> {
+        let system_status = match state {
+            MonitorState::Alert => MavState::MAV_STATE_CRITICAL,
+            MonitorState::Degraded | MonitorState::WarmingUp => MavState::MAV_STATE_STANDBY,
+            MonitorState::Monitoring => MavState::MAV_STATE_ACTIVE,
+        };
+        let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status,
+            mavlink_version: 3,
+        });
+        self.encode(&msg)
+    }
+
+    /// One NAMED_VALUE_FLOAT frame per class probability ([`PROBABILITY_NAMES`]), appended to
+    /// `out` (one datagram).
+    pub fn probabilities(&mut self, proba: &[f32], time_boot_ms: u32, out: &mut Vec<u8>) {
+        for (name, p) in PROBABILITY_NAMES.iter().zip(proba) {
+            let mut n = [0u8; 10];
+            n[..name.len()].copy_from_slice(name.as_bytes());
+            let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                time_boot_ms,
+                value: *p,
+                name: n.into(),
+            });
+            self.encode_into(&msg, out);
+        }
+    }
+
+    /// COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL frames asking `target_system` for each
+    /// message the daemon reads ([`TELEMETRY_MESSAGE_IDS`]) at `rate_hz`, appended to `out`.
+    pub fn message_intervals(&mut self, target_system: u8, rate_hz: f64, out: &mut Vec<u8>) {
+        let interval_us = (1e6 / rate_hz).round() as f32;
+        for id in TELEMETRY_MESSAGE_IDS {
+            let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: id as f32,
+                param2: interval_us,
+                param3: 0.0,
+                param4: 0.0,
+                param5: 0.0,
+                param6: 0.0,
+                param7: 0.0,
+                command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                target_system,
+                target_component: 1,
+                confirmation: 0,
+            });
+            self.encode_into(&msg, out);
+        }
+    }
 }
 
 /// NAMED_VALUE_FLOAT names of the class probabilities, in class order (at most 10 bytes).
@@ -111,59 +204,9 @@ pub const PROBABILITY_NAMES: [&str; 6] = [
     "dm_tail",
 ];
 
-/// One NAMED_VALUE_FLOAT frame per class probability, appended to `out` (one datagram).
-pub fn probability_frames(
-    proba: &[f32],
-    time_boot_ms: u32,
-    system_id: u8,
-    sequence: &mut u8,
-    out: &mut Vec<u8>,
-) {
-    for (name, p) in PROBABILITY_NAMES.iter().zip(proba) {
-        let mut n = [0u8; 10];
-        n[..name.len()].copy_from_slice(name.as_bytes());
-        let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
-            time_boot_ms,
-            value: *p,
-            name: n.into(),
-        });
-        out.extend(encode(&msg, system_id, *sequence));
-        *sequence = sequence.wrapping_add(1);
-    }
-}
-
 /// Message ids the daemon reads, for MAV_CMD_SET_MESSAGE_INTERVAL: ATTITUDE,
 /// GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA.
 pub const TELEMETRY_MESSAGE_IDS: [u32; 4] = [30, 33, 74, 11020];
-
-/// COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL frames asking `target_system` for each message the
-/// daemon reads at `rate_hz`, appended to `out`.
-pub fn message_interval_frames(
-    target_system: u8,
-    rate_hz: f64,
-    system_id: u8,
-    sequence: &mut u8,
-    out: &mut Vec<u8>,
-) {
-    let interval_us = (1e6 / rate_hz).round() as f32;
-    for id in TELEMETRY_MESSAGE_IDS {
-        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: id as f32,
-            param2: interval_us,
-            param3: 0.0,
-            param4: 0.0,
-            param5: 0.0,
-            param6: 0.0,
-            param7: 0.0,
-            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            target_system,
-            target_component: 1,
-            confirmation: 0,
-        });
-        out.extend(encode(&msg, system_id, *sequence));
-        *sequence = sequence.wrapping_add(1);
-    }
-}
 
 /// The append-only alert log. [`AlertLog::append`] returns only after the line is on disk
 /// (`fsync`), so an alert reported as sent survives a crash.
@@ -218,7 +261,7 @@ mod tests {
         };
         let text = damage_text(&d);
         assert_eq!(text, "DAMAGE stabilizer p=0.83");
-        let f = statustext_frame(MavSeverity::MAV_SEVERITY_CRITICAL, &text, 1, 3);
+        let f = Framer::new(1).statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &text);
         let mut c = Counters::default();
         let mut got = Vec::new();
         decode_mavlink(&f, 1, &mut c, |h, m| got.push((h, m)));
@@ -231,8 +274,45 @@ mod tests {
             }
             m => panic!("{m:?}"),
         }
-        let long = statustext_frame(MavSeverity::MAV_SEVERITY_INFO, &"x".repeat(80), 1, 0);
+        let long = Framer::new(1).statustext(MavSeverity::MAV_SEVERITY_INFO, &"x".repeat(80));
         assert!(long.len() < 80);
+    }
+
+    #[test]
+    fn signed_frames_verify_with_the_key_and_only_with_it() {
+        let key = [0x5a; 32];
+        let mut f = Framer::new(1).signed(key);
+        assert!(f.is_signed());
+        let mut bytes = f.heartbeat(MonitorState::Monitoring);
+        bytes.extend(f.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "DAMAGE wing p=0.90"));
+        f.probabilities(&[0.1; 6], 1000, &mut bytes);
+        f.message_intervals(1, 200.0, &mut bytes);
+        let verify = |k: [u8; 32]| {
+            let signing =
+                mavlink::SigningData::from_config(mavlink::SigningConfig::new(k, 0, false, false));
+            let mut c = Counters::default();
+            let mut n = 0;
+            crate::ingest::split_frames_signed(
+                &bytes,
+                false,
+                1,
+                Some(&signing),
+                &mut c,
+                |_, _, _| n += 1,
+            );
+            (n, c)
+        };
+        let (n, c) = verify(key);
+        assert_eq!((n, c.bad_signature, c.unsigned), (12, 0, 0), "{c:?}");
+        let (n, c) = verify([0x11; 32]);
+        assert_eq!((n, c.bad_signature), (0, 12), "{c:?}");
+        // Unsigned frames are refused where signing is required.
+        let plain = Framer::new(1).heartbeat(MonitorState::Monitoring);
+        let signing =
+            mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 0, false, false));
+        let mut c = Counters::default();
+        crate::ingest::split_frames_signed(&plain, false, 1, Some(&signing), &mut c, |_, _, _| {});
+        assert_eq!(c.unsigned, 1, "{c:?}");
     }
 
     #[test]

@@ -88,9 +88,10 @@ pub struct IngestConfig {
     /// Ask the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL) to send ATTITUDE, GLOBAL_POSITION_INT,
     /// VFR_HUD and AOA_SSA at this rate, Hz; 0: do not ask.
     pub request_message_rate_hz: f64,
-    /// Require MAVLink 2 signing with the 32-byte key in this file (64 hex digits, as
-    /// MAVProxy's `signing setup` key; the file must not be readable by group or others).
-    /// Absent: no signing.
+    /// MAVLink 2 signing with the 32-byte key in this file (64 hex digits: the SHA-256 of the
+    /// passphrase MAVProxy's `signing setup` takes; the file must not be readable by group or
+    /// others): frames that are not signed with it are refused, and every frame the daemon
+    /// sends is signed with it. Absent: no signing.
     pub signing_key_file: Option<PathBuf>,
 }
 

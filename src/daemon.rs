@@ -28,7 +28,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use crossbeam::channel::{Receiver, Sender, TrySendError, bounded};
 use mavlink::dialects::ardupilotmega::MavSeverity;
 
-use crate::alert::{self, AlertLog, AlertRecord};
+use crate::alert::{self, AlertLog, AlertRecord, Framer};
 use crate::config::{Clock, Config, parse_listen};
 use crate::ingest::{Continuity, Counters, Pipeline};
 use crate::link::{self, LinkRx, LinkTx};
@@ -310,6 +310,10 @@ impl Daemon {
         ));
         let (etx, erx) = bounded::<Event>(1024);
 
+        let signing_key = match &config.ingest.signing_key_file {
+            Some(k) => Some(crate::config::load_signing_key(k).map_err(DaemonError::Config)?),
+            None => None,
+        };
         let ingest = {
             let (ring, sd) = (ring.clone(), shutdown.clone());
             let mut pipeline = Pipeline::new(
@@ -318,10 +322,9 @@ impl Daemon {
                 config.ingest.stale_s,
                 config.ingest.max_gap_s,
             );
-            if let Some(k) = &config.ingest.signing_key_file {
-                let key = crate::config::load_signing_key(k).map_err(DaemonError::Config)?;
+            if let (Some(key), Some(k)) = (signing_key, &config.ingest.signing_key_file) {
                 pipeline = pipeline.require_signing(key);
-                tracing::info!(key_file = %k.display(), "MAVLink 2 signing required on the telemetry link");
+                tracing::info!(key_file = %k.display(), "MAVLink 2 signing: required on the telemetry link, and every frame sent is signed");
             }
             let cpu = config.scorer.cpu;
             spawn("ingest", move || {
@@ -355,11 +358,20 @@ impl Daemon {
             let rate = config.ingest.request_message_rate_hz;
             let sd = shutdown.clone();
             let cpu = config.scorer.cpu;
+            let mut framer = Framer::new(cfg.system_id);
+            if let Some(key) = signing_key {
+                framer = framer.signed(key);
+            }
             spawn("alerts", move || {
                 if let Some(c) = cpu {
                     pin(c, false);
                 }
-                alert_loop(log, tx, &cfg, autopilot, rate, &erx, &sd)
+                let out = AlertOut {
+                    log,
+                    link: tx,
+                    framer,
+                };
+                alert_loop(out, &cfg, autopilot, rate, &erx, &sd)
             })?
         };
         tracing::info!(link = %endpoint, %local, clock = ?config.scorer.clock, window = model.window_samples(), rate_hz = model.sample_rate_hz, "Monitoring started");
@@ -823,27 +835,31 @@ fn telemetry_loop(
     book.stats
 }
 
-fn damage_frame(d: &Detection, system_id: u8, seq: &mut u8) -> Vec<u8> {
-    *seq = seq.wrapping_add(1);
-    alert::statustext_frame(
-        MavSeverity::MAV_SEVERITY_CRITICAL,
-        &alert::damage_text(d),
-        system_id,
-        *seq,
-    )
+fn damage_frame(d: &Detection, framer: &mut Framer) -> Vec<u8> {
+    framer.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &alert::damage_text(d))
+}
+
+/// Where the alert thread's output goes: the durable log, the link, and the frame builder.
+struct AlertOut {
+    log: AlertLog,
+    link: LinkTx,
+    framer: Framer,
 }
 
 fn alert_loop(
-    mut log: AlertLog,
-    link: LinkTx,
+    out: AlertOut,
     cfg: &crate::config::AlertConfig,
     autopilot: u8,
     request_rate_hz: f64,
     rx: &Receiver<Event>,
     shutdown: &Shutdown,
 ) -> AlertStats {
+    let AlertOut {
+        mut log,
+        link,
+        mut framer,
+    } = out;
     let mut stats = AlertStats::default();
-    let mut seq: u8 = 0;
     let mut latched: Option<(Detection, Instant)> = None;
     let mut last_heartbeat = Instant::now() - Duration::from_secs(2);
     let mut last_request: Option<Instant> = None;
@@ -875,7 +891,7 @@ fn alert_loop(
                     t = d.telemetry_t_s,
                     "DAMAGE detected"
                 );
-                link.send(&damage_frame(&d, cfg.system_id, &mut seq));
+                link.send(&damage_frame(&d, &mut framer));
                 stats.statustext_sent += 1;
                 stats.damage_alerts += 1;
                 latched = Some((d, Instant::now()));
@@ -897,13 +913,7 @@ fn alert_loop(
                         stats.log_errors += 1;
                     }
                     tracing::info!(state = %s, "Monitor state changed");
-                    seq = seq.wrapping_add(1);
-                    link.send(&alert::statustext_frame(
-                        alert::state_severity(s),
-                        &text,
-                        cfg.system_id,
-                        seq,
-                    ));
+                    link.send(&framer.statustext(alert::state_severity(s), &text));
                     stats.statustext_sent += 1;
                 }
                 if s == MonitorState::WarmingUp {
@@ -913,7 +923,7 @@ fn alert_loop(
             Ok(Event::Proba(t, p)) => {
                 buf.clear();
                 let ms = (t * 1000.0).round().clamp(0.0, u32::MAX as f64) as u32;
-                alert::probability_frames(&p, ms, cfg.system_id, &mut seq, &mut buf);
+                framer.probabilities(&p, ms, &mut buf);
                 link.send(&buf);
             }
             Err(crossbeam::channel::RecvTimeoutError::Timeout) => {}
@@ -924,13 +934,12 @@ fn alert_loop(
             && at.elapsed().as_secs_f64() >= cfg.repeat_interval_s
         {
             *at = Instant::now();
-            link.send(&damage_frame(d, cfg.system_id, &mut seq));
+            link.send(&damage_frame(d, &mut framer));
             stats.statustext_sent += 1;
         }
         if last_heartbeat.elapsed() >= Duration::from_secs(1) {
             last_heartbeat = Instant::now();
-            seq = seq.wrapping_add(1);
-            link.send(&alert::heartbeat_frame(cfg.system_id, seq, state));
+            link.send(&framer.heartbeat(state));
         }
         // Ask for the message rates once the link is up, and again every minute (the
         // autopilot may have rebooted).
@@ -939,13 +948,7 @@ fn alert_loop(
             && last_request.is_none_or(|t| t.elapsed() >= Duration::from_secs(60))
         {
             buf.clear();
-            alert::message_interval_frames(
-                autopilot,
-                request_rate_hz,
-                cfg.system_id,
-                &mut seq,
-                &mut buf,
-            );
+            framer.message_intervals(autopilot, request_rate_hz, &mut buf);
             if link.send(&buf) > 0 {
                 last_request = Some(Instant::now());
                 tracing::info!(

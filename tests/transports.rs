@@ -1,5 +1,6 @@
 //! The other links: TCP (both directions) and a serial port (a pseudo-terminal), byte streams
-//! cut at odd places; a 10x telemetry flood; NAMED_VALUE_FLOAT and SET_MESSAGE_INTERVAL.
+//! cut at odd places; a 10x telemetry flood; NAMED_VALUE_FLOAT and SET_MESSAGE_INTERVAL; MAVLink
+//! 2 signing both ways.
 
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream, UdpSocket};
@@ -274,4 +275,107 @@ fn probabilities_and_message_rate_requests_go_out_when_configured() {
     let mut ids: Vec<u32> = asks.iter().map(|c| c.param1 as u32).collect();
     ids.sort_unstable();
     assert_eq!(ids, vec![30, 33, 74, 11020]);
+}
+
+/// MAVLink 2 signing both ways: a signed autopilot stream (with an unsigned copy of every
+/// hundredth instant mixed in) gives the right alert; every frame the daemon sends back is
+/// signed and verifies with the key, and with no other key.
+#[test]
+fn with_signing_telemetry_must_be_signed_and_every_frame_sent_is() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = Dir::new("signed");
+    let key = [0x3c_u8; 32];
+    let key_file = dir.join("signing.key");
+    std::fs::write(&key_file, format!("{}\n", "3c".repeat(32))).unwrap();
+    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let kf = key_file.clone();
+    let d = start(&dir, "udpin:127.0.0.1:0", move |c| {
+        c.ingest.signing_key_file = Some(kf);
+    });
+    let to = d.local_addr();
+    let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+    s.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let rx = {
+        let (s, stop) = (s.try_clone().unwrap(), stop.clone());
+        std::thread::spawn(move || {
+            let mut all = Vec::new();
+            let mut buf = [0u8; 4096];
+            while !stop.load(Ordering::SeqCst) {
+                if let Ok((n, _)) = s.recv_from(&mut buf) {
+                    all.extend_from_slice(&buf[..n]);
+                }
+            }
+            all
+        })
+    };
+    // The autopilot signs with the shared key (link id 1).
+    let signer =
+        mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 1, true, false));
+    let start = Instant::now();
+    let mut unsigned_sent = 0u64;
+    for (i, (t, b)) in flight_bytes(DamageCase::Rudder, 41).iter().enumerate() {
+        let mut signed = Vec::new();
+        let mut r = mavlink::MavlinkReader::new(&b[..]);
+        while let Ok((h, m)) = r.read_any_message::<MavMessage>() {
+            mavlink::write_versioned_msg_signed(
+                &mut signed,
+                mavlink::MavlinkVersion::V2,
+                h,
+                &m,
+                Some(&signer),
+            )
+            .unwrap();
+        }
+        let due = start + Duration::from_secs_f64(*t);
+        if let Some(w) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(w);
+        }
+        s.send_to(&signed, to).unwrap();
+        if i % 100 == 7 {
+            s.send_to(b, to).unwrap();
+            unsigned_sent += messages(b).len() as u64;
+        }
+    }
+    std::thread::sleep(Duration::from_millis(1200));
+    let r = d.stop();
+    stop.store(true, Ordering::SeqCst);
+    let back = rx.join().unwrap();
+    check(&r, "rudder");
+    assert_eq!(r.ingest.unsigned, unsigned_sent, "{:?}", r.ingest);
+    assert_eq!(r.ingest.bad_signature, 0, "{:?}", r.ingest);
+    // What came back: HEARTBEATs, the state changes and the damage alert, all signed.
+    let verify = |k: [u8; 32]| {
+        let v = mavlink::SigningData::from_config(mavlink::SigningConfig::new(k, 0, false, false));
+        let mut c = damage_monitor::ingest::Counters::default();
+        let mut msgs = Vec::new();
+        damage_monitor::ingest::split_frames_signed(
+            &back,
+            false,
+            1,
+            Some(&v),
+            &mut c,
+            |_, _, m| msgs.push(m),
+        );
+        (msgs, c)
+    };
+    let (msgs, c) = verify(key);
+    assert_eq!((c.unsigned, c.bad_signature), (0, 0), "{c:?}");
+    assert!(
+        msgs.iter()
+            .filter(|m| matches!(m, MavMessage::HEARTBEAT(_)))
+            .count()
+            >= 5,
+        "{msgs:?}"
+    );
+    let texts = damage_texts(&msgs);
+    assert!(
+        !texts.is_empty() && texts.iter().all(|t| t.starts_with("DAMAGE rudder p=")),
+        "{texts:?}"
+    );
+    let (none, c) = verify([0x01; 32]);
+    assert!(
+        none.is_empty() && c.bad_signature == msgs.len() as u64,
+        "{c:?}"
+    );
 }
