@@ -342,6 +342,9 @@ struct TrainArgs {
     /// Spacing of the samples kept in the 5 s window, s (0: every sample, as the paper).
     #[arg(long, default_value_t = 0.02)]
     long_period_s: f64,
+    /// Spacing of the nominal training windows before the onset, counted back from it, s.
+    #[arg(long, default_value_t = 5.0)]
+    pre_onset_step_s: f64,
     /// Scoring rate the model is trained and evaluated for, Hz (the daemon ticks at the
     /// model's rate; 20: the paper's).
     #[arg(long, default_value_t = 20.0)]
@@ -994,6 +997,7 @@ fn run_train(a: &TrainArgs) -> Result<u8> {
     }
     cfg.recent_weight = a.recent_weight;
     cfg.long_period_s = a.long_period_s;
+    cfg.pre_onset_step_s = a.pre_onset_step_s;
     if let Some(r) = &a.rule {
         let bad = || {
             UsageError(format!(

@@ -22,8 +22,8 @@ pub fn shipped_model() -> Result<Model, LoadError> {
 }
 
 /// The model trained for damage at any time in longer flights
-/// (`models/gtm-bank45-anytime.bin`, onsets 5-20 s in 25 s flights), embedded in the build; the
-/// soak test flies it.
+/// (`models/gtm-bank45-anytime.bin`: onsets 5-25 s in 30 s flights, nominal windows every 2.5 s
+/// before the onset), embedded in the build; the daemon's default, and the one the soak flies.
 pub const ANYTIME_MODEL: &[u8] = include_bytes!("../../models/gtm-bank45-anytime.bin");
 
 /// Load the embedded anytime model.

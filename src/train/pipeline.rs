@@ -42,6 +42,9 @@ pub struct TrainConfig {
     /// younger than 0.5 s after onset, so without these the forest never sees the first tenths
     /// of a second of damage.
     pub early_windows_s: Vec<f64>,
+    /// Spacing of the nominal windows before the onset, counted back from it, s (5: one window
+    /// every 5 s; smaller: more of each flight's undamaged stretch in the nominal class).
+    pub pre_onset_step_s: f64,
     /// Length of the recent-change feature block, s (0: none; see [`crate::features`]).
     pub recent_s: f64,
     /// Weight of the recent-change block.
@@ -83,6 +86,7 @@ impl TrainConfig {
             onset: dataset::Onset::Fixed(5.0),
             duration_s: 8.0,
             early_windows_s: vec![0.1, 0.2, 0.3, 0.4],
+            pre_onset_step_s: 5.0,
             recent_s: 0.5,
             recent_weight: 3.0,
             long_period_s: 0.02,
@@ -219,6 +223,12 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
             "at least one flight per class is needed".into(),
         ));
     }
+    if !(cfg.pre_onset_step_s.is_finite() && cfg.pre_onset_step_s >= 0.1) {
+        return Err(TrainError::Config(format!(
+            "the spacing of the windows before the onset, {} s, must be at least 0.1 s",
+            cfg.pre_onset_step_s
+        )));
+    }
     if !(cfg.tick_period_s > 0.0 && cfg.window_step_s > 0.0 && cfg.window_s > 0.0) {
         return Err(TrainError::Config(
             "window, window step and tick period must be positive".into(),
@@ -246,7 +256,7 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
         step_s: cfg.window_step_s,
         post_s: 3.0,
         early_s: cfg.early_windows_s.clone(),
-        pre_step_s: 5.0,
+        pre_step_s: cfg.pre_onset_step_s,
     };
     let mut spec = FeatureSpec::unscaled(cfg.features, window_samples);
     if !(cfg.recent_s >= 0.0 && cfg.recent_s <= cfg.window_s) {
