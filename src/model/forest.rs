@@ -12,6 +12,10 @@
 //! * a **leaf** node marks itself with the reserved feature value `u32::MAX` and holds its
 //!   class in the child slot.
 //!
+//! That is the stored layout (the model file's, and training's). At load time the walk gets its
+//! own copy in 8-byte nodes (a 16-bit feature and a 16-bit distance to the left child) when
+//! every field fits, so the forest takes two thirds of the cache; see `Packed`.
+//!
 //! Children always come after their parent and inside the parent's tree. [`Forest::validate`]
 //! checks that, and every other index, so a forest that passed it (and every [`Forest`] does:
 //! the only ways to build one, [`Forest::from_parts`] and deserialization, validate) can
@@ -221,6 +225,56 @@ pub struct Forest {
     tree_roots: Vec<u32>,
     n_classes: u32,
     n_features: u32,
+    /// The same nodes in the 8-byte form the fast walk reads, when they fit it (see
+    /// [`Packed`]); derived from `nodes`, never stored.
+    #[serde(skip)]
+    packed: Option<Box<[Packed]>>,
+}
+
+/// The feature value that marks a leaf in a [`Packed`] node.
+const PACKED_LEAF: u16 = u16::MAX;
+
+/// A node as the fast walk reads it: 8 bytes instead of [`Node`]'s 12, so the forest takes
+/// two thirds of the cache and a sibling pair (16 bytes) crosses a 64-byte line only when it
+/// starts at the line's last node. A split holds its feature and the distance from itself to
+/// its left child; a leaf holds [`PACKED_LEAF`] and its class. Built at load time when every
+/// feature index, class and child distance fits 16 bits (all shipped models: 4576 features,
+/// trees of at most a few thousand nodes); otherwise the walk reads the 12-byte nodes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(8))]
+struct Packed {
+    threshold: f32,
+    feature: u16,
+    /// Split: left child index minus this node's index. Leaf: class.
+    rel: u16,
+}
+
+/// The packed form of `nodes`, or `None` when some field does not fit 16 bits.
+fn pack(nodes: &[Node]) -> Option<Box<[Packed]>> {
+    nodes
+        .iter()
+        .enumerate()
+        .map(|(i, n)| match n.kind() {
+            NodeKind::Leaf { class } => Some(Packed {
+                threshold: 0.0,
+                feature: PACKED_LEAF,
+                rel: u16::try_from(class).ok()?,
+            }),
+            NodeKind::Split {
+                feature,
+                threshold,
+                left,
+            } => {
+                let feature = u16::try_from(feature).ok().filter(|&f| f != PACKED_LEAF)?;
+                let rel = u16::try_from((left as usize).checked_sub(i)?).ok()?;
+                Some(Packed {
+                    threshold,
+                    feature,
+                    rel,
+                })
+            }
+        })
+        .collect()
 }
 
 /// The serialized form of a [`Forest`], validated on the way in.
@@ -236,13 +290,15 @@ impl TryFrom<ForestParts> for Forest {
     type Error = ForestError;
 
     fn try_from(p: ForestParts) -> Result<Self, ForestError> {
-        let forest = Forest {
+        let mut forest = Forest {
             nodes: p.nodes,
             tree_roots: p.tree_roots,
             n_classes: p.n_classes,
             n_features: p.n_features,
+            packed: None,
         };
         forest.validate()?;
+        forest.packed = pack(&forest.nodes);
         Ok(forest)
     }
 }
@@ -269,6 +325,7 @@ impl Forest {
             tree_roots: self.tree_roots[..k.clamp(1, self.tree_roots.len())].to_vec(),
             n_classes: self.n_classes,
             n_features: self.n_features,
+            packed: self.packed.clone(),
         }
     }
 
@@ -283,13 +340,15 @@ impl Forest {
         let to_u32 = |what, value: usize| {
             u32::try_from(value).map_err(|_| ForestError::TooLarge { what, value })
         };
-        let forest = Forest {
+        let mut forest = Forest {
             n_classes: to_u32("n_classes", n_classes)?,
             n_features: to_u32("n_features", n_features)?,
             nodes,
             tree_roots,
+            packed: None,
         };
         forest.validate()?;
+        forest.packed = pack(&forest.nodes);
         Ok(forest)
     }
 
@@ -451,6 +510,9 @@ impl Forest {
     /// Calls `vote` with every tree's class for `x`, [`LANES`] trees at a time.
     #[inline]
     fn for_each_vote(&self, x: &[f32], mut vote: impl FnMut(usize)) {
+        if let Some(packed) = &self.packed {
+            return self.for_each_vote_packed(packed, x, vote);
+        }
         let nodes = &self.nodes[..];
         let mut chunks = self.tree_roots.chunks_exact(LANES);
         for chunk in &mut chunks {
@@ -476,6 +538,41 @@ impl Forest {
         for &root in chunks.remainder() {
             vote(self.leaf_class(root, x));
         }
+    }
+
+    /// [`Forest::for_each_vote`] over the 8-byte nodes.
+    #[inline]
+    fn for_each_vote_packed(&self, nodes: &[Packed], x: &[f32], mut vote: impl FnMut(usize)) {
+        let mut chunks = self.tree_roots.chunks_exact(LANES);
+        for chunk in &mut chunks {
+            let mut at = [0u32; LANES];
+            at.copy_from_slice(chunk);
+            loop {
+                let mut moved = false;
+                for a in &mut at {
+                    let node = nodes[*a as usize];
+                    if node.feature != PACKED_LEAF {
+                        let right = x[node.feature as usize] > node.threshold;
+                        *a += u32::from(node.rel) + u32::from(right);
+                        moved = true;
+                    }
+                }
+                if !moved {
+                    break;
+                }
+            }
+            for a in at {
+                vote(nodes[a as usize].rel as usize);
+            }
+        }
+        for &root in chunks.remainder() {
+            vote(self.leaf_class(root, x));
+        }
+    }
+
+    /// Whether the fast walk reads the 8-byte packed nodes (true for every shipped model).
+    pub fn is_packed(&self) -> bool {
+        self.packed.is_some()
     }
 
     /// Writes into `votes` (length [`Forest::n_classes`]) how many trees vote for each class.
@@ -621,8 +718,39 @@ mod tests {
     }
 
     #[test]
-    fn node_is_twelve_bytes() {
+    fn node_is_twelve_bytes_and_the_walk_node_eight() {
         assert_eq!(std::mem::size_of::<Node>(), 12);
+        assert_eq!(std::mem::size_of::<Packed>(), 8);
+        assert_eq!(std::mem::align_of::<Packed>(), 8);
+    }
+
+    #[test]
+    fn a_forest_too_wide_for_the_packed_nodes_walks_the_wide_ones_the_same() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        // Feature indices past u16: not packable.
+        let wide = random_forest(&mut rng, 16, 3, 70_000, 12);
+        assert!(!wide.is_packed());
+        let narrow = random_forest(&mut rng, 16, 3, 20, 12);
+        assert!(narrow.is_packed());
+        for f in [&wide, &narrow] {
+            let mut votes = vec![0; f.n_classes()];
+            for _ in 0..200 {
+                let x = random_input(&mut rng, f.n_features());
+                f.predict_votes(&x, &mut votes);
+                assert_eq!(votes, reference_votes(f, &x));
+            }
+        }
+        // A child more than u16::MAX nodes after its parent: not packable either.
+        let mut nodes = vec![Node::split(0, 0.0, 70_001)];
+        nodes.extend(std::iter::repeat_n(Node::leaf(0), 70_001));
+        nodes.push(Node::leaf(1));
+        let far = Forest::from_parts(nodes, vec![0], 2, 1).unwrap();
+        assert!(!far.is_packed());
+        let mut votes = [0; 2];
+        far.predict_votes(&[1.0], &mut votes);
+        assert_eq!(votes, [0, 1]);
+        far.predict_votes(&[-1.0], &mut votes);
+        assert_eq!(votes, [1, 0]);
     }
 
     #[test]
@@ -663,6 +791,7 @@ mod tests {
         // Tree counts around the lane width exercise the remainder loop.
         for (n_trees, n_classes, n_features) in [(1, 2, 3), (7, 3, 5), (8, 6, 10), (203, 6, 20)] {
             let f = random_forest(&mut rng, n_trees, n_classes, n_features, 20);
+            assert!(f.is_packed());
             let mut votes = vec![0; f.n_classes()];
             let mut fast = vec![0.0; f.n_classes()];
             let mut slow = vec![0.0; f.n_classes()];
@@ -797,16 +926,19 @@ mod tests {
             valid.is_ok(),
             postcard::from_bytes::<Forest>(&bytes).is_ok()
         );
-        if valid.is_ok() {
-            let mut rng = ChaCha8Rng::seed_from_u64(x_seed);
-            let mut votes = vec![0; f.n_classes()];
-            let mut p = vec![0.0; f.n_classes()];
-            for _ in 0..8 {
-                let x = random_input(&mut rng, f.n_features());
-                f.predict_votes(&x, &mut votes);
-                prop_assert_eq!(votes.iter().sum::<u32>() as usize, f.n_trees());
-                prop_assert_eq!(&votes, &reference_votes(f, &x));
-                f.predict_proba(&x, &mut p);
+        if let Ok(packed) = &parts {
+            // The forest as given (wide walk) and as built (packed walk, when it fits).
+            for f in [f, packed] {
+                let mut rng = ChaCha8Rng::seed_from_u64(x_seed);
+                let mut votes = vec![0; f.n_classes()];
+                let mut p = vec![0.0; f.n_classes()];
+                for _ in 0..8 {
+                    let x = random_input(&mut rng, f.n_features());
+                    f.predict_votes(&x, &mut votes);
+                    prop_assert_eq!(votes.iter().sum::<u32>() as usize, f.n_trees());
+                    prop_assert_eq!(&votes, &reference_votes(f, &x));
+                    f.predict_proba(&x, &mut p);
+                }
             }
         }
         Ok(())
@@ -863,7 +995,7 @@ mod tests {
             n_features in prop_oneof![8 => 4u32..6, 1 => 0u32..4],
             x_seed in any::<u64>(),
         ) {
-            let f = Forest { nodes, tree_roots, n_classes, n_features };
+            let f = Forest { nodes, tree_roots, n_classes, n_features, packed: None };
             check_garbage(&f, x_seed)?;
         }
 
@@ -885,6 +1017,9 @@ mod tests {
                     _ => f.n_features = value % 5,
                 }
             }
+            // The edits bypassed the constructors: the packed copy no longer matches, so the
+            // forest as given walks its wide nodes (check_garbage rebuilds the packed one).
+            f.packed = None;
             check_garbage(&f, seed)?;
         }
     }
