@@ -90,6 +90,22 @@ fn read_all(
     })
 }
 
+/// Every byte that arrives on `s` until `stop`, datagrams back to back.
+fn collect_udp(s: &UdpSocket, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Vec<u8>> {
+    let s = s.try_clone().unwrap();
+    s.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+    std::thread::spawn(move || {
+        let mut all = Vec::new();
+        let mut buf = [0u8; 4096];
+        while !stop.load(Ordering::SeqCst) {
+            if let Ok((n, _)) = s.recv_from(&mut buf) {
+                all.extend_from_slice(&buf[..n]);
+            }
+        }
+        all
+    })
+}
+
 fn check(r: &Report, want: &str) {
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].0, want);
@@ -218,21 +234,8 @@ fn probabilities_and_message_rate_requests_go_out_when_configured() {
     });
     let to = d.local_addr();
     let s = UdpSocket::bind("127.0.0.1:0").unwrap();
-    s.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
-    let rx = {
-        let (s, stop) = (s.try_clone().unwrap(), stop.clone());
-        std::thread::spawn(move || {
-            let mut msgs = Vec::new();
-            let mut buf = [0u8; 4096];
-            while !stop.load(Ordering::SeqCst) {
-                if let Ok((n, _)) = s.recv_from(&mut buf) {
-                    msgs.extend(messages(&buf[..n]));
-                }
-            }
-            msgs
-        })
-    };
+    let rx = collect_udp(&s, stop.clone());
     let start = Instant::now();
     for (t, b) in flight_bytes(DamageCase::Nominal, 55).iter().take(1400) {
         let due = start + Duration::from_secs_f64(*t);
@@ -244,7 +247,7 @@ fn probabilities_and_message_rate_requests_go_out_when_configured() {
     std::thread::sleep(Duration::from_millis(200));
     let r = d.stop();
     stop.store(true, Ordering::SeqCst);
-    let msgs = rx.join().unwrap();
+    let msgs = messages(&rx.join().unwrap());
     assert!(r.alerts.is_empty());
     let nvf: Vec<_> = msgs
         .iter()
@@ -294,21 +297,8 @@ fn with_signing_telemetry_must_be_signed_and_every_frame_sent_is() {
     });
     let to = d.local_addr();
     let s = UdpSocket::bind("127.0.0.1:0").unwrap();
-    s.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
-    let rx = {
-        let (s, stop) = (s.try_clone().unwrap(), stop.clone());
-        std::thread::spawn(move || {
-            let mut all = Vec::new();
-            let mut buf = [0u8; 4096];
-            while !stop.load(Ordering::SeqCst) {
-                if let Ok((n, _)) = s.recv_from(&mut buf) {
-                    all.extend_from_slice(&buf[..n]);
-                }
-            }
-            all
-        })
-    };
+    let rx = collect_udp(&s, stop.clone());
     // The autopilot signs with the shared key (link id 1).
     let signer =
         mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 1, true, false));

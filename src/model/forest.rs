@@ -249,6 +249,38 @@ struct Packed {
     rel: u16,
 }
 
+/// What the interleaved walk needs of a node, in either form.
+trait WalkNode: Copy {
+    /// From this node at index `at`: the next node's index for `x`, or `None` at a leaf.
+    fn step(&self, at: u32, x: &[f32]) -> Option<u32>;
+    /// A leaf's class.
+    fn class(&self) -> usize;
+}
+
+impl WalkNode for Node {
+    #[inline(always)]
+    fn step(&self, _at: u32, x: &[f32]) -> Option<u32> {
+        (!self.is_leaf()).then(|| self.next(x))
+    }
+    #[inline(always)]
+    fn class(&self) -> usize {
+        self.child as usize
+    }
+}
+
+impl WalkNode for Packed {
+    #[inline(always)]
+    fn step(&self, at: u32, x: &[f32]) -> Option<u32> {
+        (self.feature != PACKED_LEAF).then(|| {
+            at + u32::from(self.rel) + u32::from(x[self.feature as usize] > self.threshold)
+        })
+    }
+    #[inline(always)]
+    fn class(&self) -> usize {
+        self.rel as usize
+    }
+}
+
 /// The packed form of `nodes`, or `None` when some field does not fit 16 bits.
 fn pack(nodes: &[Node]) -> Option<Box<[Packed]>> {
     nodes
@@ -507,42 +539,20 @@ impl Forest {
         node.child as usize
     }
 
-    /// Calls `vote` with every tree's class for `x`, [`LANES`] trees at a time.
+    /// Calls `vote` with every tree's class for `x`, [`LANES`] trees at a time, on the packed
+    /// nodes when there are some.
     #[inline]
-    fn for_each_vote(&self, x: &[f32], mut vote: impl FnMut(usize)) {
-        if let Some(packed) = &self.packed {
-            return self.for_each_vote_packed(packed, x, vote);
-        }
-        let nodes = &self.nodes[..];
-        let mut chunks = self.tree_roots.chunks_exact(LANES);
-        for chunk in &mut chunks {
-            let mut at = [0u32; LANES];
-            at.copy_from_slice(chunk);
-            loop {
-                let mut moved = false;
-                for a in &mut at {
-                    let node = nodes[*a as usize];
-                    if !node.is_leaf() {
-                        *a = node.next(x);
-                        moved = true;
-                    }
-                }
-                if !moved {
-                    break;
-                }
-            }
-            for a in at {
-                vote(nodes[a as usize].child as usize);
-            }
-        }
-        for &root in chunks.remainder() {
-            vote(self.leaf_class(root, x));
+    fn for_each_vote(&self, x: &[f32], vote: impl FnMut(usize)) {
+        match &self.packed {
+            Some(packed) => self.walk(packed, x, vote),
+            None => self.walk(&self.nodes, x, vote),
         }
     }
 
-    /// [`Forest::for_each_vote`] over the 8-byte nodes.
+    /// The interleaved walk over either node form: [`LANES`] trees advance together, so one
+    /// tree's cache miss hides behind the others' work.
     #[inline]
-    fn for_each_vote_packed(&self, nodes: &[Packed], x: &[f32], mut vote: impl FnMut(usize)) {
+    fn walk<N: WalkNode>(&self, nodes: &[N], x: &[f32], mut vote: impl FnMut(usize)) {
         let mut chunks = self.tree_roots.chunks_exact(LANES);
         for chunk in &mut chunks {
             let mut at = [0u32; LANES];
@@ -550,10 +560,8 @@ impl Forest {
             loop {
                 let mut moved = false;
                 for a in &mut at {
-                    let node = nodes[*a as usize];
-                    if node.feature != PACKED_LEAF {
-                        let right = x[node.feature as usize] > node.threshold;
-                        *a += u32::from(node.rel) + u32::from(right);
+                    if let Some(next) = nodes[*a as usize].step(*a, x) {
+                        *a = next;
                         moved = true;
                     }
                 }
@@ -562,7 +570,7 @@ impl Forest {
                 }
             }
             for a in at {
-                vote(nodes[a as usize].rel as usize);
+                vote(nodes[a as usize].class());
             }
         }
         for &root in chunks.remainder() {
