@@ -122,9 +122,10 @@ pub struct ScorerConfig {
     /// Pin the scorer thread to this CPU and keep the daemon's other threads off it, so the
     /// basis and the forest stay in that core's cache between ticks (Linux; absent: no pinning).
     pub cpu: Option<usize>,
-    /// This long before each wall-clock tick, re-score the last window (deciding nothing) and
-    /// spin until the tick, so the tick itself finds the basis and the forest in cache, us; 0:
-    /// off. Costs one extra scoring and the spin per tick (about 0.6 % of a core at 300 us).
+    /// This long before each wall-clock tick, re-score the last window again and again
+    /// (deciding nothing) until the tick is due, so the tick itself finds the basis, the forest
+    /// and the core's predictors warm, us; 0: off. Costs this much CPU per tick (2 % of a
+    /// core at 1000 us and 20 Hz; `damage-monitor bench --prewarm-us` measures the trade).
     pub prewarm_us: f64,
     /// Run the scorer thread under SCHED_FIFO at this priority (1..=99), so ingest and the
     /// alert sender cannot preempt a tick mid-computation (Linux; needs CAP_SYS_NICE or a
@@ -140,7 +141,7 @@ impl Default for ScorerConfig {
             summary_interval_s: 60.0,
             clock: Clock::Wall,
             cpu: None,
-            prewarm_us: 300.0,
+            prewarm_us: 1000.0,
             realtime_priority: None,
         }
     }

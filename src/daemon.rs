@@ -750,7 +750,18 @@ fn wall_loop(
             let now = Instant::now();
             if warm_at > now {
                 std::thread::sleep(warm_at - now);
-                core.prewarm();
+                // Re-score until the next pass would run past the due time. One pass brings
+                // the data back after the sleep, but the tick only runs at full speed after
+                // a few (examples in the README's bench section).
+                let mut pass = Duration::ZERO;
+                loop {
+                    let t = Instant::now();
+                    if t + pass >= due {
+                        break;
+                    }
+                    core.prewarm();
+                    pass = t.elapsed();
+                }
                 // Spin the rest of the way: a sleep this short lets the core idle and lose
                 // what the prewarm brought in.
                 while Instant::now() < due {

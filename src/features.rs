@@ -159,7 +159,7 @@ impl FeatureSpec {
 /// The recent block's compression: `asinh`, computed with a fast, portable logarithm
 /// (`ln` of the mantissa by its atanh series to the 7th power, absolute error below 2e-5), the
 /// same bits in training and on board and several times cheaper than the library `asinh`.
-#[inline]
+#[inline(always)]
 pub fn compress(x: f32) -> f32 {
     let a = x.abs();
     // asinh(a) = ln(a + sqrt(a^2 + 1)), argument >= 1.
@@ -183,21 +183,61 @@ fn wrap180(d: f64) -> f64 {
     if w == -180.0 { 180.0 } else { w }
 }
 
-/// The transformed (unscaled) value of every channel of `window[i]`, for every `i` that
-/// `keep(i)` accepts, passed to `emit(i, channel_values)` (in no particular order).
-/// Allocation-free.
+/// Which samples a walk from the newest back to the oldest keeps: every `stride`-th counted
+/// back from the newest (the window block, row `j`) and the last `recent`. Counting down instead
+/// of taking `i % stride` keeps integer division off the per-sample path.
+struct Keep {
+    stride: usize,
+    /// First index of the recent block (`n - recent`; `n` when there is none).
+    recent_from: usize,
+    /// Samples until the next window-block sample (0: this one).
+    countdown: usize,
+    /// Window-block row of the last kept sample (rows are counted down from the last).
+    row: usize,
+}
+
+impl Keep {
+    fn new(n: usize, stride: usize, recent: usize) -> Keep {
+        let stride = stride.max(1);
+        Keep {
+            stride,
+            recent_from: n.saturating_sub(recent),
+            countdown: 0,
+            row: n.saturating_sub(1) / stride + 1,
+        }
+    }
+
+    /// For sample `i` (called for every `i`, newest first): `None` to skip it, or
+    /// `Some(row)` with its window-block row if it has one.
+    #[inline(always)]
+    fn at(&mut self, i: usize) -> Option<Option<usize>> {
+        let long = if self.countdown == 0 {
+            self.countdown = self.stride - 1;
+            self.row -= 1;
+            Some(self.row)
+        } else {
+            self.countdown -= 1;
+            None
+        };
+        (long.is_some() || i >= self.recent_from).then_some(long)
+    }
+}
+
+/// The transformed (unscaled) value of every channel of `window[i]`, for every `i` that `keep`
+/// keeps, passed to `emit(i, window_block_row, channel_values)` (newest first). Allocation-free.
+#[inline(always)]
 fn transformed(
     kind: FeatureKind,
     window: &[Sample],
-    keep: impl Fn(usize) -> bool,
-    mut emit: impl FnMut(usize, &[f64; N_CHANNELS]),
+    mut keep: Keep,
+    mut emit: impl FnMut(usize, Option<usize>, &[f64; N_CHANNELS]),
 ) {
     let Some(last) = window.last() else { return };
     match kind {
         FeatureKind::Paper => {
-            for (i, s) in window.iter().enumerate() {
-                if keep(i) {
-                    emit(i, s);
+            for (i, s) in window.iter().enumerate().rev() {
+                if let Some(row) = keep.at(i) {
+                    emit(i, row, s);
                 }
             }
         }
@@ -210,8 +250,7 @@ fn transformed(
             let (roll, yaw) = (Channel::Roll.index(), Channel::Yaw.index());
             let (sh, ch) = last[yaw].to_radians().sin_cos();
             let offset = LocalFrame::at(last);
-            // Walk from the newest sample back, carrying the unwrapped roll and yaw, and emit
-            // in reverse; callers index by `i`, so the order of calls does not matter.
+            // Walk from the newest sample back, carrying the unwrapped roll and yaw.
             let mut roll_u = last[roll];
             let mut yaw_u = 0.0;
             let n = window.len();
@@ -222,9 +261,7 @@ fn transformed(
                     roll_u -= wrap180(newer[roll] - s[roll]);
                     yaw_u -= wrap180(newer[yaw] - s[yaw]);
                 }
-                if !keep(i) {
-                    continue;
-                }
+                let Some(row) = keep.at(i) else { continue };
                 let [north, east, up] = offset.of(s);
                 let mut v = *s;
                 v[lon] = north * ch + east * sh; // forward of the last sample
@@ -232,7 +269,7 @@ fn transformed(
                 v[alt] = up;
                 v[roll] = roll_u;
                 v[yaw] = yaw_u;
-                emit(i, &v);
+                emit(i, row, &v);
             }
         }
     }
@@ -246,24 +283,43 @@ fn transformed(
 pub fn extract(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     assert_eq!(window.len(), spec.window_samples, "window length");
     assert_eq!(out.len(), spec.n_features(), "feature buffer length");
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: `extract_avx2` only needs AVX2, which the CPU has (checked just above).
+        #[allow(unsafe_code)]
+        unsafe {
+            extract_avx2(spec, window, out)
+        };
+        return;
+    }
+    extract_portable(spec, window, out);
+}
+
+/// [`extract`] compiled for AVX2 (8 lanes for the recent block's compression instead of SSE2's
+/// 4). Operation for operation the portable code (no fused multiply-add), so the features are
+/// the same bits on every x86-64 CPU (test `avx2_and_portable_features_are_the_same_bits`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn extract_avx2(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
+    extract_portable(spec, window, out);
+}
+
+/// [`extract`] for the target the crate was compiled for; lengths checked by the caller.
+#[inline(always)]
+fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     let inv = spec.scales.map(|s| 1.0 / s as f64);
     let w = spec.window_samples;
-    let stride = spec.long_stride.max(1);
-    // The kept samples are w-1, w-1-stride, ...: those with (i - offset) % stride == 0.
-    let offset = (w - 1) % stride;
     let r = spec.recent_samples;
     let (long, recent) = out.split_at_mut(spec.long_samples() * N_CHANNELS);
-    let in_long = |i: usize| i >= offset && (i - offset).is_multiple_of(stride);
-    let keep = |i: usize| in_long(i) || (r > 0 && i >= w - r);
-    transformed(spec.kind, window, keep, |i, v| {
-        if in_long(i) {
-            let j = (i - offset) / stride;
+    let keep = Keep::new(w, spec.long_stride, r);
+    transformed(spec.kind, window, keep, |i, row, v| {
+        if let Some(j) = row {
             let row = &mut long[j * N_CHANNELS..(j + 1) * N_CHANNELS];
             for c in 0..N_CHANNELS {
                 row[c] = (v[c] * inv[c]) as f32;
             }
         }
-        if r > 0 && i >= w - r {
+        if i + r >= w && r > 0 {
             // Unscaled for now; made into changes below.
             let row = &mut recent[(i + r - w) * N_CHANNELS..(i + r - w + 1) * N_CHANNELS];
             for c in 0..N_CHANNELS {
@@ -282,18 +338,24 @@ pub fn extract(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     }
     let mut first = [0.0f32; N_CHANNELS];
     first.copy_from_slice(&recent[..N_CHANNELS]);
-    for j in (0..r).rev() {
+    for row in recent.chunks_exact_mut(N_CHANNELS) {
         for c in 0..N_CHANNELS {
-            let d = recent[j * N_CHANNELS + c] - first[c];
-            recent[j * N_CHANNELS + c] = compress(d * inv_r[c]) * spec.recent_weight;
+            row[c] = (row[c] - first[c]) * inv_r[c];
         }
+    }
+    // One flat pass, so the compression runs in SIMD lanes.
+    let weight = spec.recent_weight;
+    for v in recent.iter_mut() {
+        *v = compress(*v) * weight;
     }
 }
 
 /// The transformed (unscaled) values of a window, oldest first (allocates; for training).
 pub fn transformed_window(kind: FeatureKind, window: &[Sample]) -> Vec<[f64; N_CHANNELS]> {
     let mut out = vec![[0.0; N_CHANNELS]; window.len()];
-    transformed(kind, window, |_| true, |i, v| out[i] = *v);
+    transformed(kind, window, Keep::new(window.len(), 1, 0), |i, _, v| {
+        out[i] = *v
+    });
     out
 }
 
@@ -309,7 +371,9 @@ pub struct ScaleFit {
 impl ScaleFit {
     /// Add every sample of one window.
     pub fn add(&mut self, kind: FeatureKind, window: &[Sample]) {
-        transformed(kind, window, |_| true, |_, v| self.add_values(v));
+        transformed(kind, window, Keep::new(window.len(), 1, 0), |_, _, v| {
+            self.add_values(v)
+        });
     }
 
     /// Add one vector of channel values.
@@ -455,6 +519,32 @@ mod tests {
         }
         spec.recent_samples = 1;
         assert!(spec.validate().is_err());
+    }
+
+    /// The AVX2 build of `extract` gives the portable build's bits, for both kinds, with and
+    /// without the stride and the recent block, so features do not depend on the CPU.
+    #[test]
+    fn avx2_and_portable_features_are_the_same_bits() {
+        let w = window_of(Origin::default());
+        for kind in [FeatureKind::Paper, FeatureKind::Invariant] {
+            for (stride, recent) in [(1, 0), (4, 101), (3, 21)] {
+                let mut spec = FeatureSpec::unscaled(kind, w.len());
+                spec.long_stride = stride;
+                spec.recent_samples = recent;
+                spec.recent_weight = 1.7;
+                for c in 0..N_CHANNELS {
+                    spec.scales[c] = 0.3 + c as f32;
+                    spec.recent_scales[c] = 0.01 * (1 + c) as f32;
+                }
+                assert!(spec.validate().is_ok());
+                let mut fast = vec![0.0; spec.n_features()];
+                let mut portable = vec![1.0; spec.n_features()];
+                extract(&spec, &w, &mut fast);
+                extract_portable(&spec, &w, &mut portable);
+                let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&fast), bits(&portable), "{kind:?} {stride} {recent}");
+            }
+        }
     }
 
     #[test]

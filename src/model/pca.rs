@@ -224,6 +224,32 @@ impl Projection {
     pub fn project(&self, x: &[f32], out: &mut [f32]) {
         assert_eq!(x.len(), self.n_features, "input window length");
         assert_eq!(out.len(), self.n_components, "output length");
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: `project_avx2` only needs AVX2, which the CPU has (checked just above).
+            #[allow(unsafe_code)]
+            unsafe {
+                self.project_avx2(x, out)
+            };
+            return;
+        }
+        self.project_portable(x, out);
+    }
+
+    /// [`Projection::project`]'s loop compiled for AVX2: 8-lane registers instead of two 4-lane
+    /// SSE2 ones. The arithmetic is the portable loop's, operation for operation (a multiply and
+    /// an add per term, never fused), so the scores are the same bits on every x86-64 CPU and
+    /// in training and on board (test `pca_avx2_and_portable_paths_give_the_same_bits`).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn project_avx2(&self, x: &[f32], out: &mut [f32]) {
+        self.project_portable(x, out);
+    }
+
+    /// The projection loop for the target the crate was compiled for (SSE2 on baseline
+    /// x86-64, NEON on aarch64). Lengths were checked by the caller.
+    #[inline(always)]
+    fn project_portable(&self, x: &[f32], out: &mut [f32]) {
         let p = self.n_features;
         let mut rows = self.basis.chunks_exact(p);
         let mut outs = out.iter_mut().zip(&self.bias);
@@ -463,6 +489,31 @@ mod tests {
             }
         }
         eprintln!("worst relative error on random windows: {worst:e}");
+    }
+
+    /// The AVX2 loop and the portable one give the same bits, so a model's scores do not
+    /// depend on the CPU it runs on (on a CPU without AVX2 both calls take the portable loop).
+    #[test]
+    fn pca_avx2_and_portable_paths_give_the_same_bits() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for &(t, p) in &[
+            (1, 5),
+            (3, 9),
+            (8, 1001),
+            (13, 4576),
+            (40, 4576),
+            (35, 13013),
+        ] {
+            let proj = random_projection(&mut rng, t, p, 100.0);
+            let (mut fast, mut portable) = (vec![0.0f32; t], vec![0.0f32; t]);
+            for _ in 0..5 {
+                let x = random_vec(&mut rng, p, 50.0, 1000.0);
+                proj.project(&x, &mut fast);
+                proj.project_portable(&x, &mut portable);
+                let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&fast), bits(&portable), "t={t} p={p}");
+            }
+        }
     }
 
     /// Windows with the magnitudes of the real channels (positions in degrees, altitude in
