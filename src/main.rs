@@ -271,6 +271,10 @@ struct BenchArgs {
     /// `scorer.prewarm_us` in the live part (default: the config's default).
     #[arg(long)]
     prewarm_us: Option<f64>,
+    /// Seconds of spinning on the clock at the end, counting how often the CPU was taken away
+    /// (interrupts, the kernel, a virtual machine's host), to judge the computer (0: skip).
+    #[arg(long, default_value_t = 5.0)]
+    gap_seconds: f64,
     /// Print the result as JSON.
     #[arg(long)]
     json: bool,
@@ -647,9 +651,12 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
     use damage_monitor::scorer::ScorerCore;
     use std::sync::Arc;
     use std::time::Instant;
-    if a.ticks == 0 || !(a.seconds.is_finite() && (0.0..=3600.0).contains(&a.seconds)) {
+    if a.ticks == 0
+        || !(a.seconds.is_finite() && (0.0..=3600.0).contains(&a.seconds))
+        || !(a.gap_seconds.is_finite() && (0.0..=3600.0).contains(&a.gap_seconds))
+    {
         bail!(UsageError(
-            "--ticks must be at least 1 and --seconds within 0..=3600".into()
+            "--ticks must be at least 1, and --seconds and --gap-seconds within 0..=3600".into()
         ));
     }
     let model = Arc::new(match &a.model {
@@ -738,9 +745,20 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
             "ring_drops": r.ring_drops,
         });
     }
+    let gaps = (a.gap_seconds > 0.0).then(|| {
+        damage_monitor::scorer::CpuGaps::measure(std::time::Duration::from_secs_f64(a.gap_seconds))
+    });
+    let gaps_json = gaps.as_ref().map(|g| {
+        serde_json::json!({
+            "seconds": g.seconds, "thresholds_us": damage_monitor::scorer::GAP_THRESHOLDS_US,
+            "counts": g.counts, "per_second": g.per_second(), "longest_us": g.longest_us,
+            "lost_share": g.lost_share(),
+        })
+    });
     let out = serde_json::json!({
         "model": {"rate_hz": model.sample_rate_hz, "components": model.projection.n_components(), "trees": model.forest.n_trees(), "features": model.features.n_features()},
         "tick_budget_us": budget_us, "scorer_alone": alone, "daemon_live": live,
+        "cpu_gaps": gaps_json,
     });
     if a.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
@@ -773,6 +791,20 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
                 live["tick_lateness_us"]["p99"].as_f64().unwrap_or(f64::NAN),
                 live["tick_lateness_us"]["max"].as_f64().unwrap_or(f64::NAN),
                 live["ring_drops"]
+            );
+        }
+        if let Some(g) = &gaps {
+            let p = g.per_second();
+            println!(
+                "this CPU, spinning on the clock for {:.0} s, stopped for over 10/20/50/100/1000 us {:.0}/{:.0}/{:.0}/{:.1}/{:.1} times a second (longest {:.0} us, {:.2} % of the time lost)",
+                g.seconds,
+                p[0],
+                p[1],
+                p[2],
+                p[3],
+                p[4],
+                g.longest_us,
+                100.0 * g.lost_share()
             );
         }
     }

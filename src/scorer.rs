@@ -342,9 +342,91 @@ impl TelemetryClock {
     }
 }
 
+/// Gap lengths [`CpuGaps`] counts, us.
+pub const GAP_THRESHOLDS_US: [f64; 5] = [10.0, 20.0, 50.0, 100.0, 1000.0];
+
+/// How often the CPU was taken away from a thread that only reads the clock: interrupts, the
+/// kernel, other threads and, on a virtual machine, the host. A tick that meets such a gap is
+/// that much longer, so `damage-monitor bench` prints this next to its tick figures to judge
+/// the computer as well as the code.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct CpuGaps {
+    /// Seconds observed.
+    pub seconds: f64,
+    /// Gaps between two consecutive clock reads longer than each of [`GAP_THRESHOLDS_US`].
+    pub counts: [u64; GAP_THRESHOLDS_US.len()],
+    /// The longest gap, us.
+    pub longest_us: f64,
+    /// The time spent in gaps longer than the first threshold, us.
+    pub lost_us: f64,
+}
+
+impl CpuGaps {
+    /// Count one gap between two clock reads.
+    pub fn observe(&mut self, gap_us: f64) {
+        if gap_us > GAP_THRESHOLDS_US[0] {
+            self.lost_us += gap_us;
+        }
+        for (c, t) in self.counts.iter_mut().zip(GAP_THRESHOLDS_US) {
+            *c += u64::from(gap_us > t);
+        }
+        self.longest_us = self.longest_us.max(gap_us);
+    }
+
+    /// Gaps longer than each threshold per second observed.
+    pub fn per_second(&self) -> [f64; GAP_THRESHOLDS_US.len()] {
+        self.counts
+            .map(|c| c as f64 / self.seconds.max(f64::MIN_POSITIVE))
+    }
+
+    /// The share of the time observed that was lost in gaps.
+    pub fn lost_share(&self) -> f64 {
+        self.lost_us * 1e-6 / self.seconds.max(f64::MIN_POSITIVE)
+    }
+
+    /// Spin on the clock on the calling thread for `duration` and count the gaps.
+    pub fn measure(duration: std::time::Duration) -> CpuGaps {
+        let start = std::time::Instant::now();
+        let mut gaps = CpuGaps::default();
+        let mut last = start;
+        loop {
+            let now = std::time::Instant::now();
+            gaps.observe((now - last).as_secs_f64() * 1e6);
+            last = now;
+            if now - start >= duration {
+                break;
+            }
+        }
+        gaps.seconds = (last - start).as_secs_f64();
+        gaps
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cpu_gaps_count_each_gap_under_every_threshold_it_exceeds() {
+        let mut g = CpuGaps {
+            seconds: 2.0,
+            ..CpuGaps::default()
+        };
+        for gap in [0.05, 5.0, 15.0, 60.0, 60.0, 2500.0] {
+            g.observe(gap);
+        }
+        assert_eq!(g.counts, [4, 3, 3, 1, 1]);
+        assert_eq!(g.per_second(), [2.0, 1.5, 1.5, 0.5, 0.5]);
+        assert_eq!(g.longest_us, 2500.0);
+        assert!((g.lost_share() - 2635.0e-6 / 2.0).abs() < 1e-12);
+        let m = CpuGaps::measure(std::time::Duration::from_millis(20));
+        assert!(m.seconds >= 0.02 && m.seconds < 5.0, "{m:?}");
+        assert!(m.counts.windows(2).all(|w| w[0] >= w[1]), "{m:?}");
+        assert!(
+            m.lost_share() <= 1.0 && m.longest_us <= m.seconds * 1e6,
+            "{m:?}"
+        );
+    }
     use crate::model::shipped_model;
     use crate::sim::{self, DesignPoint, FlightSpec};
     use std::sync::Arc;

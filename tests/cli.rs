@@ -201,3 +201,37 @@ fn serve_stops_cleanly_on_sigterm_within_a_second() {
     std::io::Read::read_to_string(&mut err, &mut rest).unwrap();
     assert!(rest.contains("stopped"), "{rest}");
 }
+
+/// `bench` as a user runs it on a target computer, shortened: the scorer alone allocates
+/// nothing per tick, the live part ingests and ticks, and the CPU-gap count is consistent.
+#[test]
+fn bench_reports_the_tick_the_live_daemon_and_the_cpus_gaps() {
+    let o = run(&[
+        "bench",
+        "--ticks",
+        "200",
+        "--seconds",
+        "2",
+        "--gap-seconds",
+        "0.2",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let alone = &v["scorer_alone"];
+    assert_eq!(alone["ticks"], 200);
+    assert_eq!(alone["allocations_per_tick"], 0.0);
+    assert!(alone["median_us"].as_f64().unwrap() > 0.0);
+    let live = &v["daemon_live"];
+    assert!(live["ticks"].as_u64().unwrap() >= 30, "{live}");
+    assert_eq!(live["ring_drops"], 0);
+    assert!(live["samples"].as_u64().unwrap() > 0, "{live}");
+    let gaps = &v["cpu_gaps"];
+    assert!(gaps["seconds"].as_f64().unwrap() >= 0.2, "{gaps}");
+    let counts: Vec<u64> = serde_json::from_value(gaps["counts"].clone()).unwrap();
+    assert_eq!(counts.len(), 5);
+    assert!(counts.windows(2).all(|w| w[0] >= w[1]), "{gaps}");
+    let bad = run(&["bench", "--gap-seconds=-1"]);
+    assert_eq!(bad.status.code(), Some(64), "{}", stderr(&bad));
+    assert!(stderr(&bad).contains("--gap-seconds"), "{}", stderr(&bad));
+}

@@ -12,9 +12,13 @@
 //!
 //! [`Projection::project`] allocates nothing and streams `x` once per group of
 //! [`ROWS_PER_PASS`] basis rows, with `[f32; LANES]` accumulators per row that the compiler turns
-//! into SIMD lanes on any target (portable code, no intrinsics). At `p = 13013` the work is
-//! `t * p` multiply-adds, about 0.46 M for the paper's `t = 35`: roughly 40 us per call at
-//! `t = 35` and 140 us at `t = 80` on the baseline x86-64 target (SSE2), against a 50 ms tick.
+//! into SIMD lanes on any target (portable code, no intrinsics). On x86-64 the same loop is also
+//! compiled for AVX2 and chosen at run time when the CPU has it: a multiply and an add per term
+//! in both, never fused, so both give the same bits. At `p = 13013` the work is `t * p`
+//! multiply-adds, about 0.46 M for the paper's `t = 35`: roughly 40 us per call at `t = 35` and
+//! 140 us at `t = 80` on the baseline x86-64 target (SSE2), against a 50 ms tick. The shipped
+//! model's 40 x 4576 basis takes about 10 us with AVX2 (`cargo bench --bench tick`), about what
+//! streaming its 0.7 MB from L2 costs.
 //!
 //! # Mean folded into a bias
 //!
