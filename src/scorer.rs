@@ -12,6 +12,9 @@
 //! message group is stale or missing) or the stream broke (gap, time jump), which also empties
 //! the history; `Alert` once the rule fires, latched with its class until the
 //! stream restarts.
+//!
+//! [`CpuGaps`] measures the floor under any tick's timing: how often the computer takes the
+//! CPU away from a thread that only reads the clock.
 
 use std::fmt;
 
@@ -349,7 +352,7 @@ pub const GAP_THRESHOLDS_US: [f64; 5] = [10.0, 20.0, 50.0, 100.0, 1000.0];
 /// kernel, other threads and, on a virtual machine, the host. A tick that meets such a gap is
 /// that much longer, so `damage-monitor bench` prints this next to its tick figures to judge
 /// the computer as well as the code.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct CpuGaps {
     /// Seconds observed.
     pub seconds: f64,
@@ -405,6 +408,9 @@ impl CpuGaps {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::shipped_model;
+    use crate::sim::{self, DesignPoint, FlightSpec};
+    use std::sync::Arc;
 
     #[test]
     fn cpu_gaps_count_each_gap_under_every_threshold_it_exceeds() {
@@ -427,9 +433,6 @@ mod tests {
             "{m:?}"
         );
     }
-    use crate::model::shipped_model;
-    use crate::sim::{self, DesignPoint, FlightSpec};
-    use std::sync::Arc;
 
     /// Feed a simulated flight sample by sample and tick every 0.05 s of telemetry time.
     fn run(case: DamageCase) -> (Vec<TickOutcome>, Vec<f64>) {
