@@ -794,15 +794,23 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
             );
         }
         if let Some(g) = &gaps {
-            let p = g.per_second();
+            let join = |v: &mut dyn Iterator<Item = String>| v.collect::<Vec<_>>().join("/");
             println!(
-                "this CPU, spinning on the clock for {:.0} s, stopped for over 10/20/50/100/1000 us {:.0}/{:.0}/{:.0}/{:.1}/{:.1} times a second (longest {:.0} us, {:.2} % of the time lost)",
+                "this CPU, spinning on the clock for {:.0} s, stopped for over {} us {} times a second (longest {:.0} us, {:.2} % of the time lost)",
                 g.seconds,
-                p[0],
-                p[1],
-                p[2],
-                p[3],
-                p[4],
+                join(
+                    &mut damage_monitor::scorer::GAP_THRESHOLDS_US
+                        .iter()
+                        .map(|t| t.to_string())
+                ),
+                join(&mut g.per_second().iter().enumerate().map(|(i, r)| {
+                    // Whole counts for the common gaps, a decimal for the rare long ones.
+                    if i < 3 {
+                        format!("{r:.0}")
+                    } else {
+                        format!("{r:.1}")
+                    }
+                })),
                 g.longest_us,
                 100.0 * g.lost_share()
             );
