@@ -47,6 +47,14 @@ fn tick(c: &mut Criterion) {
             black_box(scores[0])
         })
     });
+    // The same basis rounded to f16 (`train --basis-precision f16`): half the bytes per tick.
+    let half = model.projection.rounded_to_f16().unwrap();
+    g.bench_function("projection_only_f16_basis", |b| {
+        b.iter(|| {
+            half.project(black_box(&feats), &mut scores);
+            black_box(scores[0])
+        })
+    });
     let mut proba = vec![0.0f32; model.n_classes()];
     g.bench_function("forest_only", |b| {
         b.iter(|| {

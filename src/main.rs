@@ -357,6 +357,10 @@ struct TrainArgs {
     /// the validation search picks.
     #[arg(long)]
     rule: Option<String>,
+    /// Precision of the stored PCA basis: f32, or f16 (rounded before the forest is grown; the
+    /// tick then streams half the bytes, with the same scores on every CPU).
+    #[arg(long, default_value = "f32", value_parser = ["f32", "f16"])]
+    basis_precision: String,
     /// Write the training figures (CPVE, OOB error) and the test evaluation here.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -563,10 +567,11 @@ fn run_validate(a: &ServeArgs) -> Result<u8> {
         config.alerts.file.display()
     );
     println!(
-        "model OK: {} Hz, {} s window, {} components, {} trees, rule p > {:.3} for {} ticks of {} s",
+        "model OK: {} Hz, {} s window, {} components ({} basis), {} trees, rule p > {:.3} for {} ticks of {} s",
         model.sample_rate_hz,
         model.window_s,
         model.projection.n_components(),
+        model.projection.precision_name(),
         model.forest.n_trees(),
         model.rule.probability,
         model.rule.steps,
@@ -756,7 +761,7 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
         })
     });
     let out = serde_json::json!({
-        "model": {"rate_hz": model.sample_rate_hz, "components": model.projection.n_components(), "trees": model.forest.n_trees(), "features": model.features.n_features()},
+        "model": {"rate_hz": model.sample_rate_hz, "components": model.projection.n_components(), "basis": model.projection.precision_name(), "trees": model.forest.n_trees(), "features": model.features.n_features()},
         "tick_budget_us": budget_us, "scorer_alone": alone, "daemon_live": live,
         "cpu_gaps": gaps_json,
     });
@@ -1038,6 +1043,7 @@ fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.recent_weight = a.recent_weight;
     cfg.long_period_s = a.long_period_s;
     cfg.pre_onset_step_s = a.pre_onset_step_s;
+    cfg.half_precision_basis = a.basis_precision == "f16";
     if let Some(r) = &a.rule {
         let bad = || {
             UsageError(format!(

@@ -18,7 +18,20 @@
 //! multiply-adds, about 0.46 M for the paper's `t = 35`: roughly 40 us per call at `t = 35` and
 //! 140 us at `t = 80` on the baseline x86-64 target (SSE2), against a 50 ms tick. The shipped
 //! model's 40 x 4576 basis takes about 10 us with AVX2 (`cargo bench --bench tick`), about what
-//! streaming its 0.7 MB from L2 costs.
+//! streaming its 0.7 MB from L2 costs; rounded to `f16` (below), 8 us.
+//!
+//! # Half-precision basis
+//!
+//! A basis whose every value is exactly an IEEE half-precision (`f16`) number, as training
+//! leaves it when asked to ([`Projection::rounded_to_f16`], `train --basis-precision f16`), is
+//! also kept packed as `f16` bits at construction, and on a CPU with AVX2 and F16C the tick
+//! streams that half-size copy, widening each value to `f32` as it is loaded. Widening an
+//! `f16` to `f32` is exact, so the arithmetic is the `f32` loop's on the same values: the same
+//! bits as the portable loop over the `f32` copy (test
+//! `pca_f16c_and_portable_paths_give_the_same_bits`), on any CPU. The model file is unchanged
+//! (it stores the `f32` values); whether a basis is half precision is read off its values. The
+//! forest of such a model is grown on the scores of the rounded basis, so rounding costs the
+//! model nothing it was not trained with.
 //!
 //! # Mean folded into a bias
 //!
@@ -112,6 +125,10 @@ pub struct Projection {
     /// `bias[k] = sum_j basis[k][j] * mean[j]`, derived from the fields above.
     #[serde(skip_serializing)]
     bias: Vec<f64>,
+    /// The basis as `f16` bits, when every basis value is exactly an `f16`; derived from
+    /// `basis` (see the module documentation, "Half-precision basis").
+    #[serde(skip_serializing)]
+    half: Option<Vec<u16>>,
 }
 
 /// The serialised form of a [`Projection`] (same field order as the serialised struct).
@@ -155,12 +172,20 @@ impl Projection {
                     .sum()
             })
             .collect();
+        let half = basis
+            .iter()
+            .map(|&b| {
+                let h = half::f16::from_f32(b);
+                (h.to_f32().to_bits() == b.to_bits()).then_some(h.to_bits())
+            })
+            .collect();
         let projection = Projection {
             mean,
             basis,
             n_components,
             n_features,
             bias,
+            half,
         };
         projection.validate()?;
         Ok(projection)
@@ -206,6 +231,38 @@ impl Projection {
         &self.basis
     }
 
+    /// Whether every basis value is exactly an `f16`, so the tick can stream the half-size
+    /// copy (see the module documentation).
+    pub fn is_half_precision(&self) -> bool {
+        self.half.is_some()
+    }
+
+    /// `"f16"` for a half-precision basis ([`Projection::is_half_precision`]), else `"f32"`:
+    /// the name the model card, `validate` and `bench` print.
+    pub fn precision_name(&self) -> &'static str {
+        if self.is_half_precision() {
+            "f16"
+        } else {
+            "f32"
+        }
+    }
+
+    /// This projection with every basis value rounded to the nearest `f16` (ties to even) and
+    /// the bias recomputed: a half-precision basis. Idempotent.
+    ///
+    /// # Errors
+    ///
+    /// [`ProjectionError::NonFinite`] (`"basis"`) if a value is beyond the `f16` range
+    /// (|b| > 65504), which no unit-length principal axis is.
+    pub fn rounded_to_f16(&self) -> Result<Projection, ProjectionError> {
+        let basis = self
+            .basis
+            .iter()
+            .map(|&b| half::f16::from_f32(b).to_f32())
+            .collect();
+        Projection::new(self.mean.clone(), basis, self.n_components, self.n_features)
+    }
+
     /// Principal axis `k` (length `n_features`).
     ///
     /// # Panics
@@ -228,6 +285,19 @@ impl Projection {
     pub fn project(&self, x: &[f32], out: &mut [f32]) {
         assert_eq!(x.len(), self.n_features, "input window length");
         assert_eq!(out.len(), self.n_components, "output length");
+        #[cfg(target_arch = "x86_64")]
+        if let Some(half) = &self.half
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("f16c")
+        {
+            // SAFETY: `project_f16c` only needs AVX2 and F16C, which the CPU has (checked
+            // just above).
+            #[allow(unsafe_code)]
+            unsafe {
+                self.project_f16c(half, x, out)
+            };
+            return;
+        }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: `project_avx2` only needs AVX2, which the CPU has (checked just above).
@@ -254,22 +324,54 @@ impl Projection {
     /// x86-64, NEON on aarch64). Lengths were checked by the caller.
     #[inline(always)]
     fn project_portable(&self, x: &[f32], out: &mut [f32]) {
+        self.project_rows(&self.basis, x, out, |c| *c, |b| b);
+    }
+
+    /// [`Projection::project`]'s loop over the `f16` copy of the basis, for AVX2 and F16C:
+    /// each 8-value chunk is widened to `f32` with one `vcvtph2ps` as it is loaded, and the
+    /// rest is the portable loop's arithmetic on the same (exactly widened) values, so the
+    /// same bits (test `pca_f16c_and_portable_paths_give_the_same_bits`).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,f16c")]
+    fn project_f16c(&self, half: &[u16], x: &[f32], out: &mut [f32]) {
+        self.project_rows(
+            half,
+            x,
+            out,
+            |c| widen_f16x8(c),
+            |h| half::f16::from_bits(h).to_f32(),
+        );
+    }
+
+    /// The pass structure shared by every build: [`ROWS_PER_PASS`] rows per pass over `x`,
+    /// then 4, 2 and 1 for the remainder. `widen` turns a chunk of stored basis values into
+    /// `f32`, `widen1` one value of the ragged tail; both must be exact.
+    #[inline(always)]
+    fn project_rows<E: Copy>(
+        &self,
+        basis: &[E],
+        x: &[f32],
+        out: &mut [f32],
+        widen: impl Fn(&[E; LANES]) -> [f32; LANES] + Copy,
+        widen1: impl Fn(E) -> f32 + Copy,
+    ) {
         let p = self.n_features;
-        let mut rows = self.basis.chunks_exact(p);
+        let mut rows = basis.chunks_exact(p);
         let mut outs = out.iter_mut().zip(&self.bias);
         let mut remaining = self.n_components;
         while remaining > 0 {
             if remaining >= ROWS_PER_PASS {
-                emit(dot_rows::<ROWS_PER_PASS>(&mut rows, x), &mut outs);
+                let d = dot_rows::<E, ROWS_PER_PASS>(&mut rows, x, widen, widen1);
+                emit(d, &mut outs);
                 remaining -= ROWS_PER_PASS;
             } else if remaining >= 4 {
-                emit(dot_rows::<4>(&mut rows, x), &mut outs);
+                emit(dot_rows::<E, 4>(&mut rows, x, widen, widen1), &mut outs);
                 remaining -= 4;
             } else if remaining >= 2 {
-                emit(dot_rows::<2>(&mut rows, x), &mut outs);
+                emit(dot_rows::<E, 2>(&mut rows, x, widen, widen1), &mut outs);
                 remaining -= 2;
             } else {
-                emit(dot_rows::<1>(&mut rows, x), &mut outs);
+                emit(dot_rows::<E, 1>(&mut rows, x, widen, widen1), &mut outs);
                 remaining -= 1;
             }
         }
@@ -396,20 +498,25 @@ fn emit<'a, const R: usize>(
 /// total, so no `f32` running sum is longer than `BLOCK_CHUNKS` terms; the ragged tail (fewer
 /// than `LANES` values) is added per row.
 #[inline(always)]
-fn dot_rows<'a, const R: usize>(rows: &mut impl Iterator<Item = &'a [f32]>, x: &[f32]) -> [f64; R] {
+fn dot_rows<'a, E: Copy + 'a, const R: usize>(
+    rows: &mut impl Iterator<Item = &'a [E]>,
+    x: &[f32],
+    widen: impl Fn(&[E; LANES]) -> [f32; LANES],
+    widen1: impl Fn(E) -> f32,
+) -> [f64; R] {
     let (xc, xt) = x.as_chunks::<LANES>();
     let n = xc.len();
-    let rows: [&[f32]; R] = std::array::from_fn(|_| rows.next().unwrap_or(&[]));
-    let body: [&[[f32; LANES]]; R] = rows.map(|r| &r.as_chunks::<LANES>().0[..n]);
+    let rows: [&[E]; R] = std::array::from_fn(|_| rows.next().unwrap_or(&[]));
+    let body: [&[[E; LANES]]; R] = rows.map(|r| &r.as_chunks::<LANES>().0[..n]);
     let mut total = [0.0f64; R];
     for (blk, xb) in xc.chunks(BLOCK_CHUNKS).enumerate() {
         let start = blk * BLOCK_CHUNKS;
         // Cut every row to exactly this block of `x`, so the indexing below is in bounds.
-        let bb: [&[[f32; LANES]]; R] = body.map(|b| &b[start..start + xb.len()]);
+        let bb: [&[[E; LANES]]; R] = body.map(|b| &b[start..start + xb.len()]);
         let mut acc = [[0.0f32; LANES]; R];
         for (c, xv) in xb.iter().enumerate() {
             for r in 0..R {
-                let bv = &bb[r][c];
+                let bv = widen(&bb[r][c]);
                 for l in 0..LANES {
                     acc[r][l] += bv[l] * xv[l];
                 }
@@ -423,11 +530,26 @@ fn dot_rows<'a, const R: usize>(rows: &mut impl Iterator<Item = &'a [f32]>, x: &
         let tail: f32 = rows[r][n * LANES..]
             .iter()
             .zip(xt)
-            .map(|(b, xj)| b * xj)
+            .map(|(&b, xj)| widen1(b) * xj)
             .sum();
         total[r] += f64::from(tail);
     }
     total
+}
+
+/// Eight `f16` values (as bits) widened to `f32` with one F16C instruction; exact.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,f16c")]
+#[inline]
+fn widen_f16x8(h: &[u16; LANES]) -> [f32; LANES] {
+    use std::arch::x86_64::{__m128i, __m256, _mm_loadu_si128, _mm256_cvtph_ps};
+    // SAFETY: `h` is 16 readable bytes and the load is unaligned; `__m256` and `[f32; 8]` have
+    // the same size and every bit pattern is a valid value of both.
+    #[allow(unsafe_code)]
+    unsafe {
+        let v = _mm_loadu_si128(h.as_ptr().cast::<__m128i>());
+        std::mem::transmute::<__m256, [f32; LANES]>(_mm256_cvtph_ps(v))
+    }
 }
 
 #[cfg(test)]
@@ -518,6 +640,103 @@ mod tests {
                 assert_eq!(bits(&fast), bits(&portable), "t={t} p={p}");
             }
         }
+    }
+
+    /// The F16C loop over the half-size copy, the AVX2 loop and the portable loop over the
+    /// `f32` copy of a half-precision basis all give the same bits. Each loop is called
+    /// directly when the CPU has what it needs, so the test compares them and not the
+    /// dispatch; on a CPU without F16C only the loops it has are compared.
+    #[test]
+    fn pca_f16c_and_portable_paths_give_the_same_bits() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        for &(t, p) in &[
+            (1, 5),
+            (3, 9),
+            (8, 1001),
+            (13, 4576),
+            (41, 4576),
+            (35, 13013),
+        ] {
+            let proj = random_projection(&mut rng, t, p, 100.0)
+                .rounded_to_f16()
+                .unwrap();
+            assert!(proj.is_half_precision(), "t={t} p={p}");
+            let half = proj.half.clone().unwrap();
+            let (mut dispatched, mut portable) = (vec![0.0f32; t], vec![0.0f32; t]);
+            for _ in 0..5 {
+                let x = random_vec(&mut rng, p, 50.0, 1000.0);
+                proj.project(&x, &mut dispatched);
+                proj.project_portable(&x, &mut portable);
+                assert_eq!(bits(&dispatched), bits(&portable), "t={t} p={p}");
+                #[cfg(target_arch = "x86_64")]
+                {
+                    let mut direct = vec![0.0f32; t];
+                    if std::arch::is_x86_feature_detected!("avx2")
+                        && std::arch::is_x86_feature_detected!("f16c")
+                    {
+                        // SAFETY: the CPU has AVX2 and F16C (checked just above).
+                        #[allow(unsafe_code)]
+                        unsafe {
+                            proj.project_f16c(&half, &x, &mut direct)
+                        };
+                        assert_eq!(bits(&direct), bits(&portable), "f16c t={t} p={p}");
+                    }
+                    if std::arch::is_x86_feature_detected!("avx2") {
+                        // SAFETY: the CPU has AVX2 (checked just above).
+                        #[allow(unsafe_code)]
+                        unsafe {
+                            proj.project_avx2(&x, &mut direct)
+                        };
+                        assert_eq!(bits(&direct), bits(&portable), "avx2 t={t} p={p}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Rounding to `f16` is to the nearest value (relative error at most 2^-11 for values in
+    /// the normal range), idempotent, recognised on construction and after a round trip
+    /// through the model file's format, and moves unit-axis scores by little; a basis with
+    /// one value that is not an `f16` keeps the `f32` path.
+    #[test]
+    fn rounding_the_basis_to_f16_is_nearest_idempotent_and_survives_serialisation() {
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let (t, p) = (12, 4576);
+        let full = random_projection(&mut rng, t, p, 10.0);
+        assert!(!full.is_half_precision());
+        let rounded = full.rounded_to_f16().unwrap();
+        assert!(rounded.is_half_precision());
+        for (&b, &h) in full.basis().iter().zip(rounded.basis()) {
+            if b.abs() >= 6.2e-5 {
+                assert!((b - h).abs() <= b.abs() * 2f32.powi(-11), "{b} -> {h}");
+            } else {
+                assert!((b - h).abs() <= 2f32.powi(-25), "{b} -> {h}");
+            }
+        }
+        assert_eq!(rounded.rounded_to_f16().unwrap(), rounded);
+        let back: Projection =
+            postcard::from_bytes(&postcard::to_allocvec(&rounded).unwrap()).unwrap();
+        assert_eq!(back, rounded);
+        assert!(back.is_half_precision());
+        let x = random_vec(&mut rng, p, 1.0, 0.0);
+        let (a, b) = (full.project_reference(&x), rounded.project_reference(&x));
+        let scale = a.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        for (k, (a, b)) in a.iter().zip(&b).enumerate() {
+            assert!((a - b).abs() < 1e-3 * scale, "component {k}: {a} vs {b}");
+        }
+        let mut basis = rounded.basis().to_vec();
+        basis[p + 7] = f32::from_bits(basis[p + 7].to_bits() ^ 1);
+        let mixed = Projection::new(rounded.mean().to_vec(), basis, t, p).unwrap();
+        assert!(!mixed.is_half_precision());
+        let huge = Projection::new(vec![0.0], vec![1e6], 1, 1).unwrap();
+        assert_eq!(
+            huge.rounded_to_f16(),
+            Err(ProjectionError::NonFinite {
+                what: "basis",
+                index: 0
+            })
+        );
     }
 
     /// Windows with the magnitudes of the real channels (positions in degrees, altitude in

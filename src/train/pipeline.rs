@@ -69,6 +69,10 @@ pub struct TrainConfig {
     /// Use this alert rule instead of the one the validation search picks (the search still
     /// runs and its grid is reported).
     pub fixed_rule: Option<Rule>,
+    /// Round the PCA basis to half precision (`f16`) before the training windows are
+    /// projected, so the forest is grown on the scores the on-board tick computes from the
+    /// half-size basis it streams (see [`crate::model::pca`]). Off in the paper's protocol.
+    pub half_precision_basis: bool,
 }
 
 impl TrainConfig {
@@ -98,6 +102,7 @@ impl TrainConfig {
             sensor_noise: false,
             progress: false,
             fixed_rule: None,
+            half_precision_basis: false,
         }
     }
 
@@ -313,9 +318,14 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     let pb = stage(cfg.progress, "fitting the PCA");
     let pca = fit_pca(&w.x, w.n, w.p, cfg.cpve_threshold, None)
         .map_err(|e| TrainError::Pca(e.to_string()))?;
-    let projection = pca
+    let mut projection = pca
         .to_projection()
         .map_err(|e| TrainError::Pca(e.to_string()))?;
+    if cfg.half_precision_basis {
+        projection = projection
+            .rounded_to_f16()
+            .map_err(|e| TrainError::Pca(format!("rounding the basis to f16: {e}")))?;
+    }
     pb.finish_with_message(format!(
         "PCA: {} components explain {:.4} of the variance",
         pca.n_components,

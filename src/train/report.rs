@@ -35,6 +35,9 @@ pub struct Card<'a> {
     pub feature_scales: Vec<f32>,
     /// Principal components kept.
     pub n_components: usize,
+    /// Precision of the stored basis values: `"f16"` when every one is exactly a
+    /// half-precision number (the tick then streams the half-size copy), else `"f32"`.
+    pub basis_precision: &'static str,
     /// Trees.
     pub n_trees: usize,
     /// Forest nodes.
@@ -65,6 +68,7 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         features: model.features.kind.name(),
         feature_scales: model.features.scales.to_vec(),
         n_components: model.projection.n_components(),
+        basis_precision: model.projection.precision_name(),
         n_trees: model.forest.n_trees(),
         n_nodes: model.forest.n_nodes(),
         rule: model.rule,
