@@ -49,3 +49,30 @@ pub fn card_detection_rate(m: &Model) -> f64 {
         right as f64 / all as f64
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every shipped model file decodes and encodes back to the same bytes (the in-memory
+    /// layout, such as the aligned basis blocks, never leaks into the file), and the anytime
+    /// model's basis is the half-precision one it was trained with.
+    #[test]
+    fn shipped_model_files_write_back_byte_for_byte() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+        for name in [
+            "gtm-bank45.bin",
+            "gtm-bank45-anytime.bin",
+            "gtm-bank45-50hz.bin",
+        ] {
+            let bytes = std::fs::read(dir.join(name)).unwrap();
+            let model = Model::from_bytes(&bytes).unwrap();
+            assert!(
+                model.to_bytes() == bytes,
+                "{name} does not write back the same"
+            );
+            let half = name == "gtm-bank45-anytime.bin";
+            assert_eq!(model.projection.is_half_precision(), half, "{name}");
+        }
+    }
+}

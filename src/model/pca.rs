@@ -18,7 +18,10 @@
 //! multiply-adds, about 0.46 M for the paper's `t = 35`: roughly 40 us per call at `t = 35` and
 //! 140 us at `t = 80` on the baseline x86-64 target (SSE2), against a 50 ms tick. The shipped
 //! model's 40 x 4576 basis takes about 10 us with AVX2 (`cargo bench --bench tick`), about what
-//! streaming its 0.7 MB from L2 costs; rounded to `f16` (below), 8 us.
+//! streaming its 0.7 MB from L2 costs; rounded to `f16` (below), 8 us. The basis is stored in
+//! 32-byte aligned blocks (`Lanes`), so no 8-lane load straddles two cache lines; from a
+//! plain `Vec<f32>`, which the allocator placed 16 bytes past a page boundary, the same
+//! projection took 10.0 us instead of 8.5.
 //!
 //! # Half-precision basis
 //!
@@ -111,27 +114,66 @@ pub enum ProjectionError {
 ///
 /// Fields are private so that a value always satisfies [`Projection::validate`]; use
 /// [`Projection::new`] or deserialisation to build one.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(try_from = "ProjectionRepr")]
 pub struct Projection {
     /// Column mean of the training windows, length `n_features`.
     mean: Vec<f32>,
-    /// Principal axes, `n_components x n_features`, row-major (row `k` is axis `k`).
-    basis: Vec<f32>,
+    /// Principal axes, `n_components x n_features`, row-major (row `k` is axis `k`), on
+    /// 32-byte boundaries and padded with zeros to whole [`Lanes`]; serialised as the
+    /// `n_components x n_features` values alone ([`ProjectionRef`]).
+    basis: Vec<Lanes>,
     /// Number of principal components `t`.
     n_components: usize,
     /// Number of input features `p`.
     n_features: usize,
     /// `bias[k] = sum_j basis[k][j] * mean[j]`, derived from the fields above.
-    #[serde(skip_serializing)]
     bias: Vec<f64>,
     /// The basis as `f16` bits, when every basis value is exactly an `f16`; derived from
     /// `basis` (see the module documentation, "Half-precision basis").
-    #[serde(skip_serializing)]
     half: Option<Vec<u16>>,
 }
 
-/// The serialised form of a [`Projection`] (same field order as the serialised struct).
+/// [`LANES`] consecutive basis values on a 32-byte boundary. A basis stored as these starts
+/// on such a boundary, and so does every row when `n_features` is a multiple of `LANES` (the
+/// shipped models' 4576): no AVX2 load of the basis then straddles two cache lines. (A plain
+/// `Vec<f32>` of the basis's size comes from `mmap` 16 bytes past a page boundary, and the
+/// projection took 10.0 us instead of 8.5.)
+#[derive(Debug, Clone, Copy, PartialEq, Default, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C, align(32))]
+struct Lanes([f32; LANES]);
+
+/// `values` stored as [`Lanes`], the last one padded with zeros.
+fn pack(values: &[f32]) -> Vec<Lanes> {
+    let mut packed = vec![Lanes::default(); values.len().div_ceil(LANES)];
+    bytemuck::cast_slice_mut::<Lanes, f32>(&mut packed)[..values.len()].copy_from_slice(values);
+    packed
+}
+
+/// The serialised form of a [`Projection`], as written: the stored fields in this order, the
+/// basis as a plain sequence of its `n_components x n_features` values (no padding).
+#[derive(Serialize)]
+#[serde(rename = "Projection")]
+struct ProjectionRef<'a> {
+    mean: &'a [f32],
+    basis: &'a [f32],
+    n_components: usize,
+    n_features: usize,
+}
+
+impl Serialize for Projection {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        ProjectionRef {
+            mean: &self.mean,
+            basis: self.basis(),
+            n_components: self.n_components,
+            n_features: self.n_features,
+        }
+        .serialize(s)
+    }
+}
+
+/// The serialised form of a [`Projection`], as read ([`ProjectionRef`]'s fields, owned).
 #[derive(Deserialize)]
 struct ProjectionRepr {
     mean: Vec<f32>,
@@ -181,7 +223,7 @@ impl Projection {
             .collect();
         let projection = Projection {
             mean,
-            basis,
+            basis: pack(&basis),
             n_components,
             n_features,
             bias,
@@ -200,7 +242,7 @@ impl Projection {
     /// [`ProjectionError::SizeOverflow`], [`ProjectionError::Length`] or
     /// [`ProjectionError::NonFinite`], for the first problem found.
     pub fn validate(&self) -> Result<(), ProjectionError> {
-        check_shape(&self.mean, &self.basis, self.n_components, self.n_features)?;
+        check_shape(&self.mean, self.basis(), self.n_components, self.n_features)?;
         if self.bias.len() != self.n_components {
             return Err(ProjectionError::Length {
                 what: "bias",
@@ -228,7 +270,10 @@ impl Projection {
 
     /// Principal axes, row-major `n_components x n_features`.
     pub fn basis(&self) -> &[f32] {
-        &self.basis
+        let values: &[f32] = bytemuck::cast_slice(&self.basis);
+        // The padding after the last row is not part of the basis. (`validate` checks the
+        // shape against the values; a `Projection` always passed it.)
+        &values[..self.n_components * self.n_features]
     }
 
     /// Whether every basis value is exactly an `f16`, so the tick can stream the half-size
@@ -256,7 +301,7 @@ impl Projection {
     /// (|b| > 65504), which no unit-length principal axis is.
     pub fn rounded_to_f16(&self) -> Result<Projection, ProjectionError> {
         let basis = self
-            .basis
+            .basis()
             .iter()
             .map(|&b| half::f16::from_f32(b).to_f32())
             .collect();
@@ -269,7 +314,7 @@ impl Projection {
     ///
     /// If `k >= n_components`.
     pub fn axis(&self, k: usize) -> &[f32] {
-        &self.basis[k * self.n_features..(k + 1) * self.n_features]
+        &self.basis()[k * self.n_features..(k + 1) * self.n_features]
     }
 
     /// Writes the `n_components` scores of window `x` into `out`:
@@ -324,7 +369,7 @@ impl Projection {
     /// x86-64, NEON on aarch64). Lengths were checked by the caller.
     #[inline(always)]
     fn project_portable(&self, x: &[f32], out: &mut [f32]) {
-        self.project_rows(&self.basis, x, out, |c| *c, |b| b);
+        self.project_rows(self.basis(), x, out, |c| *c, |b| b);
     }
 
     /// [`Projection::project`]'s loop over the `f16` copy of the basis, for AVX2 and F16C:
@@ -383,7 +428,7 @@ impl Projection {
         let k = k.clamp(1, self.n_components);
         Projection::new(
             self.mean.clone(),
-            self.basis[..k * self.n_features].to_vec(),
+            self.basis()[..k * self.n_features].to_vec(),
             k,
             self.n_features,
         )
@@ -424,7 +469,7 @@ impl Projection {
     /// If `x.len() != n_features`.
     pub fn project_reference(&self, x: &[f32]) -> Vec<f64> {
         assert_eq!(x.len(), self.n_features, "input window length");
-        self.basis
+        self.basis()
             .chunks_exact(self.n_features)
             .map(|row| {
                 let mut s = 0.0f64;
@@ -890,6 +935,33 @@ mod tests {
         basis: Vec<f32>,
         n_components: usize,
         n_features: usize,
+    }
+
+    /// The basis sits on 32-byte boundaries (every row of the shipped models' width too), its
+    /// padding is invisible, and a projection is written as the plain fields: the same bytes
+    /// as the mirror of the file format, for widths that need padding and widths that do not.
+    #[test]
+    fn basis_is_aligned_and_written_as_a_plain_f32_sequence() {
+        let mut rng = ChaCha8Rng::seed_from_u64(19);
+        for &(t, p) in &[(1, 1), (3, 9), (5, 13), (41, 4576)] {
+            let proj = random_projection(&mut rng, t, p, 2.0);
+            assert_eq!(proj.basis().len(), t * p);
+            assert_eq!(proj.basis().as_ptr() as usize % 32, 0, "t={t} p={p}");
+            if p % LANES == 0 {
+                for k in 0..t {
+                    assert_eq!(proj.axis(k).as_ptr() as usize % 32, 0, "row {k}");
+                }
+            }
+            let raw = RawFile {
+                mean: proj.mean().to_vec(),
+                basis: proj.basis().to_vec(),
+                n_components: t,
+                n_features: p,
+            };
+            let bytes = postcard::to_allocvec(&proj).unwrap();
+            assert_eq!(bytes, postcard::to_allocvec(&raw).unwrap(), "t={t} p={p}");
+            assert_eq!(postcard::from_bytes::<Projection>(&bytes).unwrap(), proj);
+        }
     }
 
     #[test]
