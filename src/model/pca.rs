@@ -12,23 +12,27 @@
 //!
 //! [`Projection::project`] allocates nothing and streams `x` once per group of
 //! [`ROWS_PER_PASS`] basis rows, with `[f32; LANES]` accumulators per row that the compiler turns
-//! into SIMD lanes on any target (portable code, no intrinsics). On x86-64 the same loop is also
-//! compiled for AVX2 and chosen at run time when the CPU has it: a multiply and an add per term
-//! in both, never fused, so both give the same bits. At `p = 13013` the work is `t * p`
+//! into SIMD lanes on any target (portable code, no intrinsics; the one intrinsic in this module
+//! is the `f16` widening below). On x86-64 the same loop is also compiled for AVX2 and chosen at
+//! run time when the CPU has it: a multiply and an add per term in both, never fused, so both
+//! give the same bits. At `p = 13013` the work is `t * p`
 //! multiply-adds, about 0.46 M for the paper's `t = 35`: roughly 40 us per call at `t = 35` and
 //! 140 us at `t = 80` on the baseline x86-64 target (SSE2), against a 50 ms tick. The shipped
 //! model's 40 x 4576 basis takes about 10 us with AVX2 (`cargo bench --bench tick`), about what
 //! streaming its 0.7 MB from L2 costs; rounded to `f16` (below), 8 us. The basis is stored in
-//! 32-byte aligned blocks (`Lanes`), so no 8-lane load straddles two cache lines; from a
-//! plain `Vec<f32>`, which the allocator placed 16 bytes past a page boundary, the same
-//! projection took 10.0 us instead of 8.5.
+//! 32-byte aligned blocks (`Lanes`), so when `p` is a multiple of [`LANES`] (the shipped
+//! models' 4576) no 8-lane load of it straddles two cache lines; from a plain `Vec<f32>`, which
+//! the allocator placed 16 bytes past a page boundary, the same projection took 10.0 us instead
+//! of 8.5. (Only the first row is aligned when `p` is not a multiple of `LANES`.)
 //!
 //! # Half-precision basis
 //!
 //! A basis whose every value is exactly an IEEE half-precision (`f16`) number, as training
 //! leaves it when asked to ([`Projection::rounded_to_f16`], `train --basis-precision f16`), is
-//! also kept packed as `f16` bits at construction, and on a CPU with AVX2 and F16C the tick
-//! streams that half-size copy, widening each value to `f32` as it is loaded. Widening an
+//! recognised at construction ([`Projection::is_half_precision`]). On a CPU with AVX2 and F16C
+//! it is also kept packed as `f16` bits (16-byte loads, which the allocator's 16-byte alignment
+//! keeps within cache lines), and the tick streams that half-size copy, widening each value to
+//! `f32` as it is loaded; elsewhere no copy is made and the tick reads the `f32` values. Widening an
 //! `f16` to `f32` is exact, so the arithmetic is the `f32` loop's on the same values: the same
 //! bits as the portable loop over the `f32` copy (test
 //! `pca_f16c_and_portable_paths_give_the_same_bits`), on any CPU. The model file is unchanged
@@ -100,6 +104,12 @@ pub enum ProjectionError {
         /// Length found.
         actual: usize,
     },
+    /// A value of the basis's padding after its last row is not zero (only a bug can do this).
+    #[error("basis padding value {index} is not zero")]
+    Padding {
+        /// Index of the first nonzero padding value, counted from the start of the basis.
+        index: usize,
+    },
     /// A stored value is NaN or infinite.
     #[error("{what}[{index}] is not finite")]
     NonFinite {
@@ -114,7 +124,7 @@ pub enum ProjectionError {
 ///
 /// Fields are private so that a value always satisfies [`Projection::validate`]; use
 /// [`Projection::new`] or deserialisation to build one.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Deserialize)]
 #[serde(try_from = "ProjectionRepr")]
 pub struct Projection {
     /// Column mean of the training windows, length `n_features`.
@@ -129,9 +139,23 @@ pub struct Projection {
     n_features: usize,
     /// `bias[k] = sum_j basis[k][j] * mean[j]`, derived from the fields above.
     bias: Vec<f64>,
-    /// The basis as `f16` bits, when every basis value is exactly an `f16`; derived from
-    /// `basis` (see the module documentation, "Half-precision basis").
+    /// Every basis value is exactly an `f16`; derived from `basis`.
+    half_exact: bool,
+    /// The basis as `f16` bits, when `half_exact` and this CPU has AVX2 and F16C to stream it;
+    /// derived from `basis` (see the module documentation, "Half-precision basis").
     half: Option<Vec<u16>>,
+}
+
+/// Equal when the stored fields are: the mean, the basis values (not the padding),
+/// `n_components` and `n_features`, compared as `f32` values (so `-0.0 == 0.0`, as for the
+/// serialised vectors). The derived fields follow from these.
+impl PartialEq for Projection {
+    fn eq(&self, other: &Self) -> bool {
+        self.n_components == other.n_components
+            && self.n_features == other.n_features
+            && self.mean == other.mean
+            && self.basis() == other.basis()
+    }
 }
 
 /// [`LANES`] consecutive basis values on a 32-byte boundary. A basis stored as these starts
@@ -214,20 +238,22 @@ impl Projection {
                     .sum()
             })
             .collect();
-        let half = basis
+        let half: Option<Vec<u16>> = basis
             .iter()
             .map(|&b| {
                 let h = half::f16::from_f32(b);
                 (h.to_f32().to_bits() == b.to_bits()).then_some(h.to_bits())
             })
             .collect();
+        let half_exact = half.is_some();
         let projection = Projection {
             mean,
             basis: pack(&basis),
             n_components,
             n_features,
             bias,
-            half,
+            half_exact,
+            half: half.filter(|_| can_stream_f16()),
         };
         projection.validate()?;
         Ok(projection)
@@ -242,7 +268,29 @@ impl Projection {
     /// [`ProjectionError::SizeOverflow`], [`ProjectionError::Length`] or
     /// [`ProjectionError::NonFinite`], for the first problem found.
     pub fn validate(&self) -> Result<(), ProjectionError> {
+        // The stored blocks first: `basis()` slices them by the shape.
+        let values = size(self.n_components, self.n_features)?;
+        let stored: &[f32] = bytemuck::cast_slice(&self.basis);
+        if self.basis.len() != values.div_ceil(LANES) {
+            return Err(ProjectionError::Length {
+                what: "basis",
+                expected: values,
+                actual: stored.len(),
+            });
+        }
+        if let Some(i) = stored[values..].iter().position(|v| v.to_bits() != 0) {
+            return Err(ProjectionError::Padding { index: values + i });
+        }
         check_shape(&self.mean, self.basis(), self.n_components, self.n_features)?;
+        if let Some(half) = &self.half
+            && half.len() != values
+        {
+            return Err(ProjectionError::Length {
+                what: "half-precision basis",
+                expected: values,
+                actual: half.len(),
+            });
+        }
         if self.bias.len() != self.n_components {
             return Err(ProjectionError::Length {
                 what: "bias",
@@ -279,7 +327,7 @@ impl Projection {
     /// Whether every basis value is exactly an `f16`, so the tick can stream the half-size
     /// copy (see the module documentation).
     pub fn is_half_precision(&self) -> bool {
-        self.half.is_some()
+        self.half_exact
     }
 
     /// `"f16"` for a half-precision basis ([`Projection::is_half_precision`]), else `"f32"`:
@@ -297,8 +345,9 @@ impl Projection {
     ///
     /// # Errors
     ///
-    /// [`ProjectionError::NonFinite`] (`"basis"`) if a value is beyond the `f16` range
-    /// (|b| > 65504), which no unit-length principal axis is.
+    /// [`ProjectionError::NonFinite`] (`"basis"`) if a value rounds to an infinite `f16`
+    /// (|b| >= 65520; up to that it rounds to the largest, 65504), which no unit-length
+    /// principal axis does.
     pub fn rounded_to_f16(&self) -> Result<Projection, ProjectionError> {
         let basis = self
             .basis()
@@ -482,6 +531,35 @@ impl Projection {
     }
 }
 
+/// The number of basis values `n_components x n_features`, both nonzero.
+fn size(n_components: usize, n_features: usize) -> Result<usize, ProjectionError> {
+    if n_features == 0 {
+        return Err(ProjectionError::NoFeatures);
+    }
+    if n_components == 0 {
+        return Err(ProjectionError::NoComponents);
+    }
+    n_components
+        .checked_mul(n_features)
+        .ok_or(ProjectionError::SizeOverflow {
+            n_components,
+            n_features,
+        })
+}
+
+/// Whether this CPU has what [`Projection::project`]'s `f16` loop needs (AVX2 and F16C), so a
+/// half-precision basis is worth a packed copy.
+fn can_stream_f16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("f16c")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Shape and finiteness checks shared by [`Projection::new`] and [`Projection::validate`].
 fn check_shape(
     mean: &[f32],
@@ -489,18 +567,7 @@ fn check_shape(
     n_components: usize,
     n_features: usize,
 ) -> Result<(), ProjectionError> {
-    if n_features == 0 {
-        return Err(ProjectionError::NoFeatures);
-    }
-    if n_components == 0 {
-        return Err(ProjectionError::NoComponents);
-    }
-    let expected = n_components
-        .checked_mul(n_features)
-        .ok_or(ProjectionError::SizeOverflow {
-            n_components,
-            n_features,
-        })?;
+    let expected = size(n_components, n_features)?;
     if mean.len() != n_features {
         return Err(ProjectionError::Length {
             what: "mean",
@@ -707,7 +774,7 @@ mod tests {
                 .rounded_to_f16()
                 .unwrap();
             assert!(proj.is_half_precision(), "t={t} p={p}");
-            let half = proj.half.clone().unwrap();
+            assert_eq!(proj.half.is_some(), can_stream_f16(), "the packed copy");
             let (mut dispatched, mut portable) = (vec![0.0f32; t], vec![0.0f32; t]);
             for _ in 0..5 {
                 let x = random_vec(&mut rng, p, 50.0, 1000.0);
@@ -717,13 +784,11 @@ mod tests {
                 #[cfg(target_arch = "x86_64")]
                 {
                     let mut direct = vec![0.0f32; t];
-                    if std::arch::is_x86_feature_detected!("avx2")
-                        && std::arch::is_x86_feature_detected!("f16c")
-                    {
-                        // SAFETY: the CPU has AVX2 and F16C (checked just above).
+                    if let Some(half) = &proj.half {
+                        // SAFETY: the packed copy exists only when the CPU has AVX2 and F16C.
                         #[allow(unsafe_code)]
                         unsafe {
-                            proj.project_f16c(&half, &x, &mut direct)
+                            proj.project_f16c(half, &x, &mut direct)
                         };
                         assert_eq!(bits(&direct), bits(&portable), "f16c t={t} p={p}");
                     }
@@ -962,6 +1027,55 @@ mod tests {
             assert_eq!(bytes, postcard::to_allocvec(&raw).unwrap(), "t={t} p={p}");
             assert_eq!(postcard::from_bytes::<Projection>(&bytes).unwrap(), proj);
         }
+    }
+
+    /// `validate` checks the stored blocks themselves (count, zero padding, the packed copy's
+    /// length) before anything slices them, and equality is over the stored values as `f32`.
+    #[test]
+    fn validate_checks_the_stored_blocks_and_equality_is_over_values() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let proj = random_projection(&mut rng, 3, 5, 1.0)
+            .rounded_to_f16()
+            .unwrap();
+        let mut extra = proj.clone();
+        extra.basis.push(Lanes::default());
+        assert_eq!(
+            extra.validate(),
+            Err(ProjectionError::Length {
+                what: "basis",
+                expected: 15,
+                actual: 24
+            })
+        );
+        let mut padded = proj.clone();
+        padded.basis[1].0[7] = 1.0;
+        assert_eq!(
+            padded.validate(),
+            Err(ProjectionError::Padding { index: 15 })
+        );
+        let mut half = proj.clone();
+        half.half = Some(vec![0; 14]);
+        assert_eq!(
+            half.validate(),
+            Err(ProjectionError::Length {
+                what: "half-precision basis",
+                expected: 15,
+                actual: 14
+            })
+        );
+        assert_eq!(proj.validate(), Ok(()));
+
+        let mut basis = proj.basis().to_vec();
+        basis[0] = 0.0;
+        let plus = Projection::new(proj.mean().to_vec(), basis.clone(), 3, 5).unwrap();
+        basis[0] = -0.0;
+        let minus = Projection::new(proj.mean().to_vec(), basis.clone(), 3, 5).unwrap();
+        assert_eq!(plus, minus);
+        basis[0] = 0.5;
+        assert_ne!(
+            plus,
+            Projection::new(proj.mean().to_vec(), basis, 3, 5).unwrap()
+        );
     }
 
     #[test]
