@@ -31,7 +31,7 @@
 //! leaves it when asked to ([`Projection::rounded_to_f16`], `train --basis-precision f16`), is
 //! recognised at construction ([`Projection::is_half_precision`]). On a CPU with AVX2 and F16C
 //! it is also kept packed as `f16` bits (16-byte loads, which the allocator's 16-byte alignment
-//! keeps within cache lines), and the tick streams that half-size copy, widening each value to
+//! keeps within cache lines when `p` is a multiple of [`LANES`]), and the tick streams that half-size copy, widening each value to
 //! `f32` as it is loaded; elsewhere no copy is made and the tick reads the `f32` values. Widening an
 //! `f16` to `f32` is exact, so the arithmetic is the `f32` loop's on the same values: the same
 //! bits as the portable loop over the `f32` copy (test
