@@ -109,6 +109,13 @@ pub struct Report {
     pub ticks: u64,
     /// Ticks whose compute exceeded the tick period.
     pub overruns: u64,
+    /// Windows scored: one per tick period of telemetry, whichever tick scored it.
+    pub windows_scored: u64,
+    /// Windows dropped unscored because the scorer fell more than
+    /// [`crate::scorer::MAX_PENDING_WINDOWS`] periods behind the telemetry.
+    pub lagged_windows: u64,
+    /// Ticks that scored two windows, catching up after the telemetry arrived late.
+    pub catch_up_ticks: u64,
     /// Ticks skipped because the scorer woke too late for them (wall clock) or inside a long
     /// silence (telemetry clock).
     pub skipped_ticks: u64,
@@ -171,6 +178,9 @@ struct IngestStats {
 #[derive(Debug, Default)]
 struct ScorerStats {
     ticks: u64,
+    windows_scored: u64,
+    lagged_windows: u64,
+    catch_up_ticks: u64,
     overruns: u64,
     skipped: u64,
     late: u64,
@@ -423,6 +433,9 @@ impl Daemon {
             ring_waits: self.ring.waits(),
             ticks: s.ticks,
             overruns: s.overruns,
+            windows_scored: s.windows_scored,
+            lagged_windows: s.lagged_windows,
+            catch_up_ticks: s.catch_up_ticks,
             skipped_ticks: s.skipped,
             late_ticks: s.late,
             tick_compute_us: percentiles(&mut s.compute_us),
@@ -659,6 +672,9 @@ impl<'a> Book<'a> {
     fn tick(&mut self, core: &ScorerCore, out: &TickOutcome, compute: Duration, late: Duration) {
         let st = &mut self.stats;
         st.ticks += 1;
+        st.windows_scored = core.windows_scored;
+        st.lagged_windows = core.lagged_windows;
+        st.catch_up_ticks += u64::from(out.scored[1].is_some());
         let cu = compute.as_secs_f64() * 1e6;
         let lu = late.as_secs_f64() * 1e6;
         if st.compute_us.len() < self.keep {
@@ -696,10 +712,10 @@ impl<'a> Book<'a> {
             }
             self.send(Event::Damage(d));
         }
-        if self.proba
-            && let Some(p) = out.proba
-        {
-            self.send(Event::Proba(core.last_sample_t().unwrap_or(0.0), p));
+        if self.proba {
+            for w in out.scored.iter().flatten() {
+                self.send(Event::Proba(w.end_t_s, w.proba));
+            }
         }
         if self.last_summary.elapsed().as_secs_f64() >= self.summary_interval_s {
             self.last_summary = Instant::now();
@@ -715,6 +731,8 @@ impl<'a> Book<'a> {
                 ring_drops = self.ring.drops(),
                 event_drops = self.stats.event_drops,
                 samples = core.samples,
+                windows_scored = core.windows_scored,
+                lagged_windows = core.lagged_windows,
                 breaks = core.breaks,
                 state = %out.state,
                 "Scorer summary"

@@ -745,6 +745,8 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
         live = serde_json::json!({
             "seconds": a.seconds, "datagrams_sent": sent, "samples": r.ingest.samples,
             "ticks": r.ticks, "overruns": r.overruns, "skipped_ticks": r.skipped_ticks,
+            "windows_scored": r.windows_scored, "catch_up_ticks": r.catch_up_ticks,
+            "lagged_windows": r.lagged_windows,
             "tick_compute_us": {"median": r.tick_compute_us[0], "p99": r.tick_compute_us[1], "max": r.tick_compute_us[2]},
             "tick_lateness_us": {"median": r.tick_lateness_us[0], "p99": r.tick_lateness_us[1], "max": r.tick_lateness_us[2]},
             "ring_drops": r.ring_drops,
@@ -780,11 +782,14 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
         );
         if !live.is_null() {
             println!(
-                "daemon ingesting 200 Hz MAVLink for {} s: {} ticks, {} overruns, {} skipped; compute median/p99/max {:.1}/{:.1}/{:.1} us; lateness median/p99/max {:.0}/{:.0}/{:.0} us; ring drops {}",
+                "daemon ingesting 200 Hz MAVLink for {} s: {} ticks, {} overruns, {} skipped; {} windows scored, {} ticks catching up, {} windows lagged; compute median/p99/max {:.1}/{:.1}/{:.1} us; lateness median/p99/max {:.0}/{:.0}/{:.0} us; ring drops {}",
                 a.seconds,
                 live["ticks"],
                 live["overruns"],
                 live["skipped_ticks"],
+                live["windows_scored"],
+                live["catch_up_ticks"],
+                live["lagged_windows"],
                 live["tick_compute_us"]["median"]
                     .as_f64()
                     .unwrap_or(f64::NAN),

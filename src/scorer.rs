@@ -1,12 +1,15 @@
 //! The scorer: the monitor's state machine and its 20 Hz tick.
 //!
 //! [`ScorerCore`] is pure and synchronous: samples on the model's grid go in through
-//! [`ScorerCore::push`], and [`ScorerCore::tick`] scores the newest full window (features ->
-//! PCA -> forest -> rule) and returns the monitor's state and any alert. It keeps its own
-//! history of the last window in a fixed ring and copies the window out into a buffer sized
-//! once, so a tick allocates nothing and takes no lock.
+//! [`ScorerCore::push`], and [`ScorerCore::tick`] scores the windows completed since the last
+//! tick (features -> PCA -> forest -> rule) and returns the monitor's state and any alert.
+//! The windows are the ones the rule was learned on: 5 s ending on whole multiples of the tick
+//! period in telemetry time, one period apart, each scored once and in order however the
+//! telemetry arrives (late, bunched or not at all for a tick). It keeps its own history in a
+//! fixed ring and copies each window out into a buffer sized once, so a tick allocates nothing
+//! and takes no lock.
 //!
-//! States: `WarmingUp` until the history holds a whole window of contiguous samples;
+//! States: `WarmingUp` until the first whole window of contiguous samples has been scored;
 //! `Monitoring` while fresh samples arrive; `Degraded` when the newest sample is older than
 //! the allowed age (telemetry stopped or fell behind, or arrives but makes no sample because a
 //! message group is stale or missing) or the stream broke (gap, time jump), which also empties
@@ -75,17 +78,55 @@ pub struct TickOutcome {
     pub changed_from: Option<MonitorState>,
     /// Set at the tick the rule fired.
     pub detection: Option<Detection>,
-    /// Class probabilities, when the tick scored a window.
-    pub proba: Option<[f32; MAX_CLASSES]>,
+    /// The windows the tick scored, oldest first: none when no new window was complete, two
+    /// when catching up.
+    pub scored: [Option<ScoredWindow>; 2],
 }
 
+/// One window scored.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoredWindow {
+    /// Telemetry time of the window's last sample, s.
+    pub end_t_s: f64,
+    /// Class probabilities.
+    pub proba: [f32; MAX_CLASSES],
+}
+
+impl TickOutcome {
+    /// The newest window the tick scored.
+    pub fn newest(&self) -> Option<&ScoredWindow> {
+        self.scored.iter().rev().flatten().next()
+    }
+}
+
+/// Windows a tick may still score after the scorer fell behind the telemetry (a stall of the
+/// scorer thread, or telemetry that arrives in bunches): each is one tick period of telemetry
+/// time. Older ones are dropped, counted in [`ScorerCore::lagged_windows`], and the rule's
+/// streaks restart, since the windows it would join are no longer consecutive.
+pub const MAX_PENDING_WINDOWS: usize = 8;
+
+/// Slack on telemetry times that should fall on the sample grid, s.
+const GRID_EPS_S: f64 = 1e-6;
+
 /// The pure scorer.
+///
+/// The rule is learned on windows one tick period apart in telemetry time ending on whole
+/// multiples of the period, and so is what it sees here, however the telemetry arrives: a
+/// sample completes the window of each period boundary it is the last sample at or before,
+/// and each tick scores the completed windows in order, each exactly once. So a tick that finds
+/// no new window scores nothing (telemetry lagging by a few milliseconds does not repeat a
+/// window to the rule), and a tick that finds several (telemetry arriving in a bunch) scores
+/// the oldest, or the two oldest when it is more than one period behind, so that one tick's
+/// work stays bounded and the scorer catches up within a few ticks. The decisions are then
+/// those of the telemetry clock ([`TelemetryClock`]) on the same samples, wall clock or not.
 #[derive(Debug)]
 pub struct ScorerCore {
     model: std::sync::Arc<Model>,
+    /// History: sample `i` since the last break at `i % capacity`.
     ring: Box<[Sample]>,
     ring_t: Box<[f64]>,
-    head: usize,
+    /// Samples pushed since the last break (the next sample's index).
+    pushed: u64,
     len: usize,
     window: Box<[Sample]>,
     scratch: Scratch,
@@ -95,6 +136,13 @@ pub struct ScorerCore {
     last_sample_t: Option<f64>,
     /// Telemetry time of the newest ATTITUDE that made no sample ([`Continuity::Unusable`]).
     last_unusable_t: Option<f64>,
+    /// The next period boundary whose window is not yet complete, telemetry time.
+    next_boundary_t: Option<f64>,
+    /// Indices of the last samples of completed windows not yet scored, oldest first.
+    pending: [u64; MAX_PENDING_WINDOWS],
+    n_pending: usize,
+    /// A window has been scored since the last break.
+    scored_since_break: bool,
     /// A window whose newest sample is older than this (telemetry time behind the clock) is
     /// not scored.
     pub max_age_s: f64,
@@ -102,16 +150,25 @@ pub struct ScorerCore {
     pub samples: u64,
     /// Breaks in the stream (gaps, time jumps).
     pub breaks: u64,
+    /// Windows scored.
+    pub windows_scored: u64,
+    /// Completed windows dropped unscored because the scorer fell more than
+    /// [`MAX_PENDING_WINDOWS`] behind.
+    pub lagged_windows: u64,
 }
 
 impl ScorerCore {
     /// A scorer for `model` that degrades when the newest sample is older than `max_age_s`.
     pub fn new(model: std::sync::Arc<Model>, max_age_s: f64) -> ScorerCore {
         let w = model.window_samples();
+        // Room for the pending windows behind the newest sample: each period holds at most
+        // ceil(period x rate) samples.
+        let per_period = (model.tick_period_s * model.sample_rate_hz).ceil().max(1.0) as usize;
+        let cap = w + MAX_PENDING_WINDOWS * per_period + 1;
         ScorerCore {
-            ring: vec![[0.0; crate::telemetry::N_CHANNELS]; w].into_boxed_slice(),
-            ring_t: vec![0.0; w].into_boxed_slice(),
-            head: 0,
+            ring: vec![[0.0; crate::telemetry::N_CHANNELS]; cap].into_boxed_slice(),
+            ring_t: vec![0.0; cap].into_boxed_slice(),
+            pushed: 0,
             len: 0,
             window: vec![[0.0; crate::telemetry::N_CHANNELS]; w].into_boxed_slice(),
             scratch: Scratch::new(&model),
@@ -120,9 +177,15 @@ impl ScorerCore {
             latched: None,
             last_sample_t: None,
             last_unusable_t: None,
+            next_boundary_t: None,
+            pending: [0; MAX_PENDING_WINDOWS],
+            n_pending: 0,
+            scored_since_break: false,
             max_age_s,
             samples: 0,
             breaks: 0,
+            windows_scored: 0,
+            lagged_windows: 0,
             model,
         }
     }
@@ -155,6 +218,11 @@ impl ScorerCore {
         }
     }
 
+    /// Completed windows waiting for a tick.
+    pub fn pending_windows(&self) -> usize {
+        self.n_pending
+    }
+
     /// Add one grid sample. A gap or a time jump empties the history first (and a time jump,
     /// a new flight, also releases a latched alert). An unusable ATTITUDE only notes that
     /// telemetry is arriving: it is not history.
@@ -168,6 +236,10 @@ impl ScorerCore {
             Continuity::Gap | Continuity::TimeJump => {
                 self.breaks += 1;
                 self.len = 0;
+                self.pushed = 0;
+                self.n_pending = 0;
+                self.next_boundary_t = None;
+                self.scored_since_break = false;
                 self.rule.reset();
                 if continuity == Continuity::TimeJump {
                     self.latched = None;
@@ -175,75 +247,135 @@ impl ScorerCore {
             }
             Continuity::Continuous => {}
         }
-        let cap = self.ring.len();
-        self.ring[self.head] = *s;
-        self.ring_t[self.head] = t;
-        self.head = (self.head + 1) % cap;
-        self.len = (self.len + 1).min(cap);
+        let cap = self.ring.len() as u64;
+        let i = self.pushed;
+        let slot = (i % cap) as usize;
+        self.ring[slot] = *s;
+        self.ring_t[slot] = t;
+        self.pushed += 1;
+        self.len = (self.len + 1).min(cap as usize);
         self.last_sample_t = Some(t);
         self.samples += 1;
+        // This sample is the last at or before every period boundary up to the next sample's
+        // time: those windows are complete.
+        let p = self.model.tick_period_s;
+        let dt = 1.0 / self.model.sample_rate_hz;
+        let w = self.window.len() as u64;
+        let mut b = self
+            .next_boundary_t
+            .unwrap_or_else(|| ((t - GRID_EPS_S) / p).ceil() * p);
+        let mut completed = false;
+        while b < t + dt - GRID_EPS_S {
+            completed = true;
+            b += p;
+        }
+        self.next_boundary_t = Some(b);
+        if completed && i + 1 >= w {
+            if self.n_pending == MAX_PENDING_WINDOWS {
+                self.pending.copy_within(1.., 0);
+                self.n_pending -= 1;
+                self.lagged_windows += 1;
+                self.rule.reset();
+            }
+            self.pending[self.n_pending] = i;
+            self.n_pending += 1;
+        }
     }
 
-    /// Score the current window without deciding anything (no rule, no state change), to pull
+    /// Score the newest window without deciding anything (no rule, no state change), to pull
     /// the basis, the forest and the buffers into this core's cache just before a tick. Does
     /// nothing until a whole window has arrived. Allocation-free.
     pub fn prewarm(&mut self) {
-        if self.len == self.ring.len() {
-            self.copy_window();
+        if self.pushed > 0 && self.len >= self.window.len() {
+            self.copy_window(self.pushed - 1);
             self.model.score(&self.window, &mut self.scratch);
         }
     }
 
-    fn copy_window(&mut self) {
+    /// Copy the window whose last sample is `end` (still in the history) out, oldest first.
+    fn copy_window(&mut self, end: u64) {
         let cap = self.ring.len();
-        let (older, newer) = self.ring.split_at(self.head);
-        self.window[..cap - self.head].copy_from_slice(newer);
-        self.window[cap - self.head..].copy_from_slice(older);
+        let w = self.window.len();
+        let start = ((end + 1 - w as u64) % cap as u64) as usize;
+        let first = (cap - start).min(w);
+        self.window[..first].copy_from_slice(&self.ring[start..start + first]);
+        self.window[first..].copy_from_slice(&self.ring[..w - first]);
+    }
+
+    /// Score the window ending at sample `end` and put it to the rule.
+    fn score(&mut self, end: u64) -> ([f32; MAX_CLASSES], Option<Detection>) {
+        self.copy_window(end);
+        self.model.score(&self.window, &mut self.scratch);
+        self.windows_scored += 1;
+        self.scored_since_break = true;
+        let mut p = [0.0f32; MAX_CLASSES];
+        let n = self.scratch.proba.len().min(MAX_CLASSES);
+        p[..n].copy_from_slice(&self.scratch.proba[..n]);
+        let fired = self.rule.update(&self.model.rule, &self.scratch.proba);
+        let mut detection = None;
+        if let (Some(k), None) = (fired, self.latched) {
+            let d = Detection {
+                class: DamageCase::ALL
+                    .get(k)
+                    .copied()
+                    .unwrap_or(DamageCase::Nominal),
+                probability: self.scratch.proba[k],
+                telemetry_t_s: self.ring_t[(end % self.ring.len() as u64) as usize],
+            };
+            self.latched = Some(d);
+            detection = Some(d);
+        }
+        (p, detection)
     }
 
     /// One tick at telemetry-clock time `now_t` (the time the newest sample should have by
-    /// now). Allocation-free.
+    /// now): score the oldest completed window (the two oldest when more than one period
+    /// behind), apply the rule, update the state. Allocation-free.
     pub fn tick(&mut self, now_t: f64) -> TickOutcome {
         let before = self.state;
         let mut detection = None;
-        let mut proba = None;
+        let mut scored = [None; 2];
         let fresh = self
             .last_sample_t
             .is_some_and(|t| now_t - t <= self.max_age_s);
-        let full = self.len == self.ring.len();
         // Heard from the autopilot (a sample, or an ATTITUDE that made none) but nothing fresh
         // to score: DEGRADED. WARMING_UP is only for a fresh stream still filling its window.
         let heard = self.last_sample_t.is_some() || self.last_unusable_t.is_some();
         let next = if !fresh && heard {
             self.rule.reset();
+            self.n_pending = 0;
             MonitorState::Degraded
-        } else if !full {
-            MonitorState::WarmingUp
         } else {
-            // Copy the window out of the ring, oldest first.
-            self.copy_window();
-            self.model.score(&self.window, &mut self.scratch);
-            let mut p = [0.0f32; MAX_CLASSES];
-            let n = self.scratch.proba.len().min(MAX_CLASSES);
-            p[..n].copy_from_slice(&self.scratch.proba[..n]);
-            proba = Some(p);
-            let fired = self.rule.update(&self.model.rule, &self.scratch.proba);
-            if let (Some(k), None) = (fired, self.latched) {
-                let d = Detection {
-                    class: DamageCase::ALL
-                        .get(k)
-                        .copied()
-                        .unwrap_or(DamageCase::Nominal),
-                    probability: self.scratch.proba[k],
-                    telemetry_t_s: self.last_sample_t.unwrap_or(now_t),
-                };
-                self.latched = Some(d);
-                detection = Some(d);
+            let take = if self.n_pending > 2 {
+                2
+            } else {
+                self.n_pending.min(1)
+            };
+            for slot in scored.iter_mut().take(take) {
+                let end = self.pending[0];
+                self.pending.copy_within(1.., 0);
+                self.n_pending -= 1;
+                // Always still held (the history has room for every pending window); checked
+                // so that a broken invariant skips a window rather than scoring a wrong one.
+                let oldest = self.pushed - self.len as u64;
+                if end + 1 < oldest + self.window.len() as u64 {
+                    self.lagged_windows += 1;
+                    self.rule.reset();
+                    continue;
+                }
+                let (proba, d) = self.score(end);
+                *slot = Some(ScoredWindow {
+                    end_t_s: self.ring_t[(end % self.ring.len() as u64) as usize],
+                    proba,
+                });
+                detection = detection.or(d);
             }
             if self.latched.is_some() {
                 MonitorState::Alert
-            } else {
+            } else if self.scored_since_break {
                 MonitorState::Monitoring
+            } else {
+                MonitorState::WarmingUp
             }
         };
         // A latched alert stays the state while telemetry flows.
@@ -257,7 +389,7 @@ impl ScorerCore {
             state: next,
             changed_from: (next != before).then_some(before),
             detection,
-            proba,
+            scored,
         }
     }
 }
@@ -565,5 +697,115 @@ mod tests {
         assert_eq!(states.last().unwrap().1, MonitorState::Degraded);
         assert!(states.len() < 20, "{}", states.len());
         assert_eq!(clock.ticks + clock.skipped, (100.0 / period) as u64);
+    }
+
+    /// Every tick the telemetry clock runs over a flight: (tick time, window end, proba) of
+    /// the ticks that scored, and the first detection.
+    fn by_telemetry_clock(
+        model: &Arc<Model>,
+        f: &crate::telemetry::Flight,
+    ) -> (Vec<(f64, [f32; MAX_CLASSES])>, Option<Detection>) {
+        let mut core = ScorerCore::new(model.clone(), 0.5);
+        let mut clock = TelemetryClock::new(model.tick_period_s);
+        let mut scored = Vec::new();
+        let mut det = None;
+        let mut note = |o: &TickOutcome| {
+            scored.extend(o.scored.iter().flatten().map(|w| (w.end_t_s, w.proba)));
+            det = det.or(o.detection);
+        };
+        for (i, s) in f.samples.iter().enumerate() {
+            clock.push(&mut core, f.time_s(i), s, Continuity::Continuous, |_, o| {
+                note(o)
+            });
+        }
+        clock.finish(&mut core, f.time_s(f.samples.len() - 1), |_, o| note(o));
+        (scored, det)
+    }
+
+    /// The windows the rule sees do not depend on how the telemetry arrives: pushed in random
+    /// bunches (0 to 3 periods' worth between ticks), every window ending on a period boundary
+    /// is scored once, in order, with the telemetry clock's probabilities and detection; at
+    /// 200 Hz (boundaries on samples) and at 50 Hz (boundaries between samples).
+    #[test]
+    fn bunched_telemetry_scores_each_boundary_window_once_in_order() {
+        use rand::{RngExt, SeedableRng};
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+        for name in ["gtm-bank45.bin", "gtm-bank45-50hz.bin"] {
+            let model = Arc::new(Model::load(&dir.join(name)).unwrap());
+            let mut spec = FlightSpec::paper(DesignPoint::from_seed(11), DamageCase::Tail);
+            spec.rate_hz = model.sample_rate_hz;
+            let f = sim::simulate(&spec).unwrap().flight;
+            let (want, want_det) = by_telemetry_clock(&model, &f);
+            let per_period = model.tick_period_s * model.sample_rate_hz;
+            // 3 s of 5 s-windows ending on 50 ms boundaries.
+            assert_eq!(want.len(), 61, "{name}");
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            let mut core = ScorerCore::new(model.clone(), 0.5);
+            let (mut got, mut det, mut i) = (Vec::new(), None, 0);
+            while i < f.samples.len() || core.pending_windows() > 0 {
+                let n = rng.random_range(0..=(3.0 * per_period) as usize);
+                for _ in 0..n.min(f.samples.len() - i) {
+                    core.push(f.time_s(i), &f.samples[i], Continuity::Continuous);
+                    i += 1;
+                }
+                let o = core.tick(f.time_s(i.max(1) - 1));
+                assert!(core.pending_windows() < MAX_PENDING_WINDOWS, "{name}");
+                got.extend(o.scored.iter().flatten().map(|w| (w.end_t_s, w.proba)));
+                det = det.or(o.detection);
+            }
+            assert_eq!(core.lagged_windows, 0, "{name}");
+            assert_eq!(got, want, "{name}");
+            assert_eq!(det, want_det, "{name}");
+            assert_eq!(det.unwrap().class, DamageCase::Tail, "{name}");
+            // Window ends one period apart, the last sample at or before each boundary.
+            let p = model.tick_period_s;
+            for (t, _) in &got {
+                let b = (t / p).ceil() * p;
+                assert!(b - t < 1.0 / model.sample_rate_hz - 1e-9, "{name}: {t}");
+            }
+        }
+    }
+
+    /// The flight that once alerted `rudder` over TCP: elevator damage whose windows ending
+    /// 45-70 ms after the onset look like rudder damage (p up to 0.875). Scoring the newest
+    /// sample at each tick, telemetry 20 ms late at one tick and on time at the next put two
+    /// rudder windows 20 ms apart to the rule, and a tick that found no new sample put the same
+    /// rudder window to it twice; either fired `rudder`. Now both deliveries score only the
+    /// windows ending on period boundaries: elevator.
+    #[test]
+    fn late_or_repeated_telemetry_never_shows_the_rule_a_window_off_its_period() {
+        let model = Arc::new(shipped_model().unwrap());
+        let f = sim::simulate(&FlightSpec::paper(
+            DesignPoint::from_seed(52),
+            DamageCase::Elevator,
+        ))
+        .unwrap()
+        .flight;
+        let at = |t: f64| (t * 200.0).round() as usize;
+        // (index of the last sample pushed before each tick) for the two deliveries.
+        let late: Vec<usize> = (0..at(5.0))
+            .step_by(10)
+            .chain([at(5.045), at(5.065)])
+            .chain((at(5.10)..f.samples.len()).step_by(10))
+            .collect();
+        let stalled: Vec<usize> = (0..at(5.06))
+            .step_by(10)
+            .chain([at(5.06), at(5.06)])
+            .chain((at(5.10)..f.samples.len()).step_by(10))
+            .collect();
+        for (what, ends) in [("late", late), ("stalled", stalled)] {
+            let mut core = ScorerCore::new(model.clone(), 0.5);
+            let mut next = 0;
+            let mut dets = Vec::new();
+            for &e in &ends {
+                while next <= e {
+                    core.push(f.time_s(next), &f.samples[next], Continuity::Continuous);
+                    next += 1;
+                }
+                dets.extend(core.tick(f.time_s(e)).detection);
+            }
+            assert_eq!(dets.len(), 1, "{what}: {dets:?}");
+            assert_eq!(dets[0].class, DamageCase::Elevator, "{what}: {dets:?}");
+        }
     }
 }

@@ -160,6 +160,10 @@ pub struct SoakReport {
     pub overruns: u64,
     /// Ticks skipped.
     pub skipped_ticks: u64,
+    /// Ticks that scored two windows (catching up on late telemetry).
+    pub catch_up_ticks: u64,
+    /// Windows dropped unscored (the scorer more than 8 periods behind the telemetry).
+    pub lagged_windows: u64,
     /// Tick compute time, us.
     pub tick_compute_us: Spread,
     /// Tick lateness, us.
@@ -430,6 +434,8 @@ pub fn run(
     r.ticks = report.ticks;
     r.overruns = report.overruns;
     r.skipped_ticks = report.skipped_ticks;
+    r.catch_up_ticks = report.catch_up_ticks;
+    r.lagged_windows = report.lagged_windows;
     r.tick_compute_us = report.tick_compute_us.into();
     r.tick_lateness_us = report.tick_lateness_us.into();
     r.datagrams_sent = sent;

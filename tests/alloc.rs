@@ -70,7 +70,7 @@ fn the_tick_and_push_allocate_nothing() {
             let (o, n) = counted(|| core.tick(t));
             total += n;
             ticks += 1;
-            scored += o.proba.is_some() as u32;
+            scored += o.scored.iter().flatten().count() as u32;
         }
     }
     assert!(scored > 50, "{scored} of {ticks} ticks scored");

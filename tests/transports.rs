@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use damage_monitor::config::Config;
 use damage_monitor::daemon::{Daemon, Report};
 use damage_monitor::model::shipped_model;
-use damage_monitor::replay::{Rates, autopilot_frames, group_by_time};
+use damage_monitor::replay::{Rates, autopilot_frames, group_by_time, score_frames};
 use damage_monitor::sim::{self, DamageCase, DesignPoint, FlightSpec};
 use mavlink::dialects::ardupilotmega::MavMessage;
 
@@ -106,9 +106,24 @@ fn collect_udp(s: &UdpSocket, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<
     })
 }
 
-fn check(r: &Report, want: &str) {
+/// One alert naming `want`, at the very window the telemetry clock alerts on for the same
+/// frames (the live scorer shows the rule the same windows however the link bunches them), and
+/// no byte lost or rejected.
+fn check(r: &Report, want: &str, frames: &[(f64, Vec<u8>)]) {
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].0, want);
+    let offline = score_frames(
+        frames.iter().map(|f| f.1.as_slice()),
+        Arc::new(shipped_model().unwrap()),
+        &Config::default(),
+    );
+    assert_eq!(offline.alerts.len(), 1, "{offline:?}");
+    assert_eq!(
+        (offline.alerts[0].class, offline.alerts[0].telemetry_t_s),
+        (want, r.alerts[0].2),
+        "{r:?}"
+    );
+    assert_eq!(r.lagged_windows, 0, "{r:?}");
     let c = &r.ingest;
     assert_eq!(
         (c.truncated, c.bad_crc, c.garbage_bytes),
@@ -154,8 +169,8 @@ fn tcp_in_and_out_carry_telemetry_in_and_alerts_back() {
     });
     let (back_in, back_out) = (a.join().unwrap(), b.join().unwrap());
     let (r_in, r_out) = (d_in.stop(), d_out.stop());
-    check(&r_in, "tail");
-    check(&r_out, "elevator");
+    check(&r_in, "tail", &flight_bytes(DamageCase::Tail, 51));
+    check(&r_out, "elevator", &flight_bytes(DamageCase::Elevator, 52));
     // One connection each while the flight streamed (the tcpout daemon may reconnect once more
     // after the test's server closes its end, before the server socket goes).
     assert_eq!(r_in.link_connections, 1, "{r_in:?}");
@@ -189,7 +204,7 @@ fn a_serial_port_carries_telemetry_in_and_alerts_back() {
     let r = d.stop();
     stop.store(true, Ordering::SeqCst);
     let back = rx.join().unwrap();
-    check(&r, "rudder");
+    check(&r, "rudder", &flight_bytes(DamageCase::Rudder, 53));
     assert!(
         damage_texts(&messages(&back))
             .iter()
@@ -218,7 +233,7 @@ fn a_10x_flood_of_duplicates_is_counted_and_changes_nothing() {
     }
     std::thread::sleep(Duration::from_millis(300));
     let r = d.stop();
-    check(&r, "wing");
+    check(&r, "wing", &frames);
     assert_eq!(r.ingest.datagrams, 10 * frames.len() as u64);
     assert_eq!(r.ingest.out_of_order, 9 * 1601, "{:?}", r.ingest);
     assert_eq!(r.ring_drops, 0);
@@ -331,7 +346,7 @@ fn with_signing_telemetry_must_be_signed_and_every_frame_sent_is() {
     let r = d.stop();
     stop.store(true, Ordering::SeqCst);
     let back = rx.join().unwrap();
-    check(&r, "rudder");
+    check(&r, "rudder", &flight_bytes(DamageCase::Rudder, 41));
     assert_eq!(r.ingest.unsigned, unsigned_sent, "{:?}", r.ingest);
     assert_eq!(r.ingest.bad_signature, 0, "{:?}", r.ingest);
     // What came back: HEARTBEATs, the state changes and the damage alert, all signed.
