@@ -381,11 +381,10 @@ impl Projection {
         assert_eq!(out.len(), self.n_components, "output length");
         #[cfg(target_arch = "x86_64")]
         if let Some(half) = &self.half
-            && std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("f16c")
+            && can_stream_f16()
         {
-            // SAFETY: `project_f16c` only needs AVX2 and F16C, which the CPU has (checked
-            // just above).
+            // SAFETY: `project_f16c` only needs AVX2 and F16C, which the CPU has
+            // (`can_stream_f16`, just above).
             #[allow(unsafe_code)]
             unsafe {
                 self.project_f16c(half, x, out)
