@@ -157,8 +157,9 @@ pub struct AlertConfig {
     pub repeat_interval_s: f64,
     /// MAVLink system id the daemon sends as (usually the autopilot's own system).
     pub system_id: u8,
-    /// Also send the class probabilities every tick as NAMED_VALUE_FLOAT (`dm_nominal`,
-    /// `dm_wing`, `dm_elev`, `dm_stab`, `dm_rudder`, `dm_tail`) for ground-station graphs.
+    /// Also send the class probabilities of every window scored (one per tick period) as
+    /// NAMED_VALUE_FLOAT (`dm_nominal`, `dm_wing`, `dm_elev`, `dm_stab`, `dm_rudder`,
+    /// `dm_tail`) for ground-station graphs.
     pub named_value_float: bool,
 }
 

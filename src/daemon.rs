@@ -90,7 +90,7 @@ struct Handoff {
 enum Event {
     State(MonitorState),
     Damage(Detection),
-    /// Class probabilities of one tick (telemetry time of its newest sample).
+    /// Class probabilities of one scored window (telemetry time of its last sample).
     Proba(f64, [f32; MAX_CLASSES]),
 }
 

@@ -539,6 +539,10 @@ pub fn encode_native(t_s: f64, s: &Sample) -> [u8; NATIVE_LEN] {
     out
 }
 
+/// The latest telemetry time a native frame may carry, s (about 31 years; MAVLink's
+/// `time_boot_ms` ends at 49.7 days).
+pub const MAX_TELEMETRY_T_S: f64 = 1e9;
+
 /// Decode a native replay frame, counting what is wrong with a bad one.
 pub fn decode_native(buf: &[u8], counters: &mut Counters) -> Option<(f64, Sample)> {
     counters.datagrams += 1;
@@ -558,6 +562,12 @@ pub fn decode_native(buf: &[u8], counters: &mut Counters) -> Option<(f64, Sample
     }
     if !t.is_finite() || !finite(s) {
         counters.non_finite += 1;
+        return None;
+    }
+    // Telemetry time is seconds since the autopilot's boot or the replay's start: a negative
+    // or absurd one (past MAX_TELEMETRY_T_S) is a bad frame, not a flight.
+    if !(0.0..MAX_TELEMETRY_T_S).contains(&t) {
+        counters.bad_native += 1;
         return None;
     }
     Some((t, s))
@@ -764,7 +774,9 @@ pub struct Resampler {
     period_s: f64,
     max_gap_s: f64,
     prev: Option<(f64, Sample)>,
-    next_grid: f64,
+    /// Index of the next grid point: its time is `next_k x period_s`, multiplied rather than
+    /// summed so that hours of grid points stay on whole multiples of the period.
+    next_k: i64,
     /// A restart not yet passed on with a grid sample.
     pending_break: Option<Continuity>,
 }
@@ -792,7 +804,7 @@ impl Resampler {
             period_s: 1.0 / rate_hz,
             max_gap_s,
             prev: None,
-            next_grid: 0.0,
+            next_k: 0,
             pending_break: None,
         }
     }
@@ -823,14 +835,24 @@ impl Resampler {
             self.start(t, s, Continuity::Gap, &mut emit);
             return Continuity::Gap;
         }
-        while self.next_grid <= t + 1e-9 {
-            let f = ((self.next_grid - pt) / (t - pt)).clamp(0.0, 1.0);
+        // At most max_gap_s / period_s + 1 points: t - pt is at most max_gap_s here.
+        loop {
+            let g = self.grid_t(self.next_k);
+            if g > t + 1e-9 {
+                break;
+            }
+            let f = ((g - pt) / (t - pt)).clamp(0.0, 1.0);
             let c = self.pending_break.take().unwrap_or(Continuity::Continuous);
-            emit(self.next_grid, &lerp_sample(&ps, s, f), c);
-            self.next_grid += self.period_s;
+            emit(g, &lerp_sample(&ps, s, f), c);
+            self.next_k = self.next_k.saturating_add(1);
         }
         self.prev = Some((t, *s));
         Continuity::Continuous
+    }
+
+    /// Time of grid point `k`.
+    fn grid_t(&self, k: i64) -> f64 {
+        k as f64 * self.period_s
     }
 
     /// Restart the grid at `t`; the first grid sample after it carries `why`.
@@ -842,17 +864,21 @@ impl Resampler {
         emit: &mut impl FnMut(f64, &Sample, Continuity),
     ) {
         // Grid points at whole multiples of the period, so every flight's grid is the same.
-        let first = (t / self.period_s).ceil() * self.period_s;
+        // (The cast saturates; telemetry times are bounded well inside i64 at any rate.)
+        self.next_k = (t / self.period_s).ceil() as i64;
+        if (self.grid_t(self.next_k.saturating_sub(1)) - t).abs() < 1e-9 {
+            self.next_k -= 1;
+        }
         self.prev = Some((t, *s));
-        self.next_grid = first;
         self.pending_break = (why != Continuity::Continuous).then_some(why);
+        let first = self.grid_t(self.next_k);
         if (first - t).abs() < 1e-9 {
             emit(
                 first,
                 s,
                 self.pending_break.take().unwrap_or(Continuity::Continuous),
             );
-            self.next_grid += self.period_s;
+            self.next_k = self.next_k.saturating_add(1);
         }
     }
 }

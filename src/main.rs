@@ -683,23 +683,28 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
     for i in 0..w {
         core.push(f.time_s(i), &f.samples[i], Continuity::Continuous);
     }
-    let per_tick = ((model.tick_period_s * model.sample_rate_hz).round() as usize).max(1);
-    let dt = 1.0 / model.sample_rate_hz;
-    let (mut next, mut t) = (w, f.time_s(w - 1));
+    // The first window, not timed: each timed tick then scores the one window its samples end.
+    core.tick(f.time_s(w - 1));
+    // Samples pushed (grid index) and the next flight sample to replay.
+    let (mut pushed, mut next) = (w as u64, w);
     let mut us = Vec::with_capacity(a.ticks);
     // Nothing else runs in this process now, so every allocation counted is the tick's.
     let allocs_before = ALLOCATIONS.load(std::sync::atomic::Ordering::Relaxed);
-    for _ in 0..a.ticks {
-        for _ in 0..per_tick {
+    for k in 1..=a.ticks {
+        // Up to this tick's boundary: one window ends per tick at any sample rate.
+        let due =
+            w as u64 - 1 + (k as f64 * model.tick_period_s * model.sample_rate_hz).round() as u64;
+        while pushed <= due {
             if next == f.samples.len() {
                 next = 0;
             }
-            t += dt;
+            let t = pushed as f64 / model.sample_rate_hz;
             core.push(t, &f.samples[next], Continuity::Continuous);
             next += 1;
+            pushed += 1;
         }
         let t0 = Instant::now();
-        let o = core.tick(t);
+        let o = core.tick((pushed - 1) as f64 / model.sample_rate_hz);
         std::hint::black_box(o);
         us.push(t0.elapsed().as_secs_f64() * 1e6);
     }
@@ -708,7 +713,7 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
     us.sort_by(f64::total_cmp);
     let q = |p: f64| us[((us.len() - 1) as f64 * p).round() as usize];
     let alone = serde_json::json!({
-        "ticks": a.ticks, "median_us": q(0.5), "p99_us": q(0.99), "max_us": us[us.len() - 1],
+        "ticks": a.ticks, "windows_scored": core.windows_scored - 1, "median_us": q(0.5), "p99_us": q(0.99), "max_us": us[us.len() - 1],
         "allocations_per_tick": allocs_per_tick, "budget_share_median": q(0.5) / budget_us,
         "budget_share_median": q(0.5) / budget_us,
     });

@@ -32,7 +32,7 @@ use crate::telemetry::Sample;
 pub enum MonitorState {
     /// Not yet a whole window of telemetry.
     WarmingUp,
-    /// Scoring every tick.
+    /// Scoring a window every tick period.
     Monitoring,
     /// Telemetry stale or broken: not scoring.
     Degraded,
@@ -108,6 +108,13 @@ pub const MAX_PENDING_WINDOWS: usize = 8;
 /// Slack on telemetry times that should fall on the sample grid, s.
 const GRID_EPS_S: f64 = 1e-6;
 
+/// Index of the first period boundary whose window ends after the sample at `t`: boundaries
+/// before `t + dt/2` (less a slack for float rounding) end at or before it. Multiplied from
+/// indices, never summed, so hours of telemetry stay on the grid; the cast saturates.
+fn boundary_index(period_s: f64, rate_hz: f64, t: f64) -> i64 {
+    ((t + 0.5 / rate_hz - GRID_EPS_S) / period_s).ceil() as i64
+}
+
 /// The pure scorer.
 ///
 /// The rule is learned on windows one tick period apart in telemetry time ending on whole
@@ -136,8 +143,9 @@ pub struct ScorerCore {
     last_sample_t: Option<f64>,
     /// Telemetry time of the newest ATTITUDE that made no sample ([`Continuity::Unusable`]).
     last_unusable_t: Option<f64>,
-    /// The next period boundary whose window is not yet complete, telemetry time.
-    next_boundary_t: Option<f64>,
+    /// Index `m` of the next period boundary (telemetry time `m x period`) whose window is
+    /// not yet complete.
+    next_boundary: Option<i64>,
     /// Indices of the last samples of completed windows not yet scored, oldest first.
     pending: [u64; MAX_PENDING_WINDOWS],
     n_pending: usize,
@@ -177,7 +185,7 @@ impl ScorerCore {
             latched: None,
             last_sample_t: None,
             last_unusable_t: None,
-            next_boundary_t: None,
+            next_boundary: None,
             pending: [0; MAX_PENDING_WINDOWS],
             n_pending: 0,
             scored_since_break: false,
@@ -238,7 +246,7 @@ impl ScorerCore {
                 self.len = 0;
                 self.pushed = 0;
                 self.n_pending = 0;
-                self.next_boundary_t = None;
+                self.next_boundary = None;
                 self.scored_since_break = false;
                 self.rule.reset();
                 if continuity == Continuity::TimeJump {
@@ -256,21 +264,14 @@ impl ScorerCore {
         self.len = (self.len + 1).min(cap as usize);
         self.last_sample_t = Some(t);
         self.samples += 1;
-        // This sample is the last at or before every period boundary up to the next sample's
-        // time: those windows are complete.
-        let p = self.model.tick_period_s;
-        let dt = 1.0 / self.model.sample_rate_hz;
-        let w = self.window.len() as u64;
-        let mut b = self
-            .next_boundary_t
-            .unwrap_or_else(|| ((t - GRID_EPS_S) / p).ceil() * p);
-        let mut completed = false;
-        while b < t + dt - GRID_EPS_S {
-            completed = true;
-            b += p;
-        }
-        self.next_boundary_t = Some(b);
-        if completed && i + 1 >= w {
+        // Each period boundary's window ends at the sample nearest the boundary, the later of
+        // two equally near (as training's `sample_index` rounds): this sample ends the windows
+        // of the boundaries before t + dt/2 not yet ended. At most one at any sample rate of
+        // the tick rate or more.
+        let b = boundary_index(self.model.tick_period_s, self.model.sample_rate_hz, t);
+        let completed = self.next_boundary.is_some_and(|m| b > m);
+        self.next_boundary = Some(self.next_boundary.map_or(b, |m| m.max(b)));
+        if completed && i + 1 >= self.window.len() as u64 {
             if self.n_pending == MAX_PENDING_WINDOWS {
                 self.pending.copy_within(1.., 0);
                 self.n_pending -= 1;
@@ -342,15 +343,13 @@ impl ScorerCore {
         // to score: DEGRADED. WARMING_UP is only for a fresh stream still filling its window.
         let heard = self.last_sample_t.is_some() || self.last_unusable_t.is_some();
         let next = if !fresh && heard {
+            // Windows still waiting are older than the allowed age: never scored.
             self.rule.reset();
+            self.lagged_windows += self.n_pending as u64;
             self.n_pending = 0;
             MonitorState::Degraded
         } else {
-            let take = if self.n_pending > 2 {
-                2
-            } else {
-                self.n_pending.min(1)
-            };
+            let take = self.n_pending.min(2);
             for slot in scored.iter_mut().take(take) {
                 let end = self.pending[0];
                 self.pending.copy_within(1.., 0);
@@ -395,13 +394,16 @@ impl ScorerCore {
 }
 
 /// A clock driven by telemetry time instead of the wall clock: ticks fall on whole multiples
-/// of the tick period in telemetry time, and a tick at time T sees exactly the samples at or
-/// before T, as a wall-clock tick at T would. With it a recorded hour is scored in seconds with
-/// the decisions the wall clock would give (to within the phase of the wall schedule, one tick).
+/// of the tick period in telemetry time, and the tick at time T runs once the window of T has
+/// ended (at the sample nearest T) and before any later sample. So each tick scores exactly the
+/// window of its boundary, and a recorded hour is scored in seconds with the decisions the wall
+/// clock gives on the same samples: the same windows in the same order (only the wall-clock
+/// time at which each is scored differs).
 #[derive(Debug, Clone)]
 pub struct TelemetryClock {
     period_s: f64,
-    next_t: Option<f64>,
+    /// Index of the next tick: it falls at `next_k x period_s`.
+    next_k: Option<i64>,
     /// Ticks run.
     pub ticks: u64,
     /// Ticks not run inside a long silence (after the one that saw it go stale).
@@ -413,16 +415,17 @@ impl TelemetryClock {
     pub fn new(period_s: f64) -> TelemetryClock {
         TelemetryClock {
             period_s,
-            next_t: None,
+            next_k: None,
             ticks: 0,
             skipped: 0,
         }
     }
 
-    /// Feed one grid sample: first run the ticks due strictly before `t` (calling `on_tick`
-    /// with each tick's time and outcome), then push the sample. A time jump restarts the
-    /// schedule at the sample. In a silence longer than the allowed sample age only the ticks
-    /// up to the first that saw it go stale run; the rest are counted as skipped.
+    /// Feed one grid sample: first run the ticks due before it (those whose windows ended at
+    /// an earlier sample, calling `on_tick` with each tick's time and outcome), then push the
+    /// sample. A time jump restarts the schedule at the sample. In a silence longer than the
+    /// allowed sample age only the ticks up to the first that saw it go stale run; the rest are
+    /// counted as skipped.
     pub fn push(
         &mut self,
         core: &mut ScorerCore,
@@ -435,30 +438,33 @@ impl TelemetryClock {
             return;
         }
         if continuity == Continuity::TimeJump {
-            self.next_t = None;
+            self.next_k = None;
         }
         let p = self.period_s;
-        let mut next = self.next_t.unwrap_or_else(|| (t / p).ceil() * p);
+        let rate = core.model().sample_rate_hz;
+        // Ticks before this one: the windows they score ended at the previous sample or before.
+        let due = boundary_index(p, rate, t - 1.0 / rate);
+        let mut k = self.next_k.unwrap_or(due);
         let stale_after = core.last_heard_t().map(|l| l + core.max_age_s);
-        while next < t - 1e-9 {
-            let out = core.tick(next);
+        while k < due {
+            let tick_t = k as f64 * p;
+            let out = core.tick(tick_t);
             self.ticks += 1;
-            on_tick(next, &out);
-            if stale_after.is_some_and(|s| next > s) {
+            on_tick(tick_t, &out);
+            k += 1;
+            if stale_after.is_some_and(|s| tick_t > s) {
                 // Nothing changes until the next sample: jump to the last tick before it.
-                let last = ((t - 1e-9) / p).floor() * p;
-                let k = ((last - next) / p).round().max(0.0);
-                self.skipped += k as u64;
-                next += (k + 1.0) * p;
+                self.skipped += due.saturating_sub(k).max(0) as u64;
+                k = due;
                 break;
             }
-            next += p;
         }
-        self.next_t = Some(next);
+        self.next_k = Some(k);
         core.push(t, s, continuity);
     }
 
-    /// Run the ticks due up to and including telemetry time `t` (the end of a recording).
+    /// Run the ticks whose windows the last sample, at telemetry time `t`, ended (the end of
+    /// a recording).
     pub fn finish(
         &mut self,
         core: &mut ScorerCore,
@@ -466,14 +472,16 @@ impl TelemetryClock {
         mut on_tick: impl FnMut(f64, &TickOutcome),
     ) {
         let p = self.period_s;
-        let Some(mut next) = self.next_t else { return };
-        while next <= t + 1e-9 {
-            let out = core.tick(next);
+        let Some(mut k) = self.next_k else { return };
+        let due = boundary_index(p, core.model().sample_rate_hz, t);
+        while k < due {
+            let tick_t = k as f64 * p;
+            let out = core.tick(tick_t);
             self.ticks += 1;
-            on_tick(next, &out);
-            next += p;
+            on_tick(tick_t, &out);
+            k += 1;
         }
-        self.next_t = Some(next);
+        self.next_k = Some(k);
     }
 }
 
@@ -564,6 +572,13 @@ mod tests {
             m.lost_share() <= 1.0 && m.longest_us <= m.seconds * 1e6,
             "{m:?}"
         );
+    }
+
+    /// The paper's flight at design point `seed`.
+    fn paper_flight(seed: u64, case: DamageCase) -> crate::telemetry::Flight {
+        sim::simulate(&FlightSpec::paper(DesignPoint::from_seed(seed), case))
+            .unwrap()
+            .flight
     }
 
     /// Feed a simulated flight sample by sample and tick every 0.05 s of telemetry time.
@@ -757,12 +772,17 @@ mod tests {
             assert_eq!(got, want, "{name}");
             assert_eq!(det, want_det, "{name}");
             assert_eq!(det.unwrap().class, DamageCase::Tail, "{name}");
-            // Window ends one period apart, the last sample at or before each boundary.
-            let p = model.tick_period_s;
-            for (t, _) in &got {
-                let b = (t / p).ceil() * p;
-                assert!(b - t < 1.0 / model.sample_rate_hz - 1e-9, "{name}: {t}");
+            // Each window ends at the sample nearest its boundary (the later of two equally
+            // near, as training's `sample_index` rounds), boundaries one period apart.
+            let (p, dt) = (model.tick_period_s, 1.0 / model.sample_rate_hz);
+            for (k, (t, _)) in got.iter().enumerate() {
+                let b = (5.0 / p + k as f64).round() * p;
+                assert!(
+                    t - b > -dt / 2.0 + 1e-9 && t - b <= dt / 2.0 + 1e-9,
+                    "{name}: window {k} ends at {t}, boundary {b}"
+                );
             }
+            assert!(got.windows(2).all(|w| w[1].0 > w[0].0), "{name}");
         }
     }
 
@@ -775,12 +795,7 @@ mod tests {
     #[test]
     fn late_or_repeated_telemetry_never_shows_the_rule_a_window_off_its_period() {
         let model = Arc::new(shipped_model().unwrap());
-        let f = sim::simulate(&FlightSpec::paper(
-            DesignPoint::from_seed(52),
-            DamageCase::Elevator,
-        ))
-        .unwrap()
-        .flight;
+        let f = paper_flight(52, DamageCase::Elevator);
         let at = |t: f64| (t * 200.0).round() as usize;
         // (index of the last sample pushed before each tick) for the two deliveries.
         let late: Vec<usize> = (0..at(5.0))
@@ -807,5 +822,51 @@ mod tests {
             assert_eq!(dets.len(), 1, "{what}: {dets:?}");
             assert_eq!(dets[0].class, DamageCase::Elevator, "{what}: {dets:?}");
         }
+    }
+
+    /// Windows the scorer fell too far behind on are dropped oldest first and counted, the
+    /// rest scored in order two a tick; stale telemetry drops the waiting ones (counted); a
+    /// gap empties the queue with the history.
+    #[test]
+    fn the_pending_windows_are_bounded_counted_when_dropped_and_cleared_by_breaks() {
+        let model = Arc::new(shipped_model().unwrap());
+        let f = paper_flight(3, DamageCase::Nominal);
+        let mut core = ScorerCore::new(model, 0.5);
+        let push = |core: &mut ScorerCore, r: std::ops::Range<usize>| {
+            for i in r {
+                core.push(f.time_s(i), &f.samples[i], Continuity::Continuous);
+            }
+        };
+        // 5 s and 12 periods without a tick: windows at 5.00 .. 5.60, 13 of them.
+        push(&mut core, 0..1121);
+        assert_eq!(core.pending_windows(), MAX_PENDING_WINDOWS);
+        assert_eq!(core.lagged_windows, 5);
+        let mut ends = Vec::new();
+        for _ in 0..4 {
+            let o = core.tick(f.time_s(1120));
+            assert_eq!(o.state, MonitorState::Monitoring);
+            ends.extend(o.scored.iter().flatten().map(|w| w.end_t_s));
+        }
+        let want: Vec<f64> = (5..13).map(|k| f.time_s(1000 + 10 * k)).collect();
+        assert_eq!(ends, want);
+        assert_eq!(core.windows_scored, 8);
+        // A tick with nothing new scores nothing and keeps the state.
+        let o = core.tick(f.time_s(1120));
+        assert_eq!(
+            (o.scored, o.state),
+            ([None, None], MonitorState::Monitoring)
+        );
+        // Two more windows, then the telemetry goes stale before a tick: both dropped.
+        push(&mut core, 1121..1141);
+        assert_eq!(core.pending_windows(), 2);
+        let o = core.tick(f.time_s(1140) + 1.0);
+        assert_eq!(o.state, MonitorState::Degraded);
+        assert_eq!((core.pending_windows(), core.lagged_windows), (0, 7));
+        // A gap with windows waiting: the history and the queue start again.
+        push(&mut core, 1141..1161);
+        assert_eq!(core.pending_windows(), 2);
+        core.push(f.time_s(1400), &f.samples[1400], Continuity::Gap);
+        assert_eq!((core.pending_windows(), core.breaks), (0, 1));
+        assert_eq!(core.tick(f.time_s(1400)).state, MonitorState::WarmingUp);
     }
 }

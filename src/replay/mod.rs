@@ -404,7 +404,7 @@ pub struct OfflineReport {
     pub ticks: u64,
     /// Ticks skipped inside long silences.
     pub skipped_ticks: u64,
-    /// Every damage alert: class, probability, telemetry time of the tick's newest sample.
+    /// Every damage alert: class, probability, telemetry time of the window's last sample.
     pub alerts: Vec<OfflineAlert>,
     /// Every state change: telemetry time of the tick, new state.
     pub states: Vec<(f64, MonitorState)>,
@@ -425,7 +425,7 @@ pub struct OfflineAlert {
     pub class: &'static str,
     /// Its probability.
     pub probability: f32,
-    /// Telemetry time of the newest sample in the window, s.
+    /// Telemetry time of the window's last sample, s.
     pub telemetry_t_s: f64,
     /// Telemetry time of the tick, s.
     pub tick_t_s: f64,
