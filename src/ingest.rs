@@ -981,6 +981,34 @@ mod tests {
         n[20..28].copy_from_slice(&f64::INFINITY.to_le_bytes());
         assert_eq!(decode_native(&n, &mut c), None);
         assert_eq!(c.non_finite, 1);
+        // A time no flight has: before the start, or past MAX_TELEMETRY_T_S.
+        for t in [-0.001, MAX_TELEMETRY_T_S, 1e300] {
+            assert_eq!(decode_native(&encode_native(t, &s), &mut c), None, "{t}");
+        }
+        assert_eq!(c.bad_native, 5);
+        assert!(decode_native(&encode_native(4.0e6, &s), &mut c).is_some());
+    }
+
+    /// Grid points are whole multiples of the period however long the stream runs: an hour at
+    /// 200 Hz from a time_boot_ms of 45 days (where a running sum of 0.005 s steps drifts
+    /// 80 us, 0.016 periods, off the grid), fed by uneven 50 Hz samples.
+    #[test]
+    fn the_grid_stays_on_whole_multiples_of_the_period_over_long_uptimes() {
+        let mut r = Resampler::new(200.0, 0.25);
+        let t0 = 45.0 * 86400.0;
+        let s = [0.0; N_CHANNELS];
+        let (mut n, mut worst) = (0u64, 0.0f64);
+        for i in 0..(3600 * 50) {
+            let jitter = [0.0, 0.003, -0.002, 0.001][i % 4];
+            let t = t0 + i as f64 * 0.02 + jitter;
+            r.push(t, &s, |g, _, c| {
+                assert_eq!(c, Continuity::Continuous);
+                worst = worst.max((g * 200.0 - (g * 200.0).round()).abs());
+                n += 1;
+            });
+        }
+        assert!(n > 3600 * 200 - 10, "{n}");
+        assert!(worst < 1e-6, "grid points {worst} periods off the grid");
     }
 
     #[test]
