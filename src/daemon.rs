@@ -111,8 +111,9 @@ pub struct Report {
     pub overruns: u64,
     /// Windows scored: one per tick period of telemetry, whichever tick scored it.
     pub windows_scored: u64,
-    /// Windows dropped unscored because the scorer fell more than
-    /// [`crate::scorer::MAX_PENDING_WINDOWS`] periods behind the telemetry.
+    /// Windows dropped unscored: the scorer fell more than
+    /// [`crate::scorer::MAX_PENDING_WINDOWS`] periods behind the telemetry, or it went stale
+    /// while they waited.
     pub lagged_windows: u64,
     /// Ticks that scored two windows, catching up after the telemetry arrived late.
     pub catch_up_ticks: u64,
@@ -839,27 +840,15 @@ fn telemetry_loop(
             std::thread::sleep(Duration::from_micros(500));
             continue;
         };
-        let mut outs: [Option<TickOutcome>; 4] = [None; 4];
-        let mut n = 0usize;
-        let mut extra = 0u64;
-        let t0 = Instant::now();
+        // Every tick goes to the book as it runs (the clock lends the core for it), so none is
+        // lost however many one sample brings (a silence brings up to max_age_s of them).
+        let mut since = Instant::now();
         let before = clock.skipped;
-        clock.push(&mut core, h.t, &h.sample, h.continuity, |_, o| {
-            if n < outs.len() {
-                outs[n] = Some(*o);
-                n += 1;
-            } else {
-                extra += 1;
-            }
+        clock.push(&mut core, h.t, &h.sample, h.continuity, |_, o, core| {
+            book.tick(core, o, since.elapsed(), Duration::ZERO);
+            since = Instant::now();
         });
-        let compute = t0.elapsed() / (n as u32).max(1);
         book.stats.skipped += clock.skipped - before;
-        // More than 4 ticks before one sample only happens in a silence; they are all the
-        // same DEGRADED tick, counted but not passed on again.
-        book.stats.skipped += extra;
-        for o in outs.iter().flatten() {
-            book.tick(&core, o, compute, Duration::ZERO);
-        }
     }
     book.stats
 }

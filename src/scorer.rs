@@ -117,15 +117,16 @@ fn boundary_index(period_s: f64, rate_hz: f64, t: f64) -> i64 {
 
 /// The pure scorer.
 ///
-/// The rule is learned on windows one tick period apart in telemetry time ending on whole
-/// multiples of the period, and so is what it sees here, however the telemetry arrives: a
-/// sample completes the window of each period boundary it is the last sample at or before,
-/// and each tick scores the completed windows in order, each exactly once. So a tick that finds
-/// no new window scores nothing (telemetry lagging by a few milliseconds does not repeat a
-/// window to the rule), and a tick that finds several (telemetry arriving in a bunch) scores
-/// the oldest, or the two oldest when it is more than one period behind, so that one tick's
-/// work stays bounded and the scorer catches up within a few ticks. The decisions are then
-/// those of the telemetry clock ([`TelemetryClock`]) on the same samples, wall clock or not.
+/// The rule is learned on windows one tick period apart in telemetry time, each ending at the
+/// sample nearest a whole multiple of the period, and so is what it sees here, however the
+/// telemetry arrives: the sample nearest a period boundary (the later of two equally near)
+/// completes that boundary's window, and each tick scores the completed windows in order, each
+/// exactly once. So a tick that finds no new window scores nothing (telemetry lagging by a few
+/// milliseconds does not repeat a window to the rule), and a tick that finds several (telemetry
+/// arriving in a bunch) scores the two oldest, so that one tick's work stays bounded and the
+/// scorer catches up within a few ticks. The decisions are then those of the telemetry clock
+/// ([`TelemetryClock`]) on the same samples, wall clock or not, unless windows were dropped
+/// ([`ScorerCore::lagged_windows`]).
 #[derive(Debug)]
 pub struct ScorerCore {
     model: std::sync::Arc<Model>,
@@ -160,8 +161,8 @@ pub struct ScorerCore {
     pub breaks: u64,
     /// Windows scored.
     pub windows_scored: u64,
-    /// Completed windows dropped unscored because the scorer fell more than
-    /// [`MAX_PENDING_WINDOWS`] behind.
+    /// Completed windows dropped unscored: the scorer fell more than [`MAX_PENDING_WINDOWS`]
+    /// behind, or the telemetry went stale while they waited.
     pub lagged_windows: u64,
 }
 
@@ -330,8 +331,8 @@ impl ScorerCore {
     }
 
     /// One tick at telemetry-clock time `now_t` (the time the newest sample should have by
-    /// now): score the oldest completed window (the two oldest when more than one period
-    /// behind), apply the rule, update the state. Allocation-free.
+    /// now): score the oldest completed window (the two oldest when two or more wait), apply
+    /// the rule, update the state. Allocation-free.
     pub fn tick(&mut self, now_t: f64) -> TickOutcome {
         let before = self.state;
         let mut detection = None;
@@ -432,7 +433,7 @@ impl TelemetryClock {
         t: f64,
         s: &Sample,
         continuity: Continuity,
-        mut on_tick: impl FnMut(f64, &TickOutcome),
+        mut on_tick: impl FnMut(f64, &TickOutcome, &ScorerCore),
     ) {
         if continuity == Continuity::Dropped {
             return;
@@ -443,14 +444,25 @@ impl TelemetryClock {
         let p = self.period_s;
         let rate = core.model().sample_rate_hz;
         // Ticks before this one: the windows they score ended at the previous sample or before.
-        let due = boundary_index(p, rate, t - 1.0 / rate);
+        let mut due = boundary_index(p, rate, t - 1.0 / rate);
+        // An ATTITUDE that made no sample: the resampler may still fill the grid up to it from
+        // the next good sample, so the ticks it passed run only once they are past the allowed
+        // age (they find the telemetry stale, and nothing can fill them any more).
+        if continuity == Continuity::Unusable
+            && let Some(l) = core.last_sample_t()
+        {
+            let stale_from = (((l + core.max_age_s) / p).floor() as i64).saturating_add(1);
+            if due <= stale_from {
+                due = due.min(self.next_k.unwrap_or(due));
+            }
+        }
         let mut k = self.next_k.unwrap_or(due);
         let stale_after = core.last_heard_t().map(|l| l + core.max_age_s);
         while k < due {
             let tick_t = k as f64 * p;
             let out = core.tick(tick_t);
             self.ticks += 1;
-            on_tick(tick_t, &out);
+            on_tick(tick_t, &out, core);
             k += 1;
             if stale_after.is_some_and(|s| tick_t > s) {
                 // Nothing changes until the next sample: jump to the last tick before it.
@@ -469,7 +481,7 @@ impl TelemetryClock {
         &mut self,
         core: &mut ScorerCore,
         t: f64,
-        mut on_tick: impl FnMut(f64, &TickOutcome),
+        mut on_tick: impl FnMut(f64, &TickOutcome, &ScorerCore),
     ) {
         let p = self.period_s;
         let Some(mut k) = self.next_k else { return };
@@ -478,7 +490,7 @@ impl TelemetryClock {
             let tick_t = k as f64 * p;
             let out = core.tick(tick_t);
             self.ticks += 1;
-            on_tick(tick_t, &out);
+            on_tick(tick_t, &out, core);
             k += 1;
         }
         self.next_k = Some(k);
@@ -680,11 +692,15 @@ mod tests {
         let mut clock = TelemetryClock::new(period);
         let mut ticks = Vec::new();
         for (i, s) in f.samples.iter().enumerate() {
-            clock.push(&mut core, f.time_s(i), s, Continuity::Continuous, |t, o| {
-                ticks.push((t, *o))
-            });
+            clock.push(
+                &mut core,
+                f.time_s(i),
+                s,
+                Continuity::Continuous,
+                |t, o, _| ticks.push((t, *o)),
+            );
         }
-        clock.finish(&mut core, f.time_s(f.samples.len() - 1), |t, o| {
+        clock.finish(&mut core, f.time_s(f.samples.len() - 1), |t, o, _| {
             ticks.push((t, *o))
         });
         // One tick per period over the flight, on whole multiples of the period.
@@ -705,8 +721,8 @@ mod tests {
         let mut clock = TelemetryClock::new(period);
         let mut states = Vec::new();
         let s = f.samples[0];
-        clock.push(&mut core, 0.0, &s, Continuity::Continuous, |_, _| {});
-        clock.push(&mut core, 100.0, &s, Continuity::Gap, |t, o| {
+        clock.push(&mut core, 0.0, &s, Continuity::Continuous, |_, _, _| {});
+        clock.push(&mut core, 100.0, &s, Continuity::Gap, |t, o, _| {
             states.push((t, o.state))
         });
         assert_eq!(states.last().unwrap().1, MonitorState::Degraded);
@@ -729,11 +745,15 @@ mod tests {
             det = det.or(o.detection);
         };
         for (i, s) in f.samples.iter().enumerate() {
-            clock.push(&mut core, f.time_s(i), s, Continuity::Continuous, |_, o| {
-                note(o)
-            });
+            clock.push(
+                &mut core,
+                f.time_s(i),
+                s,
+                Continuity::Continuous,
+                |_, o, _| note(o),
+            );
         }
-        clock.finish(&mut core, f.time_s(f.samples.len() - 1), |_, o| note(o));
+        clock.finish(&mut core, f.time_s(f.samples.len() - 1), |_, o, _| note(o));
         (scored, det)
     }
 
@@ -868,5 +888,42 @@ mod tests {
         core.push(f.time_s(1400), &f.samples[1400], Continuity::Gap);
         assert_eq!((core.pending_windows(), core.breaks), (0, 1));
         assert_eq!(core.tick(f.time_s(1400)).state, MonitorState::WarmingUp);
+    }
+
+    /// An ATTITUDE that made no sample, between two good ones the resampler joins, does not run
+    /// the ticks it passes early: each tick still scores its own window, one each.
+    #[test]
+    fn an_unusable_attitude_inside_the_allowed_gap_does_not_run_ticks_early() {
+        let model = Arc::new(shipped_model().unwrap());
+        let f = paper_flight(4, DamageCase::Nominal);
+        let mut core = ScorerCore::new(model.clone(), 0.5);
+        let mut clock = TelemetryClock::new(model.tick_period_s);
+        let mut per_tick = Vec::new();
+        let mut note = |t: f64, o: &TickOutcome| {
+            per_tick.push((t, o.scored.iter().flatten().count()));
+        };
+        for i in 0..f.samples.len() {
+            if i == 1213 {
+                // After the good sample at 6.060 and past the boundary at 6.10, before the
+                // resampler fills the grid up to it (from the next good sample).
+                clock.push(
+                    &mut core,
+                    6.106,
+                    &f.samples[0],
+                    Continuity::Unusable,
+                    |t, o, _| note(t, o),
+                );
+            }
+            clock.push(
+                &mut core,
+                f.time_s(i),
+                &f.samples[i],
+                Continuity::Continuous,
+                |t, o, _| note(t, o),
+            );
+        }
+        let after: Vec<_> = per_tick.iter().filter(|(t, _)| *t > 5.0 - 1e-9).collect();
+        assert_eq!(after.len(), 60);
+        assert!(after.iter().all(|(_, n)| *n == 1), "{after:?}");
     }
 }

@@ -162,7 +162,8 @@ pub struct SoakReport {
     pub skipped_ticks: u64,
     /// Ticks that scored two windows (catching up on late telemetry).
     pub catch_up_ticks: u64,
-    /// Windows dropped unscored (the scorer more than 8 periods behind the telemetry).
+    /// Windows dropped unscored (the scorer more than 8 periods behind the telemetry, or the
+    /// telemetry stale while they waited).
     pub lagged_windows: u64,
     /// Tick compute time, us.
     pub tick_compute_us: Spread,

@@ -480,12 +480,12 @@ pub fn score_frames<'a>(
                     report.telemetry_s += t - l;
                 }
                 last_t = Some(t);
-                clock.push(&mut core, t, s, c, |tt, o| on_tick(&mut report, tt, o));
+                clock.push(&mut core, t, s, c, |tt, o, _| on_tick(&mut report, tt, o));
             },
         );
     }
     if let Some(t) = last_t {
-        clock.finish(&mut core, t, |tt, o| on_tick(&mut report, tt, o));
+        clock.finish(&mut core, t, |tt, o, _| on_tick(&mut report, tt, o));
     }
     report.ingest = pipeline.counters;
     report.stale_samples = pipeline.assembler.stale;
