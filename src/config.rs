@@ -68,6 +68,9 @@ pub struct ModelConfig {
     pub path: Option<PathBuf>,
 }
 
+/// The longest `ingest.max_gap_s` allowed, s.
+pub const MAX_GAP_LIMIT_S: f64 = 10.0;
+
 /// Telemetry input.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -83,7 +86,8 @@ pub struct IngestConfig {
     pub queue_capacity: usize,
     /// A message group (position, airspeed, air data) older than this makes samples stale, s.
     pub stale_s: f64,
-    /// A longer silence between samples restarts the window, s.
+    /// A longer silence between samples restarts the window, s (at most
+    /// [`MAX_GAP_LIMIT_S`]: the resampler interpolates across anything shorter).
     pub max_gap_s: f64,
     /// Ask the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL) to send ATTITUDE, GLOBAL_POSITION_INT,
     /// VFR_HUD and AOA_SSA at this rate, Hz; 0: do not ask.
@@ -300,6 +304,12 @@ impl Config {
                 p.push(format!("{k} must be a positive number of seconds, got {v}"));
             }
         }
+        if self.ingest.max_gap_s > MAX_GAP_LIMIT_S {
+            p.push(format!(
+                "ingest.max_gap_s must be at most {MAX_GAP_LIMIT_S} s (the resampler interpolates across any shorter silence), got {}",
+                self.ingest.max_gap_s
+            ));
+        }
         if self.alerts.file.as_os_str().is_empty() {
             p.push("alerts.file must name a file".into());
         }
@@ -385,7 +395,7 @@ mod tests {
             Config::from_toml_str("[ingest]\nlisten_port = 5\n", Path::new("a.toml")).unwrap_err();
         assert!(e.to_string().contains("listen_port"), "{e}");
         let e = Config::from_toml_str(
-            "[ingest]\nlisten = \"quic:1.2.3.4:5\"\nqueue_capacity = 0\n[scorer]\nmax_age_s = -1\n",
+            "[ingest]\nlisten = \"quic:1.2.3.4:5\"\nqueue_capacity = 0\nmax_gap_s = 1e6\n[scorer]\nmax_age_s = -1\n",
             Path::new("b.toml"),
         )
         .unwrap_err();
@@ -394,6 +404,7 @@ mod tests {
             s.contains("b.toml")
                 && s.contains("udpin")
                 && s.contains("queue_capacity")
+                && s.contains("max_gap_s must be at most 10")
                 && s.contains("max_age_s"),
             "{s}"
         );

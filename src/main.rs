@@ -715,7 +715,6 @@ fn run_bench(a: &BenchArgs) -> Result<u8> {
     let alone = serde_json::json!({
         "ticks": a.ticks, "windows_scored": core.windows_scored - 1, "median_us": q(0.5), "p99_us": q(0.99), "max_us": us[us.len() - 1],
         "allocations_per_tick": allocs_per_tick, "budget_share_median": q(0.5) / budget_us,
-        "budget_share_median": q(0.5) / budget_us,
     });
     let mut live = serde_json::Value::Null;
     if a.seconds > 0.0 {
