@@ -3,8 +3,8 @@
 //! [`ScorerCore`] is pure and synchronous: samples on the model's grid go in through
 //! [`ScorerCore::push`], and [`ScorerCore::tick`] scores the windows completed since the last
 //! tick (features -> PCA -> forest -> rule) and returns the monitor's state and any alert.
-//! The windows are the ones the rule was learned on: 5 s ending on whole multiples of the tick
-//! period in telemetry time, one period apart, each scored once and in order however the
+//! The windows are the ones the rule was learned on: 5 s ending at the sample nearest each
+//! whole multiple of the tick period in telemetry time, one period apart, each scored once and in order however the
 //! telemetry arrives (late, bunched or not at all for a tick). It keeps its own history in a
 //! fixed ring and copies each window out into a buffer sized once, so a tick allocates nothing
 //! and takes no lock.
@@ -90,13 +90,6 @@ pub struct ScoredWindow {
     pub end_t_s: f64,
     /// Class probabilities.
     pub proba: [f32; MAX_CLASSES],
-}
-
-impl TickOutcome {
-    /// The newest window the tick scored.
-    pub fn newest(&self) -> Option<&ScoredWindow> {
-        self.scored.iter().rev().flatten().next()
-    }
 }
 
 /// Windows a tick may still score after the scorer fell behind the telemetry (a stall of the
@@ -305,7 +298,8 @@ impl ScorerCore {
     }
 
     /// Score the window ending at sample `end` and put it to the rule.
-    fn score(&mut self, end: u64) -> ([f32; MAX_CLASSES], Option<Detection>) {
+    fn score(&mut self, end: u64) -> (ScoredWindow, Option<Detection>) {
+        let end_t_s = self.ring_t[(end % self.ring.len() as u64) as usize];
         self.copy_window(end);
         self.model.score(&self.window, &mut self.scratch);
         self.windows_scored += 1;
@@ -322,12 +316,12 @@ impl ScorerCore {
                     .copied()
                     .unwrap_or(DamageCase::Nominal),
                 probability: self.scratch.proba[k],
-                telemetry_t_s: self.ring_t[(end % self.ring.len() as u64) as usize],
+                telemetry_t_s: end_t_s,
             };
             self.latched = Some(d);
             detection = Some(d);
         }
-        (p, detection)
+        (ScoredWindow { end_t_s, proba: p }, detection)
     }
 
     /// One tick at telemetry-clock time `now_t` (the time the newest sample should have by
@@ -363,11 +357,8 @@ impl ScorerCore {
                     self.rule.reset();
                     continue;
                 }
-                let (proba, d) = self.score(end);
-                *slot = Some(ScoredWindow {
-                    end_t_s: self.ring_t[(end % self.ring.len() as u64) as usize],
-                    proba,
-                });
+                let (window, d) = self.score(end);
+                *slot = Some(window);
                 detection = detection.or(d);
             }
             if self.latched.is_some() {
