@@ -32,7 +32,7 @@
 //! | | [`alert`] | the alert record and log, STATUSTEXT, HEARTBEAT, NAMED_VALUE_FLOAT and SET_MESSAGE_INTERVAL frames |
 //! | service | [`daemon`], [`replay`] | the threads by stage around the pure core; recorded flights: flights as an autopilot sends them, paced sending, offline scoring |
 //! | tools (feature `sim`) | `sim`, `plot` | the bundled GTM simulator; the paper's figures |
-//! | | `soak`, `bench`, `demo` | the soak, the tick benchmark, the demo: each returns a typed report |
+//! | | `companion`, `soak`, `bench`, `demo` | a simulated flight as a companion computer receives it (its own message rates, jitter and latency, through [`ingest`]'s pipeline); the soak, the tick benchmark, the demo: each returns a typed report |
 //! | tools (feature `train`) | `train` | fitting only: dataset, PCA fit, forest fit, threshold search, evaluation through the daemon's scorer |
 //!
 //! The core is pure and synchronous: ingest's pipeline, the features, the scorer and the alert
@@ -74,6 +74,8 @@ pub mod sim;
 
 #[cfg(feature = "sim")]
 pub mod bench;
+#[cfg(feature = "sim")]
+pub mod companion;
 #[cfg(feature = "sim")]
 pub mod demo;
 #[cfg(feature = "sim")]

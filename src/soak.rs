@@ -41,6 +41,8 @@ pub struct SoakConfig {
     pub turbulence: Intensity,
     /// Sensor noise in the live flights.
     pub sensor_noise: bool,
+    /// Sensor noise as a multiple of the GTM 1-sigma values (with `sensor_noise`).
+    pub noise_scale: f64,
     /// Run a thread that burns a core meanwhile.
     pub burn_cpu: bool,
     /// Length of each live flight, s (drawn uniformly in this range). The simulator flies open
@@ -62,6 +64,7 @@ impl Default for SoakConfig {
             seed: 1,
             turbulence: Intensity::None,
             sensor_noise: false,
+            noise_scale: 1.0,
             burn_cpu: true,
             flight_s: (15.0, 25.0),
             nominal_hours: 10.0,
@@ -247,6 +250,7 @@ pub fn live_flight(cfg: &SoakConfig, i: u64) -> FlightSpec {
         duration_s,
         turbulence: cfg.turbulence,
         sensor_noise: cfg.sensor_noise,
+        noise_scale: cfg.noise_scale,
         noise_seed: derive(cfg.seed, 3, i),
         ..FlightSpec::paper(DesignPoint::from_seed(derive(cfg.seed, 4, i)), class)
     }

@@ -368,6 +368,72 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
     assert!(stderr(&o).contains("gale"), "{}", stderr(&o));
 }
 
+/// `evaluate --attitude-hz` receives each test flight as a companion computer does (its own
+/// message rates and jitter, through the daemon's ingest onto the model's grid), with the
+/// turbulence, noise and latency drawn per flight; a bad range exits 64 naming its flag, and a
+/// link option without `--attitude-hz` is a usage error.
+#[test]
+#[cfg(feature = "train")]
+fn evaluate_receives_flights_as_a_companion_computer_does() {
+    let dir = Dir::new("evaluate-companion");
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-bank45-anytime.bin");
+    let out = dir.join("ev");
+    let out_s = out.to_str().unwrap();
+    let args = |extra: &[&'static str]| {
+        let mut v = vec![
+            "evaluate",
+            "--model",
+            model,
+            "--scenario",
+            "closed-loop",
+            "--seed",
+            "33",
+            "--flights-per-class",
+            "2",
+            "--duration-s",
+            "30",
+            "--onset-range-s",
+            "12:25",
+        ];
+        v.extend_from_slice(extra);
+        v.extend_from_slice(&["--out", out_s]);
+        v
+    };
+    let a = args(&[
+        "--attitude-hz",
+        "25",
+        "--position-hz",
+        "10",
+        "--mix-w20-kt",
+        "0:30",
+        "--mix-noise",
+        "0:2",
+        "--mix-latency-ms",
+        "0:40",
+    ]);
+    let o = run(&a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(m["flights"], 12, "{m}");
+    let a = args(&["--mix-noise", "3:1"]);
+    let o = run(&a);
+    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--mix-noise `3:1`"), "{}", stderr(&o));
+    let a = args(&["--attitude-hz", "500"]);
+    let o = run(&a);
+    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("ATTITUDE rate 500 Hz"),
+        "{}",
+        stderr(&o)
+    );
+    let a = args(&["--jitter-ms", "3"]);
+    let o = run(&a);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--attitude-hz"), "{}", stderr(&o));
+}
+
 /// A tick rate whose period does not divide the 5 s window is refused before any flight is
 /// simulated (evaluation labels the k-th window by window + k periods), with exit 64.
 #[test]

@@ -26,13 +26,14 @@ const LAYERS: &[(&str, u32)] = &[
     ("plot", 2),
     ("sim", 2),
     ("bench", 7),
+    ("companion", 7),
     ("demo", 7),
     ("soak", 7),
     ("train", 7),
 ];
 
 /// The tools: built only with the `sim` / `train` features, never imported by the onboard core.
-const TOOLS: &[&str] = &["sim", "plot", "bench", "demo", "soak", "train"];
+const TOOLS: &[&str] = &["sim", "plot", "bench", "companion", "demo", "soak", "train"];
 
 fn rank(m: &str) -> Option<u32> {
     LAYERS.iter().find(|(n, _)| *n == m).map(|&(_, r)| r)

@@ -95,6 +95,71 @@ impl RatesArgs {
     }
 }
 
+/// The air and the sensors of simulated flights.
+#[cfg(feature = "sim")]
+#[derive(clap::Args)]
+pub struct RealismArgs {
+    /// Turbulence: none; MIL-F-8785C light (W20 15 kt), moderate (30), severe (45) or a W20 in kt,
+    /// with rotary gusts; or NASA's presets nasa-light, nasa-moderate.
+    #[arg(long, default_value = "none")]
+    pub turbulence: Intensity,
+    /// Sensor noise (the GTM 1-sigma values).
+    #[arg(long)]
+    pub sensor_noise: bool,
+    /// Sensor noise at this multiple of the GTM 1-sigma values, 0 to 5 (0: none; implies
+    /// --sensor-noise, which is 1).
+    #[arg(long)]
+    pub noise_scale: Option<f64>,
+}
+
+#[cfg(feature = "sim")]
+impl RealismArgs {
+    /// Whether there is sensor noise, and its scale.
+    pub fn noise(&self) -> (bool, f64) {
+        (
+            self.sensor_noise || self.noise_scale.is_some_and(|s| s > 0.0),
+            self.noise_scale.unwrap_or(1.0),
+        )
+    }
+}
+
+/// Realism drawn per flight of a set, and the telemetry as a companion computer receives it.
+#[cfg(feature = "train")]
+#[derive(clap::Args)]
+pub struct SetRealismArgs {
+    /// Draw each flight's MIL-F-8785C W20 uniformly in A:B kt, e.g. 0:30 (overrides
+    /// --turbulence; below 0.5 kt: still air).
+    #[arg(long)]
+    pub mix_w20_kt: Option<String>,
+    /// Draw each flight's sensor-noise scale uniformly in A:B, e.g. 0:2 (overrides
+    /// --sensor-noise and --noise-scale).
+    #[arg(long)]
+    pub mix_noise: Option<String>,
+    /// Draw each flight's link latency uniformly in A:B ms, e.g. 0:50 (with --attitude-hz).
+    #[arg(long, requires = "attitude_hz")]
+    pub mix_latency_ms: Option<String>,
+    /// Receive each flight as a companion computer does: simulated at 200 Hz, sent as
+    /// ATTITUDE at this rate (and the other messages at theirs), with jitter, and resampled onto
+    /// the model's grid by the daemon's own ingest.
+    #[arg(long)]
+    pub attitude_hz: Option<f64>,
+    /// GLOBAL_POSITION_INT rate, Hz (default: --attitude-hz).
+    #[arg(long, requires = "attitude_hz")]
+    pub position_hz: Option<f64>,
+    /// VFR_HUD rate, Hz (default: --attitude-hz).
+    #[arg(long, requires = "attitude_hz")]
+    pub airspeed_hz: Option<f64>,
+    /// AOA_SSA rate, Hz (default: --attitude-hz).
+    #[arg(long, requires = "attitude_hz")]
+    pub air_data_hz: Option<f64>,
+    /// Largest scheduling delay of a message, ms (default 4).
+    #[arg(long, requires = "attitude_hz")]
+    pub jitter_ms: Option<f64>,
+    /// Age of the state each message carries, ms (default 0).
+    #[arg(long, requires = "attitude_hz")]
+    pub latency_ms: Option<f64>,
+}
+
 #[derive(clap::Args)]
 pub struct ReplayArgs {
     /// The recording: a MAVLink .tlog, or a .csv from `sim --out`.
@@ -161,13 +226,8 @@ pub struct SoakArgs {
     /// Model file (default: the embedded anytime model, trained for damage at any time).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Turbulence: none; MIL-F-8785C light (W20 15 kt), moderate (30), severe (45) or a W20 in kt,
-    /// with rotary gusts; or NASA's presets nasa-light, nasa-moderate.
-    #[arg(long, default_value = "none")]
-    pub turbulence: Intensity,
-    /// Sensor noise in the live flights.
-    #[arg(long)]
-    pub sensor_noise: bool,
+    #[command(flatten)]
+    pub realism: RealismArgs,
     /// Do not burn a core meanwhile.
     #[arg(long)]
     pub no_burn: bool,
@@ -200,17 +260,8 @@ pub struct SimArgs {
     /// Output sample rate, Hz (must divide 200).
     #[arg(long, default_value_t = 200.0)]
     pub rate_hz: f64,
-    /// Turbulence: none; MIL-F-8785C light (W20 15 kt), moderate (30), severe (45) or a W20 in kt,
-    /// with rotary gusts; or NASA's presets nasa-light, nasa-moderate.
-    #[arg(long, default_value = "none")]
-    pub turbulence: Intensity,
-    /// Add sensor noise with the GTM 1-sigma values.
-    #[arg(long)]
-    pub sensor_noise: bool,
-    /// Sensor noise at this multiple of the GTM 1-sigma values, 0 to 5 (0: none; overrides
-    /// --sensor-noise, which is 1).
-    #[arg(long)]
-    pub noise_scale: Option<f64>,
+    #[command(flatten)]
+    pub realism: RealismArgs,
     /// Where to write the flight CSV.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -229,6 +280,14 @@ pub struct SimArgs {
     pub speed: f64,
     #[command(flatten)]
     pub rates: RatesArgs,
+    /// Send the --tlog / --to stream as a companion computer receives it: each message
+    /// delayed by up to this many ms after its nominal time, at a seeded random phase (a 200 Hz
+    /// flight; rates default to 200 Hz).
+    #[arg(long)]
+    pub jitter_ms: Option<f64>,
+    /// With the companion stream: the age of the state each message carries, ms.
+    #[arg(long)]
+    pub latency_ms: Option<f64>,
 }
 
 #[cfg(feature = "sim")]
@@ -325,13 +384,14 @@ pub struct TrainArgs {
     /// Length of the training, validation and test flights, s.
     #[arg(long, default_value_t = 8.0)]
     pub train_duration_s: f64,
-    /// Turbulence: none; MIL-F-8785C light (W20 15 kt), moderate (30), severe (45) or a W20 in kt,
-    /// with rotary gusts; or NASA's presets nasa-light, nasa-moderate.
-    #[arg(long, default_value = "none")]
-    pub turbulence: Intensity,
-    /// Sensor noise in the training, validation and test flights (GTM 1-sigma values).
-    #[arg(long)]
-    pub sensor_noise: bool,
+    /// `paper` (the open-loop turn) or `closed-loop` (each flight's autopilot flies its own
+    /// seeded mission) for the training, validation and test flights.
+    #[arg(long, value_enum, default_value_t = Scenario::Paper)]
+    pub scenario: Scenario,
+    #[command(flatten)]
+    pub realism: RealismArgs,
+    #[command(flatten)]
+    pub set: SetRealismArgs,
     /// Length of the recent-change feature block, s (0: none, as the paper).
     #[arg(long, default_value_t = 0.5)]
     pub recent_s: f64,
@@ -356,6 +416,10 @@ pub struct TrainArgs {
     /// tick then streams half the bytes, with the same scores on every CPU).
     #[arg(long, default_value = "f32", value_parser = ["f32", "f16"])]
     pub basis_precision: String,
+    /// PCA route: `exact` (Gram matrix, n x n memory), `randomized` (Halko-Martinsson-Tropp,
+    /// streaming), or `auto` (exact up to 12000 windows).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "exact", "randomized"])]
+    pub pca: String,
     /// Write the training figures (CPVE, OOB error) and the test evaluation here.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -386,17 +450,10 @@ pub struct EvaluateArgs {
     /// Flight length, s.
     #[arg(long, default_value_t = 8.0)]
     pub duration_s: f64,
-    /// Turbulence: none; MIL-F-8785C light (W20 15 kt), moderate (30), severe (45) or a W20 in kt,
-    /// with rotary gusts; or NASA's presets nasa-light, nasa-moderate.
-    #[arg(long, default_value = "none")]
-    pub turbulence: Intensity,
-    /// Sensor noise in the test flights (GTM 1-sigma values).
-    #[arg(long)]
-    pub sensor_noise: bool,
-    /// Sensor noise at this multiple of the GTM 1-sigma values, 0 to 5 (0: none; overrides
-    /// --sensor-noise, which is 1).
-    #[arg(long)]
-    pub noise_scale: Option<f64>,
+    #[command(flatten)]
+    pub realism: RealismArgs,
+    #[command(flatten)]
+    pub set: SetRealismArgs,
     /// Output directory.
     #[arg(long)]
     pub out: PathBuf,
@@ -462,9 +519,8 @@ impl SimArgs {
             }
         }
         spec.rate_hz = self.rate_hz;
-        spec.turbulence = self.turbulence;
-        spec.sensor_noise = self.sensor_noise || self.noise_scale.is_some_and(|s| s > 0.0);
-        spec.noise_scale = self.noise_scale.unwrap_or(1.0);
+        spec.turbulence = self.realism.turbulence;
+        (spec.sensor_noise, spec.noise_scale) = self.realism.noise();
         spec.noise_seed = self.seed;
         Ok(spec)
     }

@@ -83,8 +83,25 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
         println!("wrote {}", out.display());
     }
     if a.tlog.is_some() || to.is_some() {
-        let frames = damage_monitor::replay::autopilot_frames(f, &a.rates.rates(), 1, 0.0)
-            .map_err(UsageError)?;
+        let frames = if a.jitter_ms.is_some() || a.latency_ms.is_some() {
+            let r = a.rates.rates();
+            let hz = r.attitude_hz.unwrap_or(f.rate_hz);
+            let link = damage_monitor::companion::Link {
+                attitude_hz: hz,
+                position_hz: r.position_hz.unwrap_or(hz),
+                airspeed_hz: r.airspeed_hz.unwrap_or(hz),
+                air_data_hz: r.air_data_hz.unwrap_or(hz),
+                jitter_ms: a
+                    .jitter_ms
+                    .unwrap_or(damage_monitor::companion::DEFAULT_JITTER_MS),
+                latency_ms: a.latency_ms.unwrap_or(0.0),
+            };
+            damage_monitor::companion::frames(f, &link, a.seed)
+                .map_err(|e| UsageError(e.to_string()))?
+        } else {
+            damage_monitor::replay::autopilot_frames(f, &a.rates.rates(), 1, 0.0)
+                .map_err(UsageError)?
+        };
         if let Some(path) = &a.tlog {
             use damage_monitor::tlog;
             // Receive timestamps as if the flight were recorded now.
@@ -151,8 +168,9 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
     let cfg = SoakConfig {
         duration_s: a.duration_s,
         seed: a.seed,
-        turbulence: a.turbulence,
-        sensor_noise: a.sensor_noise,
+        turbulence: a.realism.turbulence,
+        sensor_noise: a.realism.noise().0,
+        noise_scale: a.realism.noise().1,
         burn_cpu: !a.no_burn,
         nominal_hours: a.nominal_hours,
         ..SoakConfig::default()

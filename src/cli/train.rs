@@ -32,8 +32,10 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
         cfg.early_windows_s.clear();
     }
     cfg.recent_s = a.recent_s;
-    cfg.turbulence = a.turbulence;
-    cfg.sensor_noise = a.sensor_noise;
+    cfg.turbulence = a.realism.turbulence;
+    (cfg.sensor_noise, cfg.noise_scale) = a.realism.noise();
+    cfg.closed_loop = a.scenario == super::args::Scenario::ClosedLoop;
+    (cfg.mix, cfg.companion) = a.set.parse()?;
     cfg.duration_s = a.train_duration_s;
     if let Some(r) = &a.train_onset_range_s {
         let (x, y) = parse_range(r)?;
@@ -43,6 +45,11 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.long_period_s = a.long_period_s;
     cfg.pre_onset_step_s = a.pre_onset_step_s;
     cfg.half_precision_basis = a.basis_precision == "f16";
+    cfg.pca = match a.pca.as_str() {
+        "exact" => pipeline::PcaRoute::Exact,
+        "randomized" => pipeline::PcaRoute::Randomized,
+        _ => pipeline::PcaRoute::Auto,
+    };
     if let Some(r) = &a.rule {
         let bad = || {
             UsageError(format!(
@@ -110,9 +117,13 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
 }
 
 fn parse_range(s: &str) -> Result<(f64, f64)> {
+    parse_range_of("--onset-range-s", s, "5:20")
+}
+
+fn parse_range_of(flag: &str, s: &str, example: &str) -> Result<(f64, f64)> {
     let bad = || {
         UsageError(format!(
-            "--onset-range-s `{s}` must be A:B with 0 <= A <= B, e.g. 5:20"
+            "{flag} `{s}` must be A:B with 0 <= A <= B, e.g. {example}"
         ))
     };
     let (a, b) = s.split_once(':').ok_or_else(bad)?;
@@ -156,16 +167,19 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     if a.flights_per_class == 0 {
         bail!(UsageError("--flights-per-class must be at least 1".into()));
     }
+    let (mix, companion) = a.set.parse()?;
     let spec = dataset::SetSpec {
         seed: a.seed,
         flights_per_class: a.flights_per_class,
         onset,
         duration_s: a.duration_s,
         rate_hz: model.sample_rate_hz,
-        turbulence: a.turbulence,
-        sensor_noise: a.sensor_noise || a.noise_scale.is_some_and(|s| s > 0.0),
-        noise_scale: a.noise_scale.unwrap_or(1.0),
+        turbulence: a.realism.turbulence,
+        sensor_noise: a.realism.noise().0,
+        noise_scale: a.realism.noise().1,
         closed_loop: a.scenario == super::args::Scenario::ClosedLoop,
+        mix,
+        companion,
     };
     let flights = dataset::simulate_set(&spec)?;
     let traces = evaluate::traces(&model, &flights, true);
@@ -207,4 +221,54 @@ pub fn run_export(a: &ExportArgs) -> Result<u8> {
         s.out_dir.display()
     );
     Ok(0)
+}
+
+impl super::args::SetRealismArgs {
+    /// The per-flight draws and the companion link these arguments ask for.
+    fn parse(
+        &self,
+    ) -> Result<(
+        Option<damage_monitor::train::dataset::Mix>,
+        Option<damage_monitor::companion::Link>,
+    )> {
+        use damage_monitor::companion::{DEFAULT_JITTER_MS, Link};
+        let companion = match self.attitude_hz {
+            Some(hz) => {
+                let link = Link {
+                    attitude_hz: hz,
+                    position_hz: self.position_hz.unwrap_or(hz),
+                    airspeed_hz: self.airspeed_hz.unwrap_or(hz),
+                    air_data_hz: self.air_data_hz.unwrap_or(hz),
+                    jitter_ms: self.jitter_ms.unwrap_or(DEFAULT_JITTER_MS),
+                    latency_ms: self.latency_ms.unwrap_or(0.0),
+                };
+                let p = link.problems();
+                if !p.is_empty() {
+                    bail!(UsageError(format!("companion stream: {}", p.join("; "))));
+                }
+                Some(link)
+            }
+            None => None,
+        };
+        let any =
+            self.mix_w20_kt.is_some() || self.mix_noise.is_some() || self.mix_latency_ms.is_some();
+        if !any {
+            return Ok((None, companion));
+        }
+        let range = |flag: &str, v: &Option<String>, ex: &str| -> Result<Option<(f64, f64)>> {
+            v.as_deref()
+                .map(|s| parse_range_of(flag, s, ex))
+                .transpose()
+        };
+        let mix = damage_monitor::train::dataset::Mix {
+            w20_kt: range("--mix-w20-kt", &self.mix_w20_kt, "0:30")?,
+            noise_scale: range("--mix-noise", &self.mix_noise, "0:2")?,
+            latency_ms: range("--mix-latency-ms", &self.mix_latency_ms, "0:50")?,
+        };
+        let p = mix.problems();
+        if !p.is_empty() {
+            bail!(UsageError(p.join("; ")));
+        }
+        Ok((Some(mix), companion))
+    }
 }

@@ -5,6 +5,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
+use crate::companion::{self, Link};
 use crate::features::{self, FeatureSpec, ScaleFit};
 use crate::scorer::window_end_index;
 use crate::sim::{self, DamageCase, DesignPoint, FlightSpec, Intensity, SimError, latin_hypercube};
@@ -41,6 +42,57 @@ pub struct SetSpec {
     /// Closed loop: each flight's autopilot flies its own seeded mission
     /// ([`crate::sim::mission::Mission::generate`]) instead of the paper's open-loop turn.
     pub closed_loop: bool,
+    /// The telemetry as a companion computer receives it: each flight simulated at 200 Hz, sent
+    /// over this link and received through the daemon's ingest onto the `rate_hz` grid
+    /// ([`crate::companion`]). `None`: the simulator's samples at `rate_hz`, as the paper.
+    pub companion: Option<Link>,
+    /// Realism drawn per flight instead of the set's fixed `turbulence` and `noise_scale`.
+    pub mix: Option<Mix>,
+}
+
+/// Realism drawn per flight, uniformly in each range given (seeded by the set); a range not
+/// given keeps the set's own value.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Mix {
+    /// MIL-F-8785C W20, kt (with rotary gusts; below 0.5 kt: still air).
+    pub w20_kt: Option<(f64, f64)>,
+    /// Sensor noise as a multiple of the GTM 1-sigma values (0: none).
+    pub noise_scale: Option<(f64, f64)>,
+    /// Companion link latency, ms (with a companion link).
+    pub latency_ms: Option<(f64, f64)>,
+}
+
+impl Mix {
+    /// Every problem with the ranges, one sentence each.
+    pub fn problems(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut check = |name: &str, r: Option<(f64, f64)>, max: f64| {
+            if let Some((a, b)) = r
+                && !(a.is_finite() && b.is_finite() && 0.0 <= a && a <= b && b <= max)
+            {
+                out.push(format!(
+                    "{name} range {a}:{b} must satisfy 0 <= A <= B <= {max}"
+                ));
+            }
+        };
+        check("W20 (kt)", self.w20_kt, sim::turbulence::W20_MAX_KT);
+        check("noise scale", self.noise_scale, 5.0);
+        check("latency (ms)", self.latency_ms, 500.0);
+        out
+    }
+}
+
+/// The realism of one flight of a set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Realism {
+    /// Turbulence.
+    pub turbulence: Intensity,
+    /// Sensor noise.
+    pub sensor_noise: bool,
+    /// Sensor noise as a multiple of the GTM 1-sigma values (with `sensor_noise`).
+    pub noise_scale: f64,
+    /// The companion link, if any.
+    pub companion: Option<Link>,
 }
 
 impl SetSpec {
@@ -56,7 +108,49 @@ impl SetSpec {
             sensor_noise: false,
             noise_scale: 1.0,
             closed_loop: false,
+            companion: None,
+            mix: None,
         }
+    }
+
+    /// The realism of each of the set's `n` flights: the set's own, or drawn from its
+    /// [`Mix`] (a stream of its own, so a set without a mix draws exactly as before).
+    pub fn realism(&self, n: usize) -> Vec<Realism> {
+        let fixed = Realism {
+            turbulence: self.turbulence,
+            sensor_noise: self.sensor_noise,
+            noise_scale: self.noise_scale,
+            companion: self.companion,
+        };
+        let Some(m) = self.mix else {
+            return vec![fixed; n];
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ 0x7265_616c_6973_6d21);
+        (0..n)
+            .map(|_| {
+                // Three draws per flight whatever is mixed, so one range does not move the others.
+                let mut u = |r: Option<(f64, f64)>| {
+                    let x = rng.random::<f64>();
+                    r.map(|(a, b)| a + (b - a) * x)
+                };
+                let (w20, noise, latency) = (u(m.w20_kt), u(m.noise_scale), u(m.latency_ms));
+                let mut r = fixed;
+                if let Some(w) = w20 {
+                    r.turbulence = if w < 0.5 {
+                        Intensity::None
+                    } else {
+                        Intensity::MilSpec((w * 10.0).round() as u16)
+                    };
+                }
+                if let Some(x) = noise {
+                    (r.sensor_noise, r.noise_scale) = (x > 0.0, x);
+                }
+                if let (Some(ms), Some(l)) = (latency, r.companion.as_mut()) {
+                    l.latency_ms = ms;
+                }
+                r
+            })
+            .collect()
     }
 }
 
@@ -103,6 +197,13 @@ pub fn simulate_set_with_progress(
         })
         .map(|t| (t / sim::DT).round() * sim::DT)
         .collect();
+    if let Some(m) = &spec.mix
+        && let problems = m.problems()
+        && !problems.is_empty()
+    {
+        return Err(SimError::Invalid(problems.join("; ")));
+    }
+    let realism = spec.realism(n);
     (0..n)
         .into_par_iter()
         .map(|i| {
@@ -110,10 +211,15 @@ pub fn simulate_set_with_progress(
             let mut fs = FlightSpec::paper(design[i], class);
             fs.onset_s = onsets[i];
             fs.duration_s = spec.duration_s;
-            fs.rate_hz = spec.rate_hz;
-            fs.turbulence = spec.turbulence;
-            fs.sensor_noise = spec.sensor_noise;
-            fs.noise_scale = spec.noise_scale;
+            let r = realism[i];
+            fs.rate_hz = if r.companion.is_some() {
+                sim::SIM_RATE_HZ
+            } else {
+                spec.rate_hz
+            };
+            fs.turbulence = r.turbulence;
+            fs.sensor_noise = r.sensor_noise;
+            fs.noise_scale = r.noise_scale;
             fs.noise_seed = spec
                 .seed
                 .wrapping_mul(0x9e37_79b9_7f4a_7c15)
@@ -129,12 +235,16 @@ pub fn simulate_set_with_progress(
                 ));
             }
             let run = sim::simulate(&fs)?;
+            let flight = match &r.companion {
+                Some(link) => companion::through(&run.flight, link, fs.noise_seed, spec.rate_hz)?,
+                None => run.flight,
+            };
             progress.inc(1);
             Ok(LabeledFlight {
                 class,
                 onset_s: onsets[i],
                 design: design[i],
-                flight: run.flight,
+                flight,
             })
         })
         .collect()

@@ -25,7 +25,7 @@ pub const SEARCH_AFTER_ONSET_S: f64 = 2.0;
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trace {
     /// Tick times, s: the period boundary each scored window ends on, from the first full
-    /// window (`window_s + k * tick_period_s`).
+    /// window (`window_s + k * tick_period_s` for a record that starts at 0 s).
     pub t_s: Vec<f64>,
     /// Class probabilities, `t_s.len() x n_classes`, row-major.
     pub proba: Vec<f32>,
@@ -58,9 +58,17 @@ pub fn trace(model: &Arc<Model>, lf: &LabeledFlight, timed: bool) -> Trace {
         compute_us: Vec::new(),
         alert: None,
     };
-    let keep = |out: &TickOutcome, tr: &mut Trace| {
+    // The first tick is the first period boundary with a full window behind it: `window_s`
+    // for a record from 0 s, later for one that starts later (a companion stream's first
+    // whole sample).
+    let mut first_tick: Option<f64> = None;
+    let mut keep = |out: &TickOutcome, tr: &mut Trace| {
         for w in out.scored.iter().flatten() {
-            let t = model.window_s + tr.t_s.len() as f64 * model.tick_period_s;
+            let t0 = *first_tick.get_or_insert_with(|| {
+                let k = ((w.end_t_s - model.window_s) / model.tick_period_s).round();
+                model.window_s + k * model.tick_period_s
+            });
+            let t = t0 + tr.t_s.len() as f64 * model.tick_period_s;
             assert!(
                 (w.end_t_s - t).abs() <= half_sample,
                 "the scorer scored the window ending at {} s where the tick at {t} s was due",

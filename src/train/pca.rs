@@ -71,7 +71,7 @@ pub struct PcaFit {
     /// All nonzero singular values of the centred data, nonincreasing (for the CPVE plot).
     pub singular_values: Vec<f64>,
     /// `cpve[i] = sum_{k<=i} s_k^2 / sum_k s_k^2`, same length as `singular_values`; the last
-    /// entry is exactly 1.
+    /// entry is exactly 1 on the exact routes (the randomized one stops where its sketch does).
     pub cpve: Vec<f64>,
     /// Number of components kept: the smallest `t` with `cpve[t - 1] >= threshold`, capped by
     /// `max_components`.
@@ -193,20 +193,200 @@ pub fn fit_pca_thin_svd(
     in_fixed_pool(|| fit(x, n, p, cpve_threshold, max_components, Route::ThinSvd))
 }
 
-#[derive(Clone, Copy, Debug)]
-enum Route {
-    Gram,
-    ThinSvd,
-}
+/// Oversampling of the randomized route's sketch beyond the components it must resolve.
+pub const OVERSAMPLE: usize = 16;
+/// Power (subspace) iterations of the randomized route.
+pub const POWER_ITERATIONS: usize = 3;
+/// Rows of the data converted to `f64` and centred at a time by the randomized route.
+const BLOCK_ROWS: usize = 2048;
 
-fn fit(
+/// Fits PCA by the randomized range finder of Halko, Martinsson and Tropp (2011, algorithms
+/// 4.4 and 5.1) with [`POWER_ITERATIONS`] subspace iterations: the route for window matrices
+/// too large for the Gram matrix's `n x n` (see the module documentation).
+///
+/// The data are read in blocks of rows, converted to `f64` and centred on the fly, so the
+/// memory beyond `x` is a few `n x l` and `p x l` matrices (`l` = components sought plus
+/// [`OVERSAMPLE`]). The sketch starts at `l = 64 + OVERSAMPLE` columns (or `max_components +
+/// OVERSAMPLE`) and doubles until the CPVE threshold is reached among its leading
+/// `l - OVERSAMPLE` values or the rank is exhausted. The CPVE denominator is the exact total
+/// variance (the squared Frobenius norm of the centred data), so `cpve` is exact up to the
+/// sketch's accuracy of each `s_i`; it stops below 1 where the sketch stops. The Gaussian test
+/// matrix is drawn from `seed`, so the fit is deterministic like the exact routes.
+///
+/// # Errors
+///
+/// As for [`fit_pca`].
+pub fn fit_pca_randomized(
     x: &[f32],
     n: usize,
     p: usize,
     cpve_threshold: f64,
     max_components: Option<usize>,
-    route: Route,
+    seed: u64,
 ) -> Result<PcaFit, PcaError> {
+    in_fixed_pool(|| randomized(x, n, p, cpve_threshold, max_components, seed))
+}
+
+/// `Xc M` for a `p x l` matrix `M`: the centred data times `M`, `n x l`, block by block.
+fn centred_times(x: &[f32], p: usize, mean: &[f64], m: MatRef<'_, f64>, par: Par) -> Mat<f64> {
+    let n = x.len() / p;
+    let l = m.ncols();
+    let mut out = Mat::<f64>::zeros(n, l);
+    let mean_m = Mat::<f64>::from_fn(1, l, |_, j| (0..p).map(|i| mean[i] * m[(i, j)]).sum());
+    for (b, rows) in x.chunks(BLOCK_ROWS * p).enumerate() {
+        let nb = rows.len() / p;
+        let buf: Vec<f64> = rows.iter().map(|&v| f64::from(v)).collect();
+        let xb = MatRef::from_row_major_slice(&buf, nb, p);
+        let r0 = b * BLOCK_ROWS;
+        matmul(
+            out.as_mut().subrows_mut(r0, nb),
+            Accum::Replace,
+            xb,
+            m,
+            1.0,
+            par,
+        );
+        for i in r0..r0 + nb {
+            for j in 0..l {
+                out[(i, j)] -= mean_m[(0, j)];
+            }
+        }
+    }
+    out
+}
+
+/// `Xc' Q` for an `n x l` matrix `Q`: `p x l`, block by block in a fixed order.
+fn centred_t_times(x: &[f32], p: usize, mean: &[f64], q: MatRef<'_, f64>, par: Par) -> Mat<f64> {
+    let l = q.ncols();
+    let mut out = Mat::<f64>::zeros(p, l);
+    for (b, rows) in x.chunks(BLOCK_ROWS * p).enumerate() {
+        let nb = rows.len() / p;
+        let buf: Vec<f64> = rows.iter().map(|&v| f64::from(v)).collect();
+        let xb = MatRef::from_row_major_slice(&buf, nb, p);
+        matmul(
+            out.as_mut(),
+            if b == 0 { Accum::Replace } else { Accum::Add },
+            xb.transpose(),
+            q.subrows(b * BLOCK_ROWS, nb),
+            1.0,
+            par,
+        );
+    }
+    // Minus m (1' Q).
+    let col_sums: Vec<f64> = (0..l).map(|j| q.col(j).iter().sum()).collect();
+    for j in 0..l {
+        for i in 0..p {
+            out[(i, j)] -= mean[i] * col_sums[j];
+        }
+    }
+    out
+}
+
+fn orthonormal(m: &Mat<f64>) -> Mat<f64> {
+    m.as_ref().qr().compute_thin_Q()
+}
+
+fn randomized(
+    x: &[f32],
+    n: usize,
+    p: usize,
+    cpve_threshold: f64,
+    max_components: Option<usize>,
+    seed: u64,
+) -> Result<PcaFit, PcaError> {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    check(x, n, p, cpve_threshold, max_components)?;
+    let start = Instant::now();
+    let mean = column_mean(x, n, p)?;
+    // Exact total variance, summed block by block in order.
+    let total: f64 = x
+        .par_chunks(BLOCK_ROWS * p)
+        .map(|rows| {
+            rows.chunks_exact(p)
+                .map(|r| {
+                    r.iter()
+                        .zip(&mean)
+                        .map(|(&v, &m)| (f64::from(v) - m).powi(2))
+                        .sum::<f64>()
+                })
+                .sum::<f64>()
+        })
+        .collect::<Vec<f64>>()
+        .iter()
+        .sum();
+    if total <= 0.0 {
+        return Err(PcaError::ZeroVariance);
+    }
+    let par = Par::rayon(FAER_TASKS);
+    let full = n.min(p);
+    let mut l = (max_components.unwrap_or(64) + OVERSAMPLE).min(full);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7263_615f_7063_6121);
+    loop {
+        let omega = Mat::<f64>::from_fn(p, l, |_, _| StandardNormal.sample(&mut rng));
+        let mut q = orthonormal(&centred_times(x, p, &mean, omega.as_ref(), par));
+        for _ in 0..POWER_ITERATIONS {
+            let z = orthonormal(&centred_t_times(x, p, &mean, q.as_ref(), par));
+            q = orthonormal(&centred_times(x, p, &mean, z.as_ref(), par));
+        }
+        // B' = Xc' Q (p x l) = V S W': the axes are V's columns.
+        let bt = centred_t_times(x, p, &mean, q.as_ref(), par);
+        let svd = bt
+            .as_ref()
+            .thin_svd()
+            .map_err(|_| PcaError::NoConvergence("thin SVD of the sketch"))?;
+        let s: Vec<f64> = svd.S().column_vector().iter().copied().collect();
+        let s2: Vec<f64> = s.iter().map(|v| v * v).collect();
+        let rank_tol = RANK_TOL_FACTOR * n.max(p) as f64 * f64::EPSILON;
+        let r = nonzero_count(&s2, rank_tol);
+        if r == 0 {
+            return Err(PcaError::ZeroVariance);
+        }
+        let cp: Vec<f64> = s2[..r]
+            .iter()
+            .scan(0.0, |acc, v| {
+                *acc += v;
+                Some(*acc / total)
+            })
+            .collect();
+        let resolved = r.min(l.saturating_sub(OVERSAMPLE)).max(1);
+        let t = cp[..resolved]
+            .iter()
+            .position(|&v| v >= cpve_threshold)
+            .map(|i| i + 1);
+        let capped = max_components.is_some_and(|m| m <= resolved);
+        tracing::debug!(elapsed = ?start.elapsed(), l, ?t, "pca: randomized sketch");
+        if t.is_some() || capped || l == full || r < l {
+            let t = t
+                .unwrap_or(resolved)
+                .min(max_components.unwrap_or(usize::MAX))
+                .min(r);
+            let mut components = Vec::with_capacity(t * p);
+            for k in 0..t {
+                let mut axis: Vec<f64> = svd.U().col(k).iter().copied().collect();
+                fix_sign(&mut axis);
+                components.extend(axis.iter().map(|&v| v as f32));
+            }
+            return Ok(PcaFit {
+                mean: mean.iter().map(|&m| m as f32).collect(),
+                components,
+                singular_values: s[..r].to_vec(),
+                cpve: cp,
+                n_components: t,
+            });
+        }
+        l = (2 * l).min(full);
+    }
+}
+
+/// The argument checks every route shares.
+fn check(
+    x: &[f32],
+    n: usize,
+    p: usize,
+    cpve_threshold: f64,
+    max_components: Option<usize>,
+) -> Result<(), PcaError> {
     if n < 2 {
         return Err(PcaError::TooFewRows { n });
     }
@@ -222,6 +402,24 @@ fn fit(
     if max_components == Some(0) {
         return Err(PcaError::ZeroMaxComponents);
     }
+    Ok(())
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Route {
+    Gram,
+    ThinSvd,
+}
+
+fn fit(
+    x: &[f32],
+    n: usize,
+    p: usize,
+    cpve_threshold: f64,
+    max_components: Option<usize>,
+    route: Route,
+) -> Result<PcaFit, PcaError> {
+    check(x, n, p, cpve_threshold, max_components)?;
     let start = Instant::now();
     let mean = column_mean(x, n, p)?;
     // Xc' as a column-major p x n matrix: column i is centred window i, contiguous.
@@ -526,6 +724,47 @@ mod tests {
         for (a, b) in gram.cpve.iter().zip(&svd.cpve) {
             assert!((a - b).abs() < 1e-9);
         }
+    }
+
+    #[test]
+    fn randomized_route_matches_the_exact_one_on_the_leading_components() {
+        // More rows than one block, so the blocked products are exercised.
+        let (n, p) = (2600, 300);
+        let s: Vec<f64> = (0..20).map(|k| 50.0 * 0.8f64.powi(k)).collect();
+        let (x, _) = planted(4, n, p, &s, 0.05);
+        let exact = fit_pca(&x, n, p, 0.99, None).unwrap();
+        let rnd = fit_pca_randomized(&x, n, p, 0.99, None, 1).unwrap();
+        assert_eq!(rnd.n_components, exact.n_components);
+        assert_eq!(rnd.mean, exact.mean);
+        for k in 0..rnd.n_components {
+            let (a, b) = (exact.singular_values[k], rnd.singular_values[k]);
+            assert!(
+                (a - b).abs() <= 1e-6 * a,
+                "sigma_{k}: exact {a} randomized {b}"
+            );
+            assert!((exact.cpve[k] - rnd.cpve[k]).abs() < 1e-9, "cpve_{k}");
+            let d = dot(axis(&exact, k), axis(&rnd, k));
+            assert!(d > 0.9999, "axis {k}: cosine {d}");
+        }
+        // Seeded: the same seed gives the same bits, another the same fit to rounding.
+        assert_eq!(rnd, fit_pca_randomized(&x, n, p, 0.99, None, 1).unwrap());
+        let other = fit_pca_randomized(&x, n, p, 0.99, None, 2).unwrap();
+        assert_eq!(other.n_components, rnd.n_components);
+        // A threshold beyond the first sketch's 64 resolved values makes it grow.
+        let wide: Vec<f64> = (0..150).map(|k| 10.0 * 0.99f64.powi(k)).collect();
+        let (x, _) = planted(5, 400, 200, &wide, 0.01);
+        let exact = fit_pca(&x, 400, 200, 0.95, None).unwrap();
+        let rnd = fit_pca_randomized(&x, 400, 200, 0.95, None, 1).unwrap();
+        assert!(exact.n_components > 64, "{}", exact.n_components);
+        assert_eq!(rnd.n_components, exact.n_components);
+        assert_eq!(
+            fit_pca_randomized(&x, 3, 200, 0.95, None, 1),
+            Err(PcaError::Shape {
+                len: 80_000,
+                n: 3,
+                p: 200
+            })
+        );
     }
 
     #[test]

@@ -64,11 +64,23 @@ pub struct TrainConfig {
     pub turbulence: crate::sim::Intensity,
     /// Sensor noise in every set (off in the paper's protocol).
     pub sensor_noise: bool,
+    /// Sensor noise as a multiple of the GTM 1-sigma values (with `sensor_noise`).
+    pub noise_scale: f64,
+    /// Closed loop: each flight's autopilot flies its own seeded mission (off in the paper's
+    /// protocol: the open-loop turn).
+    pub closed_loop: bool,
+    /// Every set's telemetry as a companion computer receives it, through the daemon's
+    /// ingest (none in the paper's protocol: the simulator's samples).
+    pub companion: Option<crate::companion::Link>,
+    /// Realism drawn per flight in every set (none in the paper's protocol).
+    pub mix: Option<dataset::Mix>,
     /// Show progress bars.
     pub progress: bool,
     /// Use this alert rule instead of the one the validation search picks (the search still
     /// runs and its grid is reported).
     pub fixed_rule: Option<Rule>,
+    /// How the PCA basis is fitted.
+    pub pca: PcaRoute,
     /// Round the PCA basis to half precision (`f16`) before the training windows are
     /// projected, so the forest is grown on the scores the on-board tick computes from the
     /// half-size basis it streams (see [`crate::model::pca`]). Off in the paper's protocol.
@@ -100,9 +112,14 @@ impl TrainConfig {
             n_trees: 200,
             turbulence: crate::sim::Intensity::None,
             sensor_noise: false,
+            noise_scale: 1.0,
+            closed_loop: false,
+            companion: None,
+            mix: None,
             progress: false,
             fixed_rule: None,
             half_precision_basis: false,
+            pca: PcaRoute::Auto,
         }
     }
 
@@ -125,9 +142,56 @@ impl TrainConfig {
         s.duration_s = self.duration_s;
         s.turbulence = self.turbulence;
         s.sensor_noise = self.sensor_noise;
+        s.noise_scale = self.noise_scale;
+        s.closed_loop = self.closed_loop;
+        s.companion = self.companion;
+        s.mix = self.mix;
         s
     }
+
+    /// The air, the sensors and the stream of the sets, as the model card names them.
+    pub fn realism_name(&self) -> String {
+        let m = self.mix.unwrap_or_default();
+        let mut parts = Vec::new();
+        if self.closed_loop {
+            parts.push("closed loop".to_string());
+        }
+        parts.push(match m.w20_kt {
+            Some((a, b)) => format!("W20 {a}:{b} kt"),
+            None => self.turbulence.name(),
+        });
+        match (m.noise_scale, self.sensor_noise) {
+            (Some((a, b)), _) => parts.push(format!("noise {a}:{b}x")),
+            (None, true) => parts.push(format!("noise {}x", self.noise_scale)),
+            (None, false) => {}
+        }
+        if let Some(l) = &self.companion {
+            parts.push(format!("ATTITUDE {} Hz", l.attitude_hz));
+            match m.latency_ms {
+                Some((a, b)) => parts.push(format!("latency {a}:{b} ms")),
+                None if l.latency_ms > 0.0 => parts.push(format!("latency {} ms", l.latency_ms)),
+                None => {}
+            }
+        }
+        parts.join(", ")
+    }
 }
+
+/// How [`train`] fits the PCA basis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PcaRoute {
+    /// The exact Gram route up to [`EXACT_PCA_MAX_WINDOWS`] windows, the randomized one above.
+    #[default]
+    Auto,
+    /// The Gram route ([`fit_pca`]): exact, `n x n` memory.
+    Exact,
+    /// The randomized range finder ([`super::pca::fit_pca_randomized`]): streaming over the
+    /// windows, for large sets.
+    Randomized,
+}
+
+/// The most windows [`PcaRoute::Auto`] fits by the exact route (its Gram matrix is 1.2 GB).
+pub const EXACT_PCA_MAX_WINDOWS: usize = 12_000;
 
 /// What a training run produced besides the model: the figures' data.
 #[derive(Debug, Clone)]
@@ -324,7 +388,16 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     pb.finish_with_message(format!("window matrix {} x {}", w.n, w.p));
 
     let pb = stage(cfg.progress, "fitting the PCA");
-    let pca = fit_pca(&w.x, w.n, w.p, cfg.cpve_threshold, None)?;
+    let randomized = match cfg.pca {
+        PcaRoute::Auto => w.n > EXACT_PCA_MAX_WINDOWS,
+        PcaRoute::Exact => false,
+        PcaRoute::Randomized => true,
+    };
+    let pca = if randomized {
+        super::pca::fit_pca_randomized(&w.x, w.n, w.p, cfg.cpve_threshold, None, forest_seed)?
+    } else {
+        fit_pca(&w.x, w.n, w.p, cfg.cpve_threshold, None)?
+    };
     let mut projection = pca.to_projection()?;
     if cfg.half_precision_basis {
         projection = projection.rounded_to_f16()?;
@@ -399,8 +472,16 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
                 .unwrap_or(f64::NAN),
             cpve_threshold: cfg.cpve_threshold,
             oob_error: fitres.oob_error,
-            turbulence: cfg.turbulence.name().to_string(),
-            sensor_noise: cfg.sensor_noise,
+            turbulence: if cfg.closed_loop || cfg.mix.is_some() || cfg.companion.is_some() {
+                cfg.realism_name()
+            } else {
+                cfg.turbulence.name()
+            },
+            sensor_noise: cfg.sensor_noise
+                || cfg
+                    .mix
+                    .and_then(|m| m.noise_scale)
+                    .is_some_and(|r| r.1 > 0.0),
         },
         evaluation: None,
     };

@@ -1,0 +1,317 @@
+//! Flights as a companion computer receives them: a simulated flight's 200 Hz record sent as
+//! an autopilot sends it (ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD and AOA_SSA, each at its own
+//! rate, with scheduling jitter and estimator latency, and a 1 Hz HEARTBEAT), then received
+//! through the daemon's own [`Pipeline`] onto the model's grid, exactly as `serve` and `score`
+//! resample it. Training and test sets built this way see what the daemon sees.
+//!
+//! The timing model, per message: nominal send times at a random phase and the message's
+//! period; each delayed by a uniform draw in `[0, jitter_ms]` (the autopilot's scheduler and
+//! its link's queue) and sent at the next autopilot loop tick (the simulator's 5 ms step); it
+//! carries the state `latency_ms` older than its send time (the estimator's lag) and the send
+//! time as `time_boot_ms`. A message whose jittered time does not fall after the previous one
+//! of its kind is not sent, as a busy autopilot skips one. Every draw is seeded.
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::IngestConfig;
+use crate::ingest::{Continuity, Pipeline};
+use crate::replay::AutopilotEncoder;
+use crate::sim::{SIM_RATE_HZ, SimError};
+use crate::telemetry::Flight;
+
+/// The message rates and timing of a companion computer's stream.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Link {
+    /// ATTITUDE, Hz (it carries the time and completes each sample).
+    pub attitude_hz: f64,
+    /// GLOBAL_POSITION_INT, Hz.
+    pub position_hz: f64,
+    /// VFR_HUD, Hz.
+    pub airspeed_hz: f64,
+    /// AOA_SSA, Hz.
+    pub air_data_hz: f64,
+    /// Largest scheduling delay of a message after its nominal time, ms (uniform).
+    pub jitter_ms: f64,
+    /// Age of the state a message carries at its send time, ms (the estimator's lag).
+    pub latency_ms: f64,
+}
+
+/// Default scheduling jitter, ms: up to one 400 Hz ArduPlane loop and a queued frame.
+pub const DEFAULT_JITTER_MS: f64 = 4.0;
+
+impl Link {
+    /// Every message at `hz`, with the default jitter and no latency.
+    pub fn uniform(hz: f64) -> Link {
+        Link {
+            attitude_hz: hz,
+            position_hz: hz,
+            airspeed_hz: hz,
+            air_data_hz: hz,
+            jitter_ms: DEFAULT_JITTER_MS,
+            latency_ms: 0.0,
+        }
+    }
+
+    /// The rates in the order the frames of one instant are sent (ATTITUDE last, so that it
+    /// completes the sample at the receiver), with their names.
+    fn rates(&self) -> [(&'static str, f64); 4] {
+        [
+            ("GLOBAL_POSITION_INT", self.position_hz),
+            ("VFR_HUD", self.airspeed_hz),
+            ("AOA_SSA", self.air_data_hz),
+            ("ATTITUDE", self.attitude_hz),
+        ]
+    }
+
+    /// Every problem with the link, one sentence each.
+    pub fn problems(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for (name, hz) in self.rates() {
+            if !(0.5..=SIM_RATE_HZ).contains(&hz) {
+                out.push(format!(
+                    "{name} rate {hz} Hz must be 0.5 to {SIM_RATE_HZ} Hz"
+                ));
+            }
+        }
+        if !(self.jitter_ms.is_finite() && (0.0..=100.0).contains(&self.jitter_ms)) {
+            out.push(format!("jitter {} ms must be 0 to 100 ms", self.jitter_ms));
+        }
+        if !(self.latency_ms.is_finite() && (0.0..=500.0).contains(&self.latency_ms)) {
+            out.push(format!(
+                "latency {} ms must be 0 to 500 ms",
+                self.latency_ms
+            ));
+        }
+        out
+    }
+}
+
+/// The frames a companion computer receives for `flight` (the simulator's 200 Hz record,
+/// times from 0), each with its send time, in send order.
+///
+/// # Errors
+/// [`SimError::Invalid`] for a flight not at 200 Hz or a link with [`Link::problems`].
+pub fn frames(flight: &Flight, link: &Link, seed: u64) -> Result<Vec<(f64, Vec<u8>)>, SimError> {
+    let problems = link.problems();
+    if !problems.is_empty() {
+        return Err(SimError::Invalid(problems.join("; ")));
+    }
+    if (flight.rate_hz - SIM_RATE_HZ).abs() > 1e-9 {
+        return Err(SimError::Invalid(format!(
+            "a companion stream is made from the simulator's {SIM_RATE_HZ} Hz record, not {} Hz",
+            flight.rate_hz
+        )));
+    }
+    let n = flight.samples.len();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x636f_6d70_616e_696f);
+    let latency = (link.latency_ms * 1e-3 * SIM_RATE_HZ).round() as usize;
+    // Send ticks of each message, in telemetry-sample indices.
+    let mut sends: Vec<(usize, usize)> = Vec::new();
+    for (m, (_, hz)) in link.rates().iter().enumerate() {
+        let period = SIM_RATE_HZ / hz;
+        let phase = period * rng.random::<f64>();
+        let mut last: Option<usize> = None;
+        for k in 0.. {
+            let nominal = phase + k as f64 * period;
+            if nominal > (n - 1) as f64 {
+                break;
+            }
+            let delay = link.jitter_ms * 1e-3 * SIM_RATE_HZ * rng.random::<f64>();
+            let j = (nominal + delay - 1e-9).ceil().max(0.0) as usize;
+            if j >= n || last.is_some_and(|l| j <= l) {
+                continue;
+            }
+            last = Some(j);
+            sends.push((j, m));
+        }
+    }
+    sends.sort_unstable();
+    let per_second = SIM_RATE_HZ.round() as usize;
+    let mut enc = AutopilotEncoder::new(1);
+    let mut out = Vec::with_capacity(sends.len() + n / per_second + 1);
+    let mut beat = 0;
+    for (j, m) in sends {
+        while beat <= j {
+            let mut b = Vec::with_capacity(32);
+            enc.heartbeat(&mut b);
+            out.push((flight.time_s(beat), b));
+            beat += per_second;
+        }
+        let t = flight.time_s(j);
+        let mut which = [false; 4];
+        which[m] = true;
+        let mut b = Vec::with_capacity(64);
+        enc.encode_some(t, &flight.samples[j.saturating_sub(latency)], which, &mut b);
+        out.push((t, b));
+    }
+    Ok(out)
+}
+
+/// What the daemon's ingest made of a stream, besides the flight.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reception {
+    /// ATTITUDE messages that made no sample (a group stale or not yet heard).
+    pub unusable: u64,
+    /// Frames rejected by the pipeline (any counter).
+    pub rejected: u64,
+}
+
+/// Receive `frames` through the daemon's own [`Pipeline`] (the default `[ingest]` limits)
+/// onto a grid of `grid_hz`: the contiguous flight from the first whole sample.
+///
+/// # Errors
+/// [`SimError::Invalid`] if the stream made no sample, or broke (a gap longer than
+/// `ingest.max_gap_s`, or a rejected frame) once it had begun.
+pub fn receive(frames: &[(f64, Vec<u8>)], grid_hz: f64) -> Result<(Flight, Reception), SimError> {
+    let ic = IngestConfig::default();
+    let mut p = Pipeline::new(1, grid_hz, ic.stale_s, ic.max_gap_s);
+    let mut samples = Vec::new();
+    let mut t0: Option<f64> = None;
+    let mut broke: Option<(f64, Continuity)> = None;
+    let mut unusable = 0u64;
+    for (_, f) in frames {
+        p.datagram(
+            f,
+            |_| {},
+            |t, s, c| match c {
+                Continuity::Unusable => unusable += 1,
+                _ if t0.is_none() => {
+                    t0 = Some(t);
+                    samples.push(*s);
+                }
+                Continuity::Continuous => samples.push(*s),
+                other => {
+                    if broke.is_none() {
+                        broke = Some((t, other));
+                    }
+                }
+            },
+        );
+    }
+    let rejected = p.counters.total_rejected();
+    if let Some((t, c)) = broke {
+        return Err(SimError::Invalid(format!(
+            "the companion stream broke at {t:.3} s ({c:?}): {}",
+            p.diagnosis().join("; ")
+        )));
+    }
+    if rejected > 0 {
+        return Err(SimError::Invalid(format!(
+            "the daemon's ingest rejected {rejected} frames of a simulated stream"
+        )));
+    }
+    let Some(t0_s) = t0 else {
+        return Err(SimError::Invalid(format!(
+            "the companion stream made no sample: {}",
+            p.diagnosis().join("; ")
+        )));
+    };
+    Ok((
+        Flight {
+            rate_hz: grid_hz,
+            t0_s,
+            samples,
+        },
+        Reception { unusable, rejected },
+    ))
+}
+
+/// `flight` (200 Hz) as the daemon would hold it on a `grid_hz` grid after receiving it over
+/// `link`.
+///
+/// # Errors
+/// As [`frames`] and [`receive`].
+pub fn through(flight: &Flight, link: &Link, seed: u64, grid_hz: f64) -> Result<Flight, SimError> {
+    receive(&frames(flight, link, seed)?, grid_hz).map(|(f, _)| f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{self, DamageCase, DesignPoint, FlightSpec};
+    use crate::telemetry::Channel;
+
+    fn flight() -> Flight {
+        let mut s = FlightSpec::paper(DesignPoint::from_seed(4), DamageCase::Nominal);
+        s.duration_s = 6.0;
+        sim::simulate(&s).unwrap().flight
+    }
+
+    #[test]
+    fn a_200_hz_stream_without_jitter_gives_back_the_record_on_the_grid() {
+        let f = flight();
+        let mut l = Link::uniform(200.0);
+        l.jitter_ms = 0.0;
+        let g = through(&f, &l, 1, 50.0).unwrap();
+        assert_eq!(g.rate_hz, 50.0);
+        // Every grid point is a sample of the record, to the wire's precision.
+        let k0 = (g.t0_s * 200.0).round() as usize;
+        assert!(g.samples.len() >= 295, "{}", g.samples.len());
+        for (i, s) in g.samples.iter().enumerate() {
+            let r = &f.samples[k0 + 4 * i];
+            for c in [Channel::Roll, Channel::Pitch, Channel::P, Channel::Alpha] {
+                let d = (s[c.index()] - r[c.index()]).abs();
+                assert!(
+                    d < 1e-3,
+                    "{c:?} at {i}: {} vs {}",
+                    s[c.index()],
+                    r[c.index()]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn jitter_latency_and_low_rates_are_seeded_and_stay_contiguous() {
+        let f = flight();
+        let l = Link {
+            attitude_hz: 10.0,
+            position_hz: 5.0,
+            airspeed_hz: 10.0,
+            air_data_hz: 25.0,
+            jitter_ms: 20.0,
+            latency_ms: 30.0,
+        };
+        let a = frames(&f, &l, 7).unwrap();
+        assert_eq!(a, frames(&f, &l, 7).unwrap());
+        assert_ne!(a, frames(&f, &l, 8).unwrap());
+        // About 6 s x (10 + 5 + 10 + 25) messages plus the heartbeats.
+        assert!((280..=310).contains(&a.len()), "{}", a.len());
+        let (g, r) = receive(&a, 50.0).unwrap();
+        assert_eq!(r.rejected, 0);
+        let span = g.duration_s();
+        assert!(span > 5.5 && g.t0_s < 0.4, "{} from {}", span, g.t0_s);
+        // The 30 ms lag shows: the received pitch trails the record's.
+        let k0 = (g.t0_s * 200.0).round() as usize;
+        let err = |lag: usize| -> f64 {
+            g.samples
+                .iter()
+                .enumerate()
+                .skip(10)
+                .map(|(i, s)| {
+                    let r = &f.samples[k0 + 4 * i - lag];
+                    (s[Channel::Roll.index()] - r[Channel::Roll.index()]).powi(2)
+                })
+                .sum()
+        };
+        assert!(err(6) < err(0), "{} vs {}", err(6), err(0));
+    }
+
+    #[test]
+    fn bad_links_are_named() {
+        let f = flight();
+        let mut l = Link::uniform(50.0);
+        l.attitude_hz = 0.0;
+        l.jitter_ms = f64::NAN;
+        let e = frames(&f, &l, 1).unwrap_err().to_string();
+        assert!(
+            e.contains("ATTITUDE rate 0 Hz") && e.contains("jitter"),
+            "{e}"
+        );
+        let mut low = f.clone();
+        low.rate_hz = 50.0;
+        assert!(frames(&low, &Link::uniform(50.0), 1).is_err());
+        assert!(receive(&[], 50.0).is_err());
+    }
+}
