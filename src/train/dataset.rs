@@ -436,6 +436,57 @@ mod tests {
     }
 
     #[test]
+    fn mixed_companion_sets_draw_per_flight_and_arrive_on_the_grid() {
+        let mut spec = SetSpec::paper(11, 2, 50.0);
+        spec.closed_loop = true;
+        spec.duration_s = 20.0;
+        spec.onset = Onset::Range(8.0, 15.0);
+        spec.companion = Some(Link::uniform(25.0));
+        spec.mix = Some(Mix {
+            w20_kt: Some((0.0, 30.0)),
+            noise_scale: Some((0.0, 2.0)),
+            latency_ms: Some((0.0, 50.0)),
+        });
+        let r = spec.realism(12);
+        assert_eq!(r, spec.realism(12));
+        let kinds: std::collections::HashSet<_> = r.iter().map(|x| x.turbulence).collect();
+        assert!(kinds.len() > 6, "{r:?}");
+        assert!(r.iter().all(|x| (0.0..=2.0).contains(&x.noise_scale)));
+        let lat: Vec<f64> = r.iter().map(|x| x.companion.unwrap().latency_ms).collect();
+        assert!(lat.iter().all(|l| (0.0..=50.0).contains(l)) && lat[0] != lat[1]);
+        // Mixing only the noise leaves the set's turbulence and the link's latency alone.
+        let mut only = spec.clone();
+        only.turbulence = Intensity::LIGHT;
+        only.mix = Some(Mix {
+            noise_scale: Some((0.5, 0.5)),
+            ..Mix::default()
+        });
+        assert!(
+            only.realism(3)
+                .iter()
+                .all(|x| x.turbulence == Intensity::LIGHT
+                    && x.noise_scale == 0.5
+                    && x.companion.unwrap().latency_ms == 0.0)
+        );
+        let set = simulate_set(&spec).unwrap();
+        assert_eq!(set, simulate_set(&spec).unwrap());
+        for lf in &set {
+            assert_eq!(lf.flight.rate_hz, 50.0);
+            assert!(
+                lf.flight.t0_s < 0.2 && lf.flight.duration_s() > 19.5,
+                "{}",
+                lf.flight.t0_s
+            );
+        }
+        let mut bad = spec.clone();
+        bad.mix = Some(Mix {
+            w20_kt: Some((20.0, 10.0)),
+            ..Mix::default()
+        });
+        assert!(simulate_set(&bad).unwrap_err().to_string().contains("W20"));
+    }
+
+    #[test]
     fn sets_are_deterministic_and_seeds_differ() {
         let a = simulate_set(&SetSpec::paper(5, 1, 50.0)).unwrap();
         let b = simulate_set(&SetSpec::paper(5, 1, 50.0)).unwrap();
