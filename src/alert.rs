@@ -128,7 +128,7 @@ pub fn state_text(s: MonitorState) -> String {
 pub fn state_severity(s: MonitorState) -> MavSeverity {
     match s {
         MonitorState::Alert => MavSeverity::MAV_SEVERITY_CRITICAL,
-        MonitorState::Degraded => MavSeverity::MAV_SEVERITY_WARNING,
+        MonitorState::Degraded | MonitorState::OutOfEnvelope => MavSeverity::MAV_SEVERITY_WARNING,
         MonitorState::WarmingUp | MonitorState::Monitoring => MavSeverity::MAV_SEVERITY_NOTICE,
     }
 }
@@ -218,7 +218,8 @@ impl Framer {
         let system_status = match state {
             MonitorState::Alert => MavState::MAV_STATE_CRITICAL,
             MonitorState::Degraded | MonitorState::WarmingUp => MavState::MAV_STATE_STANDBY,
-            MonitorState::Monitoring => MavState::MAV_STATE_ACTIVE,
+            // Still scoring, with a warning on STATUSTEXT.
+            MonitorState::Monitoring | MonitorState::OutOfEnvelope => MavState::MAV_STATE_ACTIVE,
         };
         let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode: 0,
@@ -231,15 +232,24 @@ impl Framer {
         self.encode(&msg)
     }
 
-    /// One NAMED_VALUE_FLOAT frame per class probability ([`PROBABILITY_NAMES`]), appended to
-    /// `out` (one datagram).
-    pub fn probabilities(&mut self, proba: &[f32], time_boot_ms: u32, out: &mut Vec<u8>) {
-        for (name, p) in PROBABILITY_NAMES.iter().zip(proba) {
+    /// One NAMED_VALUE_FLOAT frame per class probability ([`PROBABILITY_NAMES`]), and with a
+    /// model that has an envelope one more, [`ENVELOPE_NAME`], carrying how near its limit the
+    /// window's envelope statistic is (1: at the limit), appended to `out` (one datagram).
+    pub fn probabilities(
+        &mut self,
+        proba: &[f32],
+        envelope_ratio: Option<f32>,
+        time_boot_ms: u32,
+        out: &mut Vec<u8>,
+    ) {
+        let env = envelope_ratio.map(|r| (ENVELOPE_NAME, r));
+        let named = PROBABILITY_NAMES.iter().copied().zip(proba.iter().copied());
+        for (name, p) in named.chain(env) {
             let mut n = [0u8; 10];
             n[..name.len()].copy_from_slice(name.as_bytes());
             let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
                 time_boot_ms,
-                value: *p,
+                value: p,
                 name: n.into(),
             });
             self.encode_into(&msg, out);
@@ -278,6 +288,9 @@ pub const PROBABILITY_NAMES: [&str; 6] = [
     "dm_rudder",
     "dm_tail",
 ];
+
+/// NAMED_VALUE_FLOAT name of the envelope ratio (see [`Framer::probabilities`]).
+pub const ENVELOPE_NAME: &str = "dm_env";
 
 /// Message ids the daemon reads, for MAV_CMD_SET_MESSAGE_INTERVAL: ATTITUDE,
 /// GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA.
@@ -327,6 +340,37 @@ mod tests {
     use crate::ingest::{Counters, decode_mavlink};
 
     #[test]
+    fn out_of_envelope_is_a_warning_with_its_own_line_and_named_value() {
+        assert_eq!(
+            state_severity(MonitorState::OutOfEnvelope),
+            MavSeverity::MAV_SEVERITY_WARNING
+        );
+        assert_eq!(
+            state_text(MonitorState::OutOfEnvelope),
+            "DMGMON OUT_OF_ENVELOPE"
+        );
+        let rec = AlertRecord::state(MonitorState::OutOfEnvelope, 1.0);
+        let line = serde_json::to_string(&rec).unwrap();
+        assert!(line.contains("\"OUT_OF_ENVELOPE\""), "{line}");
+        assert_eq!(serde_json::from_str::<AlertRecord>(&line).unwrap(), rec);
+        let mut f = Framer::new(1);
+        let (mut plain, mut with) = (Vec::new(), Vec::new());
+        f.probabilities(&[0.1; 6], None, 1000, &mut plain);
+        f.probabilities(&[0.1; 6], Some(1.5), 1000, &mut with);
+        let mut counters = crate::ingest::Counters::default();
+        let mut names = Vec::new();
+        crate::ingest::split_frames(&with, false, 1, &mut counters, |_, _, m| {
+            if let MavMessage::NAMED_VALUE_FLOAT(d) = m {
+                let n: Vec<u8> = d.name.iter().copied().take_while(|&b| b != 0).collect();
+                names.push((String::from_utf8(n).unwrap(), d.value));
+            }
+        });
+        assert_eq!(names.len(), 7, "{names:?}");
+        assert_eq!(names[6], (ENVELOPE_NAME.to_string(), 1.5));
+        assert!(with.len() > plain.len());
+    }
+
+    #[test]
     fn statustext_decodes_with_the_mavlink_crate_and_fits_50_characters() {
         let d = Detection {
             class: DamageCase::Stabilizer,
@@ -359,7 +403,7 @@ mod tests {
         assert!(f.is_signed());
         let mut bytes = f.heartbeat(MonitorState::Monitoring);
         bytes.extend(f.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "DAMAGE wing p=0.90"));
-        f.probabilities(&[0.1; 6], 1000, &mut bytes);
+        f.probabilities(&[0.1; 6], None, 1000, &mut bytes);
         f.message_intervals(1, 200.0, &mut bytes);
         let verify = |k: [u8; 32]| {
             let signing =

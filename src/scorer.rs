@@ -22,6 +22,7 @@
 use std::fmt;
 
 use crate::ingest::Continuity;
+use crate::model::envelope::EnvelopeStats;
 use crate::model::rule::{MAX_CLASSES, RuleState};
 use crate::model::{Model, Scratch};
 use crate::telemetry::DamageCase;
@@ -38,15 +39,21 @@ pub enum MonitorState {
     Degraded,
     /// The rule fired: damage reported, latched.
     Alert,
+    /// The model's envelope test failed for its number of windows in a row: the flight is
+    /// unlike anything the model was trained on, so its probabilities are not to be trusted.
+    /// A warning, not a damage alert; MONITORING again once a window is back inside. Damage
+    /// alerts keep priority.
+    OutOfEnvelope,
 }
 
 impl MonitorState {
     /// Every state.
-    pub const ALL: [MonitorState; 4] = [
+    pub const ALL: [MonitorState; 5] = [
         MonitorState::WarmingUp,
         MonitorState::Monitoring,
         MonitorState::Degraded,
         MonitorState::Alert,
+        MonitorState::OutOfEnvelope,
     ];
 
     /// Name as logged and alerted.
@@ -56,6 +63,7 @@ impl MonitorState {
             MonitorState::Monitoring => "MONITORING",
             MonitorState::Degraded => "DEGRADED",
             MonitorState::Alert => "ALERT",
+            MonitorState::OutOfEnvelope => "OUT_OF_ENVELOPE",
         }
     }
 }
@@ -98,6 +106,10 @@ pub struct ScoredWindow {
     pub end_t_s: f64,
     /// Class probabilities.
     pub proba: [f32; MAX_CLASSES],
+    /// The envelope statistics, with a model that has an envelope.
+    pub envelope: Option<EnvelopeStats>,
+    /// Whether they are beyond the envelope's limits.
+    pub outside: bool,
 }
 
 /// Windows a tick may still score after the scorer fell behind the telemetry (a stall of the
@@ -172,6 +184,12 @@ pub struct ScorerCore {
     pub breaks: u64,
     /// Windows scored.
     pub windows_scored: u64,
+    /// Windows scored beyond the model's envelope limits.
+    pub outside_windows: u64,
+    /// Times the state became OUT_OF_ENVELOPE.
+    pub out_of_envelope_entries: u64,
+    /// Windows in a row beyond the envelope's limits.
+    outside_streak: u32,
     /// Completed windows dropped unscored: the scorer fell more than [`MAX_PENDING_WINDOWS`]
     /// behind, or the telemetry went stale while they waited.
     pub lagged_windows: u64,
@@ -205,6 +223,9 @@ impl ScorerCore {
             samples: 0,
             breaks: 0,
             windows_scored: 0,
+            outside_windows: 0,
+            out_of_envelope_entries: 0,
+            outside_streak: 0,
             lagged_windows: 0,
             model,
         }
@@ -260,6 +281,7 @@ impl ScorerCore {
                 self.n_pending = 0;
                 self.next_boundary = None;
                 self.scored_since_break = false;
+                self.outside_streak = 0;
                 self.rule.reset();
                 if continuity == Continuity::TimeJump {
                     self.latched = None;
@@ -325,6 +347,17 @@ impl ScorerCore {
         let mut p = [0.0f32; MAX_CLASSES];
         let n = self.scratch.proba.len().min(MAX_CLASSES);
         p[..n].copy_from_slice(&self.scratch.proba[..n]);
+        let envelope = self.scratch.envelope;
+        let outside = match (&self.model.envelope, &envelope) {
+            (Some(e), Some(st)) => e.exceeded(st),
+            _ => false,
+        };
+        if outside {
+            self.outside_windows += 1;
+            self.outside_streak = self.outside_streak.saturating_add(1);
+        } else {
+            self.outside_streak = 0;
+        }
         let fired = self.rule.update(&self.model.rule, &self.scratch.proba);
         let mut detection = None;
         if let (Some(k), None) = (fired, self.latched) {
@@ -339,7 +372,15 @@ impl ScorerCore {
             self.latched = Some(d);
             detection = Some(d);
         }
-        (ScoredWindow { end_t_s, proba: p }, detection)
+        (
+            ScoredWindow {
+                end_t_s,
+                proba: p,
+                envelope,
+                outside,
+            },
+            detection,
+        )
     }
 
     /// One tick at telemetry-clock time `now_t` (the time the newest sample should have by
@@ -379,8 +420,11 @@ impl ScorerCore {
                 *slot = Some(window);
                 detection = detection.or(d);
             }
+            let persist = self.model.envelope.as_ref().map_or(u32::MAX, |e| e.ticks);
             if self.latched.is_some() {
                 MonitorState::Alert
+            } else if self.scored_since_break && self.outside_streak >= persist {
+                MonitorState::OutOfEnvelope
             } else if self.scored_since_break {
                 MonitorState::Monitoring
             } else {
@@ -393,6 +437,9 @@ impl ScorerCore {
         } else {
             next
         };
+        if next == MonitorState::OutOfEnvelope && before != next {
+            self.out_of_envelope_entries += 1;
+        }
         self.state = next;
         TickOutcome {
             state: next,
@@ -648,6 +695,88 @@ mod tests {
         );
         assert_eq!(core.tick(2.0).state, MonitorState::WarmingUp);
         assert_eq!(core.last_heard_t(), Some(2.0));
+    }
+
+    /// Feed `f` and tick every 0.05 s through `model`.
+    fn ticks_of(model: Arc<Model>, f: &crate::telemetry::Flight) -> (ScorerCore, Vec<TickOutcome>) {
+        let mut core = ScorerCore::new(model, 0.5);
+        let mut out = Vec::new();
+        for (i, s) in f.samples.iter().enumerate() {
+            let t = f.time_s(i);
+            core.push(t, s, Continuity::Continuous);
+            if i % 10 == 0 {
+                out.push(core.tick(t));
+            }
+        }
+        (core, out)
+    }
+
+    #[test]
+    fn out_of_envelope_after_its_windows_in_a_row_monitoring_when_back_and_alerts_first() {
+        use crate::model::envelope::Envelope;
+        let mut m = shipped_model().unwrap();
+        let t = m.projection.n_components();
+        m.envelope = Some(Envelope {
+            inv_sd: vec![0.0; t],
+            spe_limit: f32::MAX,
+            t2_limit: f32::MAX,
+            ticks: 3,
+        });
+        let f = paper_flight(11, DamageCase::Nominal);
+        // Limits beyond reach: monitoring, and the statistics of every window.
+        let (_, out) = ticks_of(Arc::new(m.clone()), &f);
+        let spe: Vec<f64> = out
+            .iter()
+            .flat_map(|o| o.scored.iter().flatten())
+            .map(|w| w.envelope.unwrap().spe)
+            .collect();
+        assert!(spe.len() > 50 && spe.iter().all(|v| v.is_finite() && *v > 0.0));
+        assert!(out.iter().all(|o| o.state != MonitorState::OutOfEnvelope));
+        // A limit at the median: the state follows the streaks of windows beyond it.
+        let mut sorted = spe.clone();
+        sorted.sort_by(f64::total_cmp);
+        let limit = sorted[sorted.len() / 2] as f32;
+        m.envelope.as_mut().unwrap().spe_limit = limit;
+        let (core, out) = ticks_of(Arc::new(m.clone()), &f);
+        let mut streak = 0;
+        let mut entries = 0;
+        let mut prev = MonitorState::WarmingUp;
+        for o in &out {
+            for w in o.scored.iter().flatten() {
+                assert_eq!(w.outside, w.envelope.unwrap().spe > f64::from(limit));
+                streak = if w.outside { streak + 1 } else { 0 };
+            }
+            if o.scored.iter().flatten().count() > 0 {
+                let want = if streak >= 3 {
+                    MonitorState::OutOfEnvelope
+                } else {
+                    MonitorState::Monitoring
+                };
+                assert_eq!(o.state, want);
+            }
+            entries += usize::from(o.state == MonitorState::OutOfEnvelope && prev != o.state);
+            prev = o.state;
+        }
+        assert!(entries >= 1, "the median limit never held for 3 windows");
+        assert_eq!(core.out_of_envelope_entries, entries as u64);
+        assert_eq!(
+            core.outside_windows,
+            spe.iter().filter(|v| **v > f64::from(limit)).count() as u64
+        );
+        assert!(
+            out.iter()
+                .any(|o| o.changed_from == Some(MonitorState::OutOfEnvelope)
+                    && o.state == MonitorState::Monitoring)
+        );
+        // Every window outside: the wing alert still fires and takes over the state.
+        m.envelope.as_mut().unwrap().spe_limit = 1e-30;
+        let mut late = FlightSpec::paper(DesignPoint::from_seed(11), DamageCase::Wing);
+        (late.onset_s, late.duration_s) = (7.0, 10.0);
+        let (core, out) = ticks_of(Arc::new(m), &sim::simulate(&late).unwrap().flight);
+        let fired = out.iter().position(|o| o.detection.is_some()).unwrap();
+        assert_eq!(out[fired - 1].state, MonitorState::OutOfEnvelope);
+        assert!(out[fired..].iter().all(|o| o.state == MonitorState::Alert));
+        assert_eq!(core.out_of_envelope_entries, 1);
     }
 
     #[test]

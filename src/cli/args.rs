@@ -420,6 +420,17 @@ pub struct TrainArgs {
     /// streaming), or `auto` (exact up to 12000 windows).
     #[arg(long, default_value = "auto", value_parser = ["auto", "exact", "randomized"])]
     pub pca: String,
+    /// Fit an out-of-envelope test (PCA residual and Hotelling's T^2 limits) that reports
+    /// OUT_OF_ENVELOPE after this many windows in a row beyond a limit; 0: none (default: 10
+    /// for --scenario closed-loop, 0 for the paper's protocol).
+    #[arg(long)]
+    pub envelope_ticks: Option<u32>,
+    /// Quantile of the validation flights' undamaged windows each envelope limit is set at.
+    #[arg(long, default_value_t = 0.999)]
+    pub envelope_quantile: f64,
+    /// Factor on that quantile.
+    #[arg(long, default_value_t = 1.2)]
+    pub envelope_margin: f64,
     /// Write the training figures (CPVE, OOB error) and the test evaluation here.
     #[arg(long)]
     pub report: Option<PathBuf>,

@@ -41,6 +41,13 @@ pub fn run_validate(a: &ServeArgs) -> Result<u8> {
         model.rule.steps,
         model.tick_period_s
     );
+    match &model.envelope {
+        Some(e) => println!(
+            "envelope: OUT_OF_ENVELOPE after {} windows beyond SPE {:.4} or T2 {:.2}",
+            e.ticks, e.spe_limit, e.t2_limit
+        ),
+        None => println!("envelope: none (the model has no out-of-envelope test)"),
+    }
     Ok(0)
 }
 

@@ -65,6 +65,24 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
             .map_err(|e| UsageError(format!("--rule {r}: {e}")))?;
         cfg.fixed_rule = Some(rule);
     }
+    let ticks = a
+        .envelope_ticks
+        .unwrap_or(if cfg.closed_loop { 10 } else { 0 });
+    if ticks > 0 {
+        let quantile_ok = a.envelope_quantile > 0.0 && a.envelope_quantile <= 1.0;
+        let margin_ok = a.envelope_margin.is_finite() && a.envelope_margin > 0.0;
+        if !(quantile_ok && margin_ok && ticks <= 1000) {
+            bail!(UsageError(format!(
+                "envelope: quantile {} must be in (0, 1], margin {} positive, ticks {ticks} at most 1000",
+                a.envelope_quantile, a.envelope_margin
+            )));
+        }
+        cfg.envelope = Some(pipeline::EnvelopeFit {
+            quantile: a.envelope_quantile,
+            margin: a.envelope_margin,
+            ticks,
+        });
+    }
     cfg.progress = true;
     if a.flights_per_class == 0 || a.trees == 0 {
         bail!(UsageError(

@@ -93,10 +93,10 @@ pub(super) fn alert_loop(
                     latched = None;
                 }
             }
-            Ok(Event::Proba(t, p)) => {
+            Ok(Event::Proba(t, p, ratio)) => {
                 buf.clear();
                 let ms = (t * 1000.0).round().clamp(0.0, u32::MAX as f64) as u32;
-                framer.probabilities(&p, ms, &mut buf);
+                framer.probabilities(&p, ratio, ms, &mut buf);
                 link.send(&buf);
             }
             Err(crossbeam::channel::RecvTimeoutError::Timeout) => {}

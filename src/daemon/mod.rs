@@ -78,8 +78,9 @@ struct Handoff {
 enum Event {
     State(MonitorState),
     Damage(Detection),
-    /// Class probabilities of one scored window (telemetry time of its last sample).
-    Proba(f64, [f32; MAX_CLASSES]),
+    /// Class probabilities of one scored window (telemetry time of its last sample) and its
+    /// envelope ratio.
+    Proba(f64, [f32; MAX_CLASSES], Option<f32>),
 }
 
 /// What the daemon did, returned when it stops.
@@ -103,6 +104,10 @@ pub struct Report {
     /// [`crate::scorer::MAX_PENDING_WINDOWS`] periods behind the telemetry, or it went stale
     /// while they waited.
     pub lagged_windows: u64,
+    /// Windows scored beyond the model's envelope limits (models with an envelope).
+    pub outside_windows: u64,
+    /// Times the monitor went OUT_OF_ENVELOPE.
+    pub out_of_envelope_entries: u64,
     /// Ticks that scored two windows, catching up after the telemetry arrived late.
     pub catch_up_ticks: u64,
     /// Ticks skipped because the scorer woke too late for them (wall clock) or inside a long
@@ -327,6 +332,8 @@ impl Daemon {
             overruns: s.overruns,
             windows_scored: s.windows_scored,
             lagged_windows: s.lagged_windows,
+            outside_windows: s.outside_windows,
+            out_of_envelope_entries: s.out_of_envelope_entries,
             catch_up_ticks: s.catch_up_ticks,
             skipped_ticks: s.skipped,
             late_ticks: s.late,

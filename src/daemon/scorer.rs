@@ -18,6 +18,8 @@ pub(super) struct ScorerStats {
     pub(super) ticks: u64,
     pub(super) windows_scored: u64,
     pub(super) lagged_windows: u64,
+    pub(super) outside_windows: u64,
+    pub(super) out_of_envelope_entries: u64,
     pub(super) catch_up_ticks: u64,
     pub(super) overruns: u64,
     pub(super) skipped: u64,
@@ -90,6 +92,8 @@ impl<'a> Book<'a> {
         st.ticks += 1;
         st.windows_scored = core.windows_scored;
         st.lagged_windows = core.lagged_windows;
+        st.outside_windows = core.outside_windows;
+        st.out_of_envelope_entries = core.out_of_envelope_entries;
         st.catch_up_ticks += u64::from(out.scored[1].is_some());
         let cu = compute.as_secs_f64() * 1e6;
         let lu = late.as_secs_f64() * 1e6;
@@ -130,7 +134,13 @@ impl<'a> Book<'a> {
         }
         if self.proba {
             for w in out.scored.iter().flatten() {
-                self.send(Event::Proba(w.end_t_s, w.proba));
+                let ratio = core
+                    .model()
+                    .envelope
+                    .as_ref()
+                    .zip(w.envelope.as_ref())
+                    .map(|(e, st)| e.ratio(st) as f32);
+                self.send(Event::Proba(w.end_t_s, w.proba, ratio));
             }
         }
         if self.last_summary.elapsed().as_secs_f64() >= self.summary_interval_s {
@@ -149,6 +159,7 @@ impl<'a> Book<'a> {
                 samples = core.samples,
                 windows_scored = core.windows_scored,
                 lagged_windows = core.lagged_windows,
+                outside_windows = core.outside_windows,
                 breaks = core.breaks,
                 state = %out.state,
                 "Scorer summary"

@@ -9,8 +9,13 @@
 //! 10      2     flags, u16 little-endian, zero
 //! 12      8     payload length in bytes, u64 little-endian
 //! 20      4     CRC-32 (IEEE 802.3, as zlib's crc32) of the payload bytes, u32 little-endian
-//! 24      n     payload: the [`Model`] encoded with postcard
+//! 24      n     payload: the [`Model`] encoded with postcard; in version 4, followed by its
+//!               [`Envelope`] (postcard)
 //! ```
+//!
+//! A model without an envelope is written as version 3, byte for byte as before envelopes
+//! existed, so the shipped paper models are unchanged; one with an envelope as version 4. Both
+//! are read.
 //!
 //! # Warning: do not reorder fields
 //!
@@ -26,6 +31,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::envelope::{Envelope, EnvelopeStats};
 use super::forest::Forest;
 use super::pca::Projection;
 use super::rule::Rule;
@@ -35,8 +41,10 @@ use crate::telemetry::{Channel, N_CHANNELS};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"DMGMODEL";
-/// Version of the layout and of the payload's field order.
-pub const FORMAT_VERSION: u16 = 3;
+/// Version of the layout and of the payload's field order: models with an [`Envelope`].
+pub const FORMAT_VERSION: u16 = 4;
+/// The version of models without an envelope (still written and read).
+pub const FORMAT_VERSION_NO_ENVELOPE: u16 = 3;
 /// Header length in bytes.
 pub const HEADER_LEN: usize = 24;
 
@@ -135,6 +143,9 @@ pub struct Model {
     pub provenance: Provenance,
     /// Evaluation on the test seed.
     pub evaluation: Option<EvalSummary>,
+    /// The nominal envelope (format version 4; encoded after the rest, see the module docs).
+    #[serde(skip)]
+    pub envelope: Option<Envelope>,
 }
 
 /// What is wrong with a window, tick period and sample rate, if anything: the scorer scores
@@ -178,7 +189,9 @@ pub enum LoadError {
         found: [u8; 8],
     },
     /// A format this build does not read.
-    #[error("model file format version {found}; this build reads version {FORMAT_VERSION}")]
+    #[error(
+        "model file format version {found}; this build reads versions {FORMAT_VERSION_NO_ENVELOPE} and {FORMAT_VERSION}"
+    )]
     UnsupportedVersion {
         /// The version found.
         found: u16,
@@ -314,6 +327,13 @@ impl Model {
             ));
         }
         self.rule.validate().map_err(LoadError::Invalid)?;
+        if let Some(p) = self
+            .envelope
+            .as_ref()
+            .and_then(|e| e.problem(self.projection.n_components()))
+        {
+            return bad(p);
+        }
         Ok(())
     }
 
@@ -322,10 +342,17 @@ impl Model {
     /// # Panics
     /// Never for a model built by this crate (postcard encoding of these types cannot fail).
     pub fn to_bytes(&self) -> Vec<u8> {
-        let payload = postcard::to_allocvec(self).expect("postcard encodes the model");
+        let mut payload = postcard::to_allocvec(self).expect("postcard encodes the model");
+        let version = match &self.envelope {
+            Some(e) => {
+                payload.extend(postcard::to_allocvec(e).expect("postcard encodes the envelope"));
+                FORMAT_VERSION
+            }
+            None => FORMAT_VERSION_NO_ENVELOPE,
+        };
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
         out.extend_from_slice(&MAGIC);
-        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out.extend_from_slice(&version.to_le_bytes());
         out.extend_from_slice(&0u16.to_le_bytes());
         out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
         out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
@@ -354,7 +381,7 @@ impl Model {
             return Err(LoadError::BadMagic { found });
         }
         let version = u16::from_le_bytes([bytes[8], bytes[9]]);
-        if version != FORMAT_VERSION {
+        if version != FORMAT_VERSION && version != FORMAT_VERSION_NO_ENVELOPE {
             return Err(LoadError::UnsupportedVersion { found: version });
         }
         let mut len8 = [0u8; 8];
@@ -377,8 +404,22 @@ impl Model {
         if calculated != stored {
             return Err(LoadError::Checksum { calculated, stored });
         }
-        let model: Model =
-            postcard::from_bytes(payload).map_err(|e| LoadError::Decode(e.to_string()))?;
+        let (mut model, rest): (Model, &[u8]) =
+            postcard::take_from_bytes(payload).map_err(|e| LoadError::Decode(e.to_string()))?;
+        let rest = if version == FORMAT_VERSION {
+            let (e, rest): (Envelope, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("envelope: {e}")))?;
+            model.envelope = Some(e);
+            rest
+        } else {
+            rest
+        };
+        if !rest.is_empty() {
+            return Err(LoadError::Decode(format!(
+                "{} bytes after the model in its payload",
+                rest.len()
+            )));
+        }
         model.validate()?;
         Ok(model)
     }
@@ -409,6 +450,8 @@ pub struct Scratch {
     scores: Vec<f32>,
     /// Class probabilities of the last [`Model::score`].
     pub proba: Vec<f32>,
+    /// The envelope statistics of the last [`Model::score`] (models with an envelope).
+    pub envelope: Option<EnvelopeStats>,
 }
 
 impl Scratch {
@@ -418,6 +461,7 @@ impl Scratch {
             features: vec![0.0; model.features.n_features()],
             scores: vec![0.0; model.projection.n_components()],
             proba: vec![0.0; model.n_classes()],
+            envelope: None,
         }
     }
 
@@ -440,12 +484,50 @@ impl Model {
             .project(&scratch.features, &mut scratch.scores);
         self.forest
             .predict_proba(&scratch.scores, &mut scratch.proba);
+        scratch.envelope = self.envelope.as_ref().map(|e| {
+            EnvelopeStats::of(
+                &scratch.features,
+                self.projection.mean(),
+                &scratch.scores,
+                &e.inv_sd,
+            )
+        });
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::schedule_problem;
+
+    #[test]
+    fn a_model_without_an_envelope_is_written_as_version_3_and_one_with_it_as_version_4() {
+        use super::*;
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-bank45.bin");
+        let bytes = std::fs::read(path).unwrap();
+        let m = Model::from_bytes(&bytes).unwrap();
+        assert_eq!(m.envelope, None);
+        // Byte for byte what the file holds.
+        assert_eq!(m.to_bytes(), bytes);
+        let mut e = m.clone();
+        e.envelope = Some(Envelope {
+            inv_sd: vec![0.5; m.projection.n_components()],
+            spe_limit: 3.0,
+            t2_limit: 40.0,
+            ticks: 10,
+        });
+        let b4 = e.to_bytes();
+        assert_eq!(u16::from_le_bytes([b4[8], b4[9]]), FORMAT_VERSION);
+        assert_eq!(Model::from_bytes(&b4).unwrap(), e);
+        // A version-3 header on a payload with an envelope: bytes left over, refused.
+        let mut wrong = b4.clone();
+        wrong[8..10].copy_from_slice(&FORMAT_VERSION_NO_ENVELOPE.to_le_bytes());
+        let err = Model::from_bytes(&wrong).unwrap_err().to_string();
+        assert!(err.contains("after the model"), "{err}");
+        // An envelope that does not fit the projection.
+        e.envelope.as_mut().unwrap().inv_sd.pop();
+        let err = Model::from_bytes(&e.to_bytes()).unwrap_err().to_string();
+        assert!(err.contains("component spreads"), "{err}");
+    }
 
     #[test]
     fn the_window_must_be_whole_tick_periods_of_at_least_one_sample() {

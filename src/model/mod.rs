@@ -3,6 +3,7 @@
 //! Nothing here fits anything; the fitting code lives in the `train` module and produces these
 //! types, which are the exact layouts the monitor serializes, loads and evaluates.
 
+pub mod envelope;
 pub mod file;
 pub mod forest;
 pub mod pca;

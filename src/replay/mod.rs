@@ -417,6 +417,10 @@ pub struct OfflineReport {
     pub ticks: u64,
     /// Ticks skipped inside long silences.
     pub skipped_ticks: u64,
+    /// Windows scored beyond the model's envelope limits (models with an envelope).
+    pub outside_windows: u64,
+    /// Times the monitor went OUT_OF_ENVELOPE.
+    pub out_of_envelope_entries: u64,
     /// Every damage alert: class, probability, telemetry time of the window's last sample.
     pub alerts: Vec<OfflineAlert>,
     /// Every state change: telemetry time of the tick, new state.
@@ -518,6 +522,8 @@ pub fn score_frames<'a>(
     report.health = pipeline.assembler.health;
     report.ticks = clock.ticks;
     report.skipped_ticks = clock.skipped;
+    report.outside_windows = core.outside_windows;
+    report.out_of_envelope_entries = core.out_of_envelope_entries;
     Ok(report)
 }
 

@@ -35,6 +35,13 @@ pub struct Trace {
     /// The scorer's own first alert under the model's rule, unbounded in time: the tick time
     /// and the class. [`outcome`] with the model's rule agrees with it up to its time limit.
     pub alert: Option<(f64, DamageCase)>,
+    /// The envelope statistics (SPE, T^2) of each tick's window; empty for a model without an
+    /// envelope.
+    pub envelope: Vec<[f64; 2]>,
+    /// Per tick, whether the window was beyond the envelope's limits for the envelope's
+    /// number of windows in a row (what makes the scorer say OUT_OF_ENVELOPE, alert or not);
+    /// empty for a model without an envelope.
+    pub flagged: Vec<bool>,
 }
 
 /// Score `lf` at every tick from the first full window to the end, through the daemon's own
@@ -57,7 +64,11 @@ pub fn trace(model: &Arc<Model>, lf: &LabeledFlight, timed: bool) -> Trace {
         proba: Vec::new(),
         compute_us: Vec::new(),
         alert: None,
+        envelope: Vec::new(),
+        flagged: Vec::new(),
     };
+    let persist = model.envelope.as_ref().map(|e| e.ticks);
+    let mut streak = 0u32;
     // The first tick is the first period boundary with a full window behind it: `window_s`
     // for a record from 0 s, later for one that starts later (a companion stream's first
     // whole sample).
@@ -76,6 +87,11 @@ pub fn trace(model: &Arc<Model>, lf: &LabeledFlight, timed: bool) -> Trace {
             );
             tr.t_s.push(t);
             tr.proba.extend_from_slice(&w.proba[..nc]);
+            if let (Some(n), Some(st)) = (persist, &w.envelope) {
+                streak = if w.outside { streak + 1 } else { 0 };
+                tr.envelope.push([st.spe, st.t2]);
+                tr.flagged.push(streak >= n);
+            }
         }
         if let Some(d) = out.detection
             && tr.alert.is_none()
@@ -245,6 +261,24 @@ pub struct Metrics {
     pub thresholds: Thresholds,
     /// Per-tick compute time.
     pub tick_compute_us: ComputeStats,
+    /// How often the envelope test flagged the flights (models with an envelope).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub out_of_envelope: Option<EnvelopeRates>,
+}
+
+/// Fractions of ticks the envelope test flagged ([`Trace::flagged`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EnvelopeRates {
+    /// Over every tick of the nominal flights.
+    pub nominal_ticks: f64,
+    /// Over the ticks of the damaged flights after their onset.
+    pub damaged_ticks_after_onset: f64,
+    /// Over the ticks of the damaged flights up to their onset (undamaged flight).
+    pub damaged_ticks_before_onset: f64,
+    /// Nominal flights flagged at least once.
+    pub nominal_flights_flagged: usize,
+    /// Damaged flights flagged before their first alert (or with no alert).
+    pub damaged_flights_flagged_before_alert: usize,
 }
 
 impl Metrics {
@@ -291,6 +325,17 @@ impl std::fmt::Display for Metrics {
                 f,
                 "  {c:<11} detected {:>3}, mean {:.3} s, median {:.3} s, p95 {:.3} s, max {:.3} s",
                 t.n, t.mean, t.median, t.p95, t.max
+            )?;
+        }
+        if let Some(e) = &self.out_of_envelope {
+            writeln!(
+                f,
+                "  out of envelope: {:.3} % of nominal ticks ({} flights), {:.3} % of damaged ticks before onset, {:.1} % after; {} damaged flights flagged before their alert",
+                100.0 * e.nominal_ticks,
+                e.nominal_flights_flagged,
+                100.0 * e.damaged_ticks_before_onset,
+                100.0 * e.damaged_ticks_after_onset,
+                e.damaged_flights_flagged_before_alert
             )?;
         }
         let c = &self.tick_compute_us;
@@ -347,6 +392,10 @@ pub fn metrics(
         }
     }
     compute.sort_by(f64::total_cmp);
+    let out_of_envelope = traces
+        .iter()
+        .any(|t| !t.flagged.is_empty())
+        .then(|| envelope_rates(flights, traces));
     Metrics {
         flights: flights.len(),
         classes: names,
@@ -372,6 +421,43 @@ pub fn metrics(
             p99: quantile(&compute, 0.99),
             max: compute.last().copied().unwrap_or(f64::NAN),
         },
+        out_of_envelope,
+    }
+}
+
+fn envelope_rates(flights: &[LabeledFlight], traces: &[Trace]) -> EnvelopeRates {
+    // (flagged, ticks) for nominal flights, damaged after onset, damaged up to onset.
+    let mut n = [(0usize, 0usize); 3];
+    let mut nominal_flagged = 0;
+    let mut damaged_flagged = 0;
+    for (lf, tr) in flights.iter().zip(traces) {
+        let alert_t = tr.alert.map_or(f64::INFINITY, |(t, _)| t);
+        let mut any = false;
+        for (&t, &f) in tr.t_s.iter().zip(&tr.flagged) {
+            let k = if lf.class == DamageCase::Nominal {
+                0
+            } else if t > lf.onset_s + 1e-9 {
+                1
+            } else {
+                2
+            };
+            n[k].1 += 1;
+            n[k].0 += usize::from(f);
+            any |= f && (lf.class == DamageCase::Nominal || t < alert_t);
+        }
+        match (lf.class == DamageCase::Nominal, any) {
+            (true, true) => nominal_flagged += 1,
+            (false, true) => damaged_flagged += 1,
+            _ => {}
+        }
+    }
+    let frac = |(f, t): (usize, usize)| f as f64 / t.max(1) as f64;
+    EnvelopeRates {
+        nominal_ticks: frac(n[0]),
+        damaged_ticks_after_onset: frac(n[1]),
+        damaged_ticks_before_onset: frac(n[2]),
+        nominal_flights_flagged: nominal_flagged,
+        damaged_flights_flagged_before_alert: damaged_flagged,
     }
 }
 
@@ -505,6 +591,8 @@ mod tests {
             proba,
             compute_us: vec![],
             alert: None,
+            envelope: vec![],
+            flagged: vec![],
         }
     }
 

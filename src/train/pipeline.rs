@@ -10,6 +10,7 @@ use super::forest::{ForestParams, fit};
 use super::pca::{PcaFit, fit_pca};
 use crate::features::{FeatureKind, FeatureSpec};
 use crate::model::Model;
+use crate::model::envelope::Envelope;
 use crate::model::file::{Provenance, channel_infos, class_names};
 use crate::model::rule::Rule;
 use crate::telemetry::DamageCase;
@@ -81,6 +82,8 @@ pub struct TrainConfig {
     pub fixed_rule: Option<Rule>,
     /// How the PCA basis is fitted.
     pub pca: PcaRoute,
+    /// Fit an out-of-envelope test into the model (none in the paper's protocol).
+    pub envelope: Option<EnvelopeFit>,
     /// Round the PCA basis to half precision (`f16`) before the training windows are
     /// projected, so the forest is grown on the scores the on-board tick computes from the
     /// half-size basis it streams (see [`crate::model::pca`]). Off in the paper's protocol.
@@ -120,6 +123,7 @@ impl TrainConfig {
             fixed_rule: None,
             half_precision_basis: false,
             pca: PcaRoute::Auto,
+            envelope: None,
         }
     }
 
@@ -174,6 +178,30 @@ impl TrainConfig {
             }
         }
         parts.join(", ")
+    }
+}
+
+/// How [`train`] fits the model's envelope ([`crate::model::envelope`]): the spreads of the
+/// component scores over the nominal training windows, and each statistic's limit as a
+/// quantile of its values over the validation flights' undamaged ticks (nominal flights, and
+/// damaged ones up to their onset) times a margin.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EnvelopeFit {
+    /// Quantile of the validation values (e.g. 0.999).
+    pub quantile: f64,
+    /// Factor on that quantile (e.g. 1.2).
+    pub margin: f64,
+    /// Windows in a row beyond a limit before OUT_OF_ENVELOPE.
+    pub ticks: u32,
+}
+
+impl Default for EnvelopeFit {
+    fn default() -> Self {
+        EnvelopeFit {
+            quantile: 0.999,
+            margin: 1.2,
+            ticks: 10,
+        }
     }
 }
 
@@ -369,6 +397,33 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
     })
 }
 
+/// `1 / sd` of each component's scores over the rows labelled nominal (0 for a component
+/// that does not vary there).
+fn nominal_inv_sd(scores: &[f32], t: usize, y: &[u16]) -> Vec<f32> {
+    let mut sum = vec![0.0f64; t];
+    let mut sum2 = vec![0.0f64; t];
+    let mut n = 0usize;
+    for (row, _) in scores.chunks_exact(t).zip(y).filter(|(_, c)| **c == 0) {
+        n += 1;
+        for k in 0..t {
+            let v = f64::from(row[k]);
+            sum[k] += v;
+            sum2[k] += v * v;
+        }
+    }
+    (0..t)
+        .map(|k| {
+            let n = n.max(1) as f64;
+            let var = (sum2[k] / n - (sum[k] / n).powi(2)).max(0.0);
+            if var > 0.0 {
+                (1.0 / var.sqrt()) as f32
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
 /// Run the training.
 ///
 /// # Errors
@@ -432,6 +487,13 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         fitres.oob_error
     ));
 
+    let envelope = cfg.envelope.map(|ef| Envelope {
+        inv_sd: nominal_inv_sd(&scores, t, &w.y),
+        // The limits come from the validation flights below.
+        spe_limit: f32::MAX,
+        t2_limit: f32::MAX,
+        ticks: ef.ticks,
+    });
     let mut model = Model {
         channels: channel_infos(),
         sample_rate_hz: cfg.rate_hz,
@@ -484,6 +546,7 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
                     .is_some_and(|r| r.1 > 0.0),
         },
         evaluation: None,
+        envelope,
     };
 
     let pb = bar(
@@ -497,6 +560,22 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     let (rule, grid) =
         evaluate::search_thresholds(&validation, &traces, model.n_classes(), &probs, &steps);
     model.rule = cfg.fixed_rule.unwrap_or(rule);
+    if let (Some(ef), Some(e)) = (&cfg.envelope, model.envelope.as_mut()) {
+        let (mut spe, mut t2) = (Vec::new(), Vec::new());
+        for (lf, tr) in validation.iter().zip(&traces) {
+            for (&t, st) in tr.t_s.iter().zip(&tr.envelope) {
+                if lf.class == DamageCase::Nominal || t <= lf.onset_s + 1e-9 {
+                    spe.push(st[0]);
+                    t2.push(st[1]);
+                }
+            }
+        }
+        spe.sort_by(f64::total_cmp);
+        t2.sort_by(f64::total_cmp);
+        let limit = |v: &[f64]| (crate::stats::quantile(v, ef.quantile) * ef.margin) as f32;
+        e.spe_limit = limit(&spe);
+        e.t2_limit = limit(&t2);
+    }
     pb.finish_with_message(format!(
         "learned rule: probability > {:.3} for {} ticks{}",
         rule.probability,

@@ -50,12 +50,30 @@ pub struct Card<'a> {
     pub provenance: &'a crate::model::file::Provenance,
     /// Evaluation on the test seed.
     pub evaluation: &'a Metrics,
+    /// The out-of-envelope test's limits and persistence (models with one).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub envelope: Option<CardEnvelope>,
+}
+
+/// The envelope as the card shows it.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct CardEnvelope {
+    /// SPE (Q) limit.
+    pub spe_limit: f32,
+    /// Hotelling's T^2 limit.
+    pub t2_limit: f32,
+    /// Windows in a row beyond a limit before OUT_OF_ENVELOPE.
+    pub ticks: u32,
 }
 
 /// The model card of `model` with its test metrics.
 pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
     Card {
-        format_version: FORMAT_VERSION,
+        format_version: if model.envelope.is_some() {
+            FORMAT_VERSION
+        } else {
+            crate::model::file::FORMAT_VERSION_NO_ENVELOPE
+        },
         channels: model
             .channels
             .iter()
@@ -75,6 +93,11 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         classes: &model.classes,
         provenance: &model.provenance,
         evaluation: metrics,
+        envelope: model.envelope.as_ref().map(|e| CardEnvelope {
+            spe_limit: e.spe_limit,
+            t2_limit: e.t2_limit,
+            ticks: e.ticks,
+        }),
     }
 }
 
