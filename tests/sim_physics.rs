@@ -544,3 +544,29 @@ const DOCUMENTED_DAMAGE_OUTCOMES: [(u64, [closed_loop::Outcome; 5]); 3] = {
 /// The checksums of the paper flights above, as the simulator gave them before the closed-loop
 /// scenario existed (their CSVs compared byte for byte against that build's `sim --out`).
 const PAPER_FLIGHT_CRC32: [u32; 3] = [0x1b3f_8204, 0x4670_67f9, 0x4ecb_7972];
+
+/// Under the autopilot, damage's kinematic signature against what MIL-F-8785C turbulence and
+/// sensor noise do in the same fraction of a second (`survey --scenario closed-loop
+/// --signatures`): the wing's roll-rate step stands far above light turbulence, while the
+/// rudder's and the vertical tail's first half-second sink below it, and only sensor noise
+/// leaves the stabilizer's pitch-down clear. The physical limit behind the closed-loop models'
+/// misses (docs/validation.md).
+#[test]
+fn under_the_autopilot_light_turbulence_buries_all_but_the_wing_within_half_a_second() {
+    use damage_monitor::sim::signatures::measure;
+    let s = measure(6, 1).unwrap();
+    let class = |c: DamageCase| s.signature.iter().position(|(d, _)| *d == c).unwrap();
+    let (noise, light) = (0, 1);
+    let best = |c, l| (0..2).map(|k| s.snr(class(c), k, l).0).fold(0.0, f64::max);
+    assert!(best(DamageCase::Wing, light) > 4.0, "{s}");
+    assert!(best(DamageCase::Stabilizer, noise) > 5.0, "{s}");
+    assert!(best(DamageCase::Stabilizer, light) < 2.0, "{s}");
+    assert!(best(DamageCase::Rudder, light) < 0.5, "{s}");
+    assert!(best(DamageCase::Tail, light) < 0.5, "{s}");
+    // Turbulence, not noise, is the disturbance: light's pitch-rate spread is many times noise's.
+    let q = 3;
+    assert!(
+        s.disturbance[light].1[0][q] > 5.0 * s.disturbance[noise].1[0][q],
+        "{s}"
+    );
+}

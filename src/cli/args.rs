@@ -483,6 +483,10 @@ pub struct SurveyArgs {
     /// Seed of the Latin hypercube.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// With `closed-loop`: each damage's kinematic signature under the autopilot against what
+    /// turbulence and sensor noise do to the same channels in the same time (default 20 points).
+    #[arg(long)]
+    pub signatures: bool,
 }
 
 /// Which flight `sim` and `survey` fly.

@@ -248,12 +248,22 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
 
 pub fn run_survey(a: &SurveyArgs) -> Result<u8> {
     use super::args::Scenario;
-    let points = a.points.unwrap_or(match a.scenario {
-        Scenario::Paper => 600,
-        Scenario::ClosedLoop => 30,
+    let points = a.points.unwrap_or(match (a.scenario, a.signatures) {
+        (Scenario::Paper, _) => 600,
+        (Scenario::ClosedLoop, false) => 30,
+        (Scenario::ClosedLoop, true) => 20,
     });
     if points == 0 {
         bail!(UsageError("--points must be at least 1".into()));
+    }
+    if a.signatures {
+        if a.scenario != Scenario::ClosedLoop {
+            bail!(UsageError(
+                "--signatures needs --scenario closed-loop".into()
+            ));
+        }
+        print!("{}", sim::signatures::measure(points, a.seed)?);
+        return Ok(0);
     }
     match a.scenario {
         Scenario::Paper => println!("{}", sim::survey::survey(points, a.seed)?),

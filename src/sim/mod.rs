@@ -25,6 +25,7 @@ pub mod damage;
 pub mod design;
 pub mod dynamics;
 pub mod mission;
+pub mod signatures;
 pub mod survey;
 pub mod tables;
 pub mod trim;
