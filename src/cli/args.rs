@@ -377,6 +377,16 @@ pub struct TrainArgs {
     /// Train on the paper's 0.5 s window grid only (default: also windows 0.1-0.4 s after onset).
     #[arg(long)]
     pub paper_windows: bool,
+    /// Extra training windows this long after each onset, s, comma-separated (default
+    /// 0.1,0.2,0.3,0.4; --paper-windows: none).
+    #[arg(long, value_delimiter = ',', conflicts_with = "paper_windows")]
+    pub early_windows_s: Option<Vec<f64>>,
+    /// How long after each onset the training windows spaced --window-step-s go, s.
+    #[arg(long, default_value_t = 3.0)]
+    pub post_onset_s: f64,
+    /// Spacing of the training windows after each onset, s (the paper: 0.5).
+    #[arg(long, default_value_t = 0.5)]
+    pub window_step_s: f64,
     /// Damage at a random time in A:B seconds in the training, validation and test flights
     /// (default: 5 s, the paper's protocol), with --train-duration-s.
     #[arg(long)]
@@ -420,6 +430,10 @@ pub struct TrainArgs {
     /// streaming), or `auto` (exact up to 12000 windows).
     #[arg(long, default_value = "auto", value_parser = ["auto", "exact", "randomized"])]
     pub pca: String,
+    /// Components kept: the fewest explaining this share of the windows' variance (CPVE; the
+    /// paper: 0.99).
+    #[arg(long, default_value_t = 0.99)]
+    pub cpve: f64,
     /// Fit an out-of-envelope test (PCA residual and Hotelling's T^2 limits) that reports
     /// OUT_OF_ENVELOPE after this many windows in a row beyond a limit; 0: none (default: 10
     /// for --scenario closed-loop, 0 for the paper's protocol).

@@ -31,6 +31,23 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     if a.paper_windows {
         cfg.early_windows_s.clear();
     }
+    if let Some(e) = &a.early_windows_s {
+        if e.iter().any(|v| !(v.is_finite() && *v > 0.0 && *v <= 10.0)) {
+            bail!(UsageError(format!(
+                "--early-windows-s {e:?}: each must be in (0, 10] s"
+            )));
+        }
+        cfg.early_windows_s = e.clone();
+    }
+    let ok = |v: f64, lo: f64| v.is_finite() && v >= lo && v <= 60.0;
+    if !(ok(a.post_onset_s, 0.0) && ok(a.window_step_s, 0.01)) {
+        bail!(UsageError(format!(
+            "--post-onset-s {} must be 0 to 60 s and --window-step-s {} 0.01 to 60 s",
+            a.post_onset_s, a.window_step_s
+        )));
+    }
+    cfg.post_onset_s = a.post_onset_s;
+    cfg.window_step_s = a.window_step_s;
     cfg.recent_s = a.recent_s;
     cfg.turbulence = a.realism.turbulence;
     (cfg.sensor_noise, cfg.noise_scale) = a.realism.noise();
@@ -45,6 +62,10 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.long_period_s = a.long_period_s;
     cfg.pre_onset_step_s = a.pre_onset_step_s;
     cfg.half_precision_basis = a.basis_precision == "f16";
+    if !(a.cpve > 0.0 && a.cpve <= 1.0) {
+        bail!(UsageError(format!("--cpve {} must be in (0, 1]", a.cpve)));
+    }
+    cfg.cpve_threshold = a.cpve;
     cfg.pca = match a.pca.as_str() {
         "exact" => pipeline::PcaRoute::Exact,
         "randomized" => pipeline::PcaRoute::Randomized,

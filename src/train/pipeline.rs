@@ -43,6 +43,9 @@ pub struct TrainConfig {
     /// younger than 0.5 s after onset, so without these the forest never sees the first tenths
     /// of a second of damage.
     pub early_windows_s: Vec<f64>,
+    /// How long after the onset the spaced training windows go, s (the paper: 3, to the end
+    /// of its flights).
+    pub post_onset_s: f64,
     /// Spacing of the nominal windows before the onset, counted back from it, s (5: one window
     /// every 5 s; smaller: more of each flight's undamaged stretch in the nominal class).
     pub pre_onset_step_s: f64,
@@ -106,6 +109,7 @@ impl TrainConfig {
             duration_s: 8.0,
             early_windows_s: vec![0.1, 0.2, 0.3, 0.4],
             pre_onset_step_s: 5.0,
+            post_onset_s: 3.0,
             recent_s: 0.5,
             recent_weight: 3.0,
             long_period_s: 0.02,
@@ -359,7 +363,7 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
     let plan = dataset::WindowPlan {
         window_s: cfg.window_s,
         step_s: cfg.window_step_s,
-        post_s: 3.0,
+        post_s: cfg.post_onset_s,
         early_s: cfg.early_windows_s.clone(),
         pre_step_s: cfg.pre_onset_step_s,
     };
