@@ -5,7 +5,7 @@
 //! oldest first. The feature vector concatenates every sample's channels, time-major: entry
 //! `i * 13 + c` is channel `c` of sample `i`, as the paper stacks its 1001 x 13 values.
 //!
-//! Two kinds ([`FeatureKind`]):
+//! Three kinds ([`FeatureKind`]):
 //!
 //! * [`FeatureKind::Paper`]: the raw channels, as the paper uses them.
 //! * [`FeatureKind::Invariant`] (the shipped models): independent of where and which way the
@@ -15,6 +15,11 @@
 //!   sample) so a roll-over is continuous. Every channel is then divided by its scale
 //!   ([`FeatureSpec::scales`], the channel's standard deviation over the training windows), so
 //!   feet and degrees do not swamp each other in the PCA.
+//!
+//! * [`FeatureKind::Flight`]: the invariant transform, each window-block value then compressed
+//!   by the recent block's `asinh` (so a departing aircraft's hundred-degree excursions do not
+//!   outweigh the degree-sized signatures of damage under an autopilot), its scales fitted on
+//!   undamaged windows.
 //!
 //! Optionally ([`FeatureSpec::recent_samples`] > 0) a second block follows the window: the last
 //! `recent_samples` samples again, each as its change `d` since the first of them, compressed as
@@ -38,6 +43,11 @@ pub enum FeatureKind {
     Paper,
     /// Location- and heading-invariant, unwrapped and scaled (see the module docs).
     Invariant,
+    /// As [`FeatureKind::Invariant`], with the window block compressed like the recent block
+    /// (`asinh` of the scaled value) and the scales fitted on the undamaged training windows
+    /// only: for closed-loop training sets, whose departing flights would otherwise set the
+    /// scales and fill the leading principal components with departures.
+    Flight,
 }
 
 impl FeatureKind {
@@ -46,6 +56,7 @@ impl FeatureKind {
         match self {
             FeatureKind::Paper => "paper",
             FeatureKind::Invariant => "invariant",
+            FeatureKind::Flight => "flight",
         }
     }
 }
@@ -56,8 +67,9 @@ impl std::str::FromStr for FeatureKind {
         match s {
             "paper" => Ok(FeatureKind::Paper),
             "invariant" => Ok(FeatureKind::Invariant),
+            "flight" => Ok(FeatureKind::Flight),
             _ => Err(format!(
-                "unknown feature kind `{s}` (expected paper or invariant)"
+                "unknown feature kind `{s}` (expected paper, invariant or flight)"
             )),
         }
     }
@@ -241,7 +253,7 @@ fn transformed(
                 }
             }
         }
-        FeatureKind::Invariant => {
+        FeatureKind::Invariant | FeatureKind::Flight => {
             let (lon, lat, alt) = (
                 Channel::Longitude.index(),
                 Channel::Latitude.index(),
@@ -327,6 +339,12 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
             }
         }
     });
+    if spec.kind == FeatureKind::Flight {
+        // One flat pass, so the compression runs in SIMD lanes.
+        for v in long.iter_mut() {
+            *v = compress(*v);
+        }
+    }
     if r == 0 {
         return;
     }
@@ -526,7 +544,7 @@ mod tests {
     #[test]
     fn avx2_and_portable_features_are_the_same_bits() {
         let w = window_of(Origin::default());
-        for kind in [FeatureKind::Paper, FeatureKind::Invariant] {
+        for kind in [FeatureKind::Paper, FeatureKind::Invariant, FeatureKind::Flight] {
             for (stride, recent) in [(1, 0), (4, 101), (3, 21)] {
                 let mut spec = FeatureSpec::unscaled(kind, w.len());
                 spec.long_stride = stride;
@@ -545,6 +563,26 @@ mod tests {
                 assert_eq!(bits(&fast), bits(&portable), "{kind:?} {stride} {recent}");
             }
         }
+    }
+
+    #[test]
+    fn the_flight_kind_is_the_invariant_one_with_its_window_block_compressed() {
+        let w = window_of(Origin::default());
+        let mut spec = FeatureSpec::unscaled(FeatureKind::Invariant, w.len());
+        spec.long_stride = 5;
+        spec.recent_samples = 21;
+        let mut inv = vec![0.0; spec.n_features()];
+        extract(&spec, &w, &mut inv);
+        spec.kind = FeatureKind::Flight;
+        let mut fl = vec![0.0; spec.n_features()];
+        extract(&spec, &w, &mut fl);
+        let long = spec.long_samples() * N_CHANNELS;
+        for (a, b) in inv[..long].iter().zip(&fl[..long]) {
+            assert_eq!(b.to_bits(), compress(*a).to_bits());
+        }
+        assert_eq!(inv[long..], fl[long..]);
+        assert_eq!("flight".parse::<FeatureKind>(), Ok(FeatureKind::Flight));
+        assert_eq!(FeatureKind::Flight.name(), "flight");
     }
 
     #[test]

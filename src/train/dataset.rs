@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::companion::{self, Link};
-use crate::features::{self, FeatureSpec, ScaleFit};
+use crate::features::{self, FeatureKind, FeatureSpec, ScaleFit};
 use crate::scorer::window_end_index;
 use crate::sim::{self, DamageCase, DesignPoint, FlightSpec, Intensity, SimError, latin_hypercube};
 use crate::telemetry::{Channel, Flight};
@@ -331,8 +331,9 @@ impl WindowPlan {
     }
 }
 
-/// Fit the feature scales of `spec` on the planned windows of every flight, and the recent
-/// block's scales on those windows that hold no damage (floored at the channel's sensor noise,
+/// Fit the feature scales of `spec` on the planned windows of every flight (for
+/// [`FeatureKind::Flight`], on those that hold no damage), and the recent block's scales on
+/// those windows that hold no damage (floored at the channel's sensor noise,
 /// or 1e-3).
 pub fn fit_scales(
     flights: &[LabeledFlight],
@@ -347,8 +348,11 @@ pub fn fit_scales(
             let i = sample_index(&lf.flight, e);
             if i + 1 >= w && i < lf.flight.samples.len() {
                 let win = &lf.flight.samples[i + 1 - w..=i];
-                fit.add(spec.kind, win);
-                if window_label(lf, e, Labeling::Honest) == DamageCase::Nominal {
+                let undamaged = window_label(lf, e, Labeling::Honest) == DamageCase::Nominal;
+                if undamaged || spec.kind != FeatureKind::Flight {
+                    fit.add(spec.kind, win);
+                }
+                if undamaged {
                     recent.add_recent(spec.kind, win, spec.recent_samples);
                 }
             }

@@ -385,7 +385,7 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
         spec.recent_samples = ((cfg.recent_s * cfg.rate_hz).round() as usize + 1).max(2);
         spec.recent_weight = cfg.recent_weight;
     }
-    if cfg.features == FeatureKind::Invariant {
+    if matches!(cfg.features, FeatureKind::Invariant | FeatureKind::Flight) {
         let (scales, recent) = dataset::fit_scales(&flights, &spec, &plan);
         spec.scales = scales;
         spec.recent_scales = recent;
