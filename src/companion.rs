@@ -17,7 +17,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::IngestConfig;
 use crate::ingest::{Continuity, Pipeline};
 use crate::replay::AutopilotEncoder;
-use crate::sim::{SIM_RATE_HZ, SimError};
+use crate::sim::airframe::{AILERON_LIMITS_DEG, ELEVATOR_LIMITS_DEG, RUDDER_LIMITS_DEG};
+use crate::sim::dynamics::Controls;
+use crate::sim::{Commands, SIM_RATE_HZ, SimError};
 use crate::telemetry::Flight;
 
 /// The message rates and timing of a companion computer's stream.
@@ -35,6 +37,8 @@ pub struct Link {
     pub jitter_ms: f64,
     /// Age of the state a message carries at its send time, ms (the estimator's lag).
     pub latency_ms: f64,
+    /// SERVO_OUTPUT_RAW, Hz, when the flight's commands are sent too ([`frames_with_servos`]).
+    pub servo_hz: f64,
 }
 
 /// Default scheduling jitter, ms: up to one 400 Hz ArduPlane loop and a queued frame.
@@ -50,6 +54,7 @@ impl Link {
             air_data_hz: hz,
             jitter_ms: DEFAULT_JITTER_MS,
             latency_ms: 0.0,
+            servo_hz: hz,
         }
     }
 
@@ -93,6 +98,63 @@ impl Link {
 /// # Errors
 /// [`SimError::Invalid`] for a flight not at 200 Hz or a link with [`Link::problems`].
 pub fn frames(flight: &Flight, link: &Link, seed: u64) -> Result<Vec<(f64, Vec<u8>)>, SimError> {
+    stream(flight, None, link, seed)
+}
+
+/// [`frames`], and the autopilot's surface and throttle commands beside them as
+/// SERVO_OUTPUT_RAW at `link.servo_hz` (as an autopilot sends them; [`pwm`]); `commands` is
+/// the flight's ([`crate::sim::SimRun::commands`]), one per sample.
+///
+/// # Errors
+/// As [`frames`], and for commands that are not one per sample.
+pub fn frames_with_servos(
+    flight: &Flight,
+    commands: &[Commands],
+    link: &Link,
+    seed: u64,
+) -> Result<Vec<(f64, Vec<u8>)>, SimError> {
+    if commands.len() != flight.samples.len() {
+        return Err(SimError::Invalid(format!(
+            "{} commands for {} samples",
+            commands.len(),
+            flight.samples.len()
+        )));
+    }
+    if !(0.5..=SIM_RATE_HZ).contains(&link.servo_hz) {
+        return Err(SimError::Invalid(format!(
+            "SERVO_OUTPUT_RAW rate {} Hz must be 0.5 to {SIM_RATE_HZ} Hz",
+            link.servo_hz
+        )));
+    }
+    stream(flight, Some(commands), link, seed)
+}
+
+/// The commands as ArduPlane's outputs, microseconds: 1500 at neutral and +-500 at the
+/// surface's larger limit (aileron: above 1500 rolls right; elevator: above 1500 pitches up;
+/// rudder: above 1500 yaws right, ArduPilot's senses), throttle 1000-2000 for 0-100 %.
+pub fn pwm(c: &Controls) -> [u16; 4] {
+    let span = |(lo, hi): (f64, f64)| f64::max(lo.abs(), hi.abs());
+    let surface = |deg: f64, limits| {
+        (1500.0 - 500.0 * deg / span(limits))
+            .round()
+            .clamp(1000.0, 2000.0) as u16
+    };
+    [
+        surface(c.aileron_deg, AILERON_LIMITS_DEG),
+        surface(c.elevator_deg, ELEVATOR_LIMITS_DEG),
+        (1000.0 + 10.0 * c.throttle_pct)
+            .round()
+            .clamp(1000.0, 2000.0) as u16,
+        surface(c.rudder_deg, RUDDER_LIMITS_DEG),
+    ]
+}
+
+fn stream(
+    flight: &Flight,
+    commands: Option<&[Commands]>,
+    link: &Link,
+    seed: u64,
+) -> Result<Vec<(f64, Vec<u8>)>, SimError> {
     let problems = link.problems();
     if !problems.is_empty() {
         return Err(SimError::Invalid(problems.join("; ")));
@@ -108,7 +170,11 @@ pub fn frames(flight: &Flight, link: &Link, seed: u64) -> Result<Vec<(f64, Vec<u
     let latency = (link.latency_ms * 1e-3 * SIM_RATE_HZ).round() as usize;
     // Send ticks of each message, in telemetry-sample indices.
     let mut sends: Vec<(usize, usize)> = Vec::new();
-    for (m, (_, hz)) in link.rates().iter().enumerate() {
+    let mut rates = link.rates().to_vec();
+    if commands.is_some() {
+        rates.push(("SERVO_OUTPUT_RAW", link.servo_hz));
+    }
+    for (m, (_, hz)) in rates.iter().enumerate() {
         let period = SIM_RATE_HZ / hz;
         let phase = period * rng.random::<f64>();
         let mut last: Option<usize> = None;
@@ -139,10 +205,17 @@ pub fn frames(flight: &Flight, link: &Link, seed: u64) -> Result<Vec<(f64, Vec<u
             beat += per_second;
         }
         let t = flight.time_s(j);
-        let mut which = [false; 4];
-        which[m] = true;
+        let k = j.saturating_sub(latency);
         let mut b = Vec::with_capacity(64);
-        enc.encode_some(t, &flight.samples[j.saturating_sub(latency)], which, &mut b);
+        match commands {
+            // The last group: SERVO_OUTPUT_RAW.
+            Some(c) if m == 4 => enc.servo_outputs(t, pwm(&c[k].controls), &mut b),
+            _ => {
+                let mut which = [false; 4];
+                which[m] = true;
+                enc.encode_some(t, &flight.samples[k], which, &mut b);
+            }
+        }
         out.push((t, b));
     }
     Ok(out)
@@ -272,6 +345,7 @@ mod tests {
             air_data_hz: 25.0,
             jitter_ms: 20.0,
             latency_ms: 30.0,
+            servo_hz: 10.0,
         };
         let a = frames(&f, &l, 7).unwrap();
         assert_eq!(a, frames(&f, &l, 7).unwrap());
@@ -296,6 +370,65 @@ mod tests {
                 .sum()
         };
         assert!(err(6) < err(0), "{} vs {}", err(6), err(0));
+    }
+
+    #[test]
+    fn a_closed_loop_stream_carries_the_autopilots_commands_as_servo_outputs() {
+        use crate::sim::mission::Mission;
+        let d = DesignPoint::from_seed(4);
+        let mut s = FlightSpec::paper(d, DamageCase::Wing);
+        (s.duration_s, s.onset_s) = (12.0, 6.0);
+        let vmin = sim::min_level_tas_kt(&d).unwrap();
+        s.mission = Some(Mission::generate(
+            4,
+            12.0,
+            d.altitude_ft,
+            d.airspeed_kt,
+            vmin,
+        ));
+        let run = sim::simulate(&s).unwrap();
+        assert_eq!(run.commands.len(), run.flight.samples.len());
+        assert!(run.commands.iter().all(|c| c.bank_demand_deg.is_some()));
+        let mut l = Link::uniform(50.0);
+        l.servo_hz = 25.0;
+        let fr = frames_with_servos(&run.flight, &run.commands, &l, 3).unwrap();
+        let mut counters = crate::ingest::Counters::default();
+        let mut servos = Vec::new();
+        for (t, b) in &fr {
+            crate::ingest::split_frames(b, false, 1, &mut counters, |_, _, m| {
+                if let mavlink::dialects::ardupilotmega::MavMessage::SERVO_OUTPUT_RAW(o) = m {
+                    servos.push((*t, [o.servo1_raw, o.servo2_raw, o.servo3_raw, o.servo4_raw]));
+                }
+            });
+        }
+        assert_eq!(counters.total_rejected(), 0);
+        assert!((295..=301).contains(&servos.len()), "{}", servos.len());
+        // The wing's loss leaves the left aileron gone: the autopilot holds the right one
+        // toward a right roll (PWM above neutral) after the onset.
+        let after: Vec<u16> = servos
+            .iter()
+            .filter(|(t, _)| *t > 7.0)
+            .map(|(_, p)| p[0])
+            .collect();
+        assert!(
+            after.iter().filter(|p| **p > 1500).count() * 2 > after.len(),
+            "{after:?}"
+        );
+        assert!(
+            servos
+                .iter()
+                .all(|(_, p)| p.iter().all(|v| (1000..=2000).contains(v)))
+        );
+        // The daemon's ingest makes the same flight with or without them.
+        let (a, _) = receive(&fr, 50.0).unwrap();
+        let (b, _) = receive(&frames(&run.flight, &l, 3).unwrap(), 50.0).unwrap();
+        assert_eq!(a, b);
+        assert!(frames_with_servos(&run.flight, &run.commands[1..], &l, 3).is_err());
+        let trim = run.commands[0].controls;
+        assert_eq!(
+            pwm(&trim)[2],
+            (1000.0 + 10.0 * trim.throttle_pct).round() as u16
+        );
     }
 
     #[test]

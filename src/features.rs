@@ -544,7 +544,11 @@ mod tests {
     #[test]
     fn avx2_and_portable_features_are_the_same_bits() {
         let w = window_of(Origin::default());
-        for kind in [FeatureKind::Paper, FeatureKind::Invariant, FeatureKind::Flight] {
+        for kind in [
+            FeatureKind::Paper,
+            FeatureKind::Invariant,
+            FeatureKind::Flight,
+        ] {
             for (stride, recent) in [(1, 0), (4, 101), (3, 21)] {
                 let mut spec = FeatureSpec::unscaled(kind, w.len());
                 spec.long_stride = stride;

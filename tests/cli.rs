@@ -312,6 +312,55 @@ fn sim_and_survey_fly_the_closed_loop_scenario() {
     );
 }
 
+/// A closed-loop `sim --plot` draws the bank against the autopilot's demand beside the
+/// trajectories, and its `--tlog` is a companion computer's stream that carries the autopilot's
+/// commands as SERVO_OUTPUT_RAW, which `score` reads without a rejection.
+#[test]
+#[cfg(feature = "sim")]
+fn a_closed_loop_sim_plots_its_bank_demand_and_records_the_servo_outputs() {
+    let dir = Dir::new("sim-closed-tlog");
+    let (png, tlog) = (dir.join("fig.png"), dir.join("f.tlog"));
+    let o = run(&[
+        "sim",
+        "--scenario",
+        "closed-loop",
+        "--damage",
+        "wing",
+        "--seed",
+        "5",
+        "--duration-s",
+        "20",
+        "--onset-s",
+        "12",
+        "--plot",
+        png.to_str().unwrap(),
+        "--tlog",
+        tlog.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for p in [png.clone(), dir.join("fig-bank.png")] {
+        let b = std::fs::read(&p).unwrap();
+        assert_eq!(&b[..4], b"\x89PNG", "{}", p.display());
+    }
+    let bytes = std::fs::read(&tlog).unwrap();
+    let mut servo = 0;
+    let mut off = 0;
+    while off + 8 < bytes.len() {
+        // .tlog: 8-byte timestamp, then one MAVLink 2 frame (0xFD, payload length, ..., id).
+        let f = &bytes[off + 8..];
+        let len = f[1] as usize;
+        let id = u32::from(f[7]) | u32::from(f[8]) << 8 | u32::from(f[9]) << 16;
+        servo += usize::from(id == 36);
+        off += 8 + 12 + len + 13 * usize::from(f[2] & 1 == 1);
+    }
+    assert!(servo > 3000, "{servo} SERVO_OUTPUT_RAW frames");
+    let o = run(&["score", tlog.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(r["diagnosis"], serde_json::json!([]), "{r}");
+    assert!(r["ingest"]["samples"].as_u64().unwrap() > 3000, "{r}");
+}
+
 /// `evaluate --scenario closed-loop` scores the shipped default model on closed-loop test
 /// flights (each with its own mission, damage at a random time, MIL-F-8785C light turbulence
 /// and sensor noise) and writes the same metrics.json as on the paper's flights; an unknown

@@ -434,6 +434,9 @@ pub struct TrainArgs {
     /// paper: 0.99).
     #[arg(long, default_value_t = 0.99)]
     pub cpve: f64,
+    /// Test flights per class scored after training (default: --flights-per-class).
+    #[arg(long)]
+    pub test_flights_per_class: Option<usize>,
     /// Fit an out-of-envelope test (PCA residual and Hotelling's T^2 limits) that reports
     /// OUT_OF_ENVELOPE after this many windows in a row beyond a limit; 0: none (default: 10
     /// for --scenario closed-loop, 0 for the paper's protocol).

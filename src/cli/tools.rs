@@ -20,6 +20,57 @@ fn print_design(d: &DesignPoint) {
     }
 }
 
+/// A closed-loop flight's bank against the autopilot's bank demand, every class, into `path`.
+fn draw_bank(
+    path: &std::path::Path,
+    runs: &[(DamageCase, damage_monitor::telemetry::Flight)],
+    commands: &[Vec<sim::Commands>],
+) -> Result<()> {
+    use damage_monitor::plot::{Series, class_color, lines};
+    let names: Vec<String> = runs
+        .iter()
+        .flat_map(|(d, _)| [format!("{} bank", d.name()), format!("{} demand", d.name())])
+        .collect();
+    let mut series = Vec::new();
+    for (k, ((d, f), c)) in runs.iter().zip(commands).enumerate() {
+        let every = (f.rate_hz / 20.0).round().max(1.0) as usize;
+        let pts = |v: &dyn Fn(usize) -> Option<f64>| -> Vec<(f64, f64)> {
+            (0..f.samples.len())
+                .step_by(every)
+                .filter_map(|i| v(i).map(|y| (f.time_s(i), y)))
+                .collect()
+        };
+        series.push(Series {
+            label: &names[2 * k],
+            color: class_color(*d),
+            points: pts(&|i| Some(f.samples[i][Channel::Roll.index()])),
+        });
+        // The demand only for the undamaged flight, or the figure is all lines.
+        if *d == DamageCase::Nominal {
+            series.push(Series {
+                label: &names[2 * k + 1],
+                color: plotters::style::RGBColor(150, 150, 150),
+                points: pts(&|i| c.get(i).and_then(|c| c.bank_demand_deg)),
+            });
+        }
+    }
+    let tmp = path.with_extension(format!("tmp{}.png", std::process::id()));
+    let drawn = lines(
+        &tmp,
+        "Bank and the autopilot's bank demand",
+        "time (s)",
+        "bank (deg)",
+        &series,
+    )
+    .map_err(anyhow::Error::from)
+    .and_then(|()| fs::rename(&tmp, path).map_err(anyhow::Error::from));
+    if let Err(e) = drawn {
+        let _ = fs::remove_file(&tmp);
+        return Err(e.context(format!("cannot draw {}", path.display())));
+    }
+    Ok(())
+}
+
 pub fn run_sim(a: &SimArgs) -> Result<u8> {
     if a.out.is_none() && a.plot.is_none() && a.tlog.is_none() && a.to.is_none() {
         bail!(UsageError(
@@ -83,7 +134,9 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
         println!("wrote {}", out.display());
     }
     if a.tlog.is_some() || to.is_some() {
-        let frames = if a.jitter_ms.is_some() || a.latency_ms.is_some() {
+        // Closed loop, the stream is a companion computer's (and carries the autopilot's
+        // commands); open loop, too, when jitter or latency is asked for.
+        let frames = if a.jitter_ms.is_some() || a.latency_ms.is_some() || spec.mission.is_some() {
             let r = a.rates.rates();
             let hz = r.attitude_hz.unwrap_or(f.rate_hz);
             let link = damage_monitor::companion::Link {
@@ -95,9 +148,15 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
                     .jitter_ms
                     .unwrap_or(damage_monitor::companion::DEFAULT_JITTER_MS),
                 latency_ms: a.latency_ms.unwrap_or(0.0),
+                servo_hz: r.position_hz.unwrap_or(hz),
             };
-            damage_monitor::companion::frames(f, &link, a.seed)
-                .map_err(|e| UsageError(e.to_string()))?
+            match &spec.mission {
+                Some(_) => {
+                    damage_monitor::companion::frames_with_servos(f, &run.commands, &link, a.seed)
+                }
+                None => damage_monitor::companion::frames(f, &link, a.seed),
+            }
+            .map_err(|e| UsageError(e.to_string()))?
         } else {
             damage_monitor::replay::autopilot_frames(f, &a.rates.rates(), 1, 0.0)
                 .map_err(UsageError)?
@@ -122,9 +181,19 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
     }
     if let Some(plot) = &a.plot {
         let mut runs = Vec::new();
+        let mut commands = Vec::new();
         for d in DamageCase::ALL {
             let r = sim::simulate(&a.spec(d)?)?;
             runs.push((d, r.flight));
+            commands.push(r.commands);
+        }
+        if spec.mission.is_some() {
+            let bank = plot.with_file_name(format!(
+                "{}-bank.png",
+                plot.file_stem().unwrap_or_default().to_string_lossy()
+            ));
+            draw_bank(&bank, &runs, &commands)?;
+            println!("wrote {}", bank.display());
         }
         let tmp = plot.with_extension(format!("tmp{}.png", std::process::id()));
         let drawn = damage_monitor::plot::trajectories(&tmp, &runs, spec.onset_s)

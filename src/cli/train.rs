@@ -12,7 +12,12 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     let mut cfg = pipeline::TrainConfig::paper(a.seed);
     cfg.flights_per_class = a.flights_per_class;
     cfg.validation_flights_per_class = a.flights_per_class.div_ceil(2);
-    cfg.test_flights_per_class = a.flights_per_class;
+    cfg.test_flights_per_class = a.test_flights_per_class.unwrap_or(a.flights_per_class);
+    if cfg.test_flights_per_class == 0 {
+        bail!(UsageError(
+            "--test-flights-per-class must be at least 1".into()
+        ));
+    }
     cfg.rate_hz = a.rate_hz;
     if !(a.tick_hz.is_finite() && a.tick_hz > 0.0 && a.tick_hz <= a.rate_hz) {
         bail!(UsageError(format!(
@@ -280,6 +285,7 @@ impl super::args::SetRealismArgs {
                     air_data_hz: self.air_data_hz.unwrap_or(hz),
                     jitter_ms: self.jitter_ms.unwrap_or(DEFAULT_JITTER_MS),
                     latency_ms: self.latency_ms.unwrap_or(0.0),
+                    servo_hz: hz,
                 };
                 let p = link.problems();
                 if !p.is_empty() {

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use mavlink::dialects::ardupilotmega::{
     AOA_SSA_DATA, ATTITUDE_DATA, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MavAutopilot,
-    MavMessage, MavModeFlag, MavState, MavType, VFR_HUD_DATA,
+    MavMessage, MavModeFlag, MavState, MavType, SERVO_OUTPUT_RAW_DATA, VFR_HUD_DATA,
 };
 use mavlink::{MavHeader, MavlinkVersion};
 
@@ -64,6 +64,28 @@ impl AutopilotEncoder {
                 base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                 system_status: MavState::MAV_STATE_ACTIVE,
                 mavlink_version: 3,
+            }),
+            out,
+        );
+    }
+
+    /// SERVO_OUTPUT_RAW at time `t_s` with the first four outputs in microseconds (ArduPlane's
+    /// default functions: 1 aileron, 2 elevator, 3 throttle, 4 rudder), the others unused (0),
+    /// appended to `out`.
+    pub fn servo_outputs(&mut self, t_s: f64, pwm: [u16; 4], out: &mut Vec<u8>) {
+        self.frame(
+            &MavMessage::SERVO_OUTPUT_RAW(SERVO_OUTPUT_RAW_DATA {
+                // The message's time is a u32 of microseconds: it wraps after 71 minutes.
+                time_usec: ((t_s * 1e6).round().max(0.0) as u64 % (1u64 << 32)) as u32,
+                servo1_raw: pwm[0],
+                servo2_raw: pwm[1],
+                servo3_raw: pwm[2],
+                servo4_raw: pwm[3],
+                servo5_raw: 0,
+                servo6_raw: 0,
+                servo7_raw: 0,
+                servo8_raw: 0,
+                port: 0,
             }),
             out,
         );

@@ -137,6 +137,7 @@ pub struct Autopilot {
     seb_int: f64,
     last_tas: Option<f64>,
     vdot: f64,
+    bank_dem: f64,
 }
 
 /// Wrap an angle to (-180, 180] degrees.
@@ -159,12 +160,18 @@ impl Autopilot {
             seb_int: 0.0,
             last_tas: None,
             vdot: 0.0,
+            bank_dem: 0.0,
         }
     }
 
     /// The gains.
     pub fn gains(&self) -> &Gains {
         &self.gains
+    }
+
+    /// The bank the roll loop was last asked for (the turn's, or the heading hold's), deg.
+    pub fn bank_demand_deg(&self) -> f64 {
+        self.bank_dem
     }
 
     /// One control step of `dt` seconds at state `x` (with its evaluation `e`): the commands.
@@ -195,6 +202,7 @@ impl Autopilot {
                     .clamp(-g.heading_bank_max_deg, g.heading_bank_max_deg)
             }
         };
+        self.bank_dem = bank_dem;
         // Roll: bank error -> bank-rate demand -> body roll-rate demand (less what the turn's
         // yaw and pitch rates already give the bank angle) -> aileron (+ aileron rolls left).
         let phi_dot_dem =

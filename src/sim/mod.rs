@@ -408,6 +408,11 @@ impl Simulator {
         &self.aircraft.controls
     }
 
+    /// The bank the autopilot's roll loop was last asked for, deg (`None` open loop).
+    pub fn bank_demand_deg(&self) -> Option<f64> {
+        self.autopilot.as_ref().map(|(ap, _)| ap.bank_demand_deg())
+    }
+
     /// Whether the damage has been inflicted.
     pub fn damaged(&self) -> bool {
         self.damaged
@@ -481,11 +486,23 @@ impl Simulator {
     }
 }
 
+/// What the aircraft was commanded at one output sample: the surfaces and the throttle (the
+/// trim's open loop, the autopilot's closed loop), and the autopilot's bank demand.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Commands {
+    /// The surface and throttle commands (before a lost surface ignores its own).
+    pub controls: dynamics::Controls,
+    /// The bank the roll loop was asked for, deg (`None` open loop).
+    pub bank_demand_deg: Option<f64>,
+}
+
 /// A simulated flight and how it was trimmed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimRun {
     /// The telemetry.
     pub flight: Flight,
+    /// The commands beside each sample of the telemetry.
+    pub commands: Vec<Commands>,
     /// The trim.
     pub trim: TrimReport,
 }
@@ -497,10 +514,21 @@ pub struct SimRun {
 pub fn simulate(spec: &FlightSpec) -> Result<SimRun, SimError> {
     let mut sim = Simulator::new(spec)?;
     let mut samples = Vec::with_capacity(spec.n_samples());
-    while let Some((_, s)) = sim.next_sample() {
+    let mut commands = Vec::with_capacity(spec.n_samples());
+    loop {
+        // The commands in force when the sample is taken.
+        let c = Commands {
+            controls: *sim.controls(),
+            bank_demand_deg: sim.bank_demand_deg(),
+        };
+        let Some((_, s)) = sim.next_sample() else {
+            break;
+        };
         samples.push(s);
+        commands.push(c);
     }
     Ok(SimRun {
+        commands,
         flight: Flight {
             rate_hz: spec.rate_hz,
             t0_s: 0.0,
