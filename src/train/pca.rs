@@ -195,8 +195,13 @@ pub fn fit_pca_thin_svd(
 
 /// Oversampling of the randomized route's sketch beyond the components it must resolve.
 pub const OVERSAMPLE: usize = 16;
-/// Power (subspace) iterations of the randomized route.
-pub const POWER_ITERATIONS: usize = 3;
+/// Power (subspace) iterations of the randomized route (Halko et al.: 1-2 suffice for a
+/// decaying spectrum; the test against the exact route checks it).
+pub const POWER_ITERATIONS: usize = 2;
+/// Columns of the randomized route's first sketch beyond [`OVERSAMPLE`]: enough for the 150-370
+/// components the project's window matrices keep at CPVE 0.99-0.999 in one or two rounds,
+/// since each doubling starts the sketch again.
+pub const FIRST_SKETCH: usize = 256;
 /// Rows of the data converted to `f64` and centred at a time by the randomized route.
 const BLOCK_ROWS: usize = 2048;
 
@@ -206,8 +211,8 @@ const BLOCK_ROWS: usize = 2048;
 ///
 /// The data are read in blocks of rows, converted to `f64` and centred on the fly, so the
 /// memory beyond `x` is a few `n x l` and `p x l` matrices (`l` = components sought plus
-/// [`OVERSAMPLE`]). The sketch starts at `l = 64 + OVERSAMPLE` columns (or `max_components +
-/// OVERSAMPLE`) and doubles until the CPVE threshold is reached among its leading
+/// [`OVERSAMPLE`]). The sketch starts at `l = FIRST_SKETCH + OVERSAMPLE` columns (or
+/// `max_components + OVERSAMPLE`) and doubles until the CPVE threshold is reached among its leading
 /// `l - OVERSAMPLE` values or the rank is exhausted. The CPVE denominator is the exact total
 /// variance (the squared Frobenius norm of the centred data), so `cpve` is exact up to the
 /// sketch's accuracy of each `s_i`; it stops below 1 where the sketch stops. The Gaussian test
@@ -320,7 +325,7 @@ fn randomized(
     }
     let par = Par::rayon(FAER_TASKS);
     let full = n.min(p);
-    let mut l = (max_components.unwrap_or(64) + OVERSAMPLE).min(full);
+    let mut l = (max_components.unwrap_or(FIRST_SKETCH) + OVERSAMPLE).min(full);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7263_615f_7063_6121);
     loop {
         let omega = Mat::<f64>::from_fn(p, l, |_, _| StandardNormal.sample(&mut rng));
@@ -750,19 +755,19 @@ mod tests {
         assert_eq!(rnd, fit_pca_randomized(&x, n, p, 0.99, None, 1).unwrap());
         let other = fit_pca_randomized(&x, n, p, 0.99, None, 2).unwrap();
         assert_eq!(other.n_components, rnd.n_components);
-        // A threshold beyond the first sketch's 64 resolved values makes it grow.
-        let wide: Vec<f64> = (0..150).map(|k| 10.0 * 0.99f64.powi(k)).collect();
-        let (x, _) = planted(5, 400, 200, &wide, 0.01);
-        let exact = fit_pca(&x, 400, 200, 0.95, None).unwrap();
-        let rnd = fit_pca_randomized(&x, 400, 200, 0.95, None, 1).unwrap();
-        assert!(exact.n_components > 64, "{}", exact.n_components);
+        // A threshold beyond the first sketch's resolved values makes it grow.
+        let wide: Vec<f64> = (0..400).map(|k| 10.0 * 0.996f64.powi(k)).collect();
+        let (x, _) = planted(5, 900, 500, &wide, 0.01);
+        let exact = fit_pca(&x, 900, 500, 0.95, None).unwrap();
+        let rnd = fit_pca_randomized(&x, 900, 500, 0.95, None, 1).unwrap();
+        assert!(exact.n_components > FIRST_SKETCH, "{}", exact.n_components);
         assert_eq!(rnd.n_components, exact.n_components);
         assert_eq!(
-            fit_pca_randomized(&x, 3, 200, 0.95, None, 1),
+            fit_pca_randomized(&x, 3, 500, 0.95, None, 1),
             Err(PcaError::Shape {
-                len: 80_000,
+                len: 450_000,
                 n: 3,
-                p: 200
+                p: 500
             })
         );
     }
