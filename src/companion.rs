@@ -47,14 +47,25 @@ pub const DEFAULT_JITTER_MS: f64 = 4.0;
 impl Link {
     /// Every message at `hz`, with the default jitter and no latency.
     pub fn uniform(hz: f64) -> Link {
+        Link::with_rates(hz, None, None, None)
+    }
+
+    /// ATTITUDE at `attitude_hz` and each other message at its own rate or, when `None`, at
+    /// ATTITUDE's (SERVO_OUTPUT_RAW at ATTITUDE's); the default jitter, no latency.
+    pub fn with_rates(
+        attitude_hz: f64,
+        position_hz: Option<f64>,
+        airspeed_hz: Option<f64>,
+        air_data_hz: Option<f64>,
+    ) -> Link {
         Link {
-            attitude_hz: hz,
-            position_hz: hz,
-            airspeed_hz: hz,
-            air_data_hz: hz,
+            attitude_hz,
+            position_hz: position_hz.unwrap_or(attitude_hz),
+            airspeed_hz: airspeed_hz.unwrap_or(attitude_hz),
+            air_data_hz: air_data_hz.unwrap_or(attitude_hz),
             jitter_ms: DEFAULT_JITTER_MS,
             latency_ms: 0.0,
-            servo_hz: hz,
+            servo_hz: attitude_hz,
         }
     }
 
@@ -166,6 +177,9 @@ fn stream(
         )));
     }
     let n = flight.samples.len();
+    if n == 0 {
+        return Err(SimError::Invalid("the flight has no samples".into()));
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x636f_6d70_616e_696f);
     let latency = (link.latency_ms * 1e-3 * SIM_RATE_HZ).round() as usize;
     // Send ticks of each message, in telemetry-sample indices.
@@ -224,10 +238,8 @@ fn stream(
 /// What the daemon's ingest made of a stream, besides the flight.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reception {
-    /// ATTITUDE messages that made no sample (a group stale or not yet heard).
+    /// ATTITUDE messages that made no sample (a message group not yet heard, or stale).
     pub unusable: u64,
-    /// Frames rejected by the pipeline (any counter).
-    pub rejected: u64,
 }
 
 /// Receive `frames` through the daemon's own [`Pipeline`] (the default `[ingest]` limits)
@@ -286,7 +298,7 @@ pub fn receive(frames: &[(f64, Vec<u8>)], grid_hz: f64) -> Result<(Flight, Recep
             t0_s,
             samples,
         },
-        Reception { unusable, rejected },
+        Reception { unusable },
     ))
 }
 
@@ -353,7 +365,7 @@ mod tests {
         // About 6 s x (10 + 5 + 10 + 25) messages plus the heartbeats.
         assert!((280..=310).contains(&a.len()), "{}", a.len());
         let (g, r) = receive(&a, 50.0).unwrap();
-        assert_eq!(r.rejected, 0);
+        assert!(r.unusable < 5, "{r:?}");
         let span = g.duration_s();
         assert!(span > 5.5 && g.t0_s < 0.4, "{} from {}", span, g.t0_s);
         // The 30 ms lag shows: the received pitch trails the record's.

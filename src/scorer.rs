@@ -110,6 +110,9 @@ pub struct ScoredWindow {
     pub envelope: Option<EnvelopeStats>,
     /// Whether they are beyond the envelope's limits.
     pub outside: bool,
+    /// Whether, after this window, the scorer holds the flight out of its envelope (the
+    /// envelope's windows in a row outside, not yet as many back inside).
+    pub flagged: bool,
 }
 
 /// Windows a tick may still score after the scorer fell behind the telemetry (a stall of the
@@ -188,8 +191,11 @@ pub struct ScorerCore {
     pub outside_windows: u64,
     /// Times the state became OUT_OF_ENVELOPE.
     pub out_of_envelope_entries: u64,
-    /// Windows in a row beyond the envelope's limits.
-    outside_streak: u32,
+    /// Windows in a row beyond the envelope's limits (while not flagged) or inside them (while
+    /// flagged).
+    envelope_streak: u32,
+    /// The flight is held out of the envelope.
+    envelope_flag: bool,
     /// Completed windows dropped unscored: the scorer fell more than [`MAX_PENDING_WINDOWS`]
     /// behind, or the telemetry went stale while they waited.
     pub lagged_windows: u64,
@@ -225,7 +231,8 @@ impl ScorerCore {
             windows_scored: 0,
             outside_windows: 0,
             out_of_envelope_entries: 0,
-            outside_streak: 0,
+            envelope_streak: 0,
+            envelope_flag: false,
             lagged_windows: 0,
             model,
         }
@@ -281,8 +288,8 @@ impl ScorerCore {
                 self.n_pending = 0;
                 self.next_boundary = None;
                 self.scored_since_break = false;
-                self.outside_streak = 0;
-                self.rule.reset();
+                self.reset_streaks();
+                self.envelope_flag = false;
                 if continuity == Continuity::TimeJump {
                     self.latched = None;
                 }
@@ -310,7 +317,7 @@ impl ScorerCore {
                 self.pending.copy_within(1.., 0);
                 self.n_pending -= 1;
                 self.lagged_windows += 1;
-                self.rule.reset();
+                self.reset_streaks();
             }
             self.pending[self.n_pending] = i;
             self.n_pending += 1;
@@ -325,6 +332,13 @@ impl ScorerCore {
             self.copy_window(self.pushed - 1);
             self.model.score(&self.window, &mut self.scratch);
         }
+    }
+
+    /// Windows are no longer consecutive (a break, or windows dropped unscored): the rule's
+    /// streaks and the envelope's count restart; the envelope's flag stays as it was.
+    fn reset_streaks(&mut self) {
+        self.rule.reset();
+        self.envelope_streak = 0;
     }
 
     /// Copy the window whose last sample is `end` (still in the history) out, oldest first.
@@ -354,9 +368,18 @@ impl ScorerCore {
         };
         if outside {
             self.outside_windows += 1;
-            self.outside_streak = self.outside_streak.saturating_add(1);
-        } else {
-            self.outside_streak = 0;
+        }
+        if let Some(e) = &self.model.envelope {
+            // Count the windows that would change the flag; flip it after `ticks` in a row.
+            if outside != self.envelope_flag {
+                self.envelope_streak = self.envelope_streak.saturating_add(1);
+                if self.envelope_streak >= e.ticks {
+                    self.envelope_flag = outside;
+                    self.envelope_streak = 0;
+                }
+            } else {
+                self.envelope_streak = 0;
+            }
         }
         let fired = self.rule.update(&self.model.rule, &self.scratch.proba);
         let mut detection = None;
@@ -378,6 +401,7 @@ impl ScorerCore {
                 proba: p,
                 envelope,
                 outside,
+                flagged: self.envelope_flag,
             },
             detection,
         )
@@ -398,7 +422,7 @@ impl ScorerCore {
         let heard = self.last_sample_t.is_some() || self.last_unusable_t.is_some();
         let next = if !fresh && heard {
             // Windows still waiting are older than the allowed age: never scored.
-            self.rule.reset();
+            self.reset_streaks();
             self.lagged_windows += self.n_pending as u64;
             self.n_pending = 0;
             MonitorState::Degraded
@@ -413,17 +437,16 @@ impl ScorerCore {
                 let oldest = self.pushed - self.len as u64;
                 if end + 1 < oldest + self.window.len() as u64 {
                     self.lagged_windows += 1;
-                    self.rule.reset();
+                    self.reset_streaks();
                     continue;
                 }
                 let (window, d) = self.score(end);
                 *slot = Some(window);
                 detection = detection.or(d);
             }
-            let persist = self.model.envelope.as_ref().map_or(u32::MAX, |e| e.ticks);
             if self.latched.is_some() {
                 MonitorState::Alert
-            } else if self.scored_since_break && self.outside_streak >= persist {
+            } else if self.scored_since_break && self.envelope_flag {
                 MonitorState::OutOfEnvelope
             } else if self.scored_since_break {
                 MonitorState::Monitoring
@@ -717,6 +740,7 @@ mod tests {
         let mut m = shipped_model().unwrap();
         let t = m.projection.n_components();
         m.envelope = Some(Envelope {
+            mean: vec![0.0; t],
             inv_sd: vec![0.0; t],
             spe_limit: f32::MAX,
             t2_limit: f32::MAX,
@@ -738,16 +762,21 @@ mod tests {
         let limit = sorted[sorted.len() / 2] as f32;
         m.envelope.as_mut().unwrap().spe_limit = limit;
         let (core, out) = ticks_of(Arc::new(m.clone()), &f);
-        let mut streak = 0;
+        // Flagged after 3 windows in a row outside, unflagged after 3 in a row inside.
+        let (mut flag, mut streak) = (false, 0);
         let mut entries = 0;
         let mut prev = MonitorState::WarmingUp;
         for o in &out {
             for w in o.scored.iter().flatten() {
                 assert_eq!(w.outside, w.envelope.unwrap().spe > f64::from(limit));
-                streak = if w.outside { streak + 1 } else { 0 };
+                streak = if w.outside != flag { streak + 1 } else { 0 };
+                if streak == 3 {
+                    (flag, streak) = (w.outside, 0);
+                }
+                assert_eq!(w.flagged, flag);
             }
             if o.scored.iter().flatten().count() > 0 {
-                let want = if streak >= 3 {
+                let want = if flag {
                     MonitorState::OutOfEnvelope
                 } else {
                     MonitorState::Monitoring

@@ -29,7 +29,8 @@ const LAYERS: &[(&str, u32)] = &[
     ("companion", 7),
     ("demo", 7),
     ("soak", 7),
-    ("train", 7),
+    // Training builds its sets through the companion stream.
+    ("train", 8),
 ];
 
 /// The tools: built only with the `sim` / `train` features, never imported by the onboard core.

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use damage_monitor::model::file::{FORMAT_VERSION, HEADER_LEN, LoadError};
+use damage_monitor::model::file::{FORMAT_VERSION_NO_ENVELOPE, HEADER_LEN, LoadError};
 use damage_monitor::model::{Model, Scratch};
 #[cfg(feature = "train")]
 use damage_monitor::train::{dataset, evaluate, pipeline};
@@ -26,7 +26,11 @@ fn load_shipped() -> (Vec<u8>, Model) {
 fn shipped_model_loads_and_verifies_and_matches_its_card() {
     let (bytes, model) = load_shipped();
     assert_eq!(&bytes[..8], b"DMGMODEL");
-    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), FORMAT_VERSION);
+    // No envelope: written as version 3, as before envelopes existed.
+    assert_eq!(
+        u16::from_le_bytes([bytes[8], bytes[9]]),
+        FORMAT_VERSION_NO_ENVELOPE
+    );
     let stored = u32::from_le_bytes(bytes[20..24].try_into().unwrap());
     assert_eq!(stored, crc32fast::hash(&bytes[HEADER_LEN..]));
     assert_eq!(model.sample_rate_hz, 200.0);

@@ -54,16 +54,27 @@ fn draw_bank(
             });
         }
     }
+    draw_png(path, |tmp| {
+        lines(
+            tmp,
+            "Bank and the autopilot's bank demand",
+            "time (s)",
+            "bank (deg)",
+            &series,
+        )
+    })
+}
+
+/// Draw into a temporary file beside `path` and rename it into place, so a failed drawing
+/// leaves no half-written figure.
+fn draw_png<E: std::error::Error + Send + Sync + 'static>(
+    path: &std::path::Path,
+    draw: impl FnOnce(&std::path::Path) -> std::result::Result<(), E>,
+) -> Result<()> {
     let tmp = path.with_extension(format!("tmp{}.png", std::process::id()));
-    let drawn = lines(
-        &tmp,
-        "Bank and the autopilot's bank demand",
-        "time (s)",
-        "bank (deg)",
-        &series,
-    )
-    .map_err(anyhow::Error::from)
-    .and_then(|()| fs::rename(&tmp, path).map_err(anyhow::Error::from));
+    let drawn = draw(&tmp)
+        .map_err(anyhow::Error::from)
+        .and_then(|()| fs::rename(&tmp, path).map_err(anyhow::Error::from));
     if let Err(e) = drawn {
         let _ = fs::remove_file(&tmp);
         return Err(e.context(format!("cannot draw {}", path.display())));
@@ -134,27 +145,24 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
         println!("wrote {}", out.display());
     }
     if a.tlog.is_some() || to.is_some() {
-        // Closed loop, the stream is a companion computer's (and carries the autopilot's
-        // commands); open loop, too, when jitter or latency is asked for.
-        let frames = if a.jitter_ms.is_some() || a.latency_ms.is_some() || spec.mission.is_some() {
+        // Closed loop at the simulator's rate, the stream is a companion computer's (and
+        // carries the autopilot's commands); otherwise, too, when jitter or latency is asked for.
+        let full_rate = (f.rate_hz - sim::SIM_RATE_HZ).abs() < 1e-9;
+        let companion = a.jitter_ms.is_some() || a.latency_ms.is_some();
+        let frames = if companion || (spec.mission.is_some() && full_rate) {
+            use damage_monitor::companion::{self, DEFAULT_JITTER_MS, Link};
             let r = a.rates.rates();
-            let hz = r.attitude_hz.unwrap_or(f.rate_hz);
-            let link = damage_monitor::companion::Link {
-                attitude_hz: hz,
-                position_hz: r.position_hz.unwrap_or(hz),
-                airspeed_hz: r.airspeed_hz.unwrap_or(hz),
-                air_data_hz: r.air_data_hz.unwrap_or(hz),
-                jitter_ms: a
-                    .jitter_ms
-                    .unwrap_or(damage_monitor::companion::DEFAULT_JITTER_MS),
-                latency_ms: a.latency_ms.unwrap_or(0.0),
-                servo_hz: r.position_hz.unwrap_or(hz),
-            };
+            let mut link = Link::with_rates(
+                r.attitude_hz.unwrap_or(f.rate_hz),
+                r.position_hz,
+                r.airspeed_hz,
+                r.air_data_hz,
+            );
+            link.jitter_ms = a.jitter_ms.unwrap_or(DEFAULT_JITTER_MS);
+            link.latency_ms = a.latency_ms.unwrap_or(0.0);
             match &spec.mission {
-                Some(_) => {
-                    damage_monitor::companion::frames_with_servos(f, &run.commands, &link, a.seed)
-                }
-                None => damage_monitor::companion::frames(f, &link, a.seed),
+                Some(_) => companion::frames_with_servos(f, &run.commands, &link, a.seed),
+                None => companion::frames(f, &link, a.seed),
             }
             .map_err(|e| UsageError(e.to_string()))?
         } else {
@@ -195,14 +203,9 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
             draw_bank(&bank, &runs, &commands)?;
             println!("wrote {}", bank.display());
         }
-        let tmp = plot.with_extension(format!("tmp{}.png", std::process::id()));
-        let drawn = damage_monitor::plot::trajectories(&tmp, &runs, spec.onset_s)
-            .map_err(anyhow::Error::from)
-            .and_then(|()| fs::rename(&tmp, plot).map_err(anyhow::Error::from));
-        if let Err(e) = drawn {
-            let _ = fs::remove_file(&tmp);
-            return Err(e.context(format!("cannot draw {}", plot.display())));
-        }
+        draw_png(plot, |tmp| {
+            damage_monitor::plot::trajectories(tmp, &runs, spec.onset_s)
+        })?;
         println!("wrote {}", plot.display());
     }
     Ok(0)

@@ -278,15 +278,10 @@ impl super::args::SetRealismArgs {
         use damage_monitor::companion::{DEFAULT_JITTER_MS, Link};
         let companion = match self.attitude_hz {
             Some(hz) => {
-                let link = Link {
-                    attitude_hz: hz,
-                    position_hz: self.position_hz.unwrap_or(hz),
-                    airspeed_hz: self.airspeed_hz.unwrap_or(hz),
-                    air_data_hz: self.air_data_hz.unwrap_or(hz),
-                    jitter_ms: self.jitter_ms.unwrap_or(DEFAULT_JITTER_MS),
-                    latency_ms: self.latency_ms.unwrap_or(0.0),
-                    servo_hz: hz,
-                };
+                let mut link =
+                    Link::with_rates(hz, self.position_hz, self.airspeed_hz, self.air_data_hz);
+                link.jitter_ms = self.jitter_ms.unwrap_or(DEFAULT_JITTER_MS);
+                link.latency_ms = self.latency_ms.unwrap_or(0.0);
                 let p = link.problems();
                 if !p.is_empty() {
                     bail!(UsageError(format!("companion stream: {}", p.join("; "))));

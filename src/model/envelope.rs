@@ -6,20 +6,25 @@
 //!
 //! ```text
 //! SPE (Q)  = |x - m|^2 - |z|^2            what the kept components do not explain
-//! T^2      = sum_k (z_k / sd_k)^2          how far inside the components, in nominal spreads
+//! T^2      = sum_k ((z_k - mu_k) / sd_k)^2 how far inside the components, in nominal spreads
 //! ```
 //!
-//! `sd_k` is the spread of component `k`'s scores over the nominal training windows, and each
-//! statistic has a limit fitted on those windows (`train`). A window beyond either limit is
-//! outside the envelope; the scorer reports OUT_OF_ENVELOPE after [`Envelope::ticks`] such
-//! windows in a row. Both are computed from the buffers the tick already holds, in `f64`, and
-//! allocate nothing.
+//! `mu_k` and `sd_k` are the mean and spread of component `k`'s scores over the nominal training
+//! windows (the PCA mean `m` is that of every window, damaged ones included), and each statistic
+//! has a limit fitted on the validation flights (`train`). A window beyond either limit, or
+//! whose statistics are not numbers (features that overflowed), is outside the envelope; the
+//! scorer reports OUT_OF_ENVELOPE after [`Envelope::ticks`] such windows in a row, and
+//! MONITORING again after as many inside. Both are computed from the buffers the tick already
+//! holds, in `f64`, and allocate nothing.
 
 use serde::{Deserialize, Serialize};
 
 /// The limits of a model's nominal envelope.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Envelope {
+    /// `mu_k` for each kept component: the mean of its scores over the nominal training
+    /// windows.
+    pub mean: Vec<f32>,
     /// `1 / sd_k` for each kept component: the inverse spread of its scores over the nominal
     /// training windows.
     pub inv_sd: Vec<f32>,
@@ -27,7 +32,8 @@ pub struct Envelope {
     pub spe_limit: f32,
     /// Limit of Hotelling's T^2.
     pub t2_limit: f32,
-    /// Consecutive windows beyond a limit before the scorer says OUT_OF_ENVELOPE.
+    /// Consecutive windows beyond a limit before the scorer says OUT_OF_ENVELOPE, and inside
+    /// before it says MONITORING again.
     pub ticks: u32,
 }
 
@@ -41,8 +47,10 @@ pub struct EnvelopeStats {
 }
 
 impl EnvelopeStats {
-    /// The statistics of the window with features `x` and scores `z` under mean `mean`.
-    pub fn of(x: &[f32], mean: &[f32], z: &[f32], inv_sd: &[f32]) -> EnvelopeStats {
+    /// The statistics of the window with features `x` and scores `z` under the PCA mean `mean`
+    /// and the envelope `e`. A statistic that is not a number (an overflowed feature) is
+    /// infinite.
+    pub fn of(x: &[f32], mean: &[f32], z: &[f32], e: &Envelope) -> EnvelopeStats {
         let mut d2 = 0.0f64;
         for (&v, &m) in x.iter().zip(mean) {
             let d = f64::from(v) - f64::from(m);
@@ -50,15 +58,16 @@ impl EnvelopeStats {
         }
         let mut z2 = 0.0f64;
         let mut t2 = 0.0f64;
-        for (&s, &w) in z.iter().zip(inv_sd) {
+        for ((&s, &mu), &w) in z.iter().zip(&e.mean).zip(&e.inv_sd) {
             let s = f64::from(s);
             z2 += s * s;
-            let u = s * f64::from(w);
+            let u = (s - f64::from(mu)) * f64::from(w);
             t2 += u * u;
         }
+        let number = |v: f64| if v.is_nan() { f64::INFINITY } else { v };
         EnvelopeStats {
-            spe: (d2 - z2).max(0.0),
-            t2,
+            spe: number(d2 - z2).max(0.0),
+            t2: number(t2),
         }
     }
 }
@@ -66,7 +75,7 @@ impl EnvelopeStats {
 impl Envelope {
     /// Whether `s` is beyond either limit.
     pub fn exceeded(&self, s: &EnvelopeStats) -> bool {
-        s.spe > f64::from(self.spe_limit) || s.t2 > f64::from(self.t2_limit)
+        !(s.spe <= f64::from(self.spe_limit) && s.t2 <= f64::from(self.t2_limit))
     }
 
     /// How far toward its limit the nearer-to-failing statistic is (1: at the limit): the value
@@ -77,14 +86,19 @@ impl Envelope {
 
     /// What is wrong with the envelope of a model with `n_components`, if anything.
     pub fn problem(&self, n_components: usize) -> Option<String> {
-        if self.inv_sd.len() != n_components {
+        if self.inv_sd.len() != n_components || self.mean.len() != n_components {
             return Some(format!(
-                "envelope has {} component spreads, the projection {n_components} components",
-                self.inv_sd.len()
+                "envelope has {} component spreads and {} means, the projection {n_components} components",
+                self.inv_sd.len(),
+                self.mean.len()
             ));
         }
-        if self.inv_sd.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
-            return Some("envelope component spreads must be finite and non-negative".into());
+        if self.inv_sd.iter().any(|v| !(v.is_finite() && *v >= 0.0))
+            || self.mean.iter().any(|v| !v.is_finite())
+        {
+            return Some(
+                "envelope component means and spreads must be finite (spreads non-negative)".into(),
+            );
         }
         let positive = |v: f32| v.is_finite() && v > 0.0;
         if !(positive(self.spe_limit) && positive(self.t2_limit)) {
@@ -110,25 +124,27 @@ mod tests {
     #[test]
     fn spe_is_what_the_axes_miss_and_t2_is_in_nominal_spreads() {
         // Two features, one axis along the first: the second feature is all residual.
-        let (mean, z, inv) = ([1.0f32, 2.0], [3.0f32], [0.5f32]);
-        let s = EnvelopeStats::of(&[4.0, 6.0], &mean, &z, &inv);
-        assert_eq!(
-            s,
-            EnvelopeStats {
-                spe: 16.0,
-                t2: 2.25
-            }
-        );
         let e = Envelope {
+            mean: vec![1.0],
             inv_sd: vec![0.5],
             spe_limit: 10.0,
             t2_limit: 9.0,
             ticks: 3,
         };
+        let (mean, z) = ([1.0f32, 2.0], [3.0f32]);
+        let s = EnvelopeStats::of(&[4.0, 6.0], &mean, &z, &e);
+        assert_eq!(s, EnvelopeStats { spe: 16.0, t2: 1.0 });
         assert!(e.exceeded(&s));
         assert!((e.ratio(&s) - 1.6).abs() < 1e-12);
-        let inside = EnvelopeStats::of(&[4.0, 3.0], &mean, &z, &inv);
+        let inside = EnvelopeStats::of(&[4.0, 3.0], &mean, &z, &e);
         assert!(!e.exceeded(&inside));
+        // Overflowed features: not numbers, so outside.
+        let inf = EnvelopeStats::of(&[f32::INFINITY, 3.0], &mean, &[f32::INFINITY], &e);
+        assert!(e.exceeded(&inf), "{inf:?}");
+        assert!(e.exceeded(&EnvelopeStats {
+            spe: f64::NAN,
+            t2: 0.0
+        }));
         assert_eq!(e.problem(1), None);
         assert!(e.problem(2).unwrap().contains("2 components"));
         let mut bad = e.clone();
@@ -136,6 +152,9 @@ mod tests {
         assert!(bad.problem(1).is_some());
         bad.ticks = 3;
         bad.spe_limit = f32::NAN;
+        assert!(bad.problem(1).is_some());
+        bad.spe_limit = 1.0;
+        bad.mean = vec![f32::NAN];
         assert!(bad.problem(1).is_some());
     }
 }

@@ -10,12 +10,12 @@
 //! 12      8     payload length in bytes, u64 little-endian
 //! 20      4     CRC-32 (IEEE 802.3, as zlib's crc32) of the payload bytes, u32 little-endian
 //! 24      n     payload: the [`Model`] encoded with postcard; in version 4, followed by its
-//!               [`Envelope`] (postcard)
+//!               `Option<Envelope>` (postcard)
 //! ```
 //!
-//! A model without an envelope is written as version 3, byte for byte as before envelopes
-//! existed, so the shipped paper models are unchanged; one with an envelope as version 4. Both
-//! are read.
+//! A model without an envelope and with a feature kind version 3 knew is written as version 3,
+//! byte for byte as before envelopes existed, so the shipped paper models are unchanged; any
+//! other as version 4. Both are read.
 //!
 //! # Warning: do not reorder fields
 //!
@@ -343,12 +343,17 @@ impl Model {
     /// Never for a model built by this crate (postcard encoding of these types cannot fail).
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut payload = postcard::to_allocvec(self).expect("postcard encodes the model");
-        let version = match &self.envelope {
-            Some(e) => {
-                payload.extend(postcard::to_allocvec(e).expect("postcard encodes the envelope"));
-                FORMAT_VERSION
-            }
-            None => FORMAT_VERSION_NO_ENVELOPE,
+        // Version 3 only for what a version-3 reader understands: no envelope, no feature kind
+        // newer than it.
+        let v3 =
+            self.envelope.is_none() && self.features.kind != crate::features::FeatureKind::Flight;
+        let version = if v3 {
+            FORMAT_VERSION_NO_ENVELOPE
+        } else {
+            payload.extend(
+                postcard::to_allocvec(&self.envelope).expect("postcard encodes the envelope"),
+            );
+            FORMAT_VERSION
         };
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
         out.extend_from_slice(&MAGIC);
@@ -407,9 +412,9 @@ impl Model {
         let (mut model, rest): (Model, &[u8]) =
             postcard::take_from_bytes(payload).map_err(|e| LoadError::Decode(e.to_string()))?;
         let rest = if version == FORMAT_VERSION {
-            let (e, rest): (Envelope, &[u8]) = postcard::take_from_bytes(rest)
+            let (e, rest): (Option<Envelope>, &[u8]) = postcard::take_from_bytes(rest)
                 .map_err(|e| LoadError::Decode(format!("envelope: {e}")))?;
-            model.envelope = Some(e);
+            model.envelope = e;
             rest
         } else {
             rest
@@ -489,7 +494,7 @@ impl Model {
                 &scratch.features,
                 self.projection.mean(),
                 &scratch.scores,
-                &e.inv_sd,
+                e,
             )
         });
     }
@@ -510,6 +515,7 @@ mod tests {
         assert_eq!(m.to_bytes(), bytes);
         let mut e = m.clone();
         e.envelope = Some(Envelope {
+            mean: vec![0.0; m.projection.n_components()],
             inv_sd: vec![0.5; m.projection.n_components()],
             spe_limit: 3.0,
             t2_limit: 40.0,
@@ -523,6 +529,12 @@ mod tests {
         wrong[8..10].copy_from_slice(&FORMAT_VERSION_NO_ENVELOPE.to_le_bytes());
         let err = Model::from_bytes(&wrong).unwrap_err().to_string();
         assert!(err.contains("after the model"), "{err}");
+        // The flight feature kind without an envelope: version 4 too.
+        let mut f = m.clone();
+        f.features.kind = crate::features::FeatureKind::Flight;
+        let bf = f.to_bytes();
+        assert_eq!(u16::from_le_bytes([bf[8], bf[9]]), FORMAT_VERSION);
+        assert_eq!(Model::from_bytes(&bf).unwrap(), f);
         // An envelope that does not fit the projection.
         e.envelope.as_mut().unwrap().inv_sd.pop();
         let err = Model::from_bytes(&e.to_bytes()).unwrap_err().to_string();

@@ -38,9 +38,9 @@ pub struct Trace {
     /// The envelope statistics (SPE, T^2) of each tick's window; empty for a model without an
     /// envelope.
     pub envelope: Vec<[f64; 2]>,
-    /// Per tick, whether the window was beyond the envelope's limits for the envelope's
-    /// number of windows in a row (what makes the scorer say OUT_OF_ENVELOPE, alert or not);
-    /// empty for a model without an envelope.
+    /// Per tick, whether the scorer held the flight out of its envelope after the tick's window
+    /// ([`crate::scorer::ScoredWindow::flagged`]: what makes it say OUT_OF_ENVELOPE, alert or
+    /// not); empty for a model without an envelope.
     pub flagged: Vec<bool>,
 }
 
@@ -67,8 +67,7 @@ pub fn trace(model: &Arc<Model>, lf: &LabeledFlight, timed: bool) -> Trace {
         envelope: Vec::new(),
         flagged: Vec::new(),
     };
-    let persist = model.envelope.as_ref().map(|e| e.ticks);
-    let mut streak = 0u32;
+
     // The first tick is the first period boundary with a full window behind it: `window_s`
     // for a record from 0 s, later for one that starts later (a companion stream's first
     // whole sample).
@@ -87,10 +86,9 @@ pub fn trace(model: &Arc<Model>, lf: &LabeledFlight, timed: bool) -> Trace {
             );
             tr.t_s.push(t);
             tr.proba.extend_from_slice(&w.proba[..nc]);
-            if let (Some(n), Some(st)) = (persist, &w.envelope) {
-                streak = if w.outside { streak + 1 } else { 0 };
+            if let Some(st) = &w.envelope {
                 tr.envelope.push([st.spe, st.t2]);
-                tr.flagged.push(streak >= n);
+                tr.flagged.push(w.flagged);
             }
         }
         if let Some(d) = out.detection

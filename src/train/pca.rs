@@ -237,52 +237,46 @@ fn centred_times(x: &[f32], p: usize, mean: &[f64], m: MatRef<'_, f64>, par: Par
     let n = x.len() / p;
     let l = m.ncols();
     let mut out = Mat::<f64>::zeros(n, l);
-    let mean_m = Mat::<f64>::from_fn(1, l, |_, j| (0..p).map(|i| mean[i] * m[(i, j)]).sum());
+    let mut buf = Vec::with_capacity(BLOCK_ROWS * p);
     for (b, rows) in x.chunks(BLOCK_ROWS * p).enumerate() {
         let nb = rows.len() / p;
-        let buf: Vec<f64> = rows.iter().map(|&v| f64::from(v)).collect();
-        let xb = MatRef::from_row_major_slice(&buf, nb, p);
-        let r0 = b * BLOCK_ROWS;
+        let xb = centred_block(rows, mean, &mut buf);
         matmul(
-            out.as_mut().subrows_mut(r0, nb),
+            out.as_mut().subrows_mut(b * BLOCK_ROWS, nb),
             Accum::Replace,
-            xb,
+            MatRef::from_row_major_slice(xb, nb, p),
             m,
             1.0,
             par,
         );
-        for i in r0..r0 + nb {
-            for j in 0..l {
-                out[(i, j)] -= mean_m[(0, j)];
-            }
-        }
     }
     out
 }
 
+/// One block of rows converted to `f64` and centred, in `buf`.
+fn centred_block<'a>(rows: &[f32], mean: &[f64], buf: &'a mut Vec<f64>) -> &'a [f64] {
+    buf.clear();
+    for row in rows.chunks_exact(mean.len()) {
+        buf.extend(row.iter().zip(mean).map(|(&v, &m)| f64::from(v) - m));
+    }
+    buf
+}
+
 /// `Xc' Q` for an `n x l` matrix `Q`: `p x l`, block by block in a fixed order.
 fn centred_t_times(x: &[f32], p: usize, mean: &[f64], q: MatRef<'_, f64>, par: Par) -> Mat<f64> {
-    let l = q.ncols();
-    let mut out = Mat::<f64>::zeros(p, l);
+    let mut out = Mat::<f64>::zeros(p, q.ncols());
+    let mut buf = Vec::with_capacity(BLOCK_ROWS * p);
     for (b, rows) in x.chunks(BLOCK_ROWS * p).enumerate() {
         let nb = rows.len() / p;
-        let buf: Vec<f64> = rows.iter().map(|&v| f64::from(v)).collect();
-        let xb = MatRef::from_row_major_slice(&buf, nb, p);
+        let xb = centred_block(rows, mean, &mut buf);
         matmul(
             out.as_mut(),
             if b == 0 { Accum::Replace } else { Accum::Add },
-            xb.transpose(),
+            MatRef::from_row_major_slice(xb, nb, p).transpose(),
             q.subrows(b * BLOCK_ROWS, nb),
             1.0,
             par,
         );
-    }
-    // Minus m (1' Q).
-    let col_sums: Vec<f64> = (0..l).map(|j| q.col(j).iter().sum()).collect();
-    for j in 0..l {
-        for i in 0..p {
-            out[(i, j)] -= mean[i] * col_sums[j];
-        }
     }
     out
 }
@@ -354,7 +348,12 @@ fn randomized(
                 Some(*acc / total)
             })
             .collect();
-        let resolved = r.min(l.saturating_sub(OVERSAMPLE)).max(1);
+        // A sketch of every column is exact: all its values count.
+        let resolved = if l == full {
+            r
+        } else {
+            r.min(l - OVERSAMPLE).max(1)
+        };
         let t = cp[..resolved]
             .iter()
             .position(|&v| v >= cpve_threshold)

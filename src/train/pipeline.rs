@@ -401,9 +401,9 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
     })
 }
 
-/// `1 / sd` of each component's scores over the rows labelled nominal (0 for a component
-/// that does not vary there).
-fn nominal_inv_sd(scores: &[f32], t: usize, y: &[u16]) -> Vec<f32> {
+/// The mean and `1 / sd` of each component's scores over the rows labelled nominal (`1 / sd`
+/// 0 for a component that does not vary there).
+fn nominal_spread(scores: &[f32], t: usize, y: &[u16]) -> (Vec<f32>, Vec<f32>) {
     let mut sum = vec![0.0f64; t];
     let mut sum2 = vec![0.0f64; t];
     let mut n = 0usize;
@@ -415,17 +415,15 @@ fn nominal_inv_sd(scores: &[f32], t: usize, y: &[u16]) -> Vec<f32> {
             sum2[k] += v * v;
         }
     }
+    let n = n.max(1) as f64;
     (0..t)
         .map(|k| {
-            let n = n.max(1) as f64;
-            let var = (sum2[k] / n - (sum[k] / n).powi(2)).max(0.0);
-            if var > 0.0 {
-                (1.0 / var.sqrt()) as f32
-            } else {
-                0.0
-            }
+            let mean = sum[k] / n;
+            let var = (sum2[k] / n - mean * mean).max(0.0);
+            let inv = if var > 0.0 { 1.0 / var.sqrt() } else { 0.0 };
+            (mean as f32, inv as f32)
         })
-        .collect()
+        .unzip()
 }
 
 /// Run the training.
@@ -491,12 +489,16 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         fitres.oob_error
     ));
 
-    let envelope = cfg.envelope.map(|ef| Envelope {
-        inv_sd: nominal_inv_sd(&scores, t, &w.y),
-        // The limits come from the validation flights below.
-        spe_limit: f32::MAX,
-        t2_limit: f32::MAX,
-        ticks: ef.ticks,
+    let envelope = cfg.envelope.map(|ef| {
+        let (mean, inv_sd) = nominal_spread(&scores, t, &w.y);
+        Envelope {
+            mean,
+            inv_sd,
+            // The limits come from the validation flights below.
+            spe_limit: f32::MAX,
+            t2_limit: f32::MAX,
+            ticks: ef.ticks,
+        }
     });
     let mut model = Model {
         channels: channel_infos(),
@@ -576,7 +578,10 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         }
         spe.sort_by(f64::total_cmp);
         t2.sort_by(f64::total_cmp);
-        let limit = |v: &[f64]| (crate::stats::quantile(v, ef.quantile) * ef.margin) as f32;
+        // Floored above zero (an SPE of 0 when every component is kept) and kept finite.
+        let limit = |v: &[f64]| {
+            ((crate::stats::quantile(v, ef.quantile) * ef.margin) as f32).clamp(1e-6, f32::MAX)
+        };
         e.spe_limit = limit(&spe);
         e.t2_limit = limit(&t2);
     }
