@@ -672,23 +672,15 @@ mod tests {
             .flight
     }
 
-    /// Feed a simulated flight sample by sample and tick every 0.05 s of telemetry time.
+    /// The paper flight at design point 11 fed sample by sample, ticked every 0.05 s of
+    /// telemetry time: the outcomes and the tick times.
     fn run(case: DamageCase) -> (Vec<TickOutcome>, Vec<f64>) {
-        let model = Arc::new(shipped_model().unwrap());
-        let mut core = ScorerCore::new(model, 0.5);
-        let f = sim::simulate(&FlightSpec::paper(DesignPoint::from_seed(11), case))
-            .unwrap()
-            .flight;
-        let mut out = Vec::new();
-        let mut times = Vec::new();
-        for (i, s) in f.samples.iter().enumerate() {
-            let t = f.time_s(i);
-            core.push(t, s, Continuity::Continuous);
-            if i % 10 == 0 {
-                out.push(core.tick(t));
-                times.push(t);
-            }
-        }
+        let f = paper_flight(11, case);
+        let (_, out) = ticks_of(Arc::new(shipped_model().unwrap()), &f);
+        let times = (0..f.samples.len())
+            .step_by(10)
+            .map(|i| f.time_s(i))
+            .collect();
         (out, times)
     }
 
