@@ -257,13 +257,20 @@ impl Framer {
     }
 
     /// COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL frames asking `target_system` for each
-    /// message the daemon reads ([`TELEMETRY_MESSAGE_IDS`]) at `rate_hz`, appended to `out`.
+    /// message the daemon reads ([`TELEMETRY_MESSAGES`]): the telemetry at `rate_hz`, the wind
+    /// estimate at [`WIND_REQUEST_HZ`] (or `rate_hz` if lower); appended to `out`. An
+    /// autopilot refuses the messages it does not have (PX4 has no AOA_SSA or WIND, ArduPilot
+    /// no WIND_COV) and sends the others.
     pub fn message_intervals(&mut self, target_system: u8, rate_hz: f64, out: &mut Vec<u8>) {
-        let interval_us = (1e6 / rate_hz).round() as f32;
-        for id in TELEMETRY_MESSAGE_IDS {
+        for (id, _, full_rate) in TELEMETRY_MESSAGES {
+            let hz = if full_rate {
+                rate_hz
+            } else {
+                rate_hz.min(WIND_REQUEST_HZ)
+            };
             let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
                 param1: id as f32,
-                param2: interval_us,
+                param2: (1e6 / hz).round() as f32,
                 param3: 0.0,
                 param4: 0.0,
                 param5: 0.0,
@@ -292,9 +299,20 @@ pub const PROBABILITY_NAMES: [&str; 6] = [
 /// NAMED_VALUE_FLOAT name of the envelope ratio (see [`Framer::probabilities`]).
 pub const ENVELOPE_NAME: &str = "dm_env";
 
-/// Message ids the daemon reads, for MAV_CMD_SET_MESSAGE_INTERVAL: ATTITUDE,
-/// GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA.
-pub const TELEMETRY_MESSAGE_IDS: [u32; 4] = [30, 33, 74, 11020];
+/// Messages the daemon reads, for MAV_CMD_SET_MESSAGE_INTERVAL: id, name, and whether it is
+/// wanted at the model's rate (the wind estimate changes slowly and is asked for at
+/// [`WIND_REQUEST_HZ`]).
+pub const TELEMETRY_MESSAGES: [(u32, &str, bool); 6] = [
+    (30, "ATTITUDE", true),
+    (33, "GLOBAL_POSITION_INT", true),
+    (74, "VFR_HUD", true),
+    (11020, "AOA_SSA", true),
+    (168, "WIND", false),
+    (231, "WIND_COV", false),
+];
+
+/// The rate the wind estimate (WIND, WIND_COV) is asked for, Hz.
+pub const WIND_REQUEST_HZ: f64 = 2.0;
 
 /// The append-only alert log. [`AlertLog::append`] returns only after the line is on disk
 /// (`fsync`), so an alert reported as sent survives a crash.
@@ -421,9 +439,9 @@ mod tests {
             (n, c)
         };
         let (n, c) = verify(key);
-        assert_eq!((n, c.bad_signature, c.unsigned), (12, 0, 0), "{c:?}");
+        assert_eq!((n, c.bad_signature, c.unsigned), (14, 0, 0), "{c:?}");
         let (n, c) = verify([0x11; 32]);
-        assert_eq!((n, c.bad_signature), (0, 12), "{c:?}");
+        assert_eq!((n, c.bad_signature), (0, 14), "{c:?}");
         // Unsigned frames are refused where signing is required.
         let plain = Framer::new(1).heartbeat(MonitorState::Monitoring);
         let signing =

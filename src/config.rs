@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::ingest::Pipeline;
+use crate::ingest::{AirDataMode, Pipeline};
 use crate::link::Endpoint;
 
 /// The whole configuration.
@@ -91,8 +91,14 @@ pub struct IngestConfig {
     /// [`MAX_GAP_LIMIT_S`]: the resampler interpolates across anything shorter).
     pub max_gap_s: f64,
     /// Ask the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL) to send ATTITUDE, GLOBAL_POSITION_INT,
-    /// VFR_HUD and AOA_SSA at this rate, Hz; 0: do not ask.
+    /// VFR_HUD and AOA_SSA at this rate, and its wind estimate (WIND, WIND_COV) at 2 Hz, Hz;
+    /// 0: do not ask.
     pub request_message_rate_hz: f64,
+    /// Where angle of attack and sideslip come from: `"aoa_ssa"` (the AOA_SSA message),
+    /// `"derived"` (ground velocity less the autopilot's wind estimate, in body axes: for
+    /// PX4 and streams without AOA_SSA) or `"auto"` (AOA_SSA if it arrives, derived otherwise;
+    /// the reports say which).
+    pub air_data: AirDataMode,
     /// MAVLink 2 signing with the 32-byte key in this file (64 hex digits: the SHA-256 of the
     /// passphrase MAVProxy's `signing setup` takes; the file must not be readable by group or
     /// others): frames that are not signed with it are refused, and every frame the daemon
@@ -109,6 +115,7 @@ impl Default for IngestConfig {
             stale_s: 0.5,
             max_gap_s: 0.25,
             request_message_rate_hz: 0.0,
+            air_data: AirDataMode::Auto,
             signing_key_file: None,
         }
     }
@@ -290,7 +297,8 @@ impl Config {
             sample_rate_hz,
             i.stale_s,
             i.max_gap_s,
-        );
+        )
+        .air_data(i.air_data);
         Ok(match &i.signing_key_file {
             Some(k) => p.require_signing(load_signing_key(k)?),
             None => p,

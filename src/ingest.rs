@@ -14,11 +14,25 @@
 //! | altitude | GLOBAL_POSITION_INT.alt (mm above MSL) | feet |
 //! | flight path angle | GLOBAL_POSITION_INT.vx/vy/vz (cm/s, NED) | atan2(-vz, hypot(vx, vy)), degrees |
 //! | equivalent airspeed | VFR_HUD.airspeed (m/s) | knots; ArduPilot reports its airspeed sensor's EAS here |
-//! | alpha, beta | AOA_SSA.AOA/SSA (deg) | as is |
+//! | alpha, beta | AOA_SSA.AOA/SSA (deg) | as is (`ingest.air_data = "aoa_ssa"`) |
+//! | alpha, beta | ground velocity, attitude and wind | [`air_data_of`] (`"derived"`) |
 //!
-//! ATTITUDE carries the time (`time_boot_ms`) and completes a sample; the other messages update
-//! the latest value of their channels. A sample is only made when every message has been heard
-//! within [`Assembler::stale_s`] of telemetry time.
+//! ATTITUDE (or, from an autopilot that sends no ATTITUDE, ATTITUDE_QUATERNION) carries the
+//! time (`time_boot_ms`) and completes a sample; the other messages update the latest value of
+//! their channels. A sample is only made when every message has been heard within
+//! [`Assembler::stale_s`] of telemetry time.
+//!
+//! # Derived air data
+//!
+//! PX4 and older ArduPilot streams carry no AOA_SSA. The air-relative velocity is then the
+//! ground velocity (GLOBAL_POSITION_INT or LOCAL_POSITION_NED vx/vy/vz, whichever came last)
+//! less the autopilot's wind estimate (ArduPilot's WIND, PX4's WIND_COV; zero, and the
+//! diagnosis says so, when neither arrives), turned into body axes by the attitude: alpha is
+//! `atan2(w, u)` and sideslip `asin(v / |V|)`. This is how ArduPilot itself makes its AOA_SSA.
+//! It cannot see a gust the wind estimate has not followed: under turbulence derived air data
+//! err by the gust's angle (docs/air-data.md measures it). With `ingest.air_data = "auto"`
+//! (the default) a stream uses AOA_SSA if one arrives within `ingest.stale_s` of its first
+//! ATTITUDE, and derived air data otherwise; the choice holds until the stream restarts.
 //!
 //! # Native replay frame (version 1), 116 bytes, little-endian
 //!
@@ -199,6 +213,8 @@ pub enum Update {
         angles_deg: [f64; 3],
         /// p, q, r, deg/s.
         rates_dps: [f64; 3],
+        /// From ATTITUDE_QUATERNION rather than ATTITUDE.
+        quaternion: bool,
     },
     /// GLOBAL_POSITION_INT: latitude, longitude (deg), altitude (ft), flight-path angle (deg).
     Position {
@@ -208,6 +224,20 @@ pub enum Update {
         altitude_ft: f64,
         /// Flight-path angle, deg.
         gamma_deg: f64,
+        /// Ground velocity, NED, m/s.
+        v_ned_mps: [f64; 3],
+    },
+    /// LOCAL_POSITION_NED: ground velocity, NED, m/s.
+    Velocity {
+        /// Ground velocity, NED, m/s.
+        v_ned_mps: [f64; 3],
+    },
+    /// WIND (ArduPilot) or WIND_COV (PX4): the autopilot's wind estimate.
+    Wind {
+        /// Air-mass velocity (where the wind blows to), NED, m/s.
+        ned_mps: [f64; 3],
+        /// From WIND_COV rather than WIND.
+        covariance_message: bool,
     },
     /// VFR_HUD: equivalent airspeed, kt.
     Airspeed {
@@ -230,11 +260,54 @@ fn finite<const N: usize>(v: [f64; N]) -> bool {
     v.iter().all(|x| x.is_finite())
 }
 
+/// Roll, pitch and yaw (rad, 3-2-1) of a unit quaternion `[w, x, y, z]` (MAVLink's q1..q4,
+/// body to NED); a quaternion of another length is normalised first.
+pub fn euler_of(q: [f64; 4]) -> [f64; 3] {
+    let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let [w, x, y, z] = if n > 0.0 {
+        q.map(|c| c / n)
+    } else {
+        [1.0, 0.0, 0.0, 0.0]
+    };
+    [
+        (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y)),
+        (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin(),
+        (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)),
+    ]
+}
+
+/// Below this air-relative speed, m/s, angle of attack and sideslip are not defined (an
+/// aircraft on the ground) and [`air_data_of`] gives none.
+pub const MIN_AIR_DATA_SPEED_MPS: f64 = 1.0;
+
+/// Angle of attack and sideslip, deg, of the air-relative velocity `v_air_ned_mps` (ground
+/// velocity less wind, NED) seen from a body at roll, pitch, yaw `angles_deg`; `None` below
+/// [`MIN_AIR_DATA_SPEED_MPS`].
+pub fn air_data_of(angles_deg: [f64; 3], v_air_ned_mps: [f64; 3]) -> Option<[f64; 2]> {
+    let [phi, theta, psi] = angles_deg.map(f64::to_radians);
+    let (sf, cf) = phi.sin_cos();
+    let (st, ct) = theta.sin_cos();
+    let (sp, cp) = psi.sin_cos();
+    let [n, e, d] = v_air_ned_mps;
+    let u = ct * cp * n + ct * sp * e - st * d;
+    let v = (sf * st * cp - cf * sp) * n + (sf * st * sp + cf * cp) * e + sf * ct * d;
+    let w = (cf * st * cp + sf * sp) * n + (cf * st * sp - sf * cp) * e + cf * ct * d;
+    let speed = (u * u + v * v + w * w).sqrt();
+    if speed.is_nan() || speed < MIN_AIR_DATA_SPEED_MPS {
+        return None;
+    }
+    Some([
+        w.atan2(u).to_degrees(),
+        (v / speed).clamp(-1.0, 1.0).asin().to_degrees(),
+    ])
+}
+
 /// Map a decoded message onto channel updates (`None` for messages that carry none, or for
 /// non-finite values, which `counters.non_finite` counts).
 pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
     let u = match msg {
         MavMessage::ATTITUDE(a) => Update::Attitude {
+            quaternion: false,
             t_s: a.time_boot_ms as f64 / 1000.0,
             angles_deg: [
                 (a.roll as f64).to_degrees(),
@@ -247,14 +320,62 @@ pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
                 (a.yawspeed as f64).to_degrees(),
             ],
         },
+        MavMessage::ATTITUDE_QUATERNION(a) => {
+            let [roll, pitch, yaw] = euler_of([a.q1, a.q2, a.q3, a.q4].map(f64::from));
+            Update::Attitude {
+                quaternion: true,
+                t_s: a.time_boot_ms as f64 / 1000.0,
+                angles_deg: [
+                    roll.to_degrees(),
+                    pitch.to_degrees(),
+                    crate::telemetry::heading_deg(yaw),
+                ],
+                rates_dps: [
+                    (a.rollspeed as f64).to_degrees(),
+                    (a.pitchspeed as f64).to_degrees(),
+                    (a.yawspeed as f64).to_degrees(),
+                ],
+            }
+        }
         MavMessage::GLOBAL_POSITION_INT(g) => {
             let (vx, vy, vz) = (g.vx as f64, g.vy as f64, g.vz as f64);
             Update::Position {
                 lat_lon_deg: [g.lat as f64 * 1e-7, g.lon as f64 * 1e-7],
                 altitude_ft: g.alt as f64 / 1000.0 * M_TO_FT,
                 gamma_deg: (-vz).atan2(vx.hypot(vy)).to_degrees(),
+                v_ned_mps: [vx * 0.01, vy * 0.01, vz * 0.01],
             }
         }
+        MavMessage::LOCAL_POSITION_NED(l) => Update::Velocity {
+            v_ned_mps: [l.vx, l.vy, l.vz].map(f64::from),
+        },
+        MavMessage::WIND(w) => {
+            // ArduPilot: `direction` is where the wind comes from, deg; `speed` the length of
+            // the 3-D wind vector and `speed_z` its down component, m/s.
+            let (from, speed, down) = (
+                (w.direction as f64).to_radians(),
+                w.speed as f64,
+                w.speed_z as f64,
+            );
+            let horizontal = (speed * speed - down * down).max(0.0).sqrt();
+            Update::Wind {
+                ned_mps: [-horizontal * from.cos(), -horizontal * from.sin(), down],
+                covariance_message: false,
+            }
+        }
+        MavMessage::WIND_COV(w) => Update::Wind {
+            // PX4 leaves the vertical component NaN when it does not estimate it.
+            ned_mps: [
+                w.wind_x as f64,
+                w.wind_y as f64,
+                if w.wind_z.is_nan() {
+                    0.0
+                } else {
+                    w.wind_z as f64
+                },
+            ],
+            covariance_message: true,
+        },
         MavMessage::VFR_HUD(v) => Update::Airspeed {
             eas_kt: v.airspeed as f64 * MPS_TO_KT,
         },
@@ -269,12 +390,21 @@ pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
             t_s,
             angles_deg,
             rates_dps,
+            ..
         } => t_s.is_finite() && finite(angles_deg) && finite(rates_dps),
         Update::Position {
             lat_lon_deg,
             altitude_ft,
             gamma_deg,
-        } => finite(lat_lon_deg) && altitude_ft.is_finite() && gamma_deg.is_finite(),
+            v_ned_mps,
+        } => {
+            finite(lat_lon_deg)
+                && altitude_ft.is_finite()
+                && gamma_deg.is_finite()
+                && finite(v_ned_mps)
+        }
+        Update::Velocity { v_ned_mps } => finite(v_ned_mps),
+        Update::Wind { ned_mps, .. } => finite(ned_mps),
         Update::Airspeed { eas_kt } => eas_kt.is_finite(),
         Update::AirData {
             alpha_deg,
@@ -326,6 +456,31 @@ pub fn split_frames_signed(
     system_id: u8,
     signing: Option<&mavlink::SigningData>,
     counters: &mut Counters,
+    on_frame: impl FnMut(&[u8], MavHeader, MavMessage),
+) -> usize {
+    split(buf, stream, system_id, signing, counters, None, on_frame)
+}
+
+/// Who else is on the link: what [`Pipeline::diagnosis`] needs to name the autopilot when
+/// `ingest.autopilot_system_id` is not its id.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct OtherSystems {
+    /// ATTITUDE or ATTITUDE_QUATERNION frames from other systems.
+    pub attitude_frames: u64,
+    /// The system the latest of them came from.
+    pub attitude_system: Option<u8>,
+}
+
+/// ATTITUDE's and ATTITUDE_QUATERNION's message ids.
+const ATTITUDE_IDS: [u32; 2] = [30, 31];
+
+fn split(
+    buf: &[u8],
+    stream: bool,
+    system_id: u8,
+    signing: Option<&mavlink::SigningData>,
+    counters: &mut Counters,
+    mut others: Option<&mut OtherSystems>,
     mut on_frame: impl FnMut(&[u8], MavHeader, MavMessage),
 ) -> usize {
     let mut i = 0;
@@ -381,6 +536,12 @@ pub fn split_frames_signed(
         counters.frames += 1;
         if sysid != system_id {
             counters.wrong_system += 1;
+            if let Some(o) = others.as_deref_mut()
+                && ATTITUDE_IDS.contains(&msgid)
+            {
+                o.attitude_frames += 1;
+                o.attitude_system = Some(sysid);
+            }
             continue;
         }
         if let Some(sd) = signing {
@@ -428,6 +589,10 @@ pub struct Pipeline {
     signing: Option<mavlink::SigningData>,
     /// The shared key behind `signing`, so the frames the daemon sends can be signed with it.
     signing_key: Option<[u8; 32]>,
+    /// Frames accepted from the autopilot's system, of any message.
+    own_frames: u64,
+    /// Attitude from other systems.
+    others: OtherSystems,
 }
 
 impl std::fmt::Debug for Pipeline {
@@ -452,7 +617,16 @@ impl Pipeline {
             max_gap_s,
             signing: None,
             signing_key: None,
+            own_frames: 0,
+            others: OtherSystems::default(),
         }
+    }
+
+    /// Take alpha and sideslip from AOA_SSA, derive them, or choose per stream
+    /// (`ingest.air_data`; [`AirDataMode::Auto`] unless set).
+    pub fn air_data(mut self, mode: AirDataMode) -> Pipeline {
+        self.assembler.air_data = mode;
+        self
     }
 
     /// Require MAVLink 2 signing with this 32-byte shared key: unsigned frames (MAVLink 1
@@ -519,13 +693,16 @@ impl Pipeline {
         let asm = &mut self.assembler;
         let rs = &mut self.resampler;
         let signing = self.signing.as_ref();
-        let used = split_frames_signed(
+        let own = &mut self.own_frames;
+        let used = split(
             d,
             stream,
             self.system_id,
             signing,
             &mut self.counters,
+            Some(&mut self.others),
             |raw, _, m| {
+                *own += 1;
                 on_frame(raw);
                 let Some(u) = update_of(&m, &mut values) else {
                     return;
@@ -534,7 +711,13 @@ impl Pipeline {
                     Update::Attitude { t_s, .. } => Some(t_s),
                     _ => None,
                 };
-                match (asm.push(u), attitude_t) {
+                let stale = asm.stale;
+                let made = asm.push(u);
+                // An ATTITUDE that made no sample is unusable telemetry only when it was
+                // refused for staleness (not when ignored as the second attitude message, nor
+                // while the air data source is being chosen).
+                let refused = asm.stale > stale;
+                match (made, attitude_t.filter(|_| refused)) {
                     (Some((t, s)), _) => resample(rs, &mut values, t, &s, &mut emit),
                     (None, Some(t)) => emit(t, &asm.latest, Continuity::Unusable),
                     (None, None) => {}
@@ -559,15 +742,27 @@ impl Pipeline {
         let mut out = Vec::new();
         if h.count.iter().all(|&n| n == 0) {
             // No channel message from the autopilot (native frames only need none).
+            let elsewhere = match self.others.attitude_system {
+                Some(id) => format!(
+                    "; {} ATTITUDE frames came from system {id}: is that the autopilot?",
+                    self.others.attitude_frames
+                ),
+                None => String::new(),
+            };
             if c.samples > 0 {
+            } else if self.own_frames > 0 {
+                out.push(format!(
+                    "{} frames from system {} (ingest.autopilot_system_id) but none of ATTITUDE, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA{elsewhere}",
+                    self.own_frames, self.system_id
+                ));
             } else if c.wrong_system > 0 {
                 out.push(format!(
-                    "no frame from system {} (ingest.autopilot_system_id); {} came from other systems",
+                    "no frame from system {} (ingest.autopilot_system_id); {} came from other systems{elsewhere}",
                     self.system_id, c.wrong_system
                 ));
             } else if c.frames > 0 {
                 out.push(format!(
-                    "{} frames but none of ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA",
+                    "{} frames but none of ATTITUDE, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA",
                     c.frames
                 ));
             } else if c.datagrams > 0 {
@@ -578,9 +773,19 @@ impl Pipeline {
             }
             return out;
         }
+        let asm = &self.assembler;
+        let derived = asm.air_data_source() == Some(AirDataSource::Derived);
         for (g, (msg, what)) in GROUPS.iter().enumerate() {
+            if g == 3 && derived {
+                continue;
+            }
             if h.count[g] == 0 {
-                out.push(format!("{msg} ({what}) never received"));
+                let hint = if g == 3 {
+                    " (ingest.air_data = \"auto\" or \"derived\" derives them from ground velocity, attitude and wind)"
+                } else {
+                    ""
+                };
+                out.push(format!("{msg} ({what}) never received{hint}"));
                 continue;
             }
             let Some(dt) = h.interval_s(g) else { continue };
@@ -591,21 +796,28 @@ impl Pipeline {
             };
             if dt > limit {
                 out.push(format!(
-                    "{msg} arrives every {dt:.2} s ({:.1} Hz): slower than {key} = {limit} s allows",
-                    1.0 / dt
+                    "{msg} arrives every {dt:.2} s ({:.1} Hz): slower than {key} = {limit} s allows; {}",
+                    1.0 / dt,
+                    rate_hint(g, (1.0 / limit).ceil())
                 ));
             }
         }
+        let grid_hz = 1.0 / self.resampler.period_s;
+        let need_hz = (grid_hz / MAX_INTERPOLATED_PERIODS).ceil();
         if let Some(dt) = h.interval_s(0)
-            && dt > 2.0 * self.resampler.period_s
-            && !out.is_empty()
+            && dt > MAX_INTERPOLATED_PERIODS * self.resampler.period_s * (1.0 + 1e-6)
         {
             out.push(format!(
-                "ATTITUDE at {:.1} Hz (median interval {dt:.3} s) against the model's {:.0} Hz grid: the resampler interpolates across {:.0} grid samples",
+                "ATTITUDE at {:.1} Hz (median interval {dt:.3} s) is too slow for the model's {grid_hz:.0} Hz grid, which needs it at {need_hz:.0} Hz or more (the resampler interpolates across {:.0} grid samples): {}",
                 1.0 / dt,
-                1.0 / self.resampler.period_s,
-                dt / self.resampler.period_s
+                dt / self.resampler.period_s,
+                rate_hint(0, need_hz)
             ));
+        }
+        if derived && asm.wind_messages == 0 {
+            out.push(
+                "no WIND (ArduPilot) or WIND_COV (PX4) received: angle of attack and sideslip are derived as if the air were still, and err by the wind".into(),
+            );
         }
         if self.assembler.stale > 0 {
             out.push(format!(
@@ -620,6 +832,29 @@ impl Pipeline {
     pub fn sample(&mut self, t: f64, s: &Sample, mut emit: impl FnMut(f64, &Sample, Continuity)) {
         resample(&mut self.resampler, &mut self.counters, t, s, &mut emit);
     }
+}
+
+/// The most grid periods the resampler may interpolate across between ATTITUDE messages
+/// before the diagnosis calls the stream too slow for the model (a 200 Hz model needs
+/// ATTITUDE at 50 Hz, what a companion computer's serial link gets).
+pub const MAX_INTERPOLATED_PERIODS: f64 = 4.0;
+
+/// How to get message group `g` (see [`GROUPS`]) at `hz` from each autopilot.
+fn rate_hint(g: usize, hz: f64) -> String {
+    let (msg, ardupilot) = match g {
+        0 => ("ATTITUDE", "SRn_EXTRA1"),
+        1 => ("GLOBAL_POSITION_INT", "SRn_POSITION"),
+        2 => ("VFR_HUD", "SRn_EXTRA2"),
+        _ => ("AOA_SSA", "SRn_EXTRA1"),
+    };
+    let px4 = if g == 3 {
+        "PX4 does not send it (ingest.air_data = \"auto\" derives the air data)".to_string()
+    } else {
+        format!("PX4 with `mavlink stream -d DEVICE -s {msg} -r {hz:.0}`")
+    };
+    format!(
+        "ArduPilot sets its rate with {ardupilot} (n: the MAVLink port), {px4}; ingest.request_message_rate_hz = {hz:.0} asks the autopilot for it"
+    )
 }
 
 /// Put one whole sample through the resampler, counting grid samples and stream breaks.
@@ -690,6 +925,61 @@ pub fn decode_native(buf: &[u8], counters: &mut Counters) -> Option<(f64, Sample
     Some((t, s))
 }
 
+/// Where angle of attack and sideslip come from (`ingest.air_data`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AirDataMode {
+    /// AOA_SSA only: a stream without it makes no sample.
+    AoaSsa,
+    /// Derived from ground velocity, attitude and wind ([`air_data_of`]); AOA_SSA is ignored.
+    Derived,
+    /// AOA_SSA if one arrives within `ingest.stale_s` of the stream's first ATTITUDE, derived
+    /// otherwise; the choice holds until the stream restarts.
+    #[default]
+    Auto,
+}
+
+impl AirDataMode {
+    /// The configuration value.
+    pub const fn name(self) -> &'static str {
+        match self {
+            AirDataMode::AoaSsa => "aoa_ssa",
+            AirDataMode::Derived => "derived",
+            AirDataMode::Auto => "auto",
+        }
+    }
+}
+
+/// Where a stream's angle of attack and sideslip came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AirDataSource {
+    /// The autopilot's AOA_SSA.
+    AoaSsa,
+    /// Derived from ground velocity, attitude and the autopilot's wind estimate.
+    Derived,
+}
+
+impl AirDataSource {
+    /// As in the reports.
+    pub const fn name(self) -> &'static str {
+        match self {
+            AirDataSource::AoaSsa => "aoa_ssa",
+            AirDataSource::Derived => "derived",
+        }
+    }
+}
+
+/// Where a stream's air data came from, for the reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct AirDataUse {
+    /// AOA_SSA or derived; none until the stream's first ATTITUDE decided it.
+    pub source: Option<AirDataSource>,
+    /// The message the derived air data's wind came from (`WIND`, `WIND_COV`); none: still
+    /// air was assumed (or AOA_SSA was used).
+    pub wind: Option<&'static str>,
+}
+
 /// Joins MAVLink updates into whole samples, one per ATTITUDE message.
 #[derive(Debug, Clone)]
 pub struct Assembler {
@@ -697,14 +987,37 @@ pub struct Assembler {
     pub latest: Sample,
     /// A message group older than this (telemetry time) makes the sample stale.
     pub stale_s: f64,
-    /// Telemetry time at which each group (position, airspeed, air data) last arrived.
-    heard: [Option<f64>; 3],
+    /// Where alpha and sideslip are to come from.
+    pub air_data: AirDataMode,
+    /// Telemetry time at which each input (position, airspeed, AOA_SSA, ground velocity) last
+    /// arrived.
+    heard: [Option<f64>; 4],
     last_t: Option<f64>,
-    /// Groups heard since the last ATTITUDE: at the first ATTITUDE of a stream (or after
-    /// time went back) they are as new as it is.
-    since_attitude: [bool; 3],
+    /// Inputs heard since the last ATTITUDE: at the first ATTITUDE of a stream (or after time
+    /// went back) they are as new as it is.
+    since_attitude: [bool; 4],
+    /// Telemetry time of the stream's first ATTITUDE (since the last restart).
+    first_t: Option<f64>,
+    /// The air data source in use (decided once per stream under [`AirDataMode::Auto`]).
+    source: Option<AirDataSource>,
+    /// The latest ground velocity, NED, m/s.
+    v_ned_mps: Option<[f64; 3]>,
+    /// The latest wind estimate, NED, m/s, and whether it came from WIND_COV.
+    wind: Option<([f64; 3], bool)>,
+    /// WIND and WIND_COV messages accepted.
+    pub wind_messages: u64,
+    /// Whether the attitude comes from ATTITUDE_QUATERNION (the first attitude message heard
+    /// decides; the other kind is then counted in `other_attitude` and ignored, so that an
+    /// autopilot sending both does not complete every sample twice).
+    quaternion: Option<bool>,
+    /// Attitude messages of the kind not in use.
+    pub other_attitude: u64,
     /// Samples not made because a group was stale or never heard.
     pub stale: u64,
+    /// ATTITUDE messages of a stream's first `stale_s` that made no sample because a message
+    /// group had not arrived yet, or [`AirDataMode::Auto`] was still waiting for an AOA_SSA:
+    /// the stream is starting, not unusable.
+    pub starting: u64,
     /// What arrived, per message group, for [`Pipeline::diagnosis`].
     pub health: Health,
 }
@@ -778,41 +1091,91 @@ impl Health {
 }
 
 impl Assembler {
-    /// An assembler that needs every group within `stale_s`.
+    /// An assembler that needs every group within `stale_s`, with air data from AOA_SSA or
+    /// derived as [`AirDataMode::Auto`] decides.
     pub fn new(stale_s: f64) -> Assembler {
         Assembler {
             stale_s,
+            air_data: AirDataMode::Auto,
             latest: [0.0; N_CHANNELS],
-            heard: [None; 3],
+            heard: [None; 4],
             last_t: None,
-            since_attitude: [false; 3],
+            since_attitude: [false; 4],
+            first_t: None,
+            source: None,
+            v_ned_mps: None,
+            wind: None,
+            wind_messages: 0,
+            quaternion: None,
+            other_attitude: 0,
             stale: 0,
+            starting: 0,
             health: Health::default(),
         }
     }
 
+    /// Where alpha and sideslip come from in this stream, once decided.
+    pub fn air_data_source(&self) -> Option<AirDataSource> {
+        self.source
+    }
+
+    /// The message the wind estimate comes from (`WIND`, `WIND_COV`), if one arrived.
+    pub fn wind_source(&self) -> Option<&'static str> {
+        self.wind
+            .map(|(_, cov)| if cov { "WIND_COV" } else { "WIND" })
+    }
+
+    /// Where this stream's air data come from.
+    pub fn air_data_use(&self) -> AirDataUse {
+        AirDataUse {
+            source: self.source,
+            wind: match self.source {
+                Some(AirDataSource::Derived) => self.wind_source(),
+                _ => None,
+            },
+        }
+    }
+
+    fn heard_now(&mut self, i: usize) {
+        self.heard[i] = Some(self.last_t.unwrap_or(0.0));
+        self.since_attitude[i] = true;
+    }
+
     /// Apply one update; returns a whole sample when an ATTITUDE completes one.
     pub fn push(&mut self, u: Update) -> Option<(f64, Sample)> {
-        let now = self.last_t.unwrap_or(0.0);
         match u {
             Update::Position {
                 lat_lon_deg,
                 altitude_ft,
                 gamma_deg,
+                v_ned_mps,
             } => {
                 self.latest[Channel::Latitude.index()] = lat_lon_deg[0];
                 self.latest[Channel::Longitude.index()] = lat_lon_deg[1];
                 self.latest[Channel::Altitude.index()] = altitude_ft;
                 self.latest[Channel::Gamma.index()] = gamma_deg;
-                self.heard[0] = Some(now);
-                self.since_attitude[0] = true;
+                self.v_ned_mps = Some(v_ned_mps);
+                self.heard_now(0);
+                self.heard_now(3);
                 self.health.heard(1, self.last_t);
+                None
+            }
+            Update::Velocity { v_ned_mps } => {
+                self.v_ned_mps = Some(v_ned_mps);
+                self.heard_now(3);
+                None
+            }
+            Update::Wind {
+                ned_mps,
+                covariance_message,
+            } => {
+                self.wind = Some((ned_mps, covariance_message));
+                self.wind_messages += 1;
                 None
             }
             Update::Airspeed { eas_kt } => {
                 self.latest[Channel::Eas.index()] = eas_kt;
-                self.heard[1] = Some(now);
-                self.since_attitude[1] = true;
+                self.heard_now(1);
                 self.health.heard(2, self.last_t);
                 None
             }
@@ -820,10 +1183,11 @@ impl Assembler {
                 alpha_deg,
                 beta_deg,
             } => {
-                self.latest[Channel::Alpha.index()] = alpha_deg;
-                self.latest[Channel::Beta.index()] = beta_deg;
-                self.heard[2] = Some(now);
-                self.since_attitude[2] = true;
+                if self.source != Some(AirDataSource::Derived) {
+                    self.latest[Channel::Alpha.index()] = alpha_deg;
+                    self.latest[Channel::Beta.index()] = beta_deg;
+                }
+                self.heard_now(2);
                 self.health.heard(3, self.last_t);
                 None
             }
@@ -831,7 +1195,12 @@ impl Assembler {
                 t_s,
                 angles_deg,
                 rates_dps,
+                quaternion,
             } => {
+                if *self.quaternion.get_or_insert(quaternion) != quaternion {
+                    self.other_attitude += 1;
+                    return None;
+                }
                 self.latest[Channel::Roll.index()] = angles_deg[0];
                 self.latest[Channel::Pitch.index()] = angles_deg[1];
                 self.latest[Channel::Yaw.index()] = angles_deg[2];
@@ -842,18 +1211,54 @@ impl Assembler {
                     // The first ATTITUDE, or time went back by more than the staleness limit (a
                     // reboot or a new replay; a smaller step back is a reordered datagram, which
                     // the resampler drops): the groups heard since the last ATTITUDE belong to
-                    // this one, the rest are forgotten.
+                    // this one, the rest are forgotten, and the air data source is chosen anew.
                     for (h, &new) in self.heard.iter_mut().zip(&self.since_attitude) {
                         *h = new.then_some(t_s);
                     }
+                    self.first_t = Some(t_s);
+                    self.source = None;
                 }
-                self.since_attitude = [false; 3];
+                self.since_attitude = [false; 4];
                 self.last_t = Some(t_s);
                 self.health.heard(0, Some(t_s));
-                let fresh = self
-                    .heard
-                    .iter()
-                    .all(|h| h.is_some_and(|h| t_s - h <= self.stale_s + 1e-9));
+                self.source = match self.air_data {
+                    AirDataMode::AoaSsa => Some(AirDataSource::AoaSsa),
+                    AirDataMode::Derived => Some(AirDataSource::Derived),
+                    AirDataMode::Auto => self.source.or_else(|| {
+                        if self.heard[2].is_some() {
+                            Some(AirDataSource::AoaSsa)
+                        } else if t_s - self.first_t.unwrap_or(t_s) >= self.stale_s - 1e-9 {
+                            Some(AirDataSource::Derived)
+                        } else {
+                            None
+                        }
+                    }),
+                };
+                let fresh =
+                    |i: usize| self.heard[i].is_some_and(|h| t_s - h <= self.stale_s + 1e-9);
+                let base = fresh(0) && fresh(1);
+                let starting = t_s - self.first_t.unwrap_or(t_s) < self.stale_s - 1e-9;
+                let fresh = match self.source {
+                    Some(AirDataSource::AoaSsa) => base && fresh(2),
+                    Some(AirDataSource::Derived) => {
+                        let wind = self.wind.map_or([0.0; 3], |(w, _)| w);
+                        if let Some(v) = self.v_ned_mps
+                            && let Some([a, b]) = air_data_of(
+                                angles_deg,
+                                [v[0] - wind[0], v[1] - wind[1], v[2] - wind[2]],
+                            )
+                        {
+                            self.latest[Channel::Alpha.index()] = a;
+                            self.latest[Channel::Beta.index()] = b;
+                        }
+                        base && fresh(3)
+                    }
+                    None => false,
+                };
+                if !fresh && starting {
+                    self.starting += 1;
+                    return None;
+                }
                 if fresh {
                     Some((t_s, self.latest))
                 } else {
@@ -1135,12 +1540,14 @@ mod tests {
             t_s: t,
             angles_deg: [45.0, 3.0, 90.0],
             rates_dps: [0.0; 3],
+            quaternion: false,
         };
         assert!(a.push(att(1.0)).is_none());
         a.push(Update::Position {
             lat_lon_deg: [37.0, -75.0],
             altitude_ft: 800.0,
             gamma_deg: 0.0,
+            v_ned_mps: [0.0, 40.0, 0.0],
         });
         a.push(Update::Airspeed { eas_kt: 70.0 });
         a.push(Update::AirData {
@@ -1150,9 +1557,170 @@ mod tests {
         let (t, s) = a.push(att(1.02)).unwrap();
         assert_eq!(t, 1.02);
         assert_eq!(s[Channel::Eas.index()], 70.0);
+        // The first ATTITUDE came before the other groups: the stream was starting.
+        assert_eq!((a.starting, a.stale), (1, 0));
         // Nothing but attitude for a second: stale.
         assert!(a.push(att(2.0)).is_none());
-        assert_eq!(a.stale, 2);
+        assert_eq!((a.starting, a.stale), (1, 1));
+    }
+
+    #[test]
+    fn air_data_follow_from_the_air_velocity_in_body_axes() {
+        let close =
+            |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9;
+        // Level, heading north, nose 5 deg up: alpha 5.
+        let a = air_data_of([0.0, 5.0, 0.0], [40.0, 0.0, 0.0]).unwrap();
+        assert!(close(a, [5.0, 0.0]), "{a:?}");
+        // Air from 10 deg right of the nose: sideslip +10.
+        let t = 10f64.to_radians();
+        let a = air_data_of([0.0, 0.0, 0.0], [40.0 * t.cos(), 40.0 * t.sin(), 0.0]).unwrap();
+        assert!(close(a, [0.0, 10.0]), "{a:?}");
+        // Along the body's x axis whatever the roll: no angle.
+        let (th, ps) = (5f64.to_radians(), 30f64.to_radians());
+        let x = [th.cos() * ps.cos(), th.cos() * ps.sin(), -th.sin()].map(|c| 40.0 * c);
+        let a = air_data_of([40.0, 5.0, 30.0], x).unwrap();
+        assert!(close(a, [0.0, 0.0]), "{a:?}");
+        // Level flight, nose 5 deg up, banked 60: alpha is atan(cos 60 tan 5).
+        let a = air_data_of([60.0, 5.0, 0.0], [40.0, 0.0, 0.0]).unwrap();
+        let want = (0.5 * 5f64.to_radians().tan()).atan().to_degrees();
+        assert!((a[0] - want).abs() < 1e-9, "{a:?} vs {want}");
+        assert_eq!(air_data_of([0.0; 3], [0.5, 0.0, 0.0]), None);
+        // Quaternions: ATTITUDE_QUATERNION's angles are ATTITUDE's.
+        for angles in [[0.0, 0.0, 0.0], [30.0, -10.0, 120.0], [-75.0, 40.0, -170.0]] {
+            let q = crate::replay::quaternion_of(angles);
+            let back = euler_of(q).map(f64::to_degrees);
+            for k in 0..3 {
+                assert!((back[k] - angles[k]).abs() < 1e-9, "{angles:?} -> {back:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn wind_messages_of_both_autopilots_decode_to_the_same_wind() {
+        use crate::replay::{Autopilot, AutopilotEncoder};
+        // 10 m/s from the east (blowing west) and 1 m/s down.
+        let wind = [0.0, -10.0, 1.0];
+        for ap in Autopilot::ALL {
+            let mut enc = AutopilotEncoder::of(1, ap);
+            let mut b = Vec::new();
+            enc.wind(3.0, wind, &mut b);
+            let mut got = Vec::new();
+            let mut c = Counters::default();
+            decode_mavlink(&b, 1, &mut c, |_, m| {
+                got.push(update_of(&m, &mut Counters::default()))
+            });
+            let Some(Some(Update::Wind {
+                ned_mps,
+                covariance_message,
+            })) = got.first().copied()
+            else {
+                panic!("{ap:?}: {got:?}");
+            };
+            assert_eq!(covariance_message, ap == Autopilot::Px4);
+            for k in 0..3 {
+                assert!((ned_mps[k] - wind[k]).abs() < 1e-5, "{ap:?}: {ned_mps:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn without_aoa_ssa_auto_derives_the_air_data_and_says_when_it_assumes_still_air() {
+        // Heading north, crabbing into a 10 m/s wind blowing east: the ground velocity is
+        // (40, 10, 0) m/s, the air velocity (40, 0, 0).
+        let feed = |p: &mut Pipeline, t0: f64, n: u32, wind: bool, aoa: bool| {
+            let mut enc = crate::replay::AutopilotEncoder::new(1);
+            let mut out = Vec::new();
+            let mut s = [0.0; N_CHANNELS];
+            s[Channel::Pitch.index()] = 3.0;
+            s[Channel::Alpha.index()] = 2.5;
+            s[Channel::Eas.index()] = 77.0;
+            for i in 0..n {
+                let t = t0 + i as f64 * 0.02;
+                let mut b = Vec::new();
+                enc.global_position(t, &s, [40.0, 10.0, 0.0], &mut b);
+                enc.vfr_hud(&s, 41.0, &mut b);
+                if wind {
+                    enc.wind(t, [0.0, 10.0, 0.0], &mut b);
+                }
+                if aoa {
+                    enc.aoa_ssa(t, &s, &mut b);
+                }
+                enc.attitude(t, &s, &mut b);
+                p.datagram(&b, |_| {}, |t, s, c| out.push((t, *s, c)));
+            }
+            out
+        };
+        let grid = |o: &[(f64, Sample, Continuity)]| -> Vec<Sample> {
+            o.iter()
+                .filter(|x| x.2 != Continuity::Unusable)
+                .map(|x| x.1)
+                .collect()
+        };
+        let mut p = Pipeline::new(1, 50.0, 0.5, 0.25);
+        let o = feed(&mut p, 10.0, 100, false, false);
+        // Undecided for the first half second (stale_s): no sample, and not unusable either;
+        // then derived.
+        assert_eq!(p.assembler.air_data_source(), Some(AirDataSource::Derived));
+        assert_eq!(p.assembler.starting, 25);
+        assert!(o.iter().all(|x| x.2 != Continuity::Unusable));
+        let g = grid(&o);
+        assert!(g.len() > 70);
+        let beta_still = 14.036_243_467_926_479;
+        for s in &g {
+            // Still air assumed: the crab angle is taken for sideslip.
+            assert!(
+                (s[Channel::Beta.index()] - beta_still).abs() < 1e-3,
+                "{s:?}"
+            );
+            assert!((s[Channel::Alpha.index()] - 3.0).abs() < 1e-3, "{s:?}");
+        }
+        let d = p.diagnosis().join("\n");
+        assert!(
+            d.contains("no WIND (ArduPilot) or WIND_COV (PX4) received"),
+            "{d}"
+        );
+        assert!(!d.contains("AOA_SSA"), "{d}");
+        assert_eq!(
+            p.assembler.air_data_use(),
+            AirDataUse {
+                source: Some(AirDataSource::Derived),
+                wind: None
+            }
+        );
+        // With the wind estimate the sideslip is gone.
+        let o = feed(&mut p, 12.0, 50, true, false);
+        for s in grid(&o).iter().skip(1) {
+            assert!(s[Channel::Beta.index()].abs() < 1e-3, "{s:?}");
+        }
+        assert_eq!(p.assembler.air_data_use().wind, Some("WIND"));
+        assert_eq!(p.diagnosis(), Vec::<String>::new());
+        // AOA_SSA present: auto takes it.
+        let mut q = Pipeline::new(1, 50.0, 0.5, 0.25);
+        let g = grid(&feed(&mut q, 10.0, 50, false, true));
+        assert_eq!(q.assembler.air_data_source(), Some(AirDataSource::AoaSsa));
+        assert!(
+            g.iter()
+                .all(|s| (s[Channel::Alpha.index()] - 2.5).abs() < 1e-6)
+        );
+        // Forced to AOA_SSA, a stream without it makes no sample, and the diagnosis says how
+        // to derive the air data instead.
+        let mut r = Pipeline::new(1, 50.0, 0.5, 0.25).air_data(AirDataMode::AoaSsa);
+        assert!(grid(&feed(&mut r, 10.0, 50, true, false)).is_empty());
+        let d = r.diagnosis().join("\n");
+        assert!(
+            d.contains(
+                "AOA_SSA (angle of attack, sideslip) never received (ingest.air_data = \"auto\""
+            ),
+            "{d}"
+        );
+        // Forced to derived, AOA_SSA is ignored.
+        let mut r = Pipeline::new(1, 50.0, 0.5, 0.25).air_data(AirDataMode::Derived);
+        let g = grid(&feed(&mut r, 10.0, 50, true, true));
+        assert!(
+            g.len() > 40
+                && g.iter()
+                    .all(|s| (s[Channel::Alpha.index()] - 3.0).abs() < 1e-3)
+        );
     }
 
     #[test]
@@ -1304,8 +1872,10 @@ mod tests {
 
     #[test]
     fn attitude_without_air_data_is_unusable_and_the_diagnosis_names_the_message() {
-        // ATTITUDE and VFR_HUD at 4 Hz, no position, no AOA_SSA: every ATTITUDE is passed on as
-        // Unusable (no grid sample), and the diagnosis names both missing messages and the rate.
+        // ATTITUDE and VFR_HUD at 4 Hz, no position, no AOA_SSA: after the stream's first
+        // half second (ingest.stale_s, for its messages to arrive) every ATTITUDE is passed on
+        // as Unusable (no grid sample), and the diagnosis names the missing message and the
+        // rate needed.
         let mut p = Pipeline::new(1, 200.0, 0.5, 0.25);
         let mut got = Vec::new();
         for i in 0..20u32 {
@@ -1317,28 +1887,31 @@ mod tests {
             d.extend(frame(MavlinkVersion::V2, 1, &attitude(1000 + 250 * i)));
             p.datagram(&d, |_| {}, |t, _, c| got.push((t, c)));
         }
-        assert_eq!(got.len(), 20);
+        assert_eq!(got.len(), 18);
         assert!(
             got.iter().all(|&(_, c)| c == Continuity::Unusable),
             "{got:?}"
         );
-        assert!((got[19].0 - 5.75).abs() < 1e-9);
+        assert!((got[0].0 - 1.5).abs() < 1e-9 && (got[17].0 - 5.75).abs() < 1e-9);
         assert_eq!(p.counters.samples, 0);
-        assert_eq!(p.assembler.stale, 20);
+        assert_eq!((p.assembler.starting, p.assembler.stale), (2, 18));
         assert_eq!(p.assembler.health.count, [20, 0, 20, 0]);
         assert_eq!(p.assembler.health.interval_s(0), Some(0.25));
         let d = p.diagnosis().join("\n");
         assert!(d.contains("GLOBAL_POSITION_INT (latitude"), "{d}");
+        // Without AOA_SSA the air data are derived (and then need the ground velocity).
+        assert_eq!(p.assembler.air_data_source(), Some(AirDataSource::Derived));
+        assert!(!d.contains("AOA_SSA"), "{d}");
         assert!(
-            d.contains("AOA_SSA (angle of attack, sideslip) never received"),
+            d.contains("ATTITUDE at 4.0 Hz")
+                && d.contains("50 grid samples")
+                && d.contains("needs it at 50 Hz or more")
+                && d.contains("SRn_EXTRA1")
+                && d.contains("mavlink stream -d DEVICE -s ATTITUDE -r 50"),
             "{d}"
         );
         assert!(
-            d.contains("ATTITUDE at 4.0 Hz") && d.contains("50 grid samples"),
-            "{d}"
-        );
-        assert!(
-            d.contains("20 of 20 ATTITUDE messages made no sample"),
+            d.contains("18 of 20 ATTITUDE messages made no sample"),
             "{d}"
         );
         // Frames from another system only: that is the diagnosis.
@@ -1350,7 +1923,26 @@ mod tests {
         );
         let d = q.diagnosis().join("\n");
         assert!(
-            d.contains("no frame from system 1") && d.contains("1 came from other"),
+            d.contains("no frame from system 1")
+                && d.contains("1 came from other")
+                && d.contains("1 ATTITUDE frames came from system 9: is that the autopilot?"),
+            "{d}"
+        );
+        // Set to a ground station's id (255): its HEARTBEATs arrive, the telemetry comes from
+        // system 1, and the diagnosis says both.
+        let mut g = Pipeline::new(255, 200.0, 0.5, 0.25);
+        for i in 0..3 {
+            let hb =
+                MavMessage::HEARTBEAT(mavlink::dialects::ardupilotmega::HEARTBEAT_DATA::default());
+            let mut d = frame(MavlinkVersion::V2, 255, &hb);
+            d.extend(frame(MavlinkVersion::V2, 1, &attitude(1000 + 20 * i)));
+            g.datagram(&d, |_| {}, |_, _, _| {});
+        }
+        let d = g.diagnosis().join("\n");
+        assert!(
+            d.contains(
+                "3 frames from system 255 (ingest.autopilot_system_id) but none of ATTITUDE"
+            ) && d.contains("3 ATTITUDE frames came from system 1: is that the autopilot?"),
             "{d}"
         );
         // A healthy stream needs no diagnosis.

@@ -323,10 +323,11 @@ fn uneven_message_rates_end_in_a_reported_state() {
 
 /// A real autopilot's telemetry (tests/data/README.md): ArduPilot at its own uneven rates,
 /// `time_boot_ms` jumping, a ground station's frames mixed in, and no AOA_SSA. Offline and
-/// replayed live into the daemon it ends DEGRADED with the missing message named; nothing is
-/// alerted and every frame is accounted for.
+/// replayed live into the daemon, the air data are derived (no AOA_SSA, no WIND: still air,
+/// which the diagnosis says), and the 4 Hz ATTITUDE is named with the rate the model needs; it
+/// never reaches MONITORING, nothing is alerted and every frame is accounted for.
 #[test]
-fn a_real_ardupilot_log_ends_degraded_naming_what_is_missing() {
+fn a_real_ardupilot_log_derives_its_air_data_and_is_named_too_slow() {
     let log = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/data/ardupilot-mavproxy.tlog"
@@ -334,25 +335,41 @@ fn a_real_ardupilot_log_ends_degraded_naming_what_is_missing() {
     let o = run(&["score", log, "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(v["final_state"], "Degraded", "{v}");
+    for s in ["Monitoring", "Alert"] {
+        assert_ne!(v["final_state"], s, "{v}");
+        assert!(
+            v["states"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|x| x["state"] != s),
+            "{v}"
+        );
+    }
     assert!(v["alerts"].as_array().unwrap().is_empty(), "{v}");
     assert_eq!(v["ingest"]["frames"], 1426, "{v}");
     // The ground station's PARAM_REQUEST_READ etc. (system 255) are not the autopilot's.
     assert_eq!(v["ingest"]["wrong_system"], 290, "{v}");
     assert_eq!(v["ingest"]["bad_crc"], 0, "{v}");
-    assert_eq!(v["stale_samples"], 36, "{v}");
     assert_eq!(v["health"]["count"][0], 36, "{v}");
+    assert_eq!(v["air_data"]["source"], "derived", "{v}");
+    assert!(v["air_data"]["wind"].is_null(), "{v}");
+    assert!(v["ingest"]["samples"].as_u64().unwrap() > 500, "{v}");
     let diag = v["diagnosis"].to_string();
+    assert!(!diag.contains("AOA_SSA"), "{diag}");
     assert!(
-        diag.contains("AOA_SSA (angle of attack, sideslip) never received"),
+        diag.contains("ATTITUDE at 4.0 Hz") && diag.contains("needs it at 50 Hz or more"),
         "{diag}"
     );
-    assert!(diag.contains("ATTITUDE at 4.0 Hz"), "{diag}");
+    assert!(
+        diag.contains("no WIND (ArduPilot) or WIND_COV (PX4)"),
+        "{diag}"
+    );
     // The human-readable report says the same.
     let o = run(&["score", log]);
     let out = stdout(&o);
     assert!(
-        out.contains("final state DEGRADED") && out.contains("AOA_SSA"),
+        out.contains("air data: derived") && out.contains("needs it at 50 Hz"),
         "{out}"
     );
 
@@ -364,18 +381,86 @@ fn a_real_ardupilot_log_ends_degraded_naming_what_is_missing() {
     let r = settle_and_stop(d);
     assert_eq!(r.ingest.frames, 1426, "{r:?}");
     assert_eq!(r.ingest.wrong_system, 290, "{r:?}");
-    assert_eq!(r.stale_samples, 36, "{r:?}");
-    assert_eq!(
+    assert_ne!(
         r.state,
-        Some(damage_monitor::scorer::MonitorState::Degraded),
+        Some(damage_monitor::scorer::MonitorState::Monitoring),
         "{r:?}"
     );
     assert!(r.alerts.is_empty() && r.damage_alerts == 0, "{r:?}");
+    assert_eq!(
+        r.air_data.source,
+        Some(damage_monitor::ingest::AirDataSource::Derived)
+    );
     assert!(
-        r.diagnosis.iter().any(|d| d.contains("AOA_SSA")),
+        r.diagnosis.iter().any(|d| d.contains("needs it at 50 Hz")),
         "{:?}",
         r.diagnosis
     );
+}
+
+/// A closed-loop wing loss sent the PX4 way (ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
+/// WIND_COV, no AOA_SSA) and the ArduPilot way with AOA_SSA left out, at 50 Hz: with the
+/// default configuration the air data are derived from ground velocity, attitude and the
+/// autopilot's wind, and `score` and `serve` both alert the wing within half a second.
+#[test]
+#[cfg(feature = "sim")]
+fn closed_loop_streams_without_aoa_ssa_are_scored_on_derived_air_data() {
+    let dir = Dir::new("no-aoa");
+    for (autopilot, wind) in [("px4", "WIND_COV"), ("ardupilot", "WIND")] {
+        let tl = dir.join(&format!("{autopilot}.tlog"));
+        let o = run(&[
+            "sim",
+            "--scenario",
+            "closed-loop",
+            "--damage",
+            "wing",
+            "--seed",
+            "5",
+            "--duration-s",
+            "40",
+            "--onset-s",
+            "20",
+            "--autopilot",
+            autopilot,
+            "--attitude-hz",
+            "50",
+            "--air-data-hz",
+            "0",
+            "--tlog",
+            tl.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let t = tlog::read(&tl).unwrap();
+        let ids: std::collections::BTreeSet<u32> = t
+            .frames
+            .iter()
+            .map(|f| u32::from(f.1[7]) | u32::from(f.1[8]) << 8 | u32::from(f.1[9]) << 16)
+            .collect();
+        // No AOA_SSA (11020) either way; PX4's attitude is ATTITUDE_QUATERNION (31).
+        assert!(!ids.contains(&11020), "{autopilot}: {ids:?}");
+        assert_eq!(ids.contains(&31), autopilot == "px4", "{ids:?}");
+        assert_eq!(ids.contains(&30), autopilot == "ardupilot", "{ids:?}");
+        let o = run(&["score", tl.to_str().unwrap(), "--json"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+        assert_eq!(v["air_data"]["source"], "derived", "{v}");
+        assert_eq!(v["air_data"]["wind"], wind, "{v}");
+        assert_eq!(v["diagnosis"], serde_json::json!([]), "{v}");
+        let alerts = v["alerts"].as_array().unwrap();
+        assert_eq!(alerts.len(), 1, "{autopilot}: {v}");
+        assert_eq!(alerts[0]["class"], "wing", "{v}");
+        let at = alerts[0]["telemetry_t_s"].as_f64().unwrap();
+        assert!(at > 20.0 && at <= 20.5, "{autopilot}: alert at {at} s");
+        // Live, on the telemetry clock: the same decision.
+        let d = daemon(&dir, Clock::Telemetry, false);
+        replay_into(&tl, &d, "10");
+        let r = settle_and_stop(d);
+        assert_eq!(r.ring_drops, 0);
+        assert_eq!(r.alerts.len(), 1, "{autopilot}: {r:?}");
+        assert_eq!(r.alerts[0].class.name(), "wing");
+        assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9);
+        assert_eq!(r.air_data.wind, Some(wind));
+    }
 }
 
 /// The alert line is fsynced before the STATUSTEXT goes out: once the autopilot side has the

@@ -297,14 +297,28 @@ fn probabilities_and_message_rate_requests_go_out_when_configured() {
             _ => None,
         })
         .collect();
-    assert_eq!(asks.len(), 4, "{asks:?}");
+    assert_eq!(asks.len(), 6, "{asks:?}");
     assert!(asks.iter().all(|c| c.command
         == mavlink::dialects::ardupilotmega::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
-        && c.param2 == 20_000.0
         && c.target_system == 1));
-    let mut ids: Vec<u32> = asks.iter().map(|c| c.param1 as u32).collect();
+    // The telemetry at the configured 50 Hz, the wind estimates (ArduPilot's WIND, PX4's
+    // WIND_COV) at 2 Hz.
+    let mut ids: Vec<(u32, u32)> = asks
+        .iter()
+        .map(|c| (c.param1 as u32, c.param2 as u32))
+        .collect();
     ids.sort_unstable();
-    assert_eq!(ids, vec![30, 33, 74, 11020]);
+    assert_eq!(
+        ids,
+        vec![
+            (30, 20_000),
+            (33, 20_000),
+            (74, 20_000),
+            (168, 500_000),
+            (231, 500_000),
+            (11020, 20_000)
+        ]
+    );
 }
 
 /// MAVLink 2 signing both ways: a signed autopilot stream (with an unsigned copy of every

@@ -149,9 +149,16 @@ pub struct SetRealismArgs {
     /// VFR_HUD rate, Hz (default: --attitude-hz).
     #[arg(long, requires = "attitude_hz")]
     pub airspeed_hz: Option<f64>,
-    /// AOA_SSA rate, Hz (default: --attitude-hz).
+    /// AOA_SSA rate, Hz (default: --attitude-hz); 0: not sent, so that the daemon's ingest
+    /// derives alpha and sideslip from ground velocity, attitude and wind.
     #[arg(long, requires = "attitude_hz")]
     pub air_data_hz: Option<f64>,
+    /// Whose message set the stream is: ardupilot, or px4 (no AOA_SSA: derived air data).
+    #[arg(long, requires = "attitude_hz")]
+    pub autopilot: Option<damage_monitor::replay::Autopilot>,
+    /// WIND (PX4: WIND_COV) rate, Hz (default 2).
+    #[arg(long, requires = "attitude_hz")]
+    pub wind_hz: Option<f64>,
     /// Largest scheduling delay of a message, ms (default 4).
     #[arg(long, requires = "attitude_hz")]
     pub jitter_ms: Option<f64>,
@@ -288,6 +295,15 @@ pub struct SimArgs {
     /// With the companion stream: the age of the state each message carries, ms.
     #[arg(long)]
     pub latency_ms: Option<f64>,
+    /// Send the --tlog / --to stream with this autopilot's messages, as a companion computer
+    /// receives them (a 200 Hz flight): ardupilot (ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD,
+    /// AOA_SSA unless --air-data-hz 0, WIND) or px4 (ATTITUDE_QUATERNION, GLOBAL_POSITION_INT,
+    /// LOCAL_POSITION_NED, VFR_HUD, ALTITUDE, WIND_COV).
+    #[arg(long)]
+    pub autopilot: Option<damage_monitor::replay::Autopilot>,
+    /// With the companion stream: WIND (PX4: WIND_COV) rate, Hz (default 2).
+    #[arg(long)]
+    pub wind_hz: Option<f64>,
 }
 
 #[cfg(feature = "sim")]
@@ -504,6 +520,12 @@ pub struct SurveyArgs {
     /// turbulence and sensor noise do to the same channels in the same time (default 20 points).
     #[arg(long)]
     pub signatures: bool,
+    /// With `closed-loop`: how far angle of attack and sideslip derived from ground velocity,
+    /// attitude and wind (what the daemon uses without AOA_SSA) fall from the true ones, in
+    /// still air and the standard's light and moderate turbulence, with the wind estimate and
+    /// without (default 20 points of 60 s).
+    #[arg(long, conflicts_with = "signatures")]
+    pub air_data: bool,
 }
 
 /// Which flight `sim` and `survey` fly.

@@ -166,6 +166,17 @@ pub fn run_score(a: &ScoreArgs) -> Result<u8> {
     if r.alerts.is_empty() {
         println!("  no damage alert");
     }
+    if let Some(src) = r.air_data.source {
+        println!(
+            "  air data: {}{}",
+            src.name(),
+            match (src, r.air_data.wind) {
+                (damage_monitor::ingest::AirDataSource::AoaSsa, _) => String::new(),
+                (_, Some(w)) => format!(" (wind from {w})"),
+                (_, None) => " (still air assumed: no wind estimate)".into(),
+            }
+        );
+    }
     for d in &r.diagnosis {
         println!("  telemetry: {d}");
     }

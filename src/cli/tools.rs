@@ -148,7 +148,11 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
         // Closed loop at the simulator's rate, the stream is a companion computer's (and
         // carries the autopilot's commands); otherwise, too, when jitter or latency is asked for.
         let full_rate = (f.rate_hz - sim::SIM_RATE_HZ).abs() < 1e-9;
-        let companion = a.jitter_ms.is_some() || a.latency_ms.is_some();
+        let companion = a.jitter_ms.is_some()
+            || a.latency_ms.is_some()
+            || a.autopilot.is_some()
+            || a.wind_hz.is_some()
+            || a.rates.air_data_hz == Some(0.0);
         let frames = if companion || (spec.mission.is_some() && full_rate) {
             use damage_monitor::companion::{self, DEFAULT_JITTER_MS, Link};
             let r = a.rates.rates();
@@ -160,9 +164,13 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
             );
             link.jitter_ms = a.jitter_ms.unwrap_or(DEFAULT_JITTER_MS);
             link.latency_ms = a.latency_ms.unwrap_or(0.0);
+            link.autopilot = a.autopilot.unwrap_or_default();
+            if let Some(w) = a.wind_hz {
+                link.wind_hz = w;
+            }
             match &spec.mission {
-                Some(_) => companion::frames_with_servos(f, &run.commands, &link, a.seed),
-                None => companion::frames(f, &link, a.seed),
+                Some(_) => companion::frames_with_servos(&run, &link, a.seed),
+                None => companion::frames(&run, &link, a.seed),
             }
             .map_err(|e| UsageError(e.to_string()))?
         } else {
@@ -320,11 +328,13 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
 
 pub fn run_survey(a: &SurveyArgs) -> Result<u8> {
     use super::args::Scenario;
-    let points = a.points.unwrap_or(match (a.scenario, a.signatures) {
-        (Scenario::Paper, _) => 600,
-        (Scenario::ClosedLoop, false) => 30,
-        (Scenario::ClosedLoop, true) => 20,
-    });
+    let points = a
+        .points
+        .unwrap_or(match (a.scenario, a.signatures || a.air_data) {
+            (Scenario::Paper, _) => 600,
+            (Scenario::ClosedLoop, false) => 30,
+            (Scenario::ClosedLoop, true) => 20,
+        });
     if points == 0 {
         bail!(UsageError("--points must be at least 1".into()));
     }
@@ -335,6 +345,16 @@ pub fn run_survey(a: &SurveyArgs) -> Result<u8> {
             ));
         }
         print!("{}", sim::signatures::measure(points, a.seed)?);
+        return Ok(0);
+    }
+    if a.air_data {
+        if a.scenario != Scenario::ClosedLoop {
+            bail!(UsageError("--air-data needs --scenario closed-loop".into()));
+        }
+        print!(
+            "{}",
+            damage_monitor::companion::air_data_errors(points, a.seed, 60.0)?
+        );
         return Ok(0);
     }
     match a.scenario {

@@ -282,6 +282,10 @@ impl super::args::SetRealismArgs {
                     Link::with_rates(hz, self.position_hz, self.airspeed_hz, self.air_data_hz);
                 link.jitter_ms = self.jitter_ms.unwrap_or(DEFAULT_JITTER_MS);
                 link.latency_ms = self.latency_ms.unwrap_or(0.0);
+                link.autopilot = self.autopilot.unwrap_or_default();
+                if let Some(w) = self.wind_hz {
+                    link.wind_hz = w;
+                }
                 let p = link.problems();
                 if !p.is_empty() {
                     bail!(UsageError(format!("companion stream: {}", p.join("; "))));

@@ -4,7 +4,7 @@
 use std::time::{Duration, Instant};
 
 use super::Handoff;
-use crate::ingest::{Continuity, Counters, Pipeline, Reject};
+use crate::ingest::{AirDataUse, Continuity, Counters, Pipeline, Reject};
 use crate::link::LinkRx;
 use crate::ring::Ring;
 use crate::shutdown::Shutdown;
@@ -15,6 +15,7 @@ pub(super) struct IngestStats {
     pub(super) counters: Counters,
     pub(super) stale: u64,
     pub(super) diagnosis: Vec<String>,
+    pub(super) air_data: AirDataUse,
     pub(super) read_errors: u64,
     pub(super) connections: u64,
     pub(super) recorded: u64,
@@ -34,6 +35,7 @@ pub(super) fn ingest_loop(
     let mut restarts = (0u64, 0u64);
     // Unusable telemetry is diagnosed at once, then at most once a minute while it lasts.
     let mut unusable = (0u64, None::<Instant>);
+    let mut air_data = AirDataUse::default();
     while !shutdown.is_triggered() {
         let rec = &mut recorder;
         rx.poll(
@@ -70,6 +72,15 @@ pub(super) fn ingest_loop(
             );
         }
         rejects.note(c);
+        let air = pipeline.assembler.air_data_use();
+        if air != air_data {
+            air_data = air;
+            tracing::info!(
+                source = air.source.map_or("undecided", |s| s.name()),
+                wind = air.wind.unwrap_or("none"),
+                "Air data source"
+            );
+        }
         let stale = pipeline.assembler.stale;
         if stale != unusable.0
             && unusable
@@ -90,6 +101,7 @@ pub(super) fn ingest_loop(
         counters: pipeline.counters,
         stale: pipeline.assembler.stale,
         diagnosis: pipeline.diagnosis(),
+        air_data: pipeline.assembler.air_data_use(),
         read_errors: rx.read_errors,
         connections: rx.connections,
         ..IngestStats::default()

@@ -90,6 +90,8 @@ pub struct Report {
     pub ingest: Counters,
     /// Samples made stale by a missing message group.
     pub stale_samples: u64,
+    /// Where alpha and sideslip came from (`ingest.air_data`).
+    pub air_data: crate::ingest::AirDataUse,
     /// Samples dropped because the ring was full.
     pub ring_drops: u64,
     /// Times ingest waited for the scorer (telemetry clock only).
@@ -325,6 +327,7 @@ impl Daemon {
         Report {
             ingest: i.counters,
             stale_samples: i.stale,
+            air_data: i.air_data,
             diagnosis: i.diagnosis,
             ring_drops: self.ring.drops(),
             ring_waits: self.ring.waits(),

@@ -10,8 +10,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::ardupilotmega::{
-    AOA_SSA_DATA, ATTITUDE_DATA, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MavAutopilot,
-    MavMessage, MavModeFlag, MavState, MavType, SERVO_OUTPUT_RAW_DATA, VFR_HUD_DATA,
+    ALTITUDE_DATA, AOA_SSA_DATA, ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, GLOBAL_POSITION_INT_DATA,
+    HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState,
+    MavType, SERVO_OUTPUT_RAW_DATA, VFR_HUD_DATA, WIND_COV_DATA, WIND_DATA,
 };
 use mavlink::{MavHeader, MavlinkVersion};
 
@@ -24,18 +25,217 @@ use crate::shutdown::Shutdown;
 use crate::telemetry::{Channel, DamageCase, Flight, Sample};
 use crate::tlog;
 
+/// Which autopilot's messages a stream is made of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Autopilot {
+    /// ArduPilot (ArduPlane): ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA, WIND.
+    #[default]
+    ArduPilot,
+    /// PX4: ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, VFR_HUD, ALTITUDE,
+    /// WIND_COV (no AOA_SSA).
+    Px4,
+}
+
+impl Autopilot {
+    /// Both, in the order the CLI lists them.
+    pub const ALL: [Autopilot; 2] = [Autopilot::ArduPilot, Autopilot::Px4];
+
+    /// As on the command line.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Autopilot::ArduPilot => "ardupilot",
+            Autopilot::Px4 => "px4",
+        }
+    }
+}
+
+impl std::str::FromStr for Autopilot {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Autopilot, String> {
+        Autopilot::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| format!("unknown autopilot `{s}` (ardupilot or px4)"))
+    }
+}
+
 /// Encodes samples as an autopilot's MAVLink 2 stream.
 #[derive(Debug, Clone)]
 pub struct AutopilotEncoder {
     /// System id the frames carry.
     pub system_id: u8,
+    /// Whose HEARTBEAT the frames carry.
+    pub autopilot: Autopilot,
     seq: u8,
 }
 
+/// Metres per degree of latitude (and of longitude at the equator) on the sphere the
+/// simulator flies over, for LOCAL_POSITION_NED.
+const M_PER_DEG: f64 = 6_371_000.0 * std::f64::consts::PI / 180.0;
+
 impl AutopilotEncoder {
-    /// An encoder for system `system_id` (component 1, the autopilot).
+    /// An encoder for system `system_id` (component 1, the autopilot), ArduPilot's.
     pub fn new(system_id: u8) -> AutopilotEncoder {
-        AutopilotEncoder { system_id, seq: 0 }
+        AutopilotEncoder {
+            system_id,
+            autopilot: Autopilot::ArduPilot,
+            seq: 0,
+        }
+    }
+
+    /// An encoder for `autopilot`'s messages.
+    pub fn of(system_id: u8, autopilot: Autopilot) -> AutopilotEncoder {
+        AutopilotEncoder {
+            autopilot,
+            ..AutopilotEncoder::new(system_id)
+        }
+    }
+
+    /// GLOBAL_POSITION_INT at `t_s` with the ground velocity `v_ned_mps` (NED, m/s), appended
+    /// to `out`.
+    pub fn global_position(
+        &mut self,
+        t_s: f64,
+        s: &Sample,
+        v_ned_mps: [f64; 3],
+        out: &mut Vec<u8>,
+    ) {
+        let c = |ch: Channel| s[ch.index()];
+        let cms = |v: f64| (v * 100.0).round().clamp(-32767.0, 32767.0) as i16;
+        self.frame(
+            &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                time_boot_ms: ms_of(t_s),
+                lat: (c(Channel::Latitude) * 1e7).round() as i32,
+                lon: (c(Channel::Longitude) * 1e7).round() as i32,
+                alt: (c(Channel::Altitude) * 0.3048 * 1000.0).round() as i32,
+                relative_alt: 0,
+                vx: cms(v_ned_mps[0]),
+                vy: cms(v_ned_mps[1]),
+                vz: cms(v_ned_mps[2]),
+                hdg: (c(Channel::Yaw) * 100.0).round().clamp(0.0, 35999.0) as u16,
+            }),
+            out,
+        );
+    }
+
+    /// LOCAL_POSITION_NED at `t_s` (position from `origin`'s latitude, longitude and
+    /// altitude, deg, deg, ft), appended to `out`.
+    pub fn local_position(
+        &mut self,
+        t_s: f64,
+        s: &Sample,
+        origin: [f64; 3],
+        v_ned_mps: [f64; 3],
+        out: &mut Vec<u8>,
+    ) {
+        let c = |ch: Channel| s[ch.index()];
+        self.frame(
+            &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: ms_of(t_s),
+                x: ((c(Channel::Latitude) - origin[0]) * M_PER_DEG) as f32,
+                y: ((c(Channel::Longitude) - origin[1]) * M_PER_DEG * origin[0].to_radians().cos())
+                    as f32,
+                z: (-(c(Channel::Altitude) - origin[2]) * 0.3048) as f32,
+                vx: v_ned_mps[0] as f32,
+                vy: v_ned_mps[1] as f32,
+                vz: v_ned_mps[2] as f32,
+            }),
+            out,
+        );
+    }
+
+    /// VFR_HUD at `t_s` (`groundspeed_mps` the ground velocity's horizontal speed), appended to
+    /// `out`.
+    pub fn vfr_hud(&mut self, s: &Sample, groundspeed_mps: f64, out: &mut Vec<u8>) {
+        let c = |ch: Channel| s[ch.index()];
+        self.frame(
+            &MavMessage::VFR_HUD(VFR_HUD_DATA {
+                airspeed: (c(Channel::Eas) * 0.514_444) as f32,
+                groundspeed: groundspeed_mps as f32,
+                alt: (c(Channel::Altitude) * 0.3048) as f32,
+                climb: 0.0,
+                heading: c(Channel::Yaw).round() as i16,
+                throttle: 0,
+            }),
+            out,
+        );
+    }
+
+    /// PX4's ALTITUDE at `t_s`, appended to `out`.
+    pub fn altitude(&mut self, t_s: f64, s: &Sample, out: &mut Vec<u8>) {
+        let h = (s[Channel::Altitude.index()] * 0.3048) as f32;
+        self.frame(
+            &MavMessage::ALTITUDE(ALTITUDE_DATA {
+                time_usec: us_of(t_s),
+                altitude_monotonic: h,
+                altitude_amsl: h,
+                altitude_local: h,
+                altitude_relative: h,
+                altitude_terrain: f32::NAN,
+                bottom_clearance: f32::NAN,
+            }),
+            out,
+        );
+    }
+
+    /// The wind estimate `wind_ned_mps` (air-mass velocity, NED, m/s) as this autopilot sends
+    /// it: ArduPilot's WIND (where it blows from, its 3-D speed, its down component), PX4's
+    /// WIND_COV at `t_s`; appended to `out`.
+    pub fn wind(&mut self, t_s: f64, wind_ned_mps: [f64; 3], out: &mut Vec<u8>) {
+        let [n, e, d] = wind_ned_mps;
+        let msg = match self.autopilot {
+            Autopilot::ArduPilot => MavMessage::WIND(WIND_DATA {
+                direction: crate::telemetry::heading_deg((-e).atan2(-n)) as f32,
+                speed: (n * n + e * e + d * d).sqrt() as f32,
+                speed_z: d as f32,
+            }),
+            Autopilot::Px4 => MavMessage::WIND_COV(WIND_COV_DATA {
+                time_usec: us_of(t_s),
+                wind_x: n as f32,
+                wind_y: e as f32,
+                wind_z: d as f32,
+                var_horiz: 0.5,
+                var_vert: 0.5,
+                wind_alt: f32::NAN,
+                horiz_accuracy: 0.7,
+                vert_accuracy: 0.7,
+            }),
+        };
+        self.frame(&msg, out);
+    }
+
+    /// The attitude at `t_s` as this autopilot sends it: ATTITUDE (ArduPilot) or
+    /// ATTITUDE_QUATERNION (PX4), appended to `out`.
+    pub fn attitude(&mut self, t_s: f64, s: &Sample, out: &mut Vec<u8>) {
+        let c = |ch: Channel| s[ch.index()];
+        let r = |x: f64| x.to_radians() as f32;
+        let yaw = c(Channel::Yaw);
+        let yaw = if yaw > 180.0 { yaw - 360.0 } else { yaw };
+        let msg = match self.autopilot {
+            Autopilot::ArduPilot => MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: ms_of(t_s),
+                roll: r(c(Channel::Roll)),
+                pitch: r(c(Channel::Pitch)),
+                yaw: r(yaw),
+                rollspeed: r(c(Channel::P)),
+                pitchspeed: r(c(Channel::Q)),
+                yawspeed: r(c(Channel::R)),
+            }),
+            Autopilot::Px4 => {
+                let [w, x, y, z] = quaternion_of([c(Channel::Roll), c(Channel::Pitch), yaw]);
+                MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                    time_boot_ms: ms_of(t_s),
+                    q1: w as f32,
+                    q2: x as f32,
+                    q3: y as f32,
+                    q4: z as f32,
+                    rollspeed: r(c(Channel::P)),
+                    pitchspeed: r(c(Channel::Q)),
+                    yawspeed: r(c(Channel::R)),
+                })
+            }
+        };
+        self.frame(&msg, out);
     }
 
     fn frame(&mut self, msg: &MavMessage, out: &mut Vec<u8>) {
@@ -54,13 +254,16 @@ impl AutopilotEncoder {
         self.encode_some(t_s, s, [true; 4], out);
     }
 
-    /// A HEARTBEAT as a fixed-wing ArduPilot sends it.
+    /// A HEARTBEAT as a fixed-wing ArduPilot (or PX4) sends it.
     pub fn heartbeat(&mut self, out: &mut Vec<u8>) {
         self.frame(
             &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
                 custom_mode: 0,
                 mavtype: MavType::MAV_TYPE_FIXED_WING,
-                autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                autopilot: match self.autopilot {
+                    Autopilot::ArduPilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+                },
                 base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                 system_status: MavState::MAV_STATE_ACTIVE,
                 mavlink_version: 3,
@@ -92,72 +295,60 @@ impl AutopilotEncoder {
     }
 
     /// Some of the four messages (`which`: GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA, ATTITUDE),
-    /// appended to `out` in that order.
+    /// appended to `out` in that order. The sample carries no ground velocity:
+    /// GLOBAL_POSITION_INT's is the airspeed along the heading and the flight-path angle
+    /// ([`AutopilotEncoder::global_position`] takes a real one).
     pub fn encode_some(&mut self, t_s: f64, s: &Sample, which: [bool; 4], out: &mut Vec<u8>) {
-        let ms = (t_s * 1000.0).round().max(0.0) as u32;
         let c = |ch: Channel| s[ch.index()];
-        // Ground velocity from the airspeed and flight-path angle along the heading (the
-        // sample carries no ground speed; only the flight-path angle is read back).
-        let v = c(Channel::Eas) * 0.514_444 * 100.0;
+        let v = c(Channel::Eas) * 0.514_444;
         let (g, psi) = (c(Channel::Gamma).to_radians(), c(Channel::Yaw).to_radians());
         let vh = v * g.cos();
         if which[0] {
-            self.frame(
-                &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                    time_boot_ms: ms,
-                    lat: (c(Channel::Latitude) * 1e7).round() as i32,
-                    lon: (c(Channel::Longitude) * 1e7).round() as i32,
-                    alt: (c(Channel::Altitude) * 0.3048 * 1000.0).round() as i32,
-                    relative_alt: 0,
-                    vx: (vh * psi.cos()).round().clamp(-32767.0, 32767.0) as i16,
-                    vy: (vh * psi.sin()).round().clamp(-32767.0, 32767.0) as i16,
-                    vz: (-v * g.sin()).round().clamp(-32767.0, 32767.0) as i16,
-                    hdg: (c(Channel::Yaw) * 100.0).round().clamp(0.0, 35999.0) as u16,
-                }),
-                out,
-            );
+            self.global_position(t_s, s, [vh * psi.cos(), vh * psi.sin(), -v * g.sin()], out);
         }
         if which[1] {
-            self.frame(
-                &MavMessage::VFR_HUD(VFR_HUD_DATA {
-                    airspeed: (c(Channel::Eas) * 0.514_444) as f32,
-                    groundspeed: (c(Channel::Eas) * 0.514_444) as f32,
-                    alt: (c(Channel::Altitude) * 0.3048) as f32,
-                    climb: 0.0,
-                    heading: c(Channel::Yaw).round() as i16,
-                    throttle: 0,
-                }),
-                out,
-            );
+            self.vfr_hud(s, v, out);
         }
         if which[2] {
-            self.frame(
-                &MavMessage::AOA_SSA(AOA_SSA_DATA {
-                    time_usec: (t_s * 1e6).round().max(0.0) as u64,
-                    AOA: c(Channel::Alpha) as f32,
-                    SSA: c(Channel::Beta) as f32,
-                }),
-                out,
-            );
+            self.aoa_ssa(t_s, s, out);
         }
-        if !which[3] {
-            return;
+        if which[3] {
+            self.attitude(t_s, s, out);
         }
-        let r = |x: f64| x.to_radians() as f32;
-        let yaw = c(Channel::Yaw);
+    }
+
+    /// AOA_SSA at `t_s`, appended to `out`.
+    pub fn aoa_ssa(&mut self, t_s: f64, s: &Sample, out: &mut Vec<u8>) {
         self.frame(
-            &MavMessage::ATTITUDE(ATTITUDE_DATA {
-                time_boot_ms: ms,
-                roll: r(c(Channel::Roll)),
-                pitch: r(c(Channel::Pitch)),
-                yaw: r(if yaw > 180.0 { yaw - 360.0 } else { yaw }),
-                rollspeed: r(c(Channel::P)),
-                pitchspeed: r(c(Channel::Q)),
-                yawspeed: r(c(Channel::R)),
+            &MavMessage::AOA_SSA(AOA_SSA_DATA {
+                time_usec: us_of(t_s),
+                AOA: s[Channel::Alpha.index()] as f32,
+                SSA: s[Channel::Beta.index()] as f32,
             }),
             out,
         );
     }
+}
+
+/// A message's `time_boot_ms`.
+fn ms_of(t_s: f64) -> u32 {
+    (t_s * 1000.0).round().max(0.0) as u32
+}
+
+/// A message's `time_usec`.
+fn us_of(t_s: f64) -> u64 {
+    (t_s * 1e6).round().max(0.0) as u64
+}
+
+/// The unit quaternion `[w, x, y, z]` of roll, pitch, yaw `angles_deg` (3-2-1, body to NED).
+pub fn quaternion_of(angles_deg: [f64; 3]) -> [f64; 4] {
+    let [(sr, cr), (sp, cp), (sy, cy)] = angles_deg.map(|a| (a.to_radians() / 2.0).sin_cos());
+    [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
 }
 
 /// How a flight is put on the wire.
@@ -455,6 +646,8 @@ pub struct OfflineReport {
     pub diagnosis: Vec<String>,
     /// What arrived per message group.
     pub health: crate::ingest::Health,
+    /// Where alpha and sideslip came from (`ingest.air_data`).
+    pub air_data: crate::ingest::AirDataUse,
 }
 
 /// A change of the monitor's state on the telemetry clock.
@@ -542,6 +735,7 @@ pub fn score_frames<'a>(
     report.stale_samples = pipeline.assembler.stale;
     report.diagnosis = pipeline.diagnosis();
     report.health = pipeline.assembler.health;
+    report.air_data = pipeline.assembler.air_data_use();
     report.ticks = clock.ticks;
     report.skipped_ticks = clock.skipped;
     report.outside_windows = core.outside_windows;

@@ -130,6 +130,15 @@ pub fn shear_gain(h_ft: f64) -> f64 {
     (agl / 0.15).ln() / (20.0f64 / 0.15).ln() / 1.8
 }
 
+/// What an autopilot's navigation estimate holds beside the telemetry channels.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Kinematics {
+    /// Inertial (ground) velocity, NED, ft/s.
+    pub v_ned_fps: [f64; 3],
+    /// The steady wind (air-mass velocity, with shear) at the aircraft, NED, ft/s.
+    pub wind_ned_fps: [f64; 3],
+}
+
 /// Steady wind as NED air-mass velocity, ft/s, from speed (kt) and the direction it blows
 /// from (deg true).
 pub fn wind_ned(speed_kt: f64, from_deg: f64) -> [f64; 3] {
@@ -350,7 +359,27 @@ impl Aircraft {
 
     /// The 13 output channels at state `x`.
     pub fn sample(&self, x: &State) -> Sample {
+        self.sample_and_kinematics(x).0
+    }
+
+    /// [`Aircraft::sample`] and what an autopilot's estimator knows besides: the inertial
+    /// velocity and the steady wind (with shear) at the aircraft, the wind estimate it
+    /// would converge to (the gusts are not in it).
+    pub fn sample_and_kinematics(&self, x: &State) -> (Sample, Kinematics) {
         let e = self.eval(x);
+        let k = if self.wind_shear {
+            shear_gain(x[ix::H])
+        } else {
+            1.0
+        };
+        let kin = Kinematics {
+            v_ned_fps: e.v_ned.into(),
+            wind_ned_fps: self.wind_ned.map(|w| w * k),
+        };
+        (self.sample_of(x, &e), kin)
+    }
+
+    fn sample_of(&self, x: &State, e: &Eval) -> Sample {
         let [phi, theta, psi] = euler(x);
         let vh = (e.v_ned.x * e.v_ned.x + e.v_ned.y * e.v_ned.y).sqrt();
         let mut s = [0.0; N_CHANNELS];

@@ -225,6 +225,8 @@ pub struct Simulator {
     samples_left: usize,
     dryden: Dryden,
     noise: Option<SensorNoise>,
+    /// What the estimator knew at the last sample.
+    kinematics: dynamics::Kinematics,
     report: TrimReport,
     autopilot: Option<(autopilot::Autopilot, mission::MissionRunner)>,
     demand: Option<autopilot::Demand>,
@@ -359,6 +361,7 @@ impl Simulator {
             damaged: false,
             samples_left: spec.n_samples(),
             dryden: Dryden::new(spec.turbulence, seed ^ 0x7475_7262_756c_656e),
+            kinematics: dynamics::Kinematics::default(),
             noise: spec
                 .sensor_noise
                 .then(|| SensorNoise::new(seed ^ 0x6e6f_6973_6520_2020, spec.noise_scale)),
@@ -443,6 +446,12 @@ impl Simulator {
         self.damaged = true;
     }
 
+    /// The inertial velocity and steady wind at the last sample [`Simulator::next_sample`]
+    /// gave (noise-free: the autopilot's navigation estimate).
+    pub fn kinematics(&self) -> &dynamics::Kinematics {
+        &self.kinematics
+    }
+
     /// The next output sample and its time, or `None` once the flight is over.
     pub fn next_sample(&mut self) -> Option<(f64, Sample)> {
         if self.samples_left == 0 {
@@ -453,7 +462,8 @@ impl Simulator {
             self.inflict_damage();
         }
         let t = self.time_s();
-        let mut s = self.aircraft.sample(&self.state);
+        let (mut s, kinematics) = self.aircraft.sample_and_kinematics(&self.state);
+        self.kinematics = kinematics;
         if let Some(n) = &mut self.noise {
             n.apply(&mut s);
         }
@@ -503,6 +513,9 @@ pub struct SimRun {
     pub flight: Flight,
     /// The commands beside each sample of the telemetry.
     pub commands: Vec<Commands>,
+    /// The inertial velocity and steady wind beside each sample (what the autopilot's
+    /// GLOBAL_POSITION_INT and WIND carry).
+    pub kinematics: Vec<dynamics::Kinematics>,
     /// The trim.
     pub trim: TrimReport,
 }
@@ -515,6 +528,7 @@ pub fn simulate(spec: &FlightSpec) -> Result<SimRun, SimError> {
     let mut sim = Simulator::new(spec)?;
     let mut samples = Vec::with_capacity(spec.n_samples());
     let mut commands = Vec::with_capacity(spec.n_samples());
+    let mut kinematics = Vec::with_capacity(spec.n_samples());
     loop {
         // The commands in force when the sample is taken.
         let c = Commands {
@@ -526,9 +540,11 @@ pub fn simulate(spec: &FlightSpec) -> Result<SimRun, SimError> {
         };
         samples.push(s);
         commands.push(c);
+        kinematics.push(*sim.kinematics());
     }
     Ok(SimRun {
         commands,
+        kinematics,
         flight: Flight {
             rate_hz: spec.rate_hz,
             t0_s: 0.0,

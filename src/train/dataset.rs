@@ -236,7 +236,7 @@ pub fn simulate_set_with_progress(
             }
             let run = sim::simulate(&fs)?;
             let flight = match &r.companion {
-                Some(link) => companion::through(&run.flight, link, fs.noise_seed, spec.rate_hz)?,
+                Some(link) => companion::through(&run, link, fs.noise_seed, spec.rate_hz)?,
                 None => run.flight,
             };
             progress.inc(1);
