@@ -30,7 +30,7 @@
 //! diagnosis says so, when neither arrives), turned into body axes by the attitude: alpha is
 //! `atan2(w, u)` and sideslip `asin(v / |V|)`. This is how ArduPilot itself makes its AOA_SSA.
 //! It cannot see a gust the wind estimate has not followed: under turbulence derived air data
-//! err by the gust's angle (docs/air-data.md measures it). With `ingest.air_data = "auto"`
+//! err by the gust's angle (docs/telemetry.md measures it). With `ingest.air_data = "auto"`
 //! (the default) a stream uses AOA_SSA if one arrives within `ingest.stale_s` of its first
 //! ATTITUDE, and derived air data otherwise; the choice holds until the stream restarts.
 //!
