@@ -499,3 +499,52 @@ fn train_refuses_a_tick_rate_that_does_not_divide_the_window() {
     );
     assert!(!out.exists());
 }
+
+/// `score` on a .tlog cut off mid-record (issue 16): read up to the cut, with the warning
+/// `replay` gives on stderr and the bytes left over in its JSON.
+#[test]
+fn score_reads_a_cut_tlog_up_to_the_cut_and_warns() {
+    let src = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/sim-wing-seed3.tlog"
+    );
+    let whole = std::fs::read(src).unwrap();
+    let t = damage_monitor::tlog::parse(&whole, src.as_ref()).unwrap();
+    assert_eq!(t.truncated_tail_bytes, 0);
+    // The last record (timestamp and frame) loses its last 7 bytes: the rest of it is left over.
+    let left_over = 8 + t.frames.last().unwrap().1.len() - 7;
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("score-cut-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cut = dir.join("cut.tlog");
+    std::fs::write(&cut, &whole[..whole.len() - 7]).unwrap();
+    let cut = cut.to_str().unwrap();
+    let text = run(&["score", cut]);
+    let json = run(&["score", cut, "--json"]);
+    let full = run(&["score", src, "--json"]);
+    let _ = std::fs::remove_dir_all(&dir);
+
+    for o in [&text, &json] {
+        assert!(o.status.success(), "{}", stderr(o));
+        let e = stderr(o);
+        assert!(
+            e.contains("warning: ")
+                && e.contains("cut.tlog")
+                && e.contains(&format!("the last {left_over} bytes hold no whole record")),
+            "{e}"
+        );
+    }
+    assert!(full.status.success(), "{}", stderr(&full));
+    assert!(!stderr(&full).contains("warning"), "{}", stderr(&full));
+    let (r, w): (serde_json::Value, serde_json::Value) = (
+        serde_json::from_str(&stdout(&json)).unwrap(),
+        serde_json::from_str(&stdout(&full)).unwrap(),
+    );
+    assert_eq!(r["truncated_tail_bytes"], left_over, "{r}");
+    assert_eq!(w["truncated_tail_bytes"], 0, "{w}");
+    // Read up to the cut: every frame but the last.
+    assert_eq!(
+        r["ingest"]["frames"].as_u64().unwrap() + 1,
+        w["ingest"]["frames"].as_u64().unwrap()
+    );
+}

@@ -106,17 +106,23 @@ pub fn run_serve(a: &ServeArgs) -> Result<u8> {
     Ok(0)
 }
 
+/// The warning `replay` and `score` give for a recording cut off mid-record (a crash): it is
+/// read up to the cut.
+fn warn_if_cut(file: &std::path::Path, rec: &replay::Recording) {
+    if rec.truncated_tail_bytes > 0 {
+        eprintln!(
+            "warning: {}: the last {} bytes hold no whole record (cut off); ignored",
+            file.display(),
+            rec.truncated_tail_bytes
+        );
+    }
+}
+
 pub fn run_replay(a: &ReplayArgs) -> Result<u8> {
     let to = udpout(&a.to)?;
     check_speed(a.speed)?;
     let rec = replay::read_recording(&a.file, a.system_id, &a.rates.rates())?;
-    if rec.truncated_tail_bytes > 0 {
-        eprintln!(
-            "warning: {}: the last {} bytes hold no whole record (cut off); ignored",
-            a.file.display(),
-            rec.truncated_tail_bytes
-        );
-    }
+    warn_if_cut(&a.file, &rec);
     let span = rec.frames.last().map(|f| f.0).unwrap_or(0.0) - rec.frames[0].0;
     println!(
         "replaying {} frames ({span:.1} s) from {} to udpout:{to} at {}x{}",
@@ -137,11 +143,13 @@ pub fn run_score(a: &ScoreArgs) -> Result<u8> {
         None => model,
     };
     let rec = replay::read_recording(&a.file, config.ingest.autopilot_system_id, &a.rates.rates())?;
-    let r = replay::score_frames(
+    warn_if_cut(&a.file, &rec);
+    let mut r = replay::score_frames(
         rec.frames.iter().map(|f| f.1.as_slice()),
         Arc::new(model),
         &config,
     )?;
+    r.truncated_tail_bytes = rec.truncated_tail_bytes;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(0);

@@ -455,6 +455,11 @@ pub struct OfflineReport {
     pub diagnosis: Vec<String>,
     /// What arrived per message group.
     pub health: crate::ingest::Health,
+    /// Bytes at the end of the recording that held no whole record (a .tlog cut off
+    /// mid-record, as by a crash), ignored; 0 for a whole recording. [`score_frames`] sees only
+    /// frames and leaves it 0: the caller that read the recording sets it from
+    /// [`Recording::truncated_tail_bytes`].
+    pub truncated_tail_bytes: usize,
 }
 
 /// A change of the monitor's state on the telemetry clock.
