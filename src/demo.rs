@@ -77,7 +77,8 @@ pub struct DemoReport {
     pub alert_log: std::path::PathBuf,
 }
 
-/// Run the demo, writing progress (each STATUSTEXT as it arrives) to `out`.
+/// Run the demo, writing progress (each STATUSTEXT as it arrives) to `out`. Once `out` fails
+/// (a closed pipe) no further flight is flown: the report holds the rows so far.
 ///
 /// # Errors
 /// [`DemoError::Options`] for a speed out of range; otherwise what stopped it.
@@ -93,10 +94,10 @@ pub fn run(
         )));
     }
     let io = |what: &'static str| move |source| DemoError::Io { what, source };
-    let say = |line: String| {
-        if let Ok(mut w) = out.lock() {
-            let _ = writeln!(w, "{line}");
-        }
+    // Whether the line was written.
+    let say = |line: String| match out.lock() {
+        Ok(mut w) => writeln!(w, "{line}").is_ok(),
+        Err(_) => false,
     };
     let design = DesignPoint::from_seed(o.seed);
     let dir = std::env::temp_dir().join(format!("damage-monitor-demo-{}", std::process::id()));
@@ -140,7 +141,8 @@ pub fn run(
     })
 }
 
-/// Stream one flight per class, noting the first alert after each onset.
+/// Stream one flight per class, noting the first alert after each onset; stop where the
+/// output fails.
 fn fly(
     sock: &std::net::UdpSocket,
     to: std::net::SocketAddr,
@@ -148,12 +150,14 @@ fn fly(
     speed: f64,
     onset_at: &Mutex<Option<Instant>>,
     first_alert: &Mutex<Option<(String, f64)>>,
-    say: &impl Fn(String),
+    say: &impl Fn(String) -> bool,
 ) -> Result<Vec<DemoRow>, DemoError> {
     let mut rows = Vec::new();
     for d in DamageCase::ALL {
         let f = sim::simulate(&FlightSpec::paper(design, d))?.flight;
-        say(format!("  flight: {d}"));
+        if !say(format!("  flight: {d}")) {
+            break;
+        }
         if let Ok(mut f) = first_alert.lock() {
             *f = None;
         }
@@ -194,7 +198,7 @@ fn listen(
     stop: &AtomicBool,
     onset_at: &Mutex<Option<Instant>>,
     first_alert: &Mutex<Option<(String, f64)>>,
-    say: &impl Fn(String),
+    say: &impl Fn(String) -> bool,
 ) {
     let mut buf = [0u8; 1024];
     while !stop.load(Ordering::SeqCst) {
@@ -224,7 +228,9 @@ fn listen(
                         f.get_or_insert((text.clone(), dt));
                     }
                 }
-                _ => say(format!("    STATUSTEXT {:?}: {text}", s.severity)),
+                _ => {
+                    say(format!("    STATUSTEXT {:?}: {text}", s.severity));
+                }
             }
         }
     }

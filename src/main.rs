@@ -52,6 +52,7 @@ fn main() -> ExitCode {
     };
     match dispatch(&cli.command) {
         Ok(code) => ExitCode::from(code),
+        Err(e) if cli::is_stdout_closed(&e) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", cli::describe(&e));
             ExitCode::from(cli::exit_code(&e))

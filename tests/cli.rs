@@ -548,3 +548,43 @@ fn score_reads_a_cut_tlog_up_to_the_cut_and_warns() {
         w["ingest"]["frames"].as_u64().unwrap()
     );
 }
+
+/// Output into a closed pipe (`damage-monitor score F | head`, issue 16): each command stops
+/// quietly, with exit 0 as ripgrep does, never a panic (exit 101).
+#[test]
+fn commands_stop_quietly_when_stdout_is_a_closed_pipe() {
+    let tlog = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/sim-wing-seed3.tlog"
+    );
+    let dir = Dir::new("closed-pipe");
+    let csv = dir.join("f.csv");
+    let mut cases: Vec<Vec<&str>> = vec![
+        vec!["score", tlog],
+        vec!["score", tlog, "--json"],
+        vec!["validate"],
+    ];
+    if cfg!(feature = "sim") {
+        cases.push(vec![
+            "sim",
+            "--duration-s",
+            "1",
+            "--out",
+            csv.to_str().unwrap(),
+        ]);
+    }
+    for args in &cases {
+        // The read end is closed before the command starts: its first write fails.
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_damage-monitor"))
+            .args(args)
+            .stdout(writer)
+            .output()
+            .unwrap();
+        let e = stderr(&o);
+        assert!(!e.contains("panicked"), "{args:?}: {e}");
+        assert_eq!(o.status.code(), Some(0), "{args:?}: {e}");
+        assert_eq!(e, "", "{args:?}");
+    }
+}

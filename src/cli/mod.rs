@@ -1,6 +1,30 @@
 //! The binary's side of the command line: its arguments ([`args`]) and the glue from each
 //! command to the library's entry points (printing, files, signals). Errors are `anyhow`
 //! here only; [`exit_code`] maps them to 64 by their type.
+//!
+//! Everything the commands print to stdout goes through [`outln!`] and [`out!`], so that a
+//! closed stdout (`damage-monitor score F | head`) ends the command quietly
+//! ([`StdoutClosed`], exit 0, as ripgrep does) instead of `println!`'s panic. SIGPIPE is left
+//! ignored, as Rust starts every program: restoring its default would also let a write to a
+//! peer that hung up kill `serve` without its shutdown, log flush and report.
+
+/// `writeln!` to stdout inside a function returning `anyhow::Result`: a closed pipe returns
+/// [`StdoutClosed`], any other failure an error naming stdout.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout(), $($arg)*).map_err($crate::cli::stdout_error)?
+    }};
+}
+
+/// `write!` to stdout, as [`outln!`] (only the simulator's tools print without a newline).
+#[cfg(feature = "sim")]
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        write!(std::io::stdout(), $($arg)*).map_err($crate::cli::stdout_error)?
+    }};
+}
 
 pub mod args;
 pub mod serve;
@@ -28,6 +52,33 @@ impl std::fmt::Display for UsageError {
 }
 
 impl std::error::Error for UsageError {}
+
+/// Stdout was closed under the command (the reader of a pipe went away): the command stops
+/// and exits 0 without a message.
+#[derive(Debug)]
+pub struct StdoutClosed;
+
+impl std::fmt::Display for StdoutClosed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("standard output closed")
+    }
+}
+
+impl std::error::Error for StdoutClosed {}
+
+/// The error of a failed write to stdout: [`StdoutClosed`] for a broken pipe.
+pub fn stdout_error(e: std::io::Error) -> anyhow::Error {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        StdoutClosed.into()
+    } else {
+        anyhow::Error::new(e).context("cannot write to standard output")
+    }
+}
+
+/// Whether `e` is stdout closed under the command: a quiet stop, not a failure.
+pub fn is_stdout_closed(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| c.is::<StdoutClosed>())
+}
 
 /// The exit code of an error: 64 when anything in its chain is the user's input (a command
 /// line value, a configuration, a model file, a recording, a signing key, a simulator input),

@@ -24,13 +24,13 @@ fn load_config_and_model(config: Option<&std::path::Path>) -> Result<(Config, Mo
 
 pub fn run_validate(a: &ServeArgs) -> Result<u8> {
     let (config, model) = load_config_and_model(a.config.as_deref())?;
-    println!(
+    outln!(
         "config OK: listen {}, autopilot system {}, alert log {}",
         config.ingest.listen,
         config.ingest.autopilot_system_id,
         config.alerts.file.display()
     );
-    println!(
+    outln!(
         "model OK: {} Hz, {} s window, {} components ({} basis), {} trees, rule p > {:.3} for {} ticks of {} s",
         model.sample_rate_hz,
         model.window_s,
@@ -42,11 +42,13 @@ pub fn run_validate(a: &ServeArgs) -> Result<u8> {
         model.tick_period_s
     );
     match &model.envelope {
-        Some(e) => println!(
+        Some(e) => outln!(
             "envelope: OUT_OF_ENVELOPE after {} windows beyond SPE {:.4} or T2 {:.2}",
-            e.ticks, e.spe_limit, e.t2_limit
+            e.ticks,
+            e.spe_limit,
+            e.t2_limit
         ),
-        None => println!("envelope: none (the model has no out-of-envelope test)"),
+        None => outln!("envelope: none (the model has no out-of-envelope test)"),
     }
     Ok(0)
 }
@@ -124,7 +126,7 @@ pub fn run_replay(a: &ReplayArgs) -> Result<u8> {
     let rec = replay::read_recording(&a.file, a.system_id, &a.rates.rates())?;
     warn_if_cut(&a.file, &rec);
     let span = rec.frames.last().map(|f| f.0).unwrap_or(0.0) - rec.frames[0].0;
-    println!(
+    outln!(
         "replaying {} frames ({span:.1} s) from {} to udpout:{to} at {}x{}",
         rec.frames.len(),
         a.file.display(),
@@ -132,7 +134,7 @@ pub fn run_replay(a: &ReplayArgs) -> Result<u8> {
         if a.repeat { ", looping" } else { "" }
     );
     let sent = stream_frames(&rec.frames, to, a.speed, a.repeat)?;
-    println!("sent {sent} frames");
+    outln!("sent {sent} frames");
     Ok(0)
 }
 
@@ -151,10 +153,10 @@ pub fn run_score(a: &ScoreArgs) -> Result<u8> {
     )?;
     r.truncated_tail_bytes = rec.truncated_tail_bytes;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        outln!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(0);
     }
-    println!(
+    outln!(
         "{}: {} frames, {} samples on the grid, {:.1} s of telemetry, {} ticks on the telemetry clock",
         a.file.display(),
         r.ingest.frames,
@@ -163,21 +165,24 @@ pub fn run_score(a: &ScoreArgs) -> Result<u8> {
         r.ticks
     );
     for c in &r.states {
-        println!("  t={:9.3} s  {}", c.tick_t_s, c.state);
+        outln!("  t={:9.3} s  {}", c.tick_t_s, c.state);
     }
     for al in &r.alerts {
-        println!(
+        outln!(
             "  ALERT DAMAGE {} p={:.2} at telemetry t={:.3} s (tick {:.3} s)",
-            al.class, al.probability, al.telemetry_t_s, al.tick_t_s
+            al.class,
+            al.probability,
+            al.telemetry_t_s,
+            al.tick_t_s
         );
     }
     if r.alerts.is_empty() {
-        println!("  no damage alert");
+        outln!("  no damage alert");
     }
     for d in &r.diagnosis {
-        println!("  telemetry: {d}");
+        outln!("  telemetry: {d}");
     }
-    println!(
+    outln!(
         "final state {}",
         r.final_state
             .map(|s| s.name())

@@ -13,11 +13,12 @@ use super::{
     UsageError, check_speed, interrupt_token, stream_frames, udpout, write_atomically, write_json,
 };
 
-fn print_design(d: &DesignPoint) {
-    println!("design point:");
+fn print_design(d: &DesignPoint) -> Result<()> {
+    outln!("design point:");
     for (inp, v) in sim::design::INPUTS.iter().zip(d.to_array()) {
-        println!("  {:<20} {v:.4}", inp.name);
+        outln!("  {:<20} {v:.4}", inp.name);
     }
+    Ok(())
 }
 
 /// A closed-loop flight's bank against the autopilot's bank demand, every class, into `path`.
@@ -92,9 +93,9 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
     check_speed(a.speed)?;
     let spec = a.spec(a.damage)?;
     let run = sim::simulate(&spec)?;
-    print_design(&spec.design);
+    print_design(&spec.design)?;
     let t = &run.trim;
-    println!(
+    outln!(
         "trim: TAS {:.2} kt (design {:.2} kt), alpha {:.3} deg (initial {:.3}), theta {:.3} deg, elevator {:.3} deg, aileron {:.3} deg, rudder {:.3} deg, throttle {:.2} %, turn rate {:.3} deg/s, residual {:.1e}",
         t.tas_kt,
         t.design_tas_kt,
@@ -111,7 +112,7 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
     if let Some(m) = &spec.mission {
         use damage_monitor::sim::mission::Maneuver;
         let count = |p: fn(&Maneuver) -> bool| m.segments.iter().filter(|s| p(&s.maneuver)).count();
-        println!(
+        outln!(
             "mission: {} segments ({} straight, {} turns left, {} right, {} climbs, {} descents), airspeed {:.0}-{:.0} kt; damage at {:.2} s",
             m.segments.len(),
             count(|k| matches!(k, Maneuver::Straight)),
@@ -129,7 +130,7 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
     }
     let f = &run.flight;
     let last = f.samples.last().copied().unwrap_or_default();
-    println!(
+    outln!(
         "{}: {} samples at {} Hz over {} s; at the end: roll {:.1} deg, alpha {:.1} deg, beta {:.1} deg, altitude {:.1} ft",
         spec.damage,
         f.samples.len(),
@@ -142,7 +143,7 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
     );
     if let Some(out) = &a.out {
         write_atomically(out, |w| f.write_csv(w))?;
-        println!("wrote {}", out.display());
+        outln!("wrote {}", out.display());
     }
     if a.tlog.is_some() || to.is_some() {
         // Closed loop at the simulator's rate, the stream is a companion computer's (and
@@ -180,11 +181,11 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
                 }
                 Ok(())
             })?;
-            println!("wrote {} ({} frames)", path.display(), frames.len());
+            outln!("wrote {} ({} frames)", path.display(), frames.len());
         }
         if let Some(to) = to {
             let sent = stream_frames(&frames, to, a.speed, false)?;
-            println!("sent {sent} frames to udpout:{to}");
+            outln!("sent {sent} frames to udpout:{to}");
         }
     }
     if let Some(plot) = &a.plot {
@@ -201,12 +202,12 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
                 plot.file_stem().unwrap_or_default().to_string_lossy()
             ));
             draw_bank(&bank, &runs, &commands)?;
-            println!("wrote {}", bank.display());
+            outln!("wrote {}", bank.display());
         }
         draw_png(plot, |tmp| {
             damage_monitor::plot::trajectories(tmp, &runs, spec.onset_s)
         })?;
-        println!("wrote {}", plot.display());
+        outln!("wrote {}", plot.display());
     }
     Ok(0)
 }
@@ -248,7 +249,7 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         ..SoakConfig::default()
     };
     let shutdown = interrupt_token()?;
-    println!(
+    outln!(
         "soak: {} s of live flights over loopback{}, then {} h of nominal flight on the telemetry clock; model {name}",
         a.duration_s,
         if cfg.burn_cpu {
@@ -272,7 +273,7 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
     )?;
     r.model = name;
     write_json(&a.report, &r)?;
-    println!(
+    outln!(
         "flights {}, damage events {}, detected {}, missed {}, misclassified {}, false alarms {}; detection median {:.3} s, max {:.3} s",
         r.flights,
         r.damage_events,
@@ -283,7 +284,7 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         r.detection_s.median,
         r.detection_s.max
     );
-    println!(
+    outln!(
         "ticks {}, overruns {}, compute median/p99/max {:.1}/{:.1}/{:.1} us, lateness median/p99/max {:.1}/{:.1}/{:.1} us",
         r.ticks,
         r.overruns,
@@ -294,11 +295,15 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         r.tick_lateness_us.p99,
         r.tick_lateness_us.max
     );
-    println!(
+    outln!(
         "datagrams sent {}, received {}, ring drops {}, rss {} -> {} KiB",
-        r.datagrams_sent, r.datagrams_received, r.ring_drops, r.rss_kib.start, r.rss_kib.end
+        r.datagrams_sent,
+        r.datagrams_received,
+        r.ring_drops,
+        r.rss_kib.start,
+        r.rss_kib.end
     );
-    println!(
+    outln!(
         "nominal: {} flights, {:.2} monitored hours, {} false alarms ({:.3} per flight hour), {:.0} s",
         r.nominal.flights,
         r.nominal.monitored_hours,
@@ -306,13 +311,13 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         r.nominal.false_alarms_per_flight_hour,
         r.nominal.wall_s
     );
-    println!("wrote {}", a.report.display());
+    outln!("wrote {}", a.report.display());
     if r.failures.is_empty() {
-        println!("soak passed");
+        outln!("soak passed");
         Ok(0)
     } else {
         for f in &r.failures {
-            println!("FAIL: {f}");
+            outln!("FAIL: {f}");
         }
         Ok(1)
     }
@@ -334,12 +339,12 @@ pub fn run_survey(a: &SurveyArgs) -> Result<u8> {
                 "--signatures needs --scenario closed-loop".into()
             ));
         }
-        print!("{}", sim::signatures::measure(points, a.seed)?);
+        out!("{}", sim::signatures::measure(points, a.seed)?);
         return Ok(0);
     }
     match a.scenario {
-        Scenario::Paper => println!("{}", sim::survey::survey(points, a.seed)?),
-        Scenario::ClosedLoop => print!("{}", sim::closed_loop::survey(points, a.seed)?),
+        Scenario::Paper => outln!("{}", sim::survey::survey(points, a.seed)?),
+        Scenario::ClosedLoop => out!("{}", sim::closed_loop::survey(points, a.seed)?),
     }
     Ok(0)
 }
@@ -359,9 +364,9 @@ pub fn run_bench(a: &BenchArgs) -> Result<u8> {
         },
     )?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print!("{report}");
+        out!("{report}");
     }
     Ok(0)
 }
@@ -379,6 +384,6 @@ pub fn run_demo(a: &DemoArgs) -> Result<u8> {
         },
         &out,
     )?;
-    println!("{report}");
+    outln!("{report}");
     Ok(0)
 }

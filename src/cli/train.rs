@@ -128,7 +128,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     write_atomically(&a.out, |w| w.write_all(&model.to_bytes()))?;
     let card_path = a.out.with_extension("json");
     write_json(&card_path, &report::card(&model, &metrics))?;
-    println!(
+    outln!(
         "wrote {} and {} ({} components, {} trees, {} nodes, OOB error {:.4})",
         a.out.display(),
         card_path.display(),
@@ -137,12 +137,12 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
         model.forest.n_nodes(),
         model.provenance.oob_error
     );
-    println!(
+    outln!(
         "test set (seed {}, {} flights):",
         model.provenance.test_seed,
         test.len()
     );
-    println!("{metrics}");
+    outln!("{metrics}");
     if let Some(dir) = &a.report {
         fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         report::training_figures(dir, &out)?;
@@ -155,7 +155,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
         );
         let md = report::report_md(&model, &metrics, "Training report: test set", &cmd);
         write_atomically(&dir.join("report.md"), |w| w.write_all(md.as_bytes()))?;
-        println!("wrote the report to {}", dir.display());
+        outln!("wrote the report to {}", dir.display());
     }
     Ok(0)
 }
@@ -239,9 +239,9 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
         &format!("damage-monitor {}", cmd.join(" ")),
     );
     write_atomically(&a.out.join("report.md"), |w| w.write_all(md.as_bytes()))?;
-    println!("{} flights (seed {}):", flights.len(), a.seed);
-    println!("{metrics}");
-    println!("wrote {}", a.out.display());
+    outln!("{} flights (seed {}):", flights.len(), a.seed);
+    outln!("{metrics}");
+    outln!("wrote {}", a.out.display());
     Ok(0)
 }
 
@@ -255,7 +255,7 @@ pub fn run_export(a: &ExportArgs) -> Result<u8> {
     cfg.validation_flights_per_class = a.flights_per_class.div_ceil(2);
     cfg.test_flights_per_class = a.flights_per_class;
     let s = export::export_windows(&cfg, &a.out)?;
-    println!(
+    outln!(
         "wrote {} training and {} test windows of {} features ({} PCA components: {}) to {}",
         s.train_windows,
         s.test_windows,
