@@ -588,3 +588,33 @@ fn commands_stop_quietly_when_stdout_is_a_closed_pipe() {
         assert_eq!(e, "", "{args:?}");
     }
 }
+
+/// `soak --report` where the report cannot be written fails at once with exit 64 naming the
+/// path, before any flight, not after the soak (issue 16, item 3).
+#[test]
+#[cfg(feature = "sim")]
+fn soak_refuses_a_report_path_it_cannot_write_before_it_starts() {
+    let dir = Dir::new("soak-report");
+    let folder = dir.path.to_str().unwrap();
+    for (report, why) in [
+        ("/nonexistent-dir/x.json", "does not exist"),
+        (folder, "is a folder"),
+    ] {
+        let t0 = std::time::Instant::now();
+        let o = run(&["soak", "--duration-s", "600", "--report", report]);
+        let e = stderr(&o);
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(10),
+            "{report}: {:?}",
+            t0.elapsed()
+        );
+        assert_eq!(o.status.code(), Some(64), "{report}: {e}");
+        assert!(
+            e.contains(&format!("--report {report}")) && e.contains(why),
+            "{report}: {e}"
+        );
+        assert!(!e.contains("panicked"), "{e}");
+        assert!(!stdout(&o).contains("soak:"), "{report}: it started");
+    }
+    assert!(dir.files().is_empty(), "{:?}", dir.files());
+}

@@ -1,6 +1,7 @@
 //! The soak: `damage-monitor soak` as a user runs it, for at least ten minutes of live flights
 //! (DAMAGE_MONITOR_SOAK_S overrides, e.g. for a quick local run) and ten hours of nominal
-//! flight on the telemetry clock; the report is kept in target/soak-report.json.
+//! flight on the telemetry clock; the report is kept in the tests' scratch folder,
+//! `CARGO_TARGET_TMPDIR` (`target/tmp/soak-report.json`, wherever `CARGO_TARGET_DIR` points).
 
 use crate::util::{run, stderr, stdout};
 
@@ -8,7 +9,7 @@ use crate::util::{run, stderr, stdout};
 fn the_daemon_holds_its_deadline_and_detects_every_damage_event_for_ten_minutes() {
     let secs = std::env::var("DAMAGE_MONITOR_SOAK_S").unwrap_or_else(|_| "600".into());
     let hours = std::env::var("DAMAGE_MONITOR_SOAK_NOMINAL_H").unwrap_or_else(|_| "10".into());
-    let report = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/soak-report.json");
+    let report = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("soak-report.json");
     let o = run(&[
         "soak",
         "--duration-s",

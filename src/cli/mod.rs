@@ -154,13 +154,10 @@ pub fn interrupt_token() -> Result<Shutdown> {
     Ok(shutdown)
 }
 
-/// Write `bytes` to `path` through a temporary file in the same directory and a rename, so a
-/// failure never leaves a half-written file behind.
+/// The folder of `path` ("." for a bare file name) and the temporary file beside it that
+/// [`write_atomically`] writes first.
 #[cfg(feature = "sim")]
-pub fn write_atomically(
-    path: &std::path::Path,
-    write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
-) -> Result<()> {
+fn temporary_beside(path: &std::path::Path) -> Result<(&std::path::Path, std::path::PathBuf)> {
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -173,6 +170,49 @@ pub fn write_atomically(
         name.to_string_lossy(),
         std::process::id()
     ));
+    Ok((dir, tmp))
+}
+
+/// Refuse, before any long work, an output file `write_atomically` could not write at the
+/// end: its folder must exist and take a new file (the temporary one, created and removed
+/// again), and the path must not be a folder. A [`UsageError`] naming `flag` and the path.
+#[cfg(feature = "sim")]
+pub fn check_output_path(flag: &str, path: &std::path::Path) -> Result<()> {
+    let refuse = |why: String| UsageError(format!("{flag} {}: {why}", path.display()));
+    if path.is_dir() {
+        bail!(refuse("is a folder, not a file".into()));
+    }
+    let (dir, tmp) = temporary_beside(path).map_err(|e| refuse(e.to_string()))?;
+    if !dir.is_dir() {
+        bail!(refuse(format!(
+            "the folder {} does not exist",
+            dir.display()
+        )));
+    }
+    match std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&tmp)
+    {
+        Ok(_) => {
+            let _ = std::fs::remove_file(&tmp);
+            Ok(())
+        }
+        Err(e) => bail!(refuse(format!(
+            "cannot create a file in {}: {e}",
+            dir.display()
+        ))),
+    }
+}
+
+/// Write `bytes` to `path` through a temporary file in the same directory and a rename, so a
+/// failure never leaves a half-written file behind.
+#[cfg(feature = "sim")]
+pub fn write_atomically(
+    path: &std::path::Path,
+    write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
+) -> Result<()> {
+    let (_, tmp) = temporary_beside(path)?;
     let result = (|| -> std::io::Result<()> {
         let f = std::fs::File::create(&tmp)?;
         let mut w = std::io::BufWriter::new(f);

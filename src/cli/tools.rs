@@ -10,7 +10,8 @@ use damage_monitor::telemetry::{Channel, DamageCase};
 
 use super::args::{BenchArgs, DemoArgs, SimArgs, SoakArgs, SurveyArgs};
 use super::{
-    UsageError, check_speed, interrupt_token, stream_frames, udpout, write_atomically, write_json,
+    UsageError, check_output_path, check_speed, interrupt_token, stream_frames, udpout,
+    write_atomically, write_json,
 };
 
 fn print_design(d: &DesignPoint) -> Result<()> {
@@ -226,6 +227,8 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
             a.nominal_hours
         )));
     }
+    // The report is written at the end: a path it cannot take fails now, not after the soak.
+    check_output_path("--report", &a.report)?;
     let (model, name) = match &a.model {
         Some(p) => (
             damage_monitor::model::Model::load(p)
