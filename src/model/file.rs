@@ -114,7 +114,10 @@ pub struct EvalSummary {
     pub false_alarms: u32,
     /// Mean detection time per damage class ([`DamageCase::DAMAGED`] order), s.
     pub mean_detection_s: Vec<f64>,
-    /// Confusion counts, true class (row) by predicted class (column), [`DamageCase::ALL`] order.
+    /// Confusion counts, true class (row) by predicted class (column), [`DamageCase::ALL`]
+    /// order, then a last column of flights whose first alert was a false alarm (counted there
+    /// instead of under the class it named). Files written before that column existed have
+    /// none, their false alarms under the class named.
     pub confusion: Vec<Vec<u32>>,
 }
 

@@ -83,7 +83,8 @@ pub fn anytime_model() -> Result<Model, LoadError> {
 }
 
 /// The share of damaged test flights the model card says were alerted with the right class
-/// (the confusion matrix's damaged diagonal); 1.0 when the model carries no evaluation.
+/// after the onset (the confusion matrix's damaged diagonal over its rows, which count an
+/// early alert in their false-alarm column); 1.0 when the model carries no evaluation.
 pub fn card_detection_rate(m: &Model) -> f64 {
     let Some(e) = &m.evaluation else { return 1.0 };
     let (mut right, mut all) = (0u64, 0u64);

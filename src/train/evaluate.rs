@@ -21,6 +21,10 @@ use crate::telemetry::DamageCase;
 /// How long after onset the rule may take, s (paper: 2 s).
 pub const SEARCH_AFTER_ONSET_S: f64 = 2.0;
 
+/// The confusion matrix's column of flights whose first alert was a false alarm (at or before
+/// the onset, or on a nominal flight), whatever class it named.
+pub const FALSE_ALARM: &str = "false_alarm";
+
 /// One flight scored at every tick.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trace {
@@ -245,7 +249,9 @@ pub struct Metrics {
     pub flights: usize,
     /// Class names.
     pub classes: Vec<String>,
-    /// True class -> predicted class -> count ("nominal": no alert).
+    /// True class -> predicted class -> count ("nominal": no alert; [`FALSE_ALARM`]: the first
+    /// alert was a false alarm, counted there instead of under the class it named). The
+    /// diagonal is the flights counted correct: its sum over `flights` is `accuracy`.
     pub confusion: BTreeMap<String, BTreeMap<String, usize>>,
     /// Fraction of flights classified correctly (a false alarm is never correct).
     pub accuracy: f64,
@@ -281,7 +287,8 @@ pub struct EnvelopeRates {
 
 impl Metrics {
     /// The summary stored inside the model file (`Model::evaluation`) and shown by `validate`:
-    /// accuracy, misses, false alarms, mean detection per damage class, the confusion matrix.
+    /// accuracy, misses, false alarms, mean detection per damage class, the confusion matrix
+    /// (its [`FALSE_ALARM`] column last in every row).
     pub fn summary(&self) -> EvalSummary {
         EvalSummary {
             flights: self.flights as u32,
@@ -295,9 +302,12 @@ impl Metrics {
             confusion: DamageCase::ALL
                 .iter()
                 .map(|t| {
+                    let row = self.confusion.get(t.name());
                     DamageCase::ALL
                         .iter()
-                        .map(|p| self.confusion[t.name()][p.name()] as u32)
+                        .map(|p| p.name())
+                        .chain([FALSE_ALARM])
+                        .map(|p| row.and_then(|r| r.get(p)).map_or(0, |&n| n as u32))
                         .collect()
                 })
                 .collect(),
@@ -363,7 +373,10 @@ pub fn metrics(
         .collect();
     let mut confusion: BTreeMap<String, BTreeMap<String, usize>> = names
         .iter()
-        .map(|t| (t.clone(), names.iter().map(|p| (p.clone(), 0)).collect()))
+        .map(|t| {
+            let columns = names.iter().map(String::as_str).chain([FALSE_ALARM]);
+            (t.clone(), columns.map(|p| (p.to_string(), 0)).collect())
+        })
         .collect();
     let mut right = 0;
     let mut false_negatives = 0;
@@ -373,8 +386,13 @@ pub fn metrics(
     for (lf, tr) in flights.iter().zip(traces) {
         compute.extend_from_slice(&tr.compute_us);
         let o = outcome(rule, lf, tr, n_classes);
+        let column = if o.false_alarm {
+            FALSE_ALARM
+        } else {
+            o.predicted.name()
+        };
         if let Some(row) = confusion.get_mut(lf.class.name()) {
-            *row.entry(o.predicted.name().to_string()).or_insert(0) += 1;
+            *row.entry(column.to_string()).or_insert(0) += 1;
         }
         if correct(lf, &o) {
             right += 1;
@@ -658,12 +676,59 @@ mod tests {
         assert_eq!(m.false_alarms, 1);
         assert_eq!(m.false_negatives, 1);
         assert!((m.accuracy - 1.0 / 3.0).abs() < 1e-12);
-        assert_eq!(m.confusion["nominal"]["tail"], 1);
+        // The nominal flight's alert is a false alarm, whatever class it named.
+        assert_eq!(m.confusion["nominal"]["false_alarm"], 1);
+        assert_eq!(m.confusion["nominal"]["tail"], 0);
         assert_eq!(m.confusion["tail"]["nominal"], 1);
         let w = m.detection_time_s["wing"];
         // 0.3 + 0.05 k > 0.575 first at k = 6, held at k = 7: 0.35 s.
         assert_eq!(w.n, 1);
         assert!((w.mean - 0.35).abs() < 1e-9, "{w:?}");
+    }
+
+    /// A damaged flight whose only alert came before its onset, naming its own class, is a
+    /// false alarm: in the confusion matrix's false-alarm column, off the diagonal, so the
+    /// diagonal is the flights counted correct (issue 16).
+    #[test]
+    fn an_early_alert_naming_the_true_class_is_a_false_alarm_off_the_diagonal() {
+        let rule = Rule {
+            probability: 0.575,
+            steps: 2,
+        };
+        // Wing at 0.9 from 4.0 s to 4.5 s, then nominal to the end: before the 5 s onset.
+        let mut early = ramp(DamageCase::Nominal, 0.0, 0.0);
+        early.t_s = (0..61).map(|k| 4.0 + 0.05 * k as f64).collect();
+        for (k, row) in early.proba.chunks_exact_mut(6).enumerate() {
+            if k < 10 {
+                row.copy_from_slice(&[0.1, 0.9, 0.0, 0.0, 0.0, 0.0]);
+            }
+        }
+        let flights = vec![
+            flight(DamageCase::Nominal),
+            flight(DamageCase::Wing),
+            flight(DamageCase::Wing),
+        ];
+        let traces = vec![
+            ramp(DamageCase::Nominal, 0.0, 0.0),
+            ramp(DamageCase::Wing, 0.05, 0.0),
+            early,
+        ];
+        let o = outcome(&rule, &flights[2], &traces[2], 6);
+        assert_eq!((o.predicted, o.false_alarm), (DamageCase::Wing, true));
+        let m = metrics(&rule, &flights, &traces, 6);
+        assert_eq!(m.false_alarms, 1);
+        assert_eq!(m.confusion["wing"]["false_alarm"], 1);
+        assert_eq!(m.confusion["wing"]["wing"], 1);
+        let diagonal: usize = m.classes.iter().map(|c| m.confusion[c][c]).sum();
+        assert_eq!(diagonal as f64 / m.flights as f64, m.accuracy);
+        assert!((m.accuracy - 2.0 / 3.0).abs() < 1e-12);
+        for (c, n) in [("nominal", 1), ("wing", 2), ("tail", 0)] {
+            assert_eq!(m.confusion[c].values().sum::<usize>(), n, "{c}");
+        }
+        // The model file's summary: the same counts, false alarms in a last column.
+        let s = m.summary();
+        assert_eq!(s.confusion[DamageCase::Wing.index()], [0, 1, 0, 0, 0, 0, 1]);
+        assert_eq!(s.confusion[0], [1, 0, 0, 0, 0, 0, 0]);
     }
 
     /// The trace is the scorer's: one window per tick from the first full window, and the

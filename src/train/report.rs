@@ -7,7 +7,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::dataset::LabeledFlight;
-use super::evaluate::{Metrics, Trace, outcome};
+use super::evaluate::{FALSE_ALARM, Metrics, Trace, outcome};
 use super::pipeline::TrainOutput;
 use crate::model::Model;
 use crate::model::file::FORMAT_VERSION;
@@ -244,23 +244,29 @@ pub fn report_md(model: &Model, m: &Metrics, title: &str, command: &str) -> Stri
     );
     let _ = writeln!(
         s,
-        "## Confusion matrix (Table 2): true class in rows, prediction in columns (\"nominal\" = no alert)\n"
+        "## Confusion matrix (Table 2): true class in rows, prediction in columns (\"nominal\" = no alert, \"{FALSE_ALARM}\" = the first alert came before the onset or on a nominal flight; the diagonal is the correct flights)\n"
     );
+    let columns: Vec<&str> = m
+        .classes
+        .iter()
+        .map(String::as_str)
+        .chain([FALSE_ALARM])
+        .collect();
     let _ = write!(s, "| true \\ predicted |");
-    for c in &m.classes {
+    for c in &columns {
         let _ = write!(s, " {c} |");
     }
     let _ = writeln!(s);
-    let _ = writeln!(s, "|---|{}", "---|".repeat(m.classes.len()));
+    let _ = writeln!(s, "|---|{}", "---|".repeat(columns.len()));
     for t in &m.classes {
         let _ = write!(s, "| {t} |");
-        for p in &m.classes {
+        for p in &columns {
             let _ = write!(
                 s,
                 " {} |",
                 m.confusion
                     .get(t)
-                    .and_then(|r| r.get(p))
+                    .and_then(|r| r.get(*p))
                     .copied()
                     .unwrap_or(0)
             );
