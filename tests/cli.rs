@@ -499,3 +499,122 @@ fn train_refuses_a_tick_rate_that_does_not_divide_the_window() {
     );
     assert!(!out.exists());
 }
+
+/// `score` on a .tlog cut off mid-record (issue 16): read up to the cut, with the warning
+/// `replay` gives on stderr and the bytes left over in its JSON.
+#[test]
+fn score_reads_a_cut_tlog_up_to_the_cut_and_warns() {
+    let src = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/sim-wing-seed3.tlog"
+    );
+    let whole = std::fs::read(src).unwrap();
+    let t = damage_monitor::tlog::parse(&whole, src.as_ref()).unwrap();
+    assert_eq!(t.truncated_tail_bytes, 0);
+    // The last record (timestamp and frame) loses its last 7 bytes: the rest of it is left over.
+    let left_over = 8 + t.frames.last().unwrap().1.len() - 7;
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("score-cut-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cut = dir.join("cut.tlog");
+    std::fs::write(&cut, &whole[..whole.len() - 7]).unwrap();
+    let cut = cut.to_str().unwrap();
+    let text = run(&["score", cut]);
+    let json = run(&["score", cut, "--json"]);
+    let full = run(&["score", src, "--json"]);
+    let _ = std::fs::remove_dir_all(&dir);
+
+    for o in [&text, &json] {
+        assert!(o.status.success(), "{}", stderr(o));
+        let e = stderr(o);
+        assert!(
+            e.contains("warning: ")
+                && e.contains("cut.tlog")
+                && e.contains(&format!("the last {left_over} bytes hold no whole record")),
+            "{e}"
+        );
+    }
+    assert!(full.status.success(), "{}", stderr(&full));
+    assert!(!stderr(&full).contains("warning"), "{}", stderr(&full));
+    let (r, w): (serde_json::Value, serde_json::Value) = (
+        serde_json::from_str(&stdout(&json)).unwrap(),
+        serde_json::from_str(&stdout(&full)).unwrap(),
+    );
+    assert_eq!(r["truncated_tail_bytes"], left_over, "{r}");
+    assert_eq!(w["truncated_tail_bytes"], 0, "{w}");
+    // Read up to the cut: every frame but the last.
+    assert_eq!(
+        r["ingest"]["frames"].as_u64().unwrap() + 1,
+        w["ingest"]["frames"].as_u64().unwrap()
+    );
+}
+
+/// Output into a closed pipe (`damage-monitor score F | head`, issue 16): each command stops
+/// quietly, with exit 0 as ripgrep does, never a panic (exit 101).
+#[test]
+fn commands_stop_quietly_when_stdout_is_a_closed_pipe() {
+    let tlog = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/sim-wing-seed3.tlog"
+    );
+    let dir = Dir::new("closed-pipe");
+    let csv = dir.join("f.csv");
+    let mut cases: Vec<Vec<&str>> = vec![
+        vec!["score", tlog],
+        vec!["score", tlog, "--json"],
+        vec!["validate"],
+    ];
+    if cfg!(feature = "sim") {
+        cases.push(vec![
+            "sim",
+            "--duration-s",
+            "1",
+            "--out",
+            csv.to_str().unwrap(),
+        ]);
+    }
+    for args in &cases {
+        // The read end is closed before the command starts: its first write fails.
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_damage-monitor"))
+            .args(args)
+            .stdout(writer)
+            .output()
+            .unwrap();
+        let e = stderr(&o);
+        assert!(!e.contains("panicked"), "{args:?}: {e}");
+        assert_eq!(o.status.code(), Some(0), "{args:?}: {e}");
+        assert_eq!(e, "", "{args:?}");
+    }
+}
+
+/// `soak --report` where the report cannot be written fails at once with exit 64 naming the
+/// path, before any flight, not after the soak (issue 16, item 3).
+#[test]
+#[cfg(feature = "sim")]
+fn soak_refuses_a_report_path_it_cannot_write_before_it_starts() {
+    let dir = Dir::new("soak-report");
+    let folder = dir.path.to_str().unwrap();
+    for (report, why) in [
+        ("/nonexistent-dir/x.json", "does not exist"),
+        (folder, "is a folder"),
+    ] {
+        let t0 = std::time::Instant::now();
+        let o = run(&["soak", "--duration-s", "600", "--report", report]);
+        let e = stderr(&o);
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(10),
+            "{report}: {:?}",
+            t0.elapsed()
+        );
+        assert_eq!(o.status.code(), Some(64), "{report}: {e}");
+        assert!(
+            e.contains(&format!("--report {report}")) && e.contains(why),
+            "{report}: {e}"
+        );
+        assert!(!e.contains("panicked"), "{e}");
+        assert!(!stdout(&o).contains("soak:"), "{report}: it started");
+    }
+    assert!(dir.files().is_empty(), "{:?}", dir.files());
+}

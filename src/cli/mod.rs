@@ -1,6 +1,30 @@
 //! The binary's side of the command line: its arguments ([`args`]) and the glue from each
 //! command to the library's entry points (printing, files, signals). Errors are `anyhow`
 //! here only; [`exit_code`] maps them to 64 by their type.
+//!
+//! Everything the commands print to stdout goes through [`outln!`] and [`out!`], so that a
+//! closed stdout (`damage-monitor score F | head`) ends the command quietly
+//! ([`StdoutClosed`], exit 0, as ripgrep does) instead of `println!`'s panic. SIGPIPE is left
+//! ignored, as Rust starts every program: restoring its default would also let a write to a
+//! peer that hung up kill `serve` without its shutdown, log flush and report.
+
+/// `writeln!` to stdout inside a function returning `anyhow::Result`: a closed pipe returns
+/// [`StdoutClosed`], any other failure an error naming stdout.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout(), $($arg)*).map_err($crate::cli::stdout_error)?
+    }};
+}
+
+/// `write!` to stdout, as [`outln!`] (only the simulator's tools print without a newline).
+#[cfg(feature = "sim")]
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        write!(std::io::stdout(), $($arg)*).map_err($crate::cli::stdout_error)?
+    }};
+}
 
 pub mod args;
 pub mod serve;
@@ -28,6 +52,33 @@ impl std::fmt::Display for UsageError {
 }
 
 impl std::error::Error for UsageError {}
+
+/// Stdout was closed under the command (the reader of a pipe went away): the command stops
+/// and exits 0 without a message.
+#[derive(Debug)]
+pub struct StdoutClosed;
+
+impl std::fmt::Display for StdoutClosed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("standard output closed")
+    }
+}
+
+impl std::error::Error for StdoutClosed {}
+
+/// The error of a failed write to stdout: [`StdoutClosed`] for a broken pipe.
+pub fn stdout_error(e: std::io::Error) -> anyhow::Error {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        StdoutClosed.into()
+    } else {
+        anyhow::Error::new(e).context("cannot write to standard output")
+    }
+}
+
+/// Whether `e` is stdout closed under the command: a quiet stop, not a failure.
+pub fn is_stdout_closed(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| c.is::<StdoutClosed>())
+}
 
 /// The exit code of an error: 64 when anything in its chain is the user's input (a command
 /// line value, a configuration, a model file, a recording, a signing key, a simulator input),
@@ -103,13 +154,10 @@ pub fn interrupt_token() -> Result<Shutdown> {
     Ok(shutdown)
 }
 
-/// Write `bytes` to `path` through a temporary file in the same directory and a rename, so a
-/// failure never leaves a half-written file behind.
+/// The folder of `path` ("." for a bare file name) and the temporary file beside it that
+/// [`write_atomically`] writes first.
 #[cfg(feature = "sim")]
-pub fn write_atomically(
-    path: &std::path::Path,
-    write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
-) -> Result<()> {
+fn temporary_beside(path: &std::path::Path) -> Result<(&std::path::Path, std::path::PathBuf)> {
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -122,6 +170,49 @@ pub fn write_atomically(
         name.to_string_lossy(),
         std::process::id()
     ));
+    Ok((dir, tmp))
+}
+
+/// Refuse, before any long work, an output file `write_atomically` could not write at the
+/// end: its folder must exist and take a new file (the temporary one, created and removed
+/// again), and the path must not be a folder. A [`UsageError`] naming `flag` and the path.
+#[cfg(feature = "sim")]
+pub fn check_output_path(flag: &str, path: &std::path::Path) -> Result<()> {
+    let refuse = |why: String| UsageError(format!("{flag} {}: {why}", path.display()));
+    if path.is_dir() {
+        bail!(refuse("is a folder, not a file".into()));
+    }
+    let (dir, tmp) = temporary_beside(path).map_err(|e| refuse(e.to_string()))?;
+    if !dir.is_dir() {
+        bail!(refuse(format!(
+            "the folder {} does not exist",
+            dir.display()
+        )));
+    }
+    match std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&tmp)
+    {
+        Ok(_) => {
+            let _ = std::fs::remove_file(&tmp);
+            Ok(())
+        }
+        Err(e) => bail!(refuse(format!(
+            "cannot create a file in {}: {e}",
+            dir.display()
+        ))),
+    }
+}
+
+/// Write `bytes` to `path` through a temporary file in the same directory and a rename, so a
+/// failure never leaves a half-written file behind.
+#[cfg(feature = "sim")]
+pub fn write_atomically(
+    path: &std::path::Path,
+    write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
+) -> Result<()> {
+    let (_, tmp) = temporary_beside(path)?;
     let result = (|| -> std::io::Result<()> {
         let f = std::fs::File::create(&tmp)?;
         let mut w = std::io::BufWriter::new(f);

@@ -648,6 +648,11 @@ pub struct OfflineReport {
     pub health: crate::ingest::Health,
     /// Where alpha and sideslip came from (`ingest.air_data`).
     pub air_data: crate::ingest::AirDataUse,
+    /// Bytes at the end of the recording that held no whole record (a .tlog cut off
+    /// mid-record, as by a crash), ignored; 0 for a whole recording. [`score_frames`] sees only
+    /// frames and leaves it 0: the caller that read the recording sets it from
+    /// [`Recording::truncated_tail_bytes`].
+    pub truncated_tail_bytes: usize,
 }
 
 /// A change of the monitor's state on the telemetry clock.
