@@ -94,6 +94,10 @@ pub struct IngestConfig {
     /// VFR_HUD and AOA_SSA at this rate, and its wind estimate (WIND, WIND_COV) at 2 Hz, Hz;
     /// 0: do not ask.
     pub request_message_rate_hz: f64,
+    /// Samples are refused (DEGRADED, the rate needed named) while ATTITUDE arrives more than
+    /// this many of the model's grid periods apart (median interval): the 200 Hz models need
+    /// ATTITUDE at 50 Hz or more. 1 to 1000.
+    pub max_interpolated_periods: f64,
     /// Where angle of attack and sideslip come from: `"aoa_ssa"` (the AOA_SSA message),
     /// `"derived"` (ground velocity less the autopilot's wind estimate, in body axes: for
     /// PX4 and streams without AOA_SSA) or `"auto"` (AOA_SSA if it arrives, derived otherwise;
@@ -116,6 +120,7 @@ impl Default for IngestConfig {
             max_gap_s: 0.25,
             request_message_rate_hz: 0.0,
             air_data: AirDataMode::Auto,
+            max_interpolated_periods: crate::ingest::MAX_INTERPOLATED_PERIODS,
             signing_key_file: None,
         }
     }
@@ -298,7 +303,8 @@ impl Config {
             i.stale_s,
             i.max_gap_s,
         )
-        .air_data(i.air_data);
+        .air_data(i.air_data)
+        .max_interpolated_periods(i.max_interpolated_periods);
         Ok(match &i.signing_key_file {
             Some(k) => p.require_signing(load_signing_key(k)?),
             None => p,
@@ -365,6 +371,12 @@ impl Config {
                 self.ingest.max_gap_s
             ));
         }
+        let m = self.ingest.max_interpolated_periods;
+        if !(m.is_finite() && (1.0..=1000.0).contains(&m)) {
+            p.push(format!(
+                "ingest.max_interpolated_periods must be 1 to 1000 grid periods, got {m}"
+            ));
+        }
         if self.alerts.file.as_os_str().is_empty() {
             p.push("alerts.file must name a file".into());
         }
@@ -428,6 +440,29 @@ mod tests {
         let c = Config::from_toml_str(example, Path::new("damage-monitor.toml")).unwrap();
         assert_eq!(c.ingest.listen, "udpin:127.0.0.1:14550");
         assert_eq!(c.scorer.realtime_priority, Some(10));
+        assert_eq!(c.ingest.air_data, AirDataMode::Auto);
+        assert_eq!(c.ingest.max_interpolated_periods, 4.0);
+    }
+
+    #[test]
+    fn the_air_data_source_and_the_rate_limit_are_configured_and_checked() {
+        let c = Config::from_toml_str("[ingest]\nair_data = \"derived\"\n", Path::new("a.toml"))
+            .unwrap();
+        assert_eq!(c.ingest.air_data, AirDataMode::Derived);
+        let e = Config::from_toml_str("[ingest]\nair_data = \"pitot\"\n", Path::new("a.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("pitot") && e.contains("aoa_ssa"), "{e}");
+        let e = Config::from_toml_str(
+            "[ingest]\nmax_interpolated_periods = 0.5\n",
+            Path::new("a.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("ingest.max_interpolated_periods must be 1 to 1000"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -591,6 +591,11 @@ pub struct Pipeline {
     signing_key: Option<[u8; 32]>,
     /// Frames accepted from the autopilot's system, of any message.
     own_frames: u64,
+    /// The most grid periods between ATTITUDE messages (their median interval) that the
+    /// samples are put on the grid across; slower, they are unusable.
+    max_interpolated_periods: f64,
+    /// Samples refused because ATTITUDE was slower than that.
+    pub too_slow: u64,
     /// Attitude from other systems.
     others: OtherSystems,
 }
@@ -618,8 +623,20 @@ impl Pipeline {
             signing: None,
             signing_key: None,
             own_frames: 0,
+            max_interpolated_periods: f64::INFINITY,
+            too_slow: 0,
             others: OtherSystems::default(),
         }
+    }
+
+    /// Refuse the samples (pass them on as [`Continuity::Unusable`], so the scorer says
+    /// DEGRADED and the diagnosis names the rate needed) while ATTITUDE arrives more than
+    /// `periods` grid periods apart (its median interval; `ingest.max_interpolated_periods`).
+    /// A model trained on a stream at its grid rate has never seen the straight lines the
+    /// resampler draws across a slower one. Unset: no limit.
+    pub fn max_interpolated_periods(mut self, periods: f64) -> Pipeline {
+        self.max_interpolated_periods = periods;
+        self
     }
 
     /// Take alpha and sideslip from AOA_SSA, derive them, or choose per stream
@@ -694,6 +711,8 @@ impl Pipeline {
         let rs = &mut self.resampler;
         let signing = self.signing.as_ref();
         let own = &mut self.own_frames;
+        let too_slow = &mut self.too_slow;
+        let slowest_s = self.max_interpolated_periods * rs.period_s * (1.0 + 1e-6);
         let used = split(
             d,
             stream,
@@ -718,6 +737,12 @@ impl Pipeline {
                 // while the air data source is being chosen).
                 let refused = asm.stale > stale;
                 match (made, attitude_t.filter(|_| refused)) {
+                    (Some((t, _)), _)
+                        if asm.health.interval_s(0).is_some_and(|dt| dt > slowest_s) =>
+                    {
+                        *too_slow += 1;
+                        emit(t, &asm.latest, Continuity::Unusable)
+                    }
                     (Some((t, s)), _) => resample(rs, &mut values, t, &s, &mut emit),
                     (None, Some(t)) => emit(t, &asm.latest, Continuity::Unusable),
                     (None, None) => {}
@@ -803,14 +828,27 @@ impl Pipeline {
             }
         }
         let grid_hz = 1.0 / self.resampler.period_s;
-        let need_hz = (grid_hz / MAX_INTERPOLATED_PERIODS).ceil();
+        let periods = if self.max_interpolated_periods.is_finite() {
+            self.max_interpolated_periods
+        } else {
+            MAX_INTERPOLATED_PERIODS
+        };
+        let need_hz = (grid_hz / periods).ceil();
         if let Some(dt) = h.interval_s(0)
-            && dt > MAX_INTERPOLATED_PERIODS * self.resampler.period_s * (1.0 + 1e-6)
+            && dt > periods * self.resampler.period_s * (1.0 + 1e-6)
         {
             out.push(format!(
-                "ATTITUDE at {:.1} Hz (median interval {dt:.3} s) is too slow for the model's {grid_hz:.0} Hz grid, which needs it at {need_hz:.0} Hz or more (the resampler interpolates across {:.0} grid samples): {}",
+                "ATTITUDE at {:.1} Hz (median interval {dt:.3} s) is too slow for the model's {grid_hz:.0} Hz grid, which needs it at {need_hz:.0} Hz or more (the resampler interpolates across {:.0} grid samples{}): {}",
                 1.0 / dt,
                 dt / self.resampler.period_s,
+                if self.too_slow > 0 {
+                    format!(
+                        "; {} samples refused, ingest.max_interpolated_periods = {}",
+                        self.too_slow, self.max_interpolated_periods
+                    )
+                } else {
+                    String::new()
+                },
                 rate_hint(0, need_hz)
             ));
         }
@@ -1562,6 +1600,46 @@ mod tests {
         // Nothing but attitude for a second: stale.
         assert!(a.push(att(2.0)).is_none());
         assert_eq!((a.starting, a.stale), (1, 1));
+    }
+
+    #[test]
+    fn attitude_slower_than_the_limit_is_refused_and_named() {
+        // Every message at 25 Hz onto a 200 Hz grid: 8 periods apart.
+        let run = |p: &mut Pipeline| {
+            let mut enc = crate::replay::AutopilotEncoder::new(1);
+            let mut out = Vec::new();
+            for i in 0..100 {
+                let mut b = Vec::new();
+                enc.encode(10.0 + i as f64 * 0.04, &[1.0; N_CHANNELS], &mut b);
+                p.datagram(&b, |_| {}, |_, _, c| out.push(c));
+            }
+            out
+        };
+        let mut open = Pipeline::new(1, 200.0, 0.5, 0.25);
+        assert!(run(&mut open).iter().all(|c| *c != Continuity::Unusable));
+        assert!(open.counters.samples > 700);
+        let mut p = Pipeline::new(1, 200.0, 0.5, 0.25).max_interpolated_periods(4.0);
+        let c = run(&mut p);
+        // The first sample passes (no interval measured yet); every later one is refused.
+        assert_eq!(c.iter().filter(|c| **c == Continuity::Unusable).count(), 99);
+        assert_eq!(p.too_slow, 99);
+        let d = p.diagnosis().join("\n");
+        assert!(
+            d.contains("ATTITUDE at 25.0 Hz")
+                && d.contains("needs it at 50 Hz or more")
+                && d.contains("99 samples refused"),
+            "{d}"
+        );
+        // At 50 Hz (4 periods) the stream is used.
+        let mut q = Pipeline::new(1, 200.0, 0.5, 0.25).max_interpolated_periods(4.0);
+        let mut enc = crate::replay::AutopilotEncoder::new(1);
+        for i in 0..100 {
+            let mut b = Vec::new();
+            enc.encode(10.0 + i as f64 * 0.02, &[1.0; N_CHANNELS], &mut b);
+            q.datagram(&b, |_| {}, |_, _, _| {});
+        }
+        assert_eq!(q.too_slow, 0);
+        assert_eq!(q.diagnosis(), Vec::<String>::new());
     }
 
     #[test]

@@ -324,10 +324,10 @@ fn uneven_message_rates_end_in_a_reported_state() {
 /// A real autopilot's telemetry (tests/data/README.md): ArduPilot at its own uneven rates,
 /// `time_boot_ms` jumping, a ground station's frames mixed in, and no AOA_SSA. Offline and
 /// replayed live into the daemon, the air data are derived (no AOA_SSA, no WIND: still air,
-/// which the diagnosis says), and the 4 Hz ATTITUDE is named with the rate the model needs; it
-/// never reaches MONITORING, nothing is alerted and every frame is accounted for.
+/// which the diagnosis says), and the 4 Hz ATTITUDE is refused as too slow for the 200 Hz
+/// model, named with the rate it needs: DEGRADED, nothing alerted, every frame accounted for.
 #[test]
-fn a_real_ardupilot_log_derives_its_air_data_and_is_named_too_slow() {
+fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
     let log = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/data/ardupilot-mavproxy.tlog"
@@ -354,11 +354,14 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_named_too_slow() {
     assert_eq!(v["health"]["count"][0], 36, "{v}");
     assert_eq!(v["air_data"]["source"], "derived", "{v}");
     assert!(v["air_data"]["wind"].is_null(), "{v}");
-    assert!(v["ingest"]["samples"].as_u64().unwrap() > 500, "{v}");
+    assert_eq!(v["ingest"]["samples"], 0, "{v}");
     let diag = v["diagnosis"].to_string();
     assert!(!diag.contains("AOA_SSA"), "{diag}");
     assert!(
-        diag.contains("ATTITUDE at 4.0 Hz") && diag.contains("needs it at 50 Hz or more"),
+        diag.contains("ATTITUDE at 4.0 Hz")
+            && diag.contains("needs it at 50 Hz or more")
+            && diag.contains("samples refused")
+            && diag.contains("SRn_EXTRA1"),
         "{diag}"
     );
     assert!(
@@ -381,9 +384,9 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_named_too_slow() {
     let r = settle_and_stop(d);
     assert_eq!(r.ingest.frames, 1426, "{r:?}");
     assert_eq!(r.ingest.wrong_system, 290, "{r:?}");
-    assert_ne!(
+    assert_eq!(
         r.state,
-        Some(damage_monitor::scorer::MonitorState::Monitoring),
+        Some(damage_monitor::scorer::MonitorState::Degraded),
         "{r:?}"
     );
     assert!(r.alerts.is_empty() && r.damage_alerts == 0, "{r:?}");
