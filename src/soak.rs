@@ -55,6 +55,8 @@ pub struct SoakConfig {
     pub nominal_flight_s: f64,
     /// The daemon's alert log (created fresh).
     pub alert_file: PathBuf,
+    /// The model's file, for the commands that fly a false alarm again (`None`: embedded).
+    pub model_path: Option<PathBuf>,
 }
 
 impl Default for SoakConfig {
@@ -71,6 +73,7 @@ impl Default for SoakConfig {
             nominal_flight_s: 25.0,
             alert_file: std::env::temp_dir()
                 .join(format!("damage-monitor-soak-{}.jsonl", std::process::id())),
+            model_path: None,
         }
     }
 }
@@ -93,12 +96,35 @@ pub struct NominalHours {
     pub monitored_hours: f64,
     /// Alerts raised (all false).
     pub false_alarms: u64,
+    /// Each of them, so that it can be flown again (`damage-monitor sim`) and scored.
+    pub alarms: Vec<NominalFalseAlarm>,
+    /// Flights that could not be flown or scored (each named in `errors`).
+    pub failed_flights: usize,
+    /// Why, one line per failed flight.
+    pub errors: Vec<String>,
     /// False alarms per monitored flight hour.
     pub false_alarms_per_flight_hour: f64,
     /// Ticks scored.
     pub ticks: u64,
     /// Wall-clock seconds it took.
     pub wall_s: f64,
+}
+
+/// A false alarm in the nominal hours.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NominalFalseAlarm {
+    /// The flight's index in the nominal hours.
+    pub flight: u64,
+    /// Its design point's seed (`sim --seed`).
+    pub design_seed: u64,
+    /// The class alerted.
+    pub class: DamageCase,
+    /// Its probability.
+    pub probability: f32,
+    /// Telemetry time of the alert, s.
+    pub telemetry_t_s: f64,
+    /// The commands that fly the flight again and score it.
+    pub reproduce: String,
 }
 
 /// One live flight and what the monitor made of it.
@@ -454,32 +480,59 @@ pub fn nominal_hours(
     // Enough flights for the monitored hours (each flight's first window only warms up).
     let monitored_per_flight = (cfg.nominal_flight_s - model.window_s).max(1.0);
     let n = ((cfg.nominal_hours * 3600.0) / monitored_per_flight).ceil() as u64;
-    let per: Vec<(f64, u64, u64)> = (0..n)
+    let flight_s = cfg.nominal_flight_s;
+    let per: Vec<Result<(f64, Vec<NominalFalseAlarm>, u64), String>> = (0..n)
         .into_par_iter()
-        .filter_map(|i| {
+        .map(|i| {
+            let design_seed = derive(cfg.seed, 6, i);
             let spec = FlightSpec {
-                duration_s: cfg.nominal_flight_s,
-                onset_s: cfg.nominal_flight_s,
+                duration_s: flight_s,
+                onset_s: flight_s,
                 noise_seed: derive(cfg.seed, 5, i),
-                ..FlightSpec::paper(
-                    DesignPoint::from_seed(derive(cfg.seed, 6, i)),
-                    DamageCase::Nominal,
-                )
+                ..FlightSpec::paper(DesignPoint::from_seed(design_seed), DamageCase::Nominal)
             };
-            let run = sim::simulate(&spec).ok()?;
-            let frames = autopilot_frames(&run.flight, &Rates::default(), 1, 0.0).ok()?;
-            let rep =
-                score_frames(frames.iter().map(|f| f.1.as_slice()), model.clone(), config).ok()?;
+            let fail = |e: String| format!("nominal flight {i} (design seed {design_seed}): {e}");
+            let run = sim::simulate(&spec).map_err(|e| fail(e.to_string()))?;
+            let frames = autopilot_frames(&run.flight, &Rates::default(), 1, 0.0).map_err(fail)?;
+            let rep = score_frames(frames.iter().map(|f| f.1.as_slice()), model.clone(), config)
+                .map_err(|e| fail(e.to_string()))?;
             let monitored = (rep.telemetry_s - model.window_s).max(0.0);
-            Some((monitored, rep.alerts.len() as u64, rep.ticks))
+            let alarms = rep
+                .alerts
+                .iter()
+                .map(|a| NominalFalseAlarm {
+                    flight: i,
+                    design_seed,
+                    class: a.class,
+                    probability: a.probability,
+                    telemetry_t_s: a.telemetry_t_s,
+                    reproduce: format!(
+                        "damage-monitor sim --damage nominal --seed {design_seed} --duration-s {flight_s} --onset-s {flight_s} --tlog F.tlog && damage-monitor score F.tlog{}",
+                        cfg.model_path
+                            .as_ref()
+                            .map(|p| format!(" --model {}", p.display()))
+                            .unwrap_or_default()
+                    ),
+                })
+                .collect();
+            Ok((monitored, alarms, rep.ticks))
         })
         .collect();
+    let errors: Vec<String> = per
+        .iter()
+        .filter_map(|p| p.as_ref().err().cloned())
+        .collect();
+    let per: Vec<_> = per.into_iter().filter_map(Result::ok).collect();
     let monitored_hours = per.iter().map(|p| p.0).sum::<f64>() / 3600.0;
-    let false_alarms = per.iter().map(|p| p.1).sum();
+    let alarms: Vec<NominalFalseAlarm> = per.iter().flat_map(|p| p.1.iter().cloned()).collect();
+    let false_alarms = alarms.len() as u64;
     Ok(NominalHours {
         flights: per.len(),
         monitored_hours,
         false_alarms,
+        alarms,
+        failed_flights: errors.len(),
+        errors,
         false_alarms_per_flight_hour: if monitored_hours > 0.0 {
             false_alarms as f64 / monitored_hours
         } else {
@@ -493,9 +546,8 @@ pub fn nominal_hours(
 impl SoakReport {
     /// The soak's bounds: overruns at most 0.1 % of ticks, no ring drop, no datagram lost on
     /// loopback, resident memory growth at most 5 MiB, the detection rate at least the model
-    /// card's, no missed or misclassified damage, no false alarm in the live flights. The
-    /// nominal hours' false alarms per flight hour are a reported figure (goal: zero), not a
-    /// bound.
+    /// card's, no missed or misclassified damage, no false alarm in the live flights or in the
+    /// nominal hours, and every nominal flight flown and scored.
     pub fn failures(&self) -> Vec<String> {
         let mut f = Vec::new();
         if self.overruns as f64 > 0.001 * self.ticks as f64 {
@@ -542,6 +594,19 @@ impl SoakReport {
         }
         if self.damage_events == 0 {
             f.push("no damage event was flown (soak too short)".into());
+        }
+        for a in &self.nominal.alarms {
+            f.push(format!(
+                "false alarm in the nominal hours: flight {} (design seed {}), {} p={:.2} at telemetry t={:.2} s; again: {}",
+                a.flight, a.design_seed, a.class, a.probability, a.telemetry_t_s, a.reproduce
+            ));
+        }
+        if self.nominal.failed_flights > 0 {
+            f.push(format!(
+                "{} nominal flights not flown or scored: {}",
+                self.nominal.failed_flights,
+                self.nominal.errors.join("; ")
+            ));
         }
         f
     }

@@ -618,3 +618,69 @@ fn soak_refuses_a_report_path_it_cannot_write_before_it_starts() {
     }
     assert!(dir.files().is_empty(), "{:?}", dir.files());
 }
+
+/// The soak names each false alarm of its nominal hours, and the command it gives flies the
+/// flight again and scores it to the same alert. (A model whose rule fires at p > 0.05 for one
+/// tick false-alarms within minutes of nominal flight.)
+#[test]
+#[cfg(feature = "sim")]
+fn a_nominal_false_alarm_is_named_and_its_command_reproduces_it() {
+    use damage_monitor::soak::{self, SoakConfig};
+    let dir = Dir::new("nominal-fa");
+    let mut model = damage_monitor::model::anytime_model().unwrap();
+    model.rule.probability = 0.05;
+    model.rule.steps = 1;
+    let path = dir.join("jumpy.bin");
+    std::fs::write(&path, model.to_bytes()).unwrap();
+    let cfg = SoakConfig {
+        nominal_hours: 0.1,
+        model_path: Some(path.clone()),
+        ..SoakConfig::default()
+    };
+    let n = soak::nominal_hours(
+        &cfg,
+        &damage_monitor::config::Config::default(),
+        std::sync::Arc::new(model),
+    )
+    .unwrap();
+    assert_eq!(n.failed_flights, 0, "{:?}", n.errors);
+    assert_eq!(n.false_alarms as usize, n.alarms.len());
+    let a = n.alarms.first().expect("the loosened rule false-alarms");
+    assert!(
+        a.reproduce.contains(&format!("--model {}", path.display())),
+        "{}",
+        a.reproduce
+    );
+    // Fly it again as the report says.
+    let tl = dir.join("again.tlog");
+    let (sim, score) = a.reproduce.split_once(" && ").unwrap();
+    let sim = sim.replace("F.tlog", tl.to_str().unwrap());
+    let sim: Vec<&str> = sim.split(' ').skip(1).collect();
+    let o = run(&sim);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let score = score.replace("F.tlog", tl.to_str().unwrap());
+    let mut score: Vec<&str> = score.split(' ').skip(1).collect();
+    score.push("--json");
+    let o = run(&score);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let again = v["alerts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| (x["telemetry_t_s"].as_f64().unwrap() - a.telemetry_t_s).abs() < 1e-9)
+        .unwrap_or_else(|| panic!("{a:?} not in {v}"));
+    assert_eq!(again["class"], a.class.name());
+    // A false alarm in the nominal hours fails the soak, named.
+    let r = soak::SoakReport {
+        damage_events: 1,
+        detected: 1,
+        nominal: n.clone(),
+        ..soak::SoakReport::default()
+    };
+    let f = r.failures().join("\n");
+    assert!(
+        f.contains("false alarm in the nominal hours") && f.contains(&a.reproduce),
+        "{f}"
+    );
+}

@@ -53,8 +53,17 @@ fn the_daemon_holds_its_deadline_and_detects_every_damage_event_for_ten_minutes(
     assert_eq!(v["false_alarms"], 0);
     assert_eq!(v["ring_drops"], 0);
     assert_eq!(v["datagrams_sent"], v["datagrams_received"]);
-    // Reported against the goal of zero (not a bound): see the README's soak section.
-    assert!(v["nominal"]["false_alarms"].is_u64());
+    // A bound too (a false alarm there is a failure, named with the commands that fly it again).
+    assert_eq!(
+        v["nominal"]["false_alarms"], 0,
+        "{}",
+        v["nominal"]["alarms"]
+    );
+    assert_eq!(
+        v["nominal"]["failed_flights"], 0,
+        "{}",
+        v["nominal"]["errors"]
+    );
     assert!(v["nominal"]["false_alarms_per_flight_hour"].is_f64());
     assert!(
         v["nominal"]["monitored_hours"].as_f64().unwrap() >= hours.parse::<f64>().unwrap() - 1e-9

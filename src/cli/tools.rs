@@ -257,6 +257,7 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         noise_scale: a.realism.noise().1,
         burn_cpu: !a.no_burn,
         nominal_hours: a.nominal_hours,
+        model_path: a.model.clone(),
         ..SoakConfig::default()
     };
     let shutdown = interrupt_token()?;
