@@ -481,7 +481,9 @@ pub fn nominal_hours(
     let monitored_per_flight = (cfg.nominal_flight_s - model.window_s).max(1.0);
     let n = ((cfg.nominal_hours * 3600.0) / monitored_per_flight).ceil() as u64;
     let flight_s = cfg.nominal_flight_s;
-    let per: Vec<Result<(f64, Vec<NominalFalseAlarm>, u64), String>> = (0..n)
+    // Per flight: monitored seconds, its false alarms, ticks; or why it could not be flown.
+    type Scored = Result<(f64, Vec<NominalFalseAlarm>, u64), String>;
+    let per: Vec<Scored> = (0..n)
         .into_par_iter()
         .map(|i| {
             let design_seed = derive(cfg.seed, 6, i);
