@@ -378,6 +378,20 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
 
     // Replayed live at 4x into the wall-clock daemon.
     let dir = Dir::new("ardupilot");
+    // Set to the ground station's id, the diagnosis counts its frames and names the system
+    // that sends ATTITUDE.
+    let gcs = dir.join("gcs.toml");
+    std::fs::write(&gcs, "[ingest]\nautopilot_system_id = 255\n").unwrap();
+    let o = run(&["score", log, "--config", gcs.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let diag = v["diagnosis"].to_string();
+    assert!(
+        diag.contains(
+            "290 frames from system 255 (ingest.autopilot_system_id) but none of ATTITUDE"
+        ) && diag.contains("36 ATTITUDE frames came from system 1: is that the autopilot?"),
+        "{diag}"
+    );
     let d = daemon(&dir, Clock::Wall, false);
     let sent = replay_into(std::path::Path::new(log), &d, "4");
     assert!(sent.contains("1426"), "{sent}");
