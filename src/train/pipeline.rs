@@ -175,6 +175,12 @@ impl TrainConfig {
         }
         if let Some(l) = &self.companion {
             parts.push(format!("ATTITUDE {} Hz", l.attitude_hz));
+            if l.autopilot != crate::companion::Autopilot::ArduPilot {
+                parts.push(format!("{} messages", l.autopilot.name()));
+            }
+            if l.air_data_hz == 0.0 || l.autopilot == crate::companion::Autopilot::Px4 {
+                parts.push("derived air data".into());
+            }
             match m.latency_ms {
                 Some((a, b)) => parts.push(format!("latency {a}:{b} ms")),
                 None if l.latency_ms > 0.0 => parts.push(format!("latency {} ms", l.latency_ms)),
@@ -605,4 +611,41 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         grid,
         validation,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::companion::{Autopilot, Link};
+
+    #[test]
+    fn the_realism_name_says_how_the_telemetry_arrived() {
+        let mut c = TrainConfig {
+            closed_loop: true,
+            sensor_noise: true,
+            companion: Some(Link::uniform(50.0)),
+            ..TrainConfig::paper(1)
+        };
+        assert_eq!(
+            c.realism_name(),
+            "closed loop, none, noise 1x, ATTITUDE 50 Hz"
+        );
+        if let Some(l) = &mut c.companion {
+            l.air_data_hz = 0.0;
+        }
+        assert!(
+            c.realism_name()
+                .ends_with("ATTITUDE 50 Hz, derived air data")
+        );
+        if let Some(l) = &mut c.companion {
+            l.autopilot = Autopilot::Px4;
+            l.air_data_hz = 50.0;
+        }
+        assert!(
+            c.realism_name()
+                .ends_with("ATTITUDE 50 Hz, px4 messages, derived air data"),
+            "{}",
+            c.realism_name()
+        );
+    }
 }
