@@ -261,20 +261,26 @@ fn finite<const N: usize>(v: [f64; N]) -> bool {
 }
 
 /// Roll, pitch and yaw (rad, 3-2-1) of a unit quaternion `[w, x, y, z]` (MAVLink's q1..q4,
-/// body to NED); a quaternion of another length is normalised first.
+/// body to NED); a quaternion of another length is normalised first, and one of no length (or
+/// not finite) gives NaN.
 pub fn euler_of(q: [f64; 4]) -> [f64; 3] {
     let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-    let [w, x, y, z] = if n > 0.0 {
-        q.map(|c| c / n)
-    } else {
-        [1.0, 0.0, 0.0, 0.0]
-    };
+    if !(n.is_finite() && n > 0.0) {
+        // Not a rotation: no angles (counted as non-finite, not taken for level flight).
+        return [f64::NAN; 3];
+    }
+    let [w, x, y, z] = q.map(|c| c / n);
     [
         (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y)),
         (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin(),
         (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)),
     ]
 }
+
+/// A wind estimate (WIND, WIND_COV) older than this, s of telemetry time, is no longer used
+/// for derived air data (still air is assumed, and the diagnosis says so): ArduPilot sends WIND
+/// at 1-2 Hz.
+pub const WIND_STALE_S: f64 = 10.0;
 
 /// Below this air-relative speed, m/s, angle of attack and sideslip are not defined (an
 /// aircraft on the ground) and [`air_data_of`] gives none.
@@ -712,7 +718,7 @@ impl Pipeline {
         let signing = self.signing.as_ref();
         let own = &mut self.own_frames;
         let too_slow = &mut self.too_slow;
-        let slowest_s = self.max_interpolated_periods * rs.period_s * (1.0 + 1e-6);
+        let slowest_s = self.max_interpolated_periods * rs.period_s * RATE_TOLERANCE;
         let used = split(
             d,
             stream,
@@ -835,7 +841,7 @@ impl Pipeline {
         };
         let need_hz = (grid_hz / periods).ceil();
         if let Some(dt) = h.interval_s(0)
-            && dt > periods * self.resampler.period_s * (1.0 + 1e-6)
+            && dt > periods * self.resampler.period_s * RATE_TOLERANCE
         {
             out.push(format!(
                 "ATTITUDE at {:.1} Hz (median interval {dt:.3} s) is too slow for the model's {grid_hz:.0} Hz grid, which needs it at {need_hz:.0} Hz or more (the resampler interpolates across {:.0} grid samples{}): {}",
@@ -852,10 +858,15 @@ impl Pipeline {
                 rate_hint(0, need_hz)
             ));
         }
-        if derived && asm.wind_messages == 0 {
-            out.push(
-                "no WIND (ArduPilot) or WIND_COV (PX4) received: angle of attack and sideslip are derived as if the air were still, and err by the wind".into(),
-            );
+        if derived && !asm.wind_in_use {
+            out.push(format!(
+                "no WIND (ArduPilot) or WIND_COV (PX4) {}: angle of attack and sideslip are derived as if the air were still, and err by the wind",
+                if asm.wind_messages == 0 {
+                    "received".to_string()
+                } else {
+                    format!("in the last {WIND_STALE_S} s")
+                }
+            ));
         }
         if self.assembler.stale > 0 {
             out.push(format!(
@@ -876,6 +887,11 @@ impl Pipeline {
 /// before the diagnosis calls the stream too slow for the model (a 200 Hz model needs
 /// ATTITUDE at 50 Hz, what a companion computer's serial link gets).
 pub const MAX_INTERPOLATED_PERIODS: f64 = 4.0;
+
+/// How far ATTITUDE's median interval may stretch beyond `ingest.max_interpolated_periods`
+/// grid periods before the stream is refused: an autopilot asked for 50 Hz whose scheduler
+/// falls behind, or that slows its streams on a busy link, sends 40-50 Hz.
+pub const RATE_TOLERANCE: f64 = 1.25;
 
 /// How to get message group `g` (see [`GROUPS`]) at `hz` from each autopilot.
 fn rate_hint(g: usize, hz: f64) -> String {
@@ -1027,13 +1043,13 @@ pub struct Assembler {
     pub stale_s: f64,
     /// Where alpha and sideslip are to come from.
     pub air_data: AirDataMode,
-    /// Telemetry time at which each input (position, airspeed, AOA_SSA, ground velocity) last
-    /// arrived.
-    heard: [Option<f64>; 4],
+    /// Telemetry time at which each input (position, airspeed, AOA_SSA, ground velocity, wind)
+    /// last arrived.
+    heard: [Option<f64>; 5],
     last_t: Option<f64>,
     /// Inputs heard since the last ATTITUDE: at the first ATTITUDE of a stream (or after time
     /// went back) they are as new as it is.
-    since_attitude: [bool; 4],
+    since_attitude: [bool; 5],
     /// Telemetry time of the stream's first ATTITUDE (since the last restart).
     first_t: Option<f64>,
     /// The air data source in use (decided once per stream under [`AirDataMode::Auto`]).
@@ -1042,13 +1058,15 @@ pub struct Assembler {
     v_ned_mps: Option<[f64; 3]>,
     /// The latest wind estimate, NED, m/s, and whether it came from WIND_COV.
     wind: Option<([f64; 3], bool)>,
+    /// Whether the last derived sample had a wind estimate younger than [`WIND_STALE_S`].
+    wind_in_use: bool,
     /// WIND and WIND_COV messages accepted.
     pub wind_messages: u64,
-    /// Whether the attitude comes from ATTITUDE_QUATERNION (the first attitude message heard
-    /// decides; the other kind is then counted in `other_attitude` and ignored, so that an
-    /// autopilot sending both does not complete every sample twice).
-    quaternion: Option<bool>,
-    /// Attitude messages of the kind not in use.
+    /// Telemetry time of the last ATTITUDE. ATTITUDE is preferred: ATTITUDE_QUATERNION (PX4
+    /// sends both) completes samples only while no ATTITUDE has come within `stale_s`, so that
+    /// an autopilot sending both does not complete every sample twice.
+    last_attitude_t: Option<f64>,
+    /// ATTITUDE_QUATERNION messages ignored because ATTITUDE was arriving.
     pub other_attitude: u64,
     /// Samples not made because a group was stale or never heard.
     pub stale: u64,
@@ -1136,15 +1154,16 @@ impl Assembler {
             stale_s,
             air_data: AirDataMode::Auto,
             latest: [0.0; N_CHANNELS],
-            heard: [None; 4],
+            heard: [None; 5],
             last_t: None,
-            since_attitude: [false; 4],
+            since_attitude: [false; 5],
             first_t: None,
             source: None,
             v_ned_mps: None,
             wind: None,
+            wind_in_use: false,
             wind_messages: 0,
-            quaternion: None,
+            last_attitude_t: None,
             other_attitude: 0,
             stale: 0,
             starting: 0,
@@ -1157,9 +1176,10 @@ impl Assembler {
         self.source
     }
 
-    /// The message the wind estimate comes from (`WIND`, `WIND_COV`), if one arrived.
+    /// The message the wind estimate comes from (`WIND`, `WIND_COV`), if one is in use.
     pub fn wind_source(&self) -> Option<&'static str> {
         self.wind
+            .filter(|_| self.wind_in_use)
             .map(|(_, cov)| if cov { "WIND_COV" } else { "WIND" })
     }
 
@@ -1209,6 +1229,7 @@ impl Assembler {
             } => {
                 self.wind = Some((ned_mps, covariance_message));
                 self.wind_messages += 1;
+                self.heard_now(4);
                 None
             }
             Update::Airspeed { eas_kt } => {
@@ -1235,9 +1256,16 @@ impl Assembler {
                 rates_dps,
                 quaternion,
             } => {
-                if *self.quaternion.get_or_insert(quaternion) != quaternion {
-                    self.other_attitude += 1;
-                    return None;
+                if quaternion {
+                    if self
+                        .last_attitude_t
+                        .is_some_and(|l| (t_s - l).abs() <= self.stale_s + 1e-9)
+                    {
+                        self.other_attitude += 1;
+                        return None;
+                    }
+                } else {
+                    self.last_attitude_t = Some(t_s);
                 }
                 self.latest[Channel::Roll.index()] = angles_deg[0];
                 self.latest[Channel::Pitch.index()] = angles_deg[1];
@@ -1256,7 +1284,7 @@ impl Assembler {
                     self.first_t = Some(t_s);
                     self.source = None;
                 }
-                self.since_attitude = [false; 4];
+                self.since_attitude = [false; 5];
                 self.last_t = Some(t_s);
                 self.health.heard(0, Some(t_s));
                 self.source = match self.air_data {
@@ -1279,13 +1307,22 @@ impl Assembler {
                 let fresh = match self.source {
                     Some(AirDataSource::AoaSsa) => base && fresh(2),
                     Some(AirDataSource::Derived) => {
-                        let wind = self.wind.map_or([0.0; 3], |(w, _)| w);
-                        if let Some(v) = self.v_ned_mps
-                            && let Some([a, b]) = air_data_of(
+                        // A wind estimate older than WIND_STALE_S (or from before a restart)
+                        // is not used: still air, which the diagnosis says.
+                        self.wind_in_use = self.wind.is_some()
+                            && self.heard[4].is_some_and(|h| t_s - h <= WIND_STALE_S);
+                        let wind = match self.wind {
+                            Some((w, _)) if self.wind_in_use => w,
+                            _ => [0.0; 3],
+                        };
+                        if let Some(v) = self.v_ned_mps {
+                            // Below MIN_AIR_DATA_SPEED_MPS (on the ground) the angles are 0, as
+                            // ArduPilot's own AOA_SSA gives them.
+                            let [a, b] = air_data_of(
                                 angles_deg,
                                 [v[0] - wind[0], v[1] - wind[1], v[2] - wind[2]],
                             )
-                        {
+                            .unwrap_or([0.0; 2]);
                             self.latest[Channel::Alpha.index()] = a;
                             self.latest[Channel::Beta.index()] = b;
                         }
@@ -1603,6 +1640,60 @@ mod tests {
     }
 
     #[test]
+    fn attitude_is_preferred_to_attitude_quaternion_and_either_alone_is_used() {
+        use crate::replay::{Autopilot, AutopilotEncoder};
+        let s = {
+            let mut s = [1.0; N_CHANNELS];
+            s[Channel::Roll.index()] = 20.0;
+            s
+        };
+        let feed = |p: &mut Pipeline, t0: f64, n: u32, att: bool, quat: bool| {
+            let (mut a, mut q) = (
+                AutopilotEncoder::new(1),
+                AutopilotEncoder::of(1, Autopilot::Px4),
+            );
+            let mut made = 0;
+            for i in 0..n {
+                let t = t0 + i as f64 * 0.01;
+                let mut b = Vec::new();
+                a.encode_some(t, &s, [true, true, true, false], &mut b);
+                if att {
+                    a.attitude(t, &s, &mut b);
+                }
+                if quat {
+                    q.attitude(t + 0.002, &s, &mut b);
+                }
+                p.datagram(
+                    &b,
+                    |_| {},
+                    |_, _, c| made += usize::from(c != Continuity::Unusable),
+                );
+            }
+            made
+        };
+        // Both: ATTITUDE is used, every quaternion ignored (no sample made twice).
+        let mut p = Pipeline::new(1, 50.0, 0.5, 0.25);
+        feed(&mut p, 10.0, 300, true, true);
+        assert_eq!(p.assembler.other_attitude, 300);
+        assert_eq!(p.assembler.health.count[0], 300);
+        assert_eq!(p.counters.out_of_order, 0);
+        // ATTITUDE stops: after stale_s the quaternion completes the samples.
+        // (3 s at 100 Hz onto a 50 Hz grid, less the half second ATTITUDE was still expected.)
+        let made = feed(&mut p, 13.0, 300, false, true);
+        assert!(made > 110, "{made}");
+        assert!(
+            p.assembler.other_attitude < 300 + 60,
+            "{}",
+            p.assembler.other_attitude
+        );
+        // The quaternion alone from the start.
+        let mut q = Pipeline::new(1, 50.0, 0.5, 0.25);
+        assert!(feed(&mut q, 10.0, 300, false, true) > 130);
+        assert_eq!(q.assembler.other_attitude, 0);
+        assert!((q.assembler.latest[Channel::Roll.index()] - 20.0).abs() < 1e-4);
+    }
+
+    #[test]
     fn attitude_slower_than_the_limit_is_refused_and_named() {
         // Every message at 25 Hz onto a 200 Hz grid: 8 periods apart.
         let run = |p: &mut Pipeline| {
@@ -1630,16 +1721,21 @@ mod tests {
                 && d.contains("99 samples refused"),
             "{d}"
         );
-        // At 50 Hz (4 periods) the stream is used.
-        let mut q = Pipeline::new(1, 200.0, 0.5, 0.25).max_interpolated_periods(4.0);
-        let mut enc = crate::replay::AutopilotEncoder::new(1);
-        for i in 0..100 {
-            let mut b = Vec::new();
-            enc.encode(10.0 + i as f64 * 0.02, &[1.0; N_CHANNELS], &mut b);
-            q.datagram(&b, |_| {}, |_, _, _| {});
+        // At 50 Hz (4 periods) the stream is used, with a scheduler late by up to 3 ms (19-22 ms
+        // intervals), and at 42 Hz (within the 25 % tolerance) too.
+        for (step_ms, jitter) in [(20.0, 3.0), (24.0, 0.0)] {
+            let mut q = Pipeline::new(1, 200.0, 0.5, 0.25).max_interpolated_periods(4.0);
+            let mut enc = crate::replay::AutopilotEncoder::new(1);
+            for i in 0..300u32 {
+                let late = jitter * f64::from((i * 7919) % 4) / 3.0;
+                let t = 10.0 + (f64::from(i) * step_ms + late) * 1e-3;
+                let mut b = Vec::new();
+                enc.encode(t, &[1.0; N_CHANNELS], &mut b);
+                q.datagram(&b, |_| {}, |_, _, _| {});
+            }
+            assert_eq!(q.too_slow, 0, "{step_ms} ms");
+            assert_eq!(q.diagnosis(), Vec::<String>::new());
         }
-        assert_eq!(q.too_slow, 0);
-        assert_eq!(q.diagnosis(), Vec::<String>::new());
     }
 
     #[test]
@@ -1663,7 +1759,35 @@ mod tests {
         let want = (0.5 * 5f64.to_radians().tan()).atan().to_degrees();
         assert!((a[0] - want).abs() < 1e-9, "{a:?} vs {want}");
         assert_eq!(air_data_of([0.0; 3], [0.5, 0.0, 0.0]), None);
-        // Quaternions: ATTITUDE_QUATERNION's angles are ATTITUDE's.
+        // Quaternions, against values worked by hand: yaw 90 is a half-angle of 45 about z,
+        // pitch 30 one of 15 about y.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let (s15, c15) = 15f64.to_radians().sin_cos();
+        for (angles, want) in [
+            ([0.0, 0.0, 90.0], [h, 0.0, 0.0, h]),
+            ([0.0, 30.0, 0.0], [c15, 0.0, s15, 0.0]),
+            ([30.0, 0.0, 0.0], [c15, s15, 0.0, 0.0]),
+        ] {
+            let q = crate::replay::quaternion_of(angles);
+            assert!(
+                q.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12),
+                "{angles:?}: {q:?}"
+            );
+        }
+        // A quaternion of no length, or not finite, has no angles (counted as non-finite).
+        assert!(euler_of([0.0; 4]).iter().all(|a| a.is_nan()));
+        assert!(
+            euler_of([f64::NAN, 0.0, 0.0, 1.0])
+                .iter()
+                .all(|a| a.is_nan())
+        );
+        let mut c = Counters::default();
+        let bad = MavMessage::ATTITUDE_QUATERNION(
+            mavlink::dialects::ardupilotmega::ATTITUDE_QUATERNION_DATA::default(),
+        );
+        assert_eq!(update_of(&bad, &mut c), None);
+        assert_eq!(c.non_finite, 1);
+        // ATTITUDE_QUATERNION's angles are ATTITUDE's.
         for angles in [[0.0, 0.0, 0.0], [30.0, -10.0, 120.0], [-75.0, 40.0, -170.0]] {
             let q = crate::replay::quaternion_of(angles);
             let back = euler_of(q).map(f64::to_degrees);
@@ -1699,6 +1823,19 @@ mod tests {
                 assert!((ned_mps[k] - wind[k]).abs() < 1e-5, "{ap:?}: {ned_mps:?}");
             }
         }
+        // ArduPilot's fields themselves: from the east (90 deg), 3-D speed sqrt(101), 1 m/s down.
+        let mut b = Vec::new();
+        AutopilotEncoder::new(1).wind(3.0, wind, &mut b);
+        let mut c = Counters::default();
+        decode_mavlink(&b, 1, &mut c, |_, m| {
+            let MavMessage::WIND(w) = m else {
+                panic!("{m:?}")
+            };
+            assert!((w.direction - 90.0).abs() < 1e-4, "{w:?}");
+            assert!((w.speed - 101f32.sqrt()).abs() < 1e-4, "{w:?}");
+            assert!((w.speed_z - 1.0).abs() < 1e-6, "{w:?}");
+        });
+        assert_eq!(c.frames, 1);
     }
 
     #[test]
@@ -1772,9 +1909,35 @@ mod tests {
         }
         assert_eq!(p.assembler.air_data_use().wind, Some("WIND"));
         assert_eq!(p.diagnosis(), Vec::<String>::new());
+        // The wind estimate stops: 10 s on it is no longer used, and the diagnosis says so.
+        let o = feed(&mut p, 13.0, 600, false, false);
+        let g = grid(&o);
+        let last = g.last().unwrap();
+        assert!(
+            (last[Channel::Beta.index()] - beta_still).abs() < 1e-3,
+            "{last:?}"
+        );
+        assert!(g[g.len() / 3][Channel::Beta.index()].abs() < 1e-3);
+        assert_eq!(p.assembler.air_data_use().wind, None);
+        let d = p.diagnosis().join("\n");
+        assert!(
+            d.contains("no WIND (ArduPilot) or WIND_COV (PX4) in the last 10 s"),
+            "{d}"
+        );
+        // A restart (time back to 0) forgets the old flight's wind at once.
+        let mut r = Pipeline::new(1, 50.0, 0.5, 0.25);
+        feed(&mut r, 10.0, 50, true, false);
+        assert_eq!(r.assembler.air_data_use().wind, Some("WIND"));
+        let g = grid(&feed(&mut r, 1.0, 50, false, false));
+        assert!(
+            g.iter()
+                .all(|s| (s[Channel::Beta.index()] - beta_still).abs() < 1e-3)
+        );
+        assert_eq!(r.assembler.air_data_use().wind, None);
         // AOA_SSA present: auto takes it.
         let mut q = Pipeline::new(1, 50.0, 0.5, 0.25);
         let g = grid(&feed(&mut q, 10.0, 50, false, true));
+        assert!(g.len() > 20, "{}", g.len());
         assert_eq!(q.assembler.air_data_source(), Some(AirDataSource::AoaSsa));
         assert!(
             g.iter()

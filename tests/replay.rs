@@ -355,6 +355,9 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
     assert_eq!(v["air_data"]["source"], "derived", "{v}");
     assert!(v["air_data"]["wind"].is_null(), "{v}");
     assert_eq!(v["ingest"]["samples"], 0, "{v}");
+    // Every ATTITUDE that made a sample was refused as too slow (36 arrived, 3 stale or
+    // starting, the first passes with no interval measured yet).
+    assert_eq!(v["too_slow_samples"], 32, "{v}");
     let diag = v["diagnosis"].to_string();
     assert!(!diag.contains("AOA_SSA"), "{diag}");
     assert!(
@@ -404,6 +407,7 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
         "{r:?}"
     );
     assert!(r.alerts.is_empty() && r.damage_alerts == 0, "{r:?}");
+    assert_eq!(r.too_slow_samples, 32, "{r:?}");
     assert_eq!(
         r.air_data.source,
         Some(damage_monitor::ingest::AirDataSource::Derived)

@@ -14,6 +14,7 @@ use crate::tlog::{self, Recorder};
 pub(super) struct IngestStats {
     pub(super) counters: Counters,
     pub(super) stale: u64,
+    pub(super) too_slow: u64,
     pub(super) diagnosis: Vec<String>,
     pub(super) air_data: AirDataUse,
     pub(super) read_errors: u64,
@@ -81,7 +82,8 @@ pub(super) fn ingest_loop(
                 "Air data source"
             );
         }
-        let stale = pipeline.assembler.stale;
+        // Samples refused: a message group stale or missing, or ATTITUDE too slow for the grid.
+        let stale = pipeline.assembler.stale + pipeline.too_slow;
         if stale != unusable.0
             && unusable
                 .1
@@ -100,6 +102,7 @@ pub(super) fn ingest_loop(
     let mut stats = IngestStats {
         counters: pipeline.counters,
         stale: pipeline.assembler.stale,
+        too_slow: pipeline.too_slow,
         diagnosis: pipeline.diagnosis(),
         air_data: pipeline.assembler.air_data_use(),
         read_errors: rx.read_errors,

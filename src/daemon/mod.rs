@@ -90,6 +90,9 @@ pub struct Report {
     pub ingest: Counters,
     /// Samples made stale by a missing message group.
     pub stale_samples: u64,
+    /// Samples refused because ATTITUDE came too slowly for the model's grid
+    /// (`ingest.max_interpolated_periods`).
+    pub too_slow_samples: u64,
     /// Where alpha and sideslip came from (`ingest.air_data`).
     pub air_data: crate::ingest::AirDataUse,
     /// Samples dropped because the ring was full.
@@ -327,6 +330,7 @@ impl Daemon {
         Report {
             ingest: i.counters,
             stale_samples: i.stale,
+            too_slow_samples: i.too_slow,
             air_data: i.air_data,
             diagnosis: i.diagnosis,
             ring_drops: self.ring.drops(),

@@ -626,6 +626,9 @@ pub struct OfflineReport {
     pub ingest: Counters,
     /// Samples not made because a message group was stale.
     pub stale_samples: u64,
+    /// Samples refused because ATTITUDE came too slowly for the model's grid
+    /// (`ingest.max_interpolated_periods`).
+    pub too_slow_samples: u64,
     /// Ticks run.
     pub ticks: u64,
     /// Ticks skipped inside long silences.
@@ -738,6 +741,7 @@ pub fn score_frames<'a>(
     }
     report.ingest = pipeline.counters;
     report.stale_samples = pipeline.assembler.stale;
+    report.too_slow_samples = pipeline.too_slow;
     report.diagnosis = pipeline.diagnosis();
     report.health = pipeline.assembler.health;
     report.air_data = pipeline.assembler.air_data_use();
