@@ -25,6 +25,19 @@ pub enum Maneuver {
     },
 }
 
+impl Maneuver {
+    /// What the aircraft is doing: `level`, `turn`, `climb` or `descent` (the segments the
+    /// issue's tables break detection down by).
+    pub const fn kind(&self) -> &'static str {
+        match self {
+            Maneuver::Straight => "level",
+            Maneuver::Turn { .. } => "turn",
+            Maneuver::Climb { gamma_deg } if *gamma_deg < 0.0 => "descent",
+            Maneuver::Climb { .. } => "climb",
+        }
+    }
+}
+
 /// One segment of a mission.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Segment {
@@ -210,6 +223,14 @@ impl MissionRunner {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn segments_are_named_by_what_the_aircraft_does() {
+        assert_eq!(Maneuver::Straight.kind(), "level");
+        assert_eq!(Maneuver::Turn { bank_deg: -30.0 }.kind(), "turn");
+        assert_eq!(Maneuver::Climb { gamma_deg: 3.0 }.kind(), "climb");
+        assert_eq!(Maneuver::Climb { gamma_deg: -2.0 }.kind(), "descent");
+    }
 
     #[test]
     fn missions_are_seeded_cover_the_flight_and_keep_to_the_envelope() {

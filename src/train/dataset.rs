@@ -166,6 +166,9 @@ pub struct LabeledFlight {
     pub design: DesignPoint,
     /// The telemetry.
     pub flight: Flight,
+    /// Closed loop, what the mission was flying when the damage struck (or, nominal, at the
+    /// onset drawn for it): [`crate::sim::mission::Maneuver::kind`].
+    pub segment: Option<&'static str>,
 }
 
 /// Simulate a set: a Latin hypercube of `6 * flights_per_class` design points, flight `i`
@@ -240,11 +243,17 @@ pub fn simulate_set_with_progress(
                 None => run.flight,
             };
             progress.inc(1);
+            let segment = fs
+                .mission
+                .as_ref()
+                .and_then(|m| m.segments.get(m.segment_at(onsets[i]).0))
+                .map(|s| s.maneuver.kind());
             Ok(LabeledFlight {
                 class,
                 onset_s: onsets[i],
                 design: design[i],
                 flight,
+                segment,
             })
         })
         .collect()

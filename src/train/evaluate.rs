@@ -268,6 +268,27 @@ pub struct Metrics {
     /// How often the envelope test flagged the flights (models with an envelope).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub out_of_envelope: Option<EnvelopeRates>,
+    /// Closed loop: the same by what the mission was flying at the onset (`level`, `turn`,
+    /// `climb`, `descent`).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub by_segment: BTreeMap<String, SegmentRates>,
+}
+
+/// Accuracy and detection of the flights whose onset fell in one kind of mission segment.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SegmentRates {
+    /// Flights (every class).
+    pub flights: usize,
+    /// Of them, classified correctly.
+    pub correct: usize,
+    /// `correct / flights`.
+    pub accuracy: f64,
+    /// Damaged flights among them.
+    pub damaged: usize,
+    /// Damaged flights detected with the right class after the onset.
+    pub detected: usize,
+    /// Their mean detection time after the onset, s (NaN: none).
+    pub mean_detection_s: f64,
 }
 
 /// Fractions of ticks the envelope test flagged ([`Trace::flagged`]).
@@ -346,6 +367,13 @@ impl std::fmt::Display for Metrics {
                 e.damaged_flights_flagged_before_alert
             )?;
         }
+        for (k, r) in &self.by_segment {
+            writeln!(
+                f,
+                "  onset in a {k} segment: {} flights, accuracy {:.4}; {} of {} damaged detected, mean {:.3} s",
+                r.flights, r.accuracy, r.detected, r.damaged, r.mean_detection_s
+            )?;
+        }
         let c = &self.tick_compute_us;
         write!(
             f,
@@ -383,9 +411,22 @@ pub fn metrics(
     let mut false_alarms = 0;
     let mut times: BTreeMap<DamageCase, Vec<f64>> = BTreeMap::new();
     let mut compute: Vec<f64> = Vec::new();
+    // Per segment: flights, correct, damaged, detection times.
+    let mut segments: BTreeMap<&str, (usize, usize, usize, Vec<f64>)> = BTreeMap::new();
     for (lf, tr) in flights.iter().zip(traces) {
         compute.extend_from_slice(&tr.compute_us);
         let o = outcome(rule, lf, tr, n_classes);
+        if let Some(seg) = lf.segment {
+            let e = segments.entry(seg).or_default();
+            e.0 += 1;
+            e.1 += usize::from(correct(lf, &o));
+            if lf.class != DamageCase::Nominal {
+                e.2 += 1;
+                if let (true, Some(t)) = (correct(lf, &o), o.alert_s) {
+                    e.3.push(t - lf.onset_s);
+                }
+            }
+        }
         let column = if o.false_alarm {
             FALSE_ALARM
         } else {
@@ -412,7 +453,26 @@ pub fn metrics(
         .iter()
         .any(|t| !t.flagged.is_empty())
         .then(|| envelope_rates(flights, traces));
+    let by_segment = segments
+        .into_iter()
+        .map(|(k, (n, right, damaged, t))| {
+            let r = SegmentRates {
+                flights: n,
+                correct: right,
+                accuracy: right as f64 / n.max(1) as f64,
+                damaged,
+                detected: t.len(),
+                mean_detection_s: if t.is_empty() {
+                    f64::NAN
+                } else {
+                    t.iter().sum::<f64>() / t.len() as f64
+                },
+            };
+            (k.to_string(), r)
+        })
+        .collect();
     Metrics {
+        by_segment,
         flights: flights.len(),
         classes: names,
         confusion,
@@ -573,6 +633,7 @@ mod tests {
             class,
             onset_s: 5.0,
             design: DesignPoint::nominal(),
+            segment: None,
             flight: Flight {
                 rate_hz: 200.0,
                 t0_s: 0.0,
@@ -686,6 +747,57 @@ mod tests {
         assert!((w.mean - 0.35).abs() < 1e-9, "{w:?}");
     }
 
+    #[test]
+    fn metrics_break_closed_loop_flights_down_by_the_segment_of_their_onset() {
+        let rule = Rule {
+            probability: 0.575,
+            steps: 2,
+        };
+        let mut flights = vec![
+            flight(DamageCase::Nominal),
+            flight(DamageCase::Wing),
+            flight(DamageCase::Tail),
+            flight(DamageCase::Wing),
+        ];
+        for (f, seg) in flights.iter_mut().zip(["turn", "turn", "climb", "level"]) {
+            f.segment = Some(seg);
+        }
+        let traces = vec![
+            ramp(DamageCase::Nominal, 0.0, 0.0),
+            ramp(DamageCase::Wing, 0.05, 0.0),
+            ramp(DamageCase::Nominal, 0.0, 0.0),
+            ramp(DamageCase::Wing, 0.05, 0.0),
+        ];
+        let m = metrics(&rule, &flights, &traces, 6);
+        let turn = m.by_segment["turn"];
+        assert_eq!(
+            (turn.flights, turn.correct, turn.damaged, turn.detected),
+            (2, 2, 1, 1)
+        );
+        assert!((turn.mean_detection_s - 0.35).abs() < 1e-9, "{turn:?}");
+        let climb = m.by_segment["climb"];
+        assert_eq!((climb.flights, climb.correct, climb.detected), (1, 0, 0));
+        assert!(climb.mean_detection_s.is_nan());
+        assert_eq!(m.by_segment["level"].accuracy, 1.0);
+        assert!(!m.by_segment.contains_key("descent"));
+        assert!(
+            m.to_string()
+                .contains("onset in a climb segment: 1 flights, accuracy 0.0000")
+        );
+        // Paper flights carry no segment: no breakdown, and none in metrics.json.
+        for f in &mut flights {
+            f.segment = None;
+        }
+        let m = metrics(&rule, &flights, &traces, 6);
+        assert!(m.by_segment.is_empty());
+        assert!(
+            serde_json::to_value(&m)
+                .unwrap()
+                .get("by_segment")
+                .is_none()
+        );
+    }
+
     /// A damaged flight whose only alert came before its onset, naming its own class, is a
     /// false alarm: in the confusion matrix's false-alarm column, off the diagonal, so the
     /// diagonal is the flights counted correct (issue 16).
@@ -745,6 +857,7 @@ mod tests {
                 onset_s: spec.onset_s,
                 design: spec.design,
                 flight: sim::simulate(&spec).unwrap().flight,
+                segment: None,
             };
             let tr = &traces(&model, std::slice::from_ref(&lf), false)[0];
             let n = ((lf.flight.duration_s() - model.window_s) / model.tick_period_s).round();

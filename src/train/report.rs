@@ -288,6 +288,19 @@ pub fn report_md(model: &Model, m: &Metrics, title: &str, command: &str) -> Stri
             t.n, t.mean, t.median, t.p95, t.max
         );
     }
+    if !m.by_segment.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n## By what the mission was flying at the onset\n\n| segment | flights | accuracy | damaged detected | mean detection (s) |\n|---|---|---|---|---|"
+        );
+        for (k, r) in &m.by_segment {
+            let _ = writeln!(
+                s,
+                "| {k} | {} | {:.4} | {} of {} | {:.3} |",
+                r.flights, r.accuracy, r.detected, r.damaged, r.mean_detection_s
+            );
+        }
+    }
     let _ = writeln!(
         s,
         "\n## Tick compute time (Figure 10)\n\nmedian {:.1} us, p99 {:.1} us, max {:.1} us per tick (window copy, features, projection, forest), one core.\n",
