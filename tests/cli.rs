@@ -619,6 +619,42 @@ fn soak_refuses_a_report_path_it_cannot_write_before_it_starts() {
     assert!(dir.files().is_empty(), "{:?}", dir.files());
 }
 
+/// `train` and `evaluate` refuse an output they cannot write before they simulate anything,
+/// naming it: the model file's folder must exist, and the report folder must be creatable.
+#[test]
+#[cfg(feature = "train")]
+fn train_and_evaluate_refuse_an_unwritable_output_before_they_start() {
+    let o = run(&["train", "--out", "/nonexistent-dir/m.bin"]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(64), "{e}");
+    assert!(
+        e.contains("--out /nonexistent-dir/m.bin") && e.contains("does not exist"),
+        "{e}"
+    );
+    assert!(stdout(&o).is_empty(), "it started: {}", stdout(&o));
+    // A report folder under a file cannot be made.
+    let dir = Dir::new("eval-out");
+    let file = dir.join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    let out = file.join("report");
+    let o = run(&[
+        "evaluate",
+        "--model",
+        concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-bank45.bin"),
+        "--seed",
+        "5",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains(&format!("cannot create {}", out.display())),
+        "{e}"
+    );
+    assert!(stdout(&o).is_empty(), "it started: {}", stdout(&o));
+}
+
 /// The soak names each false alarm of its nominal hours, and the command it gives flies the
 /// flight again and scores it to the same alert. (A model whose rule fires at p > 0.05 for one
 /// tick false-alarms within minutes of nominal flight.)

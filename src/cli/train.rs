@@ -9,6 +9,9 @@ use super::{UsageError, write_atomically, write_json};
 
 pub fn run_train(a: &TrainArgs) -> Result<u8> {
     use damage_monitor::train::{dataset, evaluate, pipeline, report};
+    // The model and its card are written at the end: a path they cannot take fails now, not
+    // after minutes of training.
+    super::check_output_path("--out", &a.out)?;
     let mut cfg = pipeline::TrainConfig::paper(a.seed);
     cfg.flights_per_class = a.flights_per_class;
     cfg.validation_flights_per_class = a.flights_per_class.div_ceil(2);
@@ -183,6 +186,8 @@ fn parse_range_of(flag: &str, s: &str, example: &str) -> Result<(f64, f64)> {
 
 pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     use damage_monitor::train::{dataset, evaluate, report};
+    // The report folder first: one that cannot be made fails now, not after the scoring.
+    fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let model = damage_monitor::model::load(Some(&a.model))?.0;
     let onset = match (&a.onset_range_s, a.onset_s) {
         (Some(r), _) => {
@@ -228,7 +233,6 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     let flights = dataset::simulate_set(&spec)?;
     let traces = evaluate::traces(&model, &flights, true);
     let metrics = evaluate::metrics(&model.rule, &flights, &traces, model.n_classes());
-    fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     write_json(&a.out.join("metrics.json"), &metrics)?;
     report::evaluation_figures(&a.out, &model, &flights, &traces)?;
     let cmd: Vec<String> = std::env::args().skip(1).collect();
