@@ -29,10 +29,9 @@ use crate::config::IngestConfig;
 use crate::ingest::{Continuity, Pipeline};
 pub use crate::replay::Autopilot;
 use crate::replay::AutopilotEncoder;
-use crate::sim::airframe::{AILERON_LIMITS_DEG, ELEVATOR_LIMITS_DEG, RUDDER_LIMITS_DEG};
 use crate::sim::dynamics::Controls;
 use crate::sim::{SIM_RATE_HZ, SimError, SimRun};
-use crate::telemetry::{Channel, Flight};
+use crate::telemetry::{Channel, Flight, ServoOutput};
 
 /// The message rates and timing of a companion computer's stream.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -197,24 +196,16 @@ pub fn frames_with_servos(
     stream(run, true, link, seed)
 }
 
-/// The commands as ArduPlane's outputs, microseconds: 1500 at neutral and +-500 at the
-/// surface's larger limit (aileron: above 1500 rolls right; elevator: above 1500 pitches up;
-/// rudder: above 1500 yaws right, ArduPilot's senses), throttle 1000-2000 for 0-100 %.
+/// SERVO_OUTPUT_RAW's first four outputs, microseconds, as ArduPlane drives them by default
+/// ([`Controls::output_pwm_us`] on [`ServoOutput::ARDUPLANE`]'s outputs: aileron, elevator,
+/// throttle, rudder; 1100-1900 us, above trim rolls right, pitches up, yaws right).
 pub fn pwm(c: &Controls) -> [u16; 4] {
-    let span = |(lo, hi): (f64, f64)| f64::max(lo.abs(), hi.abs());
-    let surface = |deg: f64, limits| {
-        (1500.0 - 500.0 * deg / span(limits))
-            .round()
-            .clamp(1000.0, 2000.0) as u16
-    };
-    [
-        surface(c.aileron_deg, AILERON_LIMITS_DEG),
-        surface(c.elevator_deg, ELEVATOR_LIMITS_DEG),
-        (1000.0 + 10.0 * c.throttle_pct)
-            .round()
-            .clamp(1000.0, 2000.0) as u16,
-        surface(c.rudder_deg, RUDDER_LIMITS_DEG),
-    ]
+    let by_channel = c.output_pwm_us();
+    let mut out = [0u16; 4];
+    for (o, pwm) in ServoOutput::ARDUPLANE.iter().zip(by_channel) {
+        out[usize::from(o.output) - 1] = pwm;
+    }
+    out
 }
 
 const FPS_TO_MPS: f64 = 0.3048;
@@ -660,14 +651,14 @@ mod tests {
         // The daemon's ingest makes the same flight with or without them.
         let (a, _) = receive(&fr, 50.0).unwrap();
         let (b, _) = receive(&frames(&run, &l, 3).unwrap(), 50.0).unwrap();
-        assert_eq!(a, b);
+        assert!(a.same_bits(&b));
         let mut short = run.clone();
         short.commands.pop();
         assert!(frames_with_servos(&short, &l, 3).is_err());
         let trim = run.commands[0].controls;
         assert_eq!(
             pwm(&trim)[2],
-            (1000.0 + 10.0 * trim.throttle_pct).round() as u16
+            (1100.0 + 8.0 * trim.throttle_pct).round() as u16
         );
     }
 

@@ -34,7 +34,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::telemetry::{Channel, LocalFrame, N_CHANNELS, Sample};
+use crate::telemetry::{Channel, LocalFrame, N_CHANNELS, N_KINEMATIC, Sample};
 
 /// Which feature transform.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -75,6 +75,47 @@ impl std::str::FromStr for FeatureKind {
     }
 }
 
+/// Which channels of a sample a model reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum ChannelSet {
+    /// The 13 kinematic channels of the paper's Table 1.
+    #[default]
+    Kinematic,
+    /// The kinematic channels and the autopilot's four commands (SERVO_OUTPUT_RAW).
+    WithCommands,
+}
+
+impl ChannelSet {
+    /// Channels read, in column order (the first [`ChannelSet::len`] of a sample).
+    pub const fn channels(self) -> &'static [Channel] {
+        match self {
+            ChannelSet::Kinematic => &Channel::KINEMATIC,
+            ChannelSet::WithCommands => &Channel::ALL,
+        }
+    }
+
+    /// Number of channels read.
+    pub const fn len(self) -> usize {
+        match self {
+            ChannelSet::Kinematic => N_KINEMATIC,
+            ChannelSet::WithCommands => N_CHANNELS,
+        }
+    }
+
+    /// Whether the set holds the autopilot's commands.
+    pub const fn commands(self) -> bool {
+        matches!(self, ChannelSet::WithCommands)
+    }
+
+    /// Name in reports and on the command line.
+    pub const fn name(self) -> &'static str {
+        match self {
+            ChannelSet::Kinematic => "kinematic",
+            ChannelSet::WithCommands => "with-commands",
+        }
+    }
+}
+
 /// Everything needed to turn a window into features.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FeatureSpec {
@@ -82,7 +123,8 @@ pub struct FeatureSpec {
     pub kind: FeatureKind,
     /// Samples per window.
     pub window_samples: usize,
-    /// Per-channel divisor applied after the transform (1.0 for the paper's kind).
+    /// Per-channel divisor applied after the transform (1.0 for the paper's kind, and for
+    /// channels the model does not read).
     pub scales: [f32; N_CHANNELS],
     /// Samples in the recent-change block (0: no block).
     pub recent_samples: usize,
@@ -93,6 +135,8 @@ pub struct FeatureSpec {
     /// The window block keeps every this many samples, counted back from the newest (1: all,
     /// as the paper). The recent block always keeps every sample.
     pub long_stride: usize,
+    /// The channels read.
+    pub channels: ChannelSet,
 }
 
 impl FeatureSpec {
@@ -106,6 +150,7 @@ impl FeatureSpec {
             recent_weight: 1.0,
             recent_scales: [1.0; N_CHANNELS],
             long_stride: 1,
+            channels: ChannelSet::Kinematic,
         }
     }
 
@@ -114,9 +159,14 @@ impl FeatureSpec {
         (self.window_samples.saturating_sub(1)) / self.long_stride.max(1) + 1
     }
 
+    /// Channels per sample in the feature vector.
+    pub fn n_channels(&self) -> usize {
+        self.channels.len()
+    }
+
     /// Length of the feature vector.
     pub fn n_features(&self) -> usize {
-        (self.long_samples() + self.recent_samples) * N_CHANNELS
+        (self.long_samples() + self.recent_samples) * self.n_channels()
     }
 
     /// Check the spec is usable: at least two samples, finite positive scales.
@@ -130,7 +180,7 @@ impl FeatureSpec {
                 self.window_samples
             ));
         }
-        for (c, s) in Channel::ALL.iter().zip(self.scales) {
+        for (c, s) in self.channels.channels().iter().zip(self.scales) {
             if !(s.is_finite() && s > 0.0) {
                 return Err(format!(
                     "feature scale of {} is {s}; must be finite and positive",
@@ -156,7 +206,7 @@ impl FeatureSpec {
                 self.recent_weight
             ));
         }
-        for (c, s) in Channel::ALL.iter().zip(self.recent_scales) {
+        for (c, s) in self.channels.channels().iter().zip(self.recent_scales) {
             if !(s.is_finite() && s > 0.0) {
                 return Err(format!(
                     "recent scale of {} is {s}; must be finite and positive",
@@ -322,20 +372,21 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     let inv = spec.scales.map(|s| 1.0 / s as f64);
     let w = spec.window_samples;
     let r = spec.recent_samples;
-    let (long, recent) = out.split_at_mut(spec.long_samples() * N_CHANNELS);
+    let nc = spec.n_channels();
+    let (long, recent) = out.split_at_mut(spec.long_samples() * nc);
     let keep = Keep::new(w, spec.long_stride, r);
     transformed(spec.kind, window, keep, |i, row, v| {
         if let Some(j) = row {
-            let row = &mut long[j * N_CHANNELS..(j + 1) * N_CHANNELS];
-            for c in 0..N_CHANNELS {
-                row[c] = (v[c] * inv[c]) as f32;
+            let row = &mut long[j * nc..(j + 1) * nc];
+            for (c, o) in row.iter_mut().enumerate() {
+                *o = (v[c] * inv[c]) as f32;
             }
         }
         if i + r >= w && r > 0 {
             // Unscaled for now; made into changes below.
-            let row = &mut recent[(i + r - w) * N_CHANNELS..(i + r - w + 1) * N_CHANNELS];
-            for c in 0..N_CHANNELS {
-                row[c] = v[c] as f32;
+            let row = &mut recent[(i + r - w) * nc..(i + r - w + 1) * nc];
+            for (c, o) in row.iter_mut().enumerate() {
+                *o = v[c] as f32;
             }
         }
     });
@@ -355,10 +406,10 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
         *g = 1.0 / s;
     }
     let mut first = [0.0f32; N_CHANNELS];
-    first.copy_from_slice(&recent[..N_CHANNELS]);
-    for row in recent.chunks_exact_mut(N_CHANNELS) {
-        for c in 0..N_CHANNELS {
-            row[c] = (row[c] - first[c]) * inv_r[c];
+    first[..nc].copy_from_slice(&recent[..nc]);
+    for row in recent.chunks_exact_mut(nc) {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = (*v - first[c]) * inv_r[c];
         }
     }
     // One flat pass, so the compression runs in SIMD lanes.
@@ -496,10 +547,10 @@ mod tests {
         let mut f = vec![0.0; spec.n_features()];
         extract(&spec, &w, &mut f);
         let roll: Vec<f32> = (0..5)
-            .map(|i| f[i * N_CHANNELS + Channel::Roll.index()])
+            .map(|i| f[i * N_KINEMATIC + Channel::Roll.index()])
             .collect();
         let yaw: Vec<f32> = (0..5)
-            .map(|i| f[i * N_CHANNELS + Channel::Yaw.index()])
+            .map(|i| f[i * N_KINEMATIC + Channel::Yaw.index()])
             .collect();
         // Last roll is 230 -> -130 deg; the unwrapped series ends there and is continuous.
         assert_eq!(
@@ -523,12 +574,12 @@ mod tests {
         let mut f = vec![0.0; spec.n_features()];
         extract(&spec, &w, &mut f);
         let t = transformed_window(FeatureKind::Invariant, &w);
-        let base = spec.long_samples() * N_CHANNELS;
+        let base = spec.long_samples() * N_KINEMATIC;
         for j in 0..21 {
-            for c in 0..N_CHANNELS {
+            for c in 0..N_KINEMATIC {
                 let x = (t[w.len() - 21 + j][c] - t[w.len() - 21][c]) / 0.5;
                 let want = x.asinh() * 2.0;
-                let got = f[base + j * N_CHANNELS + c] as f64;
+                let got = f[base + j * N_KINEMATIC + c] as f64;
                 assert!(
                     (got - want).abs() <= 1e-3 * want.abs().max(1.0),
                     "j {j} c {c}: {got} vs {want}"
@@ -549,8 +600,15 @@ mod tests {
             FeatureKind::Invariant,
             FeatureKind::Flight,
         ] {
-            for (stride, recent) in [(1, 0), (4, 101), (3, 21)] {
+            for (stride, recent, channels) in [
+                (1, 0, ChannelSet::Kinematic),
+                (4, 101, ChannelSet::Kinematic),
+                (3, 21, ChannelSet::Kinematic),
+                (1, 0, ChannelSet::WithCommands),
+                (3, 21, ChannelSet::WithCommands),
+            ] {
                 let mut spec = FeatureSpec::unscaled(kind, w.len());
+                spec.channels = channels;
                 spec.long_stride = stride;
                 spec.recent_samples = recent;
                 spec.recent_weight = 1.7;
@@ -564,7 +622,11 @@ mod tests {
                 extract(&spec, &w, &mut fast);
                 extract_portable(&spec, &w, &mut portable);
                 let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&fast), bits(&portable), "{kind:?} {stride} {recent}");
+                assert_eq!(
+                    bits(&fast),
+                    bits(&portable),
+                    "{kind:?} {stride} {recent} {channels:?}"
+                );
             }
         }
     }
@@ -580,13 +642,45 @@ mod tests {
         spec.kind = FeatureKind::Flight;
         let mut fl = vec![0.0; spec.n_features()];
         extract(&spec, &w, &mut fl);
-        let long = spec.long_samples() * N_CHANNELS;
+        let long = spec.long_samples() * N_KINEMATIC;
         for (a, b) in inv[..long].iter().zip(&fl[..long]) {
             assert_eq!(b.to_bits(), compress(*a).to_bits());
         }
         assert_eq!(inv[long..], fl[long..]);
         assert_eq!("flight".parse::<FeatureKind>(), Ok(FeatureKind::Flight));
         assert_eq!(FeatureKind::Flight.name(), "flight");
+    }
+
+    /// A model that reads the commands has them after each sample's kinematic channels, and
+    /// the kinematic features are the same bits as a kinematic model's.
+    #[test]
+    fn a_model_with_commands_reads_them_after_the_kinematic_channels() {
+        let w = window_of(Origin::default());
+        assert!(w.iter().all(crate::telemetry::has_commands));
+        let mut k = FeatureSpec::unscaled(FeatureKind::Flight, w.len());
+        k.long_stride = 10;
+        k.recent_samples = 11;
+        let mut c = k.clone();
+        c.channels = ChannelSet::WithCommands;
+        c.scales[Channel::ElevatorCommand.index()] = 4.0;
+        assert_eq!(c.n_features(), k.n_features() / N_KINEMATIC * N_CHANNELS);
+        let (mut fk, mut fc) = (vec![0.0; k.n_features()], vec![0.0; c.n_features()]);
+        extract(&k, &w, &mut fk);
+        extract(&c, &w, &mut fc);
+        for (a, b) in fk.chunks_exact(N_KINEMATIC).zip(fc.chunks_exact(N_CHANNELS)) {
+            assert_eq!(a, &b[..N_KINEMATIC]);
+        }
+        // The newest sample's elevator command, scaled and compressed, ends the window block.
+        let e = Channel::ElevatorCommand.index();
+        let last = (c.long_samples() - 1) * N_CHANNELS + e;
+        let want = compress((w[w.len() - 1][e] / 4.0) as f32);
+        assert_eq!(fc[last], want);
+        assert!(w[w.len() - 1][e].abs() > 0.1, "the trimmed elevator is off neutral");
+        // A scale of a command channel is checked only when the model reads it.
+        k.scales[Channel::RudderCommand.index()] = 0.0;
+        assert!(k.validate().is_ok());
+        c.scales[Channel::RudderCommand.index()] = 0.0;
+        assert!(c.validate().unwrap_err().contains("rudder_cmd_pct"));
     }
 
     #[test]
@@ -614,8 +708,8 @@ mod tests {
         for j in 0..251 {
             let i = 4 * j;
             assert_eq!(
-                b[j * N_CHANNELS..(j + 1) * N_CHANNELS],
-                a[i * N_CHANNELS..(i + 1) * N_CHANNELS]
+                b[j * N_KINEMATIC..(j + 1) * N_KINEMATIC],
+                a[i * N_KINEMATIC..(i + 1) * N_KINEMATIC]
             );
         }
         strided.long_stride = 0;
@@ -637,8 +731,8 @@ mod tests {
         let mut f = vec![0.0; spec.n_features()];
         extract(&spec, &w, &mut f);
         // Each scaled channel now has unit standard deviation over the window.
-        for c in 0..N_CHANNELS {
-            let v: Vec<f64> = (0..w.len()).map(|i| f[i * N_CHANNELS + c] as f64).collect();
+        for c in 0..N_KINEMATIC {
+            let v: Vec<f64> = (0..w.len()).map(|i| f[i * N_KINEMATIC + c] as f64).collect();
             let m = v.iter().sum::<f64>() / v.len() as f64;
             let sd = (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64).sqrt();
             assert!(

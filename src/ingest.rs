@@ -34,28 +34,33 @@
 //! (the default) a stream uses AOA_SSA if one arrives within `ingest.stale_s` of its first
 //! ATTITUDE, and derived air data otherwise; the choice holds until the stream restarts.
 //!
-//! # Native replay frame (version 1), 116 bytes, little-endian
+//! # Native replay frame (version 2), 148 bytes, little-endian
 //!
 //! ```text
 //! offset size field
 //! 0      2    magic b"DM"
-//! 2      1    version (1)
+//! 2      1    version (2)
 //! 3      1    flags (0)
 //! 4      8    time, s (f64)
-//! 12     104  the 13 channels in telemetry order and units (f64 each)
+//! 12     104  the 13 kinematic channels in telemetry order and units (f64 each)
+//! 116    32   the 4 command channels (f64 each; NaN: not known)
 //! ```
+//!
+//! Version 1 frames (116 bytes: no commands) are still read, their commands not known.
 
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MavHeader, MavlinkVersion, Message};
 
-use crate::telemetry::{Channel, N_CHANNELS, Sample};
+use crate::telemetry::{Channel, N_CHANNELS, N_KINEMATIC, Sample, kinematic_finite};
 
 /// Native frame magic.
 pub const NATIVE_MAGIC: [u8; 2] = *b"DM";
-/// Native frame version.
-pub const NATIVE_VERSION: u8 = 1;
+/// Native frame version written.
+pub const NATIVE_VERSION: u8 = 2;
 /// Native frame length.
 pub const NATIVE_LEN: usize = 12 + 8 * N_CHANNELS;
+/// Length of a version 1 native frame (no commands), still read.
+pub const NATIVE_V1_LEN: usize = 12 + 8 * N_KINEMATIC;
 
 /// What was rejected, by kind. Every datagram and frame lands in exactly one counter.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -952,7 +957,15 @@ pub const MAX_TELEMETRY_T_S: f64 = 1e9;
 /// Decode a native replay frame, counting what is wrong with a bad one.
 pub fn decode_native(buf: &[u8], counters: &mut Counters) -> Option<(f64, Sample)> {
     counters.datagrams += 1;
-    if buf.len() != NATIVE_LEN || buf[..2] != NATIVE_MAGIC || buf[2] != NATIVE_VERSION {
+    let channels = match (buf.len(), buf.get(2)) {
+        (NATIVE_LEN, Some(&NATIVE_VERSION)) => N_CHANNELS,
+        (NATIVE_V1_LEN, Some(1)) => N_KINEMATIC,
+        _ => {
+            counters.bad_native += 1;
+            return None;
+        }
+    };
+    if buf[..2] != NATIVE_MAGIC {
         counters.bad_native += 1;
         return None;
     }
@@ -962,11 +975,12 @@ pub fn decode_native(buf: &[u8], counters: &mut Counters) -> Option<(f64, Sample
         f64::from_le_bytes(b)
     };
     let t = f(4);
-    let mut s = [0.0; N_CHANNELS];
-    for (k, v) in s.iter_mut().enumerate() {
+    let mut s = [f64::NAN; N_CHANNELS];
+    for (k, v) in s[..channels].iter_mut().enumerate() {
         *v = f(12 + 8 * k);
     }
-    if !t.is_finite() || !finite(s) {
+    // Commands may be NaN (not known); a command that is infinite is not a command.
+    if !t.is_finite() || !kinematic_finite(&s) || s.iter().any(|v| v.is_infinite()) {
         counters.non_finite += 1;
         return None;
     }
@@ -1153,7 +1167,7 @@ impl Assembler {
         Assembler {
             stale_s,
             air_data: AirDataMode::Auto,
-            latest: [0.0; N_CHANNELS],
+            latest: crate::telemetry::sample_of([0.0; N_KINEMATIC]),
             heard: [None; 5],
             last_t: None,
             since_attitude: [false; 5],

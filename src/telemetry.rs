@@ -1,8 +1,14 @@
-//! The 13 kinematic channels of the paper's Table 1 (right): their names, units and order.
+//! The 13 kinematic channels of the paper's Table 1 (right), and the autopilot's four
+//! commands beside them: their names, units and order.
 //!
 //! This is the shared vocabulary of every part: the simulator produces these channels, the
 //! feature code consumes them, the model file names them, and ingest maps MAVLink fields onto
 //! them. The order of [`Channel::ALL`] is the column order of every sample, CSV file and model.
+//!
+//! The first [`N_KINEMATIC`] channels ([`Channel::KINEMATIC`]) are the paper's. The last
+//! [`N_COMMANDS`] ([`Channel::COMMANDS`]) are what the autopilot commands of its surfaces and
+//! throttle (SERVO_OUTPUT_RAW), as percent of each output's throw: a model may use them or not
+//! ([`crate::features::ChannelSet`]). A sample whose commands are not known carries NaN there.
 //!
 //! It also owns [`Flight`], a uniformly sampled record of the channels, and its CSV form;
 //! [`DamageCase`], the classes the monitor tells apart (the model's class order, the names in
@@ -12,11 +18,134 @@ use std::fmt;
 use std::io::{self, BufRead, Write};
 use std::str::FromStr;
 
-/// Number of kinematic channels.
-pub const N_CHANNELS: usize = 13;
+/// Number of kinematic channels (the paper's Table 1).
+pub const N_KINEMATIC: usize = 13;
 
-/// One sample of all channels, in [`Channel::ALL`] order and in the units of [`Channel::unit`].
+/// Number of command channels (aileron, elevator, rudder, throttle).
+pub const N_COMMANDS: usize = 4;
+
+/// Number of channels in a [`Sample`]: the kinematic ones, then the commands.
+pub const N_CHANNELS: usize = N_KINEMATIC + N_COMMANDS;
+
+/// One sample of all channels, in [`Channel::ALL`] order and in the units of [`Channel::unit`];
+/// NaN in the command channels when the commands are not known.
 pub type Sample = [f64; N_CHANNELS];
+
+/// One autopilot output (a servo or ESC channel) and how its pulse width maps onto a command
+/// channel: ArduPilot's `SERVOn_MIN`, `SERVOn_TRIM`, `SERVOn_MAX` and `SERVOn_REVERSED`.
+///
+/// A surface's command is its percent of throw from trim, toward `max_us` (+100 %) or
+/// `min_us` (-100 %); a throttle, whose trim is its minimum, 0-100 % of its range. `reversed`
+/// flips the sign, so + is always the sense of [`Channel::COMMANDS`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoOutput {
+    /// Output number as the autopilot counts them (SERVO_OUTPUT_RAW's servo1_raw is 1), 1-16.
+    pub output: u8,
+    /// Pulse width at the lower end of the output's throw, microseconds.
+    pub min_us: u16,
+    /// Pulse width at trim (a throttle: its minimum), microseconds.
+    pub trim_us: u16,
+    /// Pulse width at the upper end, microseconds.
+    pub max_us: u16,
+    /// The output moves the other way (ArduPilot's `SERVOn_REVERSED`).
+    #[serde(default)]
+    pub reversed: bool,
+}
+
+impl ServoOutput {
+    /// ArduPlane's default outputs for [`Channel::COMMANDS`] in order: aileron on output 1,
+    /// elevator on 2, rudder on 4, throttle on 3; 1100-1900 us, surfaces trimmed at 1500,
+    /// the throttle at its minimum.
+    pub const ARDUPLANE: [ServoOutput; N_COMMANDS] = [
+        ServoOutput::surface(1),
+        ServoOutput::surface(2),
+        ServoOutput::surface(4),
+        ServoOutput {
+            output: 3,
+            min_us: 1100,
+            trim_us: 1100,
+            max_us: 1900,
+            reversed: false,
+        },
+    ];
+
+    const fn surface(output: u8) -> ServoOutput {
+        ServoOutput {
+            output,
+            min_us: 1100,
+            trim_us: 1500,
+            max_us: 1900,
+            reversed: false,
+        }
+    }
+
+    /// What is wrong with the mapping, if anything.
+    pub fn problem(&self) -> Option<String> {
+        if !(1..=16).contains(&self.output) {
+            return Some(format!("output {} must be 1 to 16", self.output));
+        }
+        if !(self.min_us <= self.trim_us && self.trim_us <= self.max_us && self.min_us < self.max_us)
+        {
+            return Some(format!(
+                "output {}: min {} us, trim {} us, max {} us must be in that order, min below max",
+                self.output, self.min_us, self.trim_us, self.max_us
+            ));
+        }
+        None
+    }
+
+    /// The command, percent, of a pulse width; NaN for 0 and 65535 (an output that is not
+    /// driven, as SERVO_OUTPUT_RAW reports it).
+    pub fn percent(&self, pwm_us: u16) -> f64 {
+        if pwm_us == 0 || pwm_us == u16::MAX {
+            return f64::NAN;
+        }
+        let d = f64::from(pwm_us) - f64::from(self.trim_us);
+        let span = if d >= 0.0 {
+            self.max_us - self.trim_us
+        } else {
+            self.trim_us - self.min_us
+        };
+        let pct = if span == 0 {
+            0.0
+        } else {
+            100.0 * d / f64::from(span)
+        };
+        if self.reversed { -pct } else { pct }
+    }
+
+    /// The pulse width of a command, percent (the inverse of [`ServoOutput::percent`], to the
+    /// nearest microsecond, within `min_us..=max_us`).
+    pub fn pwm_us(&self, percent: f64) -> u16 {
+        let pct = if self.reversed { -percent } else { percent };
+        let span = if pct >= 0.0 {
+            self.max_us - self.trim_us
+        } else {
+            self.trim_us - self.min_us
+        };
+        (f64::from(self.trim_us) + pct / 100.0 * f64::from(span))
+            .round()
+            .clamp(f64::from(self.min_us), f64::from(self.max_us)) as u16
+    }
+}
+
+/// Whether a sample's commands are known (all four finite).
+pub fn has_commands(s: &Sample) -> bool {
+    s[N_KINEMATIC..].iter().all(|v| v.is_finite())
+}
+
+/// Whether a sample's kinematic channels are all finite.
+pub fn kinematic_finite(s: &Sample) -> bool {
+    s[..N_KINEMATIC].iter().all(|v| v.is_finite())
+}
+
+/// A sample from its kinematic channels, the commands unknown (NaN).
+pub fn sample_of(kinematic: [f64; N_KINEMATIC]) -> Sample {
+    let mut s = [f64::NAN; N_CHANNELS];
+    s[..N_KINEMATIC].copy_from_slice(&kinematic);
+    s
+}
 
 /// A kinematic channel of the paper's Table 1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -47,6 +176,14 @@ pub enum Channel {
     Q,
     /// Body yaw rate r, degrees per second.
     R,
+    /// Aileron command, percent of the output's throw from trim (+ rolls right).
+    AileronCommand,
+    /// Elevator command, percent of the output's throw from trim (+ pitches up).
+    ElevatorCommand,
+    /// Rudder command, percent of the output's throw from trim (+ yaws right).
+    RudderCommand,
+    /// Throttle command, percent of the output's range above its minimum.
+    ThrottleCommand,
 }
 
 impl Channel {
@@ -65,7 +202,38 @@ impl Channel {
         Channel::P,
         Channel::Q,
         Channel::R,
+        Channel::AileronCommand,
+        Channel::ElevatorCommand,
+        Channel::RudderCommand,
+        Channel::ThrottleCommand,
     ];
+
+    /// The paper's 13 kinematic channels, in column order (the first of [`Channel::ALL`]).
+    pub const KINEMATIC: [Channel; N_KINEMATIC] = {
+        let mut k = [Channel::Longitude; N_KINEMATIC];
+        let mut i = 0;
+        while i < N_KINEMATIC {
+            k[i] = Channel::ALL[i];
+            i += 1;
+        }
+        k
+    };
+
+    /// The autopilot's commands, in column order (the last of [`Channel::ALL`]).
+    pub const COMMANDS: [Channel; N_COMMANDS] = {
+        let mut k = [Channel::AileronCommand; N_COMMANDS];
+        let mut i = 0;
+        while i < N_COMMANDS {
+            k[i] = Channel::ALL[N_KINEMATIC + i];
+            i += 1;
+        }
+        k
+    };
+
+    /// Whether this is one of the autopilot's commands rather than a kinematic channel.
+    pub const fn is_command(self) -> bool {
+        self.index() >= N_KINEMATIC
+    }
 
     /// Column index of this channel in a [`Sample`].
     pub const fn index(self) -> usize {
@@ -88,6 +256,10 @@ impl Channel {
             Channel::P => "p_dps",
             Channel::Q => "q_dps",
             Channel::R => "r_dps",
+            Channel::AileronCommand => "aileron_cmd_pct",
+            Channel::ElevatorCommand => "elevator_cmd_pct",
+            Channel::RudderCommand => "rudder_cmd_pct",
+            Channel::ThrottleCommand => "throttle_cmd_pct",
         }
     }
 
@@ -104,6 +276,10 @@ impl Channel {
             | Channel::Pitch
             | Channel::Yaw => "deg",
             Channel::P | Channel::Q | Channel::R => "deg/s",
+            Channel::AileronCommand
+            | Channel::ElevatorCommand
+            | Channel::RudderCommand
+            | Channel::ThrottleCommand => "%",
         }
     }
 
@@ -123,6 +299,10 @@ impl Channel {
             Channel::P => "roll angular velocity",
             Channel::Q => "pitch angular velocity",
             Channel::R => "yaw angular velocity",
+            Channel::AileronCommand => "aileron command",
+            Channel::ElevatorCommand => "elevator command",
+            Channel::RudderCommand => "rudder command",
+            Channel::ThrottleCommand => "throttle command",
         }
     }
 
@@ -138,17 +318,27 @@ impl fmt::Display for Channel {
     }
 }
 
-/// The CSV header of a flight file: time, then every channel in column order.
+/// The CSV header of a flight file: time, then the kinematic channels in column order.
 pub fn csv_header() -> String {
+    header_of(&Channel::KINEMATIC)
+}
+
+/// The CSV header of a flight file that carries the autopilot's commands: [`csv_header`], then
+/// the command channels.
+pub fn csv_header_with_commands() -> String {
+    header_of(&Channel::ALL)
+}
+
+fn header_of(channels: &[Channel]) -> String {
     let mut h = String::from("t_s");
-    for c in Channel::ALL {
+    for c in channels {
         h.push(',');
         h.push_str(c.name());
     }
     h
 }
 
-/// A uniformly sampled record of the 13 channels.
+/// A uniformly sampled record of the channels.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Flight {
     /// Sample rate in hertz.
@@ -212,7 +402,26 @@ impl Flight {
         self.samples.iter().map(|s| s[c.index()]).collect()
     }
 
-    /// Write the flight as CSV with the [`csv_header`] header.
+    /// Whether two flights are the same bit for bit (commands not known, NaN, compare equal
+    /// to each other, which `==` on the numbers does not).
+    pub fn same_bits(&self, other: &Flight) -> bool {
+        self.rate_hz.to_bits() == other.rate_hz.to_bits()
+            && self.t0_s.to_bits() == other.t0_s.to_bits()
+            && self.samples.len() == other.samples.len()
+            && self
+                .samples
+                .iter()
+                .zip(&other.samples)
+                .all(|(a, b)| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()))
+    }
+
+    /// Whether every sample carries the autopilot's commands.
+    pub fn has_commands(&self) -> bool {
+        !self.samples.is_empty() && self.samples.iter().all(has_commands)
+    }
+
+    /// Write the flight as CSV: with the [`csv_header_with_commands`] header when every sample
+    /// carries the commands ([`Flight::has_commands`]), else with [`csv_header`].
     ///
     /// Values are written with Rust's shortest round-trip formatting, so reading the file back
     /// gives the same numbers bit for bit.
@@ -220,10 +429,20 @@ impl Flight {
     /// # Errors
     /// Any error of the writer.
     pub fn write_csv<W: Write>(&self, mut w: W) -> io::Result<()> {
-        writeln!(w, "{}", csv_header())?;
+        let commands = self.has_commands();
+        let n = if commands { N_CHANNELS } else { N_KINEMATIC };
+        writeln!(
+            w,
+            "{}",
+            if commands {
+                csv_header_with_commands()
+            } else {
+                csv_header()
+            }
+        )?;
         for (i, s) in self.samples.iter().enumerate() {
             write!(w, "{}", self.time_s(i))?;
-            for v in s {
+            for v in &s[..n] {
                 write!(w, ",{v}")?;
             }
             writeln!(w)?;
@@ -231,8 +450,8 @@ impl Flight {
         w.flush()
     }
 
-    /// Read a flight CSV written by [`Flight::write_csv`] (or any file with the same header and
-    /// uniformly spaced times).
+    /// Read a flight CSV written by [`Flight::write_csv`] (or any file with one of its two
+    /// headers and uniformly spaced times). Without the command columns the commands are NaN.
     ///
     /// # Errors
     /// [`CsvError`] naming the line and the problem: a wrong header, a wrong field count, a
@@ -245,12 +464,16 @@ impl Flight {
             Some(h) => h?,
         };
         let header = header.trim_end_matches('\r').trim_start_matches('\u{feff}');
-        if header != expected {
+        let n = if header == expected {
+            N_KINEMATIC
+        } else if header == csv_header_with_commands() {
+            N_CHANNELS
+        } else {
             return Err(CsvError::Header {
                 found: header.to_string(),
-                expected,
+                expected: format!("{expected}` or `{}", csv_header_with_commands()),
             });
-        }
+        };
         let mut times = Vec::new();
         let mut samples = Vec::new();
         for (i, line) in lines.enumerate() {
@@ -261,11 +484,11 @@ impl Flight {
                 continue;
             }
             let mut fields = line.split(',');
-            let mut row = [0.0f64; N_CHANNELS + 1];
-            for (k, slot) in row.iter_mut().enumerate() {
+            let mut row = [f64::NAN; N_CHANNELS + 1];
+            for (k, slot) in row[..=n].iter_mut().enumerate() {
                 let f = fields.next().ok_or_else(|| CsvError::Line {
                     line: line_no,
-                    problem: format!("{} fields, expected {}", k, N_CHANNELS + 1),
+                    problem: format!("{} fields, expected {}", k, n + 1),
                 })?;
                 let v: f64 = f.trim().parse().map_err(|_| CsvError::Line {
                     line: line_no,
@@ -282,7 +505,7 @@ impl Flight {
             if fields.next().is_some() {
                 return Err(CsvError::Line {
                     line: line_no,
-                    problem: format!("more than {} fields", N_CHANNELS + 1),
+                    problem: format!("more than {} fields", n + 1),
                 });
             }
             times.push(row[0]);
@@ -488,6 +711,57 @@ mod tests {
             csv_header(),
             "t_s,longitude_deg,latitude_deg,altitude_ft,eas_kt,alpha_deg,beta_deg,gamma_deg,roll_deg,pitch_deg,yaw_deg,p_dps,q_dps,r_dps"
         );
+        assert_eq!(
+            csv_header_with_commands(),
+            format!(
+                "{},aileron_cmd_pct,elevator_cmd_pct,rudder_cmd_pct,throttle_cmd_pct",
+                csv_header()
+            )
+        );
+        for (k, c) in Channel::KINEMATIC.into_iter().enumerate() {
+            assert_eq!(c.index(), k);
+            assert!(!c.is_command());
+        }
+        for (k, c) in Channel::COMMANDS.into_iter().enumerate() {
+            assert_eq!(c.index(), N_KINEMATIC + k);
+            assert!(c.is_command());
+        }
+    }
+
+    #[test]
+    fn csv_carries_the_commands_only_when_every_sample_has_them() {
+        let mut f = Flight {
+            rate_hz: 50.0,
+            t0_s: 1.0,
+            samples: (0..4)
+                .map(|i| {
+                    let mut s = sample_of([i as f64 + 0.25; N_KINEMATIC]);
+                    for (k, v) in s[N_KINEMATIC..].iter_mut().enumerate() {
+                        *v = -12.5 + (i * 4 + k) as f64;
+                    }
+                    s
+                })
+                .collect(),
+        };
+        let mut buf = Vec::new();
+        f.write_csv(&mut buf).unwrap();
+        assert!(String::from_utf8_lossy(&buf).starts_with(&csv_header_with_commands()));
+        assert_eq!(Flight::read_csv(&buf[..]).unwrap().samples, f.samples);
+        // One sample without commands: the file has none, and reads back with NaN there.
+        f.samples[2][N_KINEMATIC + 1] = f64::NAN;
+        let mut buf = Vec::new();
+        f.write_csv(&mut buf).unwrap();
+        let text = String::from_utf8_lossy(&buf);
+        assert_eq!(text.lines().next(), Some(csv_header().as_str()));
+        let g = Flight::read_csv(&buf[..]).unwrap();
+        assert!(!g.has_commands() && g.samples.iter().all(|s| !has_commands(s)));
+        for (a, b) in f.samples.iter().zip(&g.samples) {
+            assert_eq!(a[..N_KINEMATIC], b[..N_KINEMATIC]);
+        }
+        // A command column that is not a number is refused like any other.
+        let bad = format!("{}\n0{}\n", csv_header_with_commands(), ",1".repeat(16) + ",x");
+        let e = Flight::read_csv(bad.as_bytes()).unwrap_err();
+        assert!(e.to_string().contains("field 18"), "{e}");
     }
 
     #[test]
@@ -499,7 +773,7 @@ mod tests {
                 .map(|i| {
                     let mut s = [0.0; N_CHANNELS];
                     for (k, v) in s.iter_mut().enumerate() {
-                        *v = (i * 13 + k) as f64 * 0.1 + 1.0 / 3.0;
+                        *v = (i * N_CHANNELS + k) as f64 * 0.1 + 1.0 / 3.0;
                     }
                     s
                 })

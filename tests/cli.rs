@@ -1,7 +1,7 @@
 // The lean build runs fewer tests, so some helpers go unused there.
 #![cfg_attr(not(feature = "sim"), allow(unused_imports, dead_code))]
 
-use damage_monitor::telemetry::{Flight, csv_header};
+use damage_monitor::telemetry::{Flight, csv_header_with_commands};
 
 use crate::util::{Dir, run, stderr, stdout};
 
@@ -21,7 +21,7 @@ fn sim_writes_1601_samples_with_the_documented_header_and_prints_the_design_poin
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = std::fs::read_to_string(&out).unwrap();
-    assert_eq!(text.lines().next().unwrap(), csv_header());
+    assert_eq!(text.lines().next().unwrap(), csv_header_with_commands());
     let f = Flight::read_csv(text.as_bytes()).unwrap();
     assert_eq!(f.samples.len(), 1601);
     assert!((f.rate_hz - 200.0).abs() < 1e-6);
@@ -282,7 +282,7 @@ fn sim_and_survey_fly_the_closed_loop_scenario() {
     }
     let text = std::fs::read_to_string(&a).unwrap();
     assert_eq!(text, std::fs::read_to_string(&b).unwrap());
-    assert_eq!(text.lines().next().unwrap(), csv_header());
+    assert_eq!(text.lines().next().unwrap(), csv_header_with_commands());
     let f = Flight::read_csv(text.as_bytes()).unwrap();
     assert_eq!(f.samples.len(), 90 * 50 + 1);
     // Bad input is refused, named, with exit 64.

@@ -86,7 +86,9 @@ proptest! {
         for (k, d) in ds.iter().enumerate() {
             let c0 = p.counters;
             p.datagram(d, |_| {}, |t, s, _| {
-                assert!(t.is_finite() && s.iter().all(|v| v.is_finite()));
+                // Commands not known are NaN; nothing else may be.
+                assert!(t.is_finite() && damage_monitor::telemetry::kinematic_finite(s));
+                assert!(s.iter().all(|v| !v.is_infinite()));
             });
             let c = p.counters;
             let bad = (c.garbage_bytes - c0.garbage_bytes) + (c.bad_crc - c0.bad_crc)

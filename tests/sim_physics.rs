@@ -341,7 +341,7 @@ fn every_input_measurably_changes_the_trajectory() {
         let f = fly(DesignPoint::from_array(&a), DamageCase::Nominal);
         // Largest change of any channel, relative to that channel's spread in the base flight.
         let mut worst = 0.0f64;
-        for c in damage_monitor::telemetry::Channel::ALL {
+        for c in damage_monitor::telemetry::Channel::KINEMATIC {
             let (x, y) = (f0.column(c), f.column(c));
             let spread = x
                 .iter()
@@ -510,8 +510,9 @@ fn the_paper_protocol_flights_are_unchanged_by_the_closed_loop_scenario() {
     let sum = |seed: u64, case: DamageCase| {
         let f = fly(DesignPoint::from_seed(seed), case);
         let mut h = crc32fast::Hasher::new();
+        // The kinematic channels (the commands beside them came later).
         for s in &f.samples {
-            for v in s {
+            for v in &s[..damage_monitor::telemetry::N_KINEMATIC] {
                 h.update(&v.to_le_bytes());
             }
         }

@@ -9,13 +9,15 @@
 //! 10      2     flags, u16 little-endian, zero
 //! 12      8     payload length in bytes, u64 little-endian
 //! 20      4     CRC-32 (IEEE 802.3, as zlib's crc32) of the payload bytes, u32 little-endian
-//! 24      n     payload: the [`Model`] encoded with postcard; in version 4, followed by its
-//!               `Option<Envelope>` (postcard)
+//! 24      n     payload: the [`Model`] encoded with postcard; in versions 4 and 5, followed
+//!               by its `Option<Envelope>` (postcard); in version 5, then by the command
+//!               channels' window and recent scales (`[f32; 4]` twice, postcard)
 //! ```
 //!
 //! A model without an envelope and with a feature kind version 3 knew is written as version 3,
-//! byte for byte as before envelopes existed, so the shipped paper models are unchanged; any
-//! other as version 4. Both are read.
+//! byte for byte as before envelopes existed, so the shipped paper models are unchanged; one
+//! that reads the autopilot's commands ([`ChannelSet::WithCommands`], named in its channel
+//! list) as version 5; any other as version 4. All three are read.
 //!
 //! # Warning: do not reorder fields
 //!
@@ -35,14 +37,17 @@ use super::envelope::{Envelope, EnvelopeStats};
 use super::forest::Forest;
 use super::pca::Projection;
 use super::rule::Rule;
-use crate::features::FeatureSpec;
+use crate::features::{ChannelSet, FeatureSpec};
 use crate::telemetry::DamageCase;
-use crate::telemetry::{Channel, N_CHANNELS};
+use crate::telemetry::{N_COMMANDS, N_KINEMATIC};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"DMGMODEL";
-/// Version of the layout and of the payload's field order: models with an [`Envelope`].
-pub const FORMAT_VERSION: u16 = 4;
+/// Version of the layout and of the payload's field order: models that read the commands.
+pub const FORMAT_VERSION: u16 = 5;
+/// The version of models of the kinematic channels with an [`Envelope`] or the flight
+/// features (still written and read).
+pub const FORMAT_VERSION_KINEMATIC: u16 = 4;
 /// The version of models without an envelope (still written and read).
 pub const FORMAT_VERSION_NO_ENVELOPE: u16 = 3;
 /// Header length in bytes.
@@ -132,7 +137,9 @@ pub struct Model {
     pub window_s: f64,
     /// Scoring period, s (0.05: 20 Hz).
     pub tick_period_s: f64,
-    /// Window -> features.
+    /// Window -> features (encoded as before the command channels existed, see
+    /// [`wire_features`]).
+    #[serde(with = "wire_features")]
     pub features: FeatureSpec,
     /// Features -> principal component scores.
     pub projection: Projection,
@@ -149,6 +156,63 @@ pub struct Model {
     /// The nominal envelope (format version 4; encoded after the rest, see the module docs).
     #[serde(skip)]
     pub envelope: Option<Envelope>,
+}
+
+/// The payload's encoding of a [`FeatureSpec`]: its fields in their order of format versions
+/// 3 and 4, the scales of the kinematic channels only. The channel set and the commands' scales
+/// are not in it: a version 5 file gives them after the envelope; decoded, a spec reads the
+/// kinematic channels with unit scales for the commands.
+mod wire_features {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    use crate::features::{ChannelSet, FeatureKind, FeatureSpec};
+    use crate::telemetry::{N_CHANNELS, N_KINEMATIC};
+
+    #[derive(Serialize, Deserialize)]
+    struct Wire {
+        kind: FeatureKind,
+        window_samples: usize,
+        scales: [f32; N_KINEMATIC],
+        recent_samples: usize,
+        recent_weight: f32,
+        recent_scales: [f32; N_KINEMATIC],
+        long_stride: usize,
+    }
+
+    fn kinematic(v: &[f32; N_CHANNELS]) -> [f32; N_KINEMATIC] {
+        std::array::from_fn(|k| v[k])
+    }
+
+    fn widened(v: [f32; N_KINEMATIC]) -> [f32; N_CHANNELS] {
+        std::array::from_fn(|k| if k < N_KINEMATIC { v[k] } else { 1.0 })
+    }
+
+    pub fn serialize<S: Serializer>(f: &FeatureSpec, s: S) -> Result<S::Ok, S::Error> {
+        Wire {
+            kind: f.kind,
+            window_samples: f.window_samples,
+            scales: kinematic(&f.scales),
+            recent_samples: f.recent_samples,
+            recent_weight: f.recent_weight,
+            recent_scales: kinematic(&f.recent_scales),
+            long_stride: f.long_stride,
+        }
+        .serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<FeatureSpec, D::Error> {
+        let w = Wire::deserialize(d)?;
+        Ok(FeatureSpec {
+            kind: w.kind,
+            window_samples: w.window_samples,
+            scales: widened(w.scales),
+            recent_samples: w.recent_samples,
+            recent_weight: w.recent_weight,
+            recent_scales: widened(w.recent_scales),
+            long_stride: w.long_stride,
+            channels: ChannelSet::Kinematic,
+        })
+    }
 }
 
 /// What is wrong with a window, tick period and sample rate, if anything: the scorer scores
@@ -193,7 +257,7 @@ pub enum LoadError {
     },
     /// A format this build does not read.
     #[error(
-        "model file format version {found}; this build reads versions {FORMAT_VERSION_NO_ENVELOPE} and {FORMAT_VERSION}"
+        "model file format version {found}; this build reads versions {FORMAT_VERSION_NO_ENVELOPE} to {FORMAT_VERSION}"
     )]
     UnsupportedVersion {
         /// The version found.
@@ -229,9 +293,9 @@ pub enum LoadError {
     Invalid(String),
 }
 
-/// This build's channels as the model records them.
-pub fn channel_infos() -> Vec<ChannelInfo> {
-    Channel::ALL
+/// The channels of a set as the model records them.
+pub fn channel_infos(set: ChannelSet) -> Vec<ChannelInfo> {
+    set.channels()
         .iter()
         .map(|c| ChannelInfo {
             name: c.name().to_string(),
@@ -254,7 +318,7 @@ impl Model {
     /// # Errors
     /// [`LoadError::ChannelMismatch`], [`LoadError::ClassMismatch`] or [`LoadError::Invalid`].
     pub fn validate(&self) -> Result<(), LoadError> {
-        let want = channel_infos();
+        let want = channel_infos(self.features.channels);
         if self.channels != want {
             let found: Vec<String> = self
                 .channels
@@ -265,7 +329,7 @@ impl Model {
                 "file has {} channels {:?}, this build expects {} in the order {:?}",
                 found.len(),
                 found,
-                N_CHANNELS,
+                want.len(),
                 want.iter().map(|c| c.name.as_str()).collect::<Vec<_>>()
             )));
         }
@@ -346,18 +410,25 @@ impl Model {
     /// Never for a model built by this crate (postcard encoding of these types cannot fail).
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut payload = postcard::to_allocvec(self).expect("postcard encodes the model");
-        // Version 3 only for what a version-3 reader understands: no envelope, no feature kind
-        // newer than it.
-        let v3 =
-            self.envelope.is_none() && self.features.kind != crate::features::FeatureKind::Flight;
-        let version = if v3 {
-            FORMAT_VERSION_NO_ENVELOPE
-        } else {
+        let commands = self.features.channels.commands();
+        let version = self.format_version();
+        if version != FORMAT_VERSION_NO_ENVELOPE {
             payload.extend(
                 postcard::to_allocvec(&self.envelope).expect("postcard encodes the envelope"),
             );
-            FORMAT_VERSION
-        };
+            if commands {
+                let tail = |v: &[f32]| -> [f32; N_COMMANDS] {
+                    std::array::from_fn(|k| v[N_KINEMATIC + k])
+                };
+                let scales = (
+                    tail(&self.features.scales),
+                    tail(&self.features.recent_scales),
+                );
+                payload.extend(
+                    postcard::to_allocvec(&scales).expect("postcard encodes the command scales"),
+                );
+            }
+        }
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
         out.extend_from_slice(&MAGIC);
         out.extend_from_slice(&version.to_le_bytes());
@@ -366,6 +437,20 @@ impl Model {
         out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
         out.extend_from_slice(&payload);
         out
+    }
+
+    /// The format version [`Model::to_bytes`] writes: the oldest whose reader understands the
+    /// model (3: no envelope, no feature kind newer than it; 5: reads the commands; else 4).
+    pub fn format_version(&self) -> u16 {
+        if self.features.channels.commands() {
+            FORMAT_VERSION
+        } else if self.envelope.is_none()
+            && self.features.kind != crate::features::FeatureKind::Flight
+        {
+            FORMAT_VERSION_NO_ENVELOPE
+        } else {
+            FORMAT_VERSION_KINEMATIC
+        }
     }
 
     /// Decode and validate a model file.
@@ -389,7 +474,7 @@ impl Model {
             return Err(LoadError::BadMagic { found });
         }
         let version = u16::from_le_bytes([bytes[8], bytes[9]]);
-        if version != FORMAT_VERSION && version != FORMAT_VERSION_NO_ENVELOPE {
+        if !(FORMAT_VERSION_NO_ENVELOPE..=FORMAT_VERSION).contains(&version) {
             return Err(LoadError::UnsupportedVersion { found: version });
         }
         let mut len8 = [0u8; 8];
@@ -414,11 +499,31 @@ impl Model {
         }
         let (mut model, rest): (Model, &[u8]) =
             postcard::take_from_bytes(payload).map_err(|e| LoadError::Decode(e.to_string()))?;
-        let rest = if version == FORMAT_VERSION {
+        let rest = if version >= FORMAT_VERSION_KINEMATIC {
             let (e, rest): (Option<Envelope>, &[u8]) = postcard::take_from_bytes(rest)
                 .map_err(|e| LoadError::Decode(format!("envelope: {e}")))?;
             model.envelope = e;
             rest
+        } else {
+            rest
+        };
+        // The channel list says which set the model reads; only version 5 reads commands.
+        let with_commands = version == FORMAT_VERSION
+            && model.channels == channel_infos(ChannelSet::WithCommands);
+        let rest = if with_commands {
+            type Scales = ([f32; N_COMMANDS], [f32; N_COMMANDS]);
+            let ((window, recent), rest): (Scales, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("command scales: {e}")))?;
+            model.features.channels = ChannelSet::WithCommands;
+            model.features.scales[N_KINEMATIC..].copy_from_slice(&window);
+            model.features.recent_scales[N_KINEMATIC..].copy_from_slice(&recent);
+            rest
+        } else if version == FORMAT_VERSION {
+            return Err(LoadError::ChannelMismatch(format!(
+                "a version {FORMAT_VERSION} file reads the autopilot's commands, but its {} channels are not this build's {}",
+                model.channels.len(),
+                channel_infos(ChannelSet::WithCommands).len()
+            )));
         } else {
             rest
         };
@@ -525,7 +630,7 @@ mod tests {
             ticks: 10,
         });
         let b4 = e.to_bytes();
-        assert_eq!(u16::from_le_bytes([b4[8], b4[9]]), FORMAT_VERSION);
+        assert_eq!(u16::from_le_bytes([b4[8], b4[9]]), FORMAT_VERSION_KINEMATIC);
         assert_eq!(Model::from_bytes(&b4).unwrap(), e);
         // A version-3 header on a payload with an envelope: bytes left over, refused.
         let mut wrong = b4.clone();
@@ -536,12 +641,63 @@ mod tests {
         let mut f = m.clone();
         f.features.kind = crate::features::FeatureKind::Flight;
         let bf = f.to_bytes();
-        assert_eq!(u16::from_le_bytes([bf[8], bf[9]]), FORMAT_VERSION);
+        assert_eq!(u16::from_le_bytes([bf[8], bf[9]]), FORMAT_VERSION_KINEMATIC);
         assert_eq!(Model::from_bytes(&bf).unwrap(), f);
+        assert_eq!(f.format_version(), FORMAT_VERSION_KINEMATIC);
         // An envelope that does not fit the projection.
         e.envelope.as_mut().unwrap().inv_sd.pop();
         let err = Model::from_bytes(&e.to_bytes()).unwrap_err().to_string();
         assert!(err.contains("component spreads"), "{err}");
+    }
+
+    /// A model that reads the commands is version 5: its channel list names them and their
+    /// scales follow the envelope; with either part missing or altered it is refused.
+    #[test]
+    fn a_model_that_reads_the_commands_is_version_5_and_keeps_their_scales() {
+        use super::*;
+        use crate::telemetry::N_CHANNELS;
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-bank45.bin");
+        let m = Model::from_bytes(&std::fs::read(path).unwrap()).unwrap();
+        assert_eq!(m.features.channels, ChannelSet::Kinematic);
+        assert_eq!(m.channels.len(), N_KINEMATIC);
+        // Widen the model to the commands: features grow by four channels a sample.
+        let mut c = m.clone();
+        c.features.channels = ChannelSet::WithCommands;
+        c.channels = channel_infos(ChannelSet::WithCommands);
+        for k in 0..N_COMMANDS {
+            c.features.scales[N_KINEMATIC + k] = 1.5 + k as f32;
+            c.features.recent_scales[N_KINEMATIC + k] = 0.25 * (1 + k) as f32;
+        }
+        let n = c.features.n_features();
+        assert_eq!(n, m.features.n_features() / N_KINEMATIC * N_CHANNELS);
+        let k = m.projection.n_components();
+        let mut basis = vec![0.0f32; k * n];
+        for i in 0..k {
+            basis[i * n + i] = 1.0;
+        }
+        c.projection = crate::model::pca::Projection::new(vec![0.0; n], basis, k, n).unwrap();
+        let b = c.to_bytes();
+        assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION);
+        let back = Model::from_bytes(&b).unwrap();
+        assert_eq!(back, c);
+        assert_eq!(back.features.scales[N_KINEMATIC + 3], 4.5);
+        assert_eq!(back.features.recent_scales[N_KINEMATIC + 1], 0.5);
+        // The same payload under a version-4 header: the command scales are left over.
+        let mut v4 = b.clone();
+        v4[8..10].copy_from_slice(&FORMAT_VERSION_KINEMATIC.to_le_bytes());
+        let err = Model::from_bytes(&v4).unwrap_err().to_string();
+        assert!(err.contains("32 bytes after the model"), "{err}");
+        // A version-5 header on a kinematic model: refused, naming the channels.
+        let k = m.to_bytes();
+        let mut payload = k[HEADER_LEN..].to_vec();
+        payload.push(0); // no envelope
+        let mut wrong = k[..HEADER_LEN].to_vec();
+        wrong[8..10].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+        wrong[12..20].copy_from_slice(&(payload.len() as u64).to_le_bytes());
+        wrong[20..24].copy_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        wrong.extend(payload);
+        let err = Model::from_bytes(&wrong).unwrap_err().to_string();
+        assert!(err.contains("commands"), "{err}");
     }
 
     #[test]

@@ -786,7 +786,7 @@ mod tests {
         let tol = [
             1e-6, 1e-6, 0.01, 0.01, 1e-4, 1e-4, 0.05, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3,
         ];
-        for c in Channel::ALL {
+        for c in Channel::KINEMATIC {
             let mut d = (s[c.index()] - want[c.index()]).abs();
             if c == Channel::Yaw || c == Channel::Roll {
                 d = d.min(360.0 - d);

@@ -18,7 +18,9 @@ use super::airframe::{
 };
 use super::atmosphere::{self, M_PER_FT};
 use super::damage::{DamageCase, SurfacesPresent};
-use crate::telemetry::{Channel, N_CHANNELS, Sample, heading_deg};
+use crate::telemetry::{
+    Channel, N_CHANNELS, N_COMMANDS, N_KINEMATIC, Sample, ServoOutput, heading_deg,
+};
 
 /// Earth radius used by the position kinematics, ft (NASA GTM_DesignSim `init_design.m`).
 pub const RE_FT: f64 = 6.370_432_46e6 / M_PER_FT;
@@ -91,6 +93,30 @@ impl Controls {
     pub fn throttle(&self) -> f64 {
         self.throttle_pct
             .clamp(THROTTLE_LIMITS_PCT.0, THROTTLE_LIMITS_PCT.1)
+    }
+
+    /// The commands as the autopilot's outputs carry them, in [`Channel::COMMANDS`] order:
+    /// each surface at its percent of throw (the larger of its two limits is 100 %; + rolls
+    /// right, pitches up, yaws right, ArduPilot's senses, which are the opposite of this
+    /// model's trailing-edge deflections), the throttle at its percent, each on ArduPlane's
+    /// default output ([`ServoOutput::ARDUPLANE`]).
+    pub fn output_pwm_us(&self) -> [u16; N_COMMANDS] {
+        let [e, _, _, _, _, a, r] = self.actuator_commands();
+        let span = |(lo, hi): (f64, f64)| f64::max(f64::abs(lo), f64::abs(hi));
+        let pct = [
+            -100.0 * a / span(AILERON_LIMITS_DEG),
+            -100.0 * e / span(ELEVATOR_LIMITS_DEG),
+            -100.0 * r / span(RUDDER_LIMITS_DEG),
+            self.throttle(),
+        ];
+        std::array::from_fn(|k| ServoOutput::ARDUPLANE[k].pwm_us(pct[k]))
+    }
+
+    /// The command channels a companion computer decodes from [`Controls::output_pwm_us`]:
+    /// percent, to the output's microsecond.
+    pub fn command_channels(&self) -> [f64; N_COMMANDS] {
+        let pwm = self.output_pwm_us();
+        std::array::from_fn(|k| ServoOutput::ARDUPLANE[k].percent(pwm[k]))
     }
 }
 
@@ -396,6 +422,7 @@ impl Aircraft {
         s[Channel::P.index()] = x[ix::P].to_degrees();
         s[Channel::Q.index()] = x[ix::Q].to_degrees();
         s[Channel::R.index()] = x[ix::R].to_degrees();
+        s[N_KINEMATIC..].copy_from_slice(&self.controls.command_channels());
         s
     }
 }

@@ -248,7 +248,14 @@ pub fn noise_sigma(c: Channel) -> f64 {
         Channel::R => 0.340,
         Channel::Altitude => 2.36,
         Channel::Eas => 0.06,
-        Channel::Longitude | Channel::Latitude | Channel::Gamma => 0.0,
+        // The commands are the autopilot's own outputs, not measurements.
+        Channel::Longitude
+        | Channel::Latitude
+        | Channel::Gamma
+        | Channel::AileronCommand
+        | Channel::ElevatorCommand
+        | Channel::RudderCommand
+        | Channel::ThrottleCommand => 0.0,
     }
 }
 

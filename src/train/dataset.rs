@@ -9,7 +9,7 @@ use crate::companion::{self, Link};
 use crate::features::{self, FeatureKind, FeatureSpec, ScaleFit};
 use crate::scorer::window_end_index;
 use crate::sim::{self, DamageCase, DesignPoint, FlightSpec, Intensity, SimError, latin_hypercube};
-use crate::telemetry::{Channel, Flight};
+use crate::telemetry::{Channel, Flight, N_CHANNELS, N_KINEMATIC};
 
 /// When damage strikes in a set's flights.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -340,6 +340,9 @@ impl WindowPlan {
     }
 }
 
+/// The smallest change of a command channel: one microsecond of ArduPlane's 400 us throw.
+const COMMAND_STEP_PCT: f32 = 0.25;
+
 /// Fit the feature scales of `spec` on the planned windows of every flight (for
 /// [`FeatureKind::Flight`], on those that hold no damage), and the recent block's scales on
 /// those windows that hold no damage (floored at the channel's sensor noise,
@@ -348,7 +351,7 @@ pub fn fit_scales(
     flights: &[LabeledFlight],
     spec: &FeatureSpec,
     plan: &WindowPlan,
-) -> ([f32; 13], [f32; 13]) {
+) -> ([f32; N_CHANNELS], [f32; N_CHANNELS]) {
     let mut fit = ScaleFit::default();
     let mut recent = ScaleFit::default();
     let w = spec.window_samples;
@@ -369,10 +372,22 @@ pub fn fit_scales(
     }
     let mut rs = recent.scales();
     for (c, r) in Channel::ALL.iter().zip(rs.iter_mut()) {
-        let floor = crate::sim::turbulence::noise_sigma(*c).max(1e-3) as f32;
+        // A command moves in steps of one microsecond of its output's 400 (0.25 %).
+        let floor = if c.is_command() {
+            COMMAND_STEP_PCT
+        } else {
+            crate::sim::turbulence::noise_sigma(*c).max(1e-3) as f32
+        };
         *r = r.max(floor);
     }
-    (fit.scales(), rs)
+    let mut ws = fit.scales();
+    // A model that does not read the commands keeps unit scales for them (as its file does).
+    if !spec.channels.commands() {
+        for v in ws[N_KINEMATIC..].iter_mut().chain(&mut rs[N_KINEMATIC..]) {
+            *v = 1.0;
+        }
+    }
+    (ws, rs)
 }
 
 /// Stack the planned windows of every flight.
@@ -482,7 +497,8 @@ mod tests {
                     && x.companion.unwrap().latency_ms == 0.0)
         );
         let set = simulate_set(&spec).unwrap();
-        assert_eq!(set, simulate_set(&spec).unwrap());
+        // The same bits (commands not known are NaN, which `==` never matches).
+        assert_eq!(format!("{set:?}"), format!("{:?}", simulate_set(&spec).unwrap()));
         for lf in &set {
             assert_eq!(lf.flight.rate_hz, 50.0);
             assert!(

@@ -507,7 +507,7 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         }
     });
     let mut model = Model {
-        channels: channel_infos(),
+        channels: channel_infos(spec.channels),
         sample_rate_hz: cfg.rate_hz,
         window_s: cfg.window_s,
         tick_period_s: cfg.tick_period_s,

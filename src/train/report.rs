@@ -10,7 +10,6 @@ use super::dataset::LabeledFlight;
 use super::evaluate::{FALSE_ALARM, Metrics, Trace, outcome};
 use super::pipeline::TrainOutput;
 use crate::model::Model;
-use crate::model::file::FORMAT_VERSION;
 use crate::plot::{self, PlotError, Series, class_color};
 use crate::telemetry::DamageCase;
 
@@ -69,11 +68,7 @@ pub struct CardEnvelope {
 /// The model card of `model` with its test metrics.
 pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
     Card {
-        format_version: if model.envelope.is_some() {
-            FORMAT_VERSION
-        } else {
-            crate::model::file::FORMAT_VERSION_NO_ENVELOPE
-        },
+        format_version: model.format_version(),
         channels: model
             .channels
             .iter()
