@@ -260,9 +260,17 @@ impl Framer {
     /// message the daemon reads ([`TELEMETRY_MESSAGES`]): the telemetry at `rate_hz`, the wind
     /// estimate at [`WIND_REQUEST_HZ`] (or `rate_hz` if lower); appended to `out`. An
     /// autopilot refuses the messages it does not have (PX4 has no AOA_SSA or WIND, ArduPilot
-    /// no WIND_COV) and sends the others.
-    pub fn message_intervals(&mut self, target_system: u8, rate_hz: f64, out: &mut Vec<u8>) {
-        for (id, _, full_rate) in TELEMETRY_MESSAGES {
+    /// no WIND_COV) and sends the others. With `commands` (a model that reads them), also
+    /// [`COMMAND_MESSAGE`] at `rate_hz`.
+    pub fn message_intervals(
+        &mut self,
+        target_system: u8,
+        rate_hz: f64,
+        commands: bool,
+        out: &mut Vec<u8>,
+    ) {
+        let servo = commands.then_some((COMMAND_MESSAGE.0, COMMAND_MESSAGE.1, true));
+        for (id, _, full_rate) in TELEMETRY_MESSAGES.into_iter().chain(servo) {
             let hz = if full_rate {
                 rate_hz
             } else {
@@ -310,6 +318,9 @@ pub const TELEMETRY_MESSAGES: [(u32, &str, bool); 6] = [
     (168, "WIND", false),
     (231, "WIND_COV", false),
 ];
+
+/// The message that carries the autopilot's commands (for a model that reads them): id, name.
+pub const COMMAND_MESSAGE: (u32, &str) = (36, "SERVO_OUTPUT_RAW");
 
 /// The rate the wind estimate (WIND, WIND_COV) is asked for, Hz.
 pub const WIND_REQUEST_HZ: f64 = 2.0;
@@ -422,7 +433,7 @@ mod tests {
         let mut bytes = f.heartbeat(MonitorState::Monitoring);
         bytes.extend(f.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "DAMAGE wing p=0.90"));
         f.probabilities(&[0.1; 6], None, 1000, &mut bytes);
-        f.message_intervals(1, 200.0, &mut bytes);
+        f.message_intervals(1, 200.0, true, &mut bytes);
         let verify = |k: [u8; 32]| {
             let signing =
                 mavlink::SigningData::from_config(mavlink::SigningConfig::new(k, 0, false, false));
@@ -439,9 +450,10 @@ mod tests {
             (n, c)
         };
         let (n, c) = verify(key);
-        assert_eq!((n, c.bad_signature, c.unsigned), (14, 0, 0), "{c:?}");
+        // Heartbeat, text, 6 probabilities, 6 message rates and SERVO_OUTPUT_RAW's.
+        assert_eq!((n, c.bad_signature, c.unsigned), (15, 0, 0), "{c:?}");
         let (n, c) = verify([0x11; 32]);
-        assert_eq!((n, c.bad_signature), (0, 14), "{c:?}");
+        assert_eq!((n, c.bad_signature), (0, 15), "{c:?}");
         // Unsigned frames are refused where signing is required.
         let plain = Framer::new(1).heartbeat(MonitorState::Monitoring);
         let signing =

@@ -55,6 +55,8 @@ pub struct Link {
     pub latency_ms: f64,
     /// SERVO_OUTPUT_RAW, Hz, when the flight's commands are sent too ([`frames_with_servos`]).
     pub servo_hz: f64,
+    /// Whether [`through`] sends the commands too (for a model that reads them).
+    pub servo_outputs: bool,
 }
 
 /// Default scheduling jitter, ms: up to one 400 Hz ArduPlane loop and a queued frame.
@@ -103,6 +105,7 @@ impl Link {
             jitter_ms: DEFAULT_JITTER_MS,
             latency_ms: 0.0,
             servo_hz: attitude_hz,
+            servo_outputs: false,
         }
     }
 
@@ -370,12 +373,17 @@ pub fn receive(frames: &[(f64, Vec<u8>)], grid_hz: f64) -> Result<(Flight, Recep
 }
 
 /// `run`'s flight (200 Hz) as the daemon would hold it on a `grid_hz` grid after receiving it
-/// over `link`.
+/// over `link` (with the commands when `link.servo_outputs`; else they are not known).
 ///
 /// # Errors
-/// As [`frames`] and [`receive`].
+/// As [`frames`] (or [`frames_with_servos`]) and [`receive`].
 pub fn through(run: &SimRun, link: &Link, seed: u64, grid_hz: f64) -> Result<Flight, SimError> {
-    receive(&frames(run, link, seed)?, grid_hz).map(|(f, _)| f)
+    let frames = if link.servo_outputs {
+        frames_with_servos(run, link, seed)?
+    } else {
+        frames(run, link, seed)?
+    };
+    receive(&frames, grid_hz).map(|(f, _)| f)
 }
 
 /// The air a derived-air-data measurement flies in: still air and the standard's light and
@@ -528,7 +536,7 @@ impl std::fmt::Display for AirDataErrors {
 mod tests {
     use super::*;
     use crate::sim::{self, DamageCase, DesignPoint, FlightSpec};
-    use crate::telemetry::Channel;
+    use crate::telemetry::{Channel, N_KINEMATIC};
 
     fn run() -> SimRun {
         let mut s = FlightSpec::paper(DesignPoint::from_seed(4), DamageCase::Nominal);
@@ -575,6 +583,7 @@ mod tests {
             jitter_ms: 20.0,
             latency_ms: 30.0,
             servo_hz: 10.0,
+            servo_outputs: false,
         };
         let a = frames(&run, &l, 7).unwrap();
         assert_eq!(a, frames(&run, &l, 7).unwrap());
@@ -648,10 +657,27 @@ mod tests {
                 .iter()
                 .all(|(_, p)| p.iter().all(|v| (1000..=2000).contains(v)))
         );
-        // The daemon's ingest makes the same flight with or without them.
+        // The daemon's ingest makes the same kinematic channels with or without them, and the
+        // commands only with them: those the simulator recorded, to the microsecond.
         let (a, _) = receive(&fr, 50.0).unwrap();
         let (b, _) = receive(&frames(&run, &l, 3).unwrap(), 50.0).unwrap();
-        assert!(a.same_bits(&b));
+        assert_eq!(a.samples.len(), b.samples.len());
+        for (x, y) in a.samples.iter().zip(&b.samples) {
+            assert_eq!(x[..N_KINEMATIC], y[..N_KINEMATIC]);
+            assert!(!crate::telemetry::has_commands(y));
+        }
+        let with = a.samples.iter().filter(|s| crate::telemetry::has_commands(s));
+        assert!(with.count() + 2 >= a.samples.len());
+        // In the first second (trimmed flight) the commands are the simulator's.
+        for (i, s) in a.samples.iter().enumerate().take(50) {
+            let k = ((a.time_s(i) * SIM_RATE_HZ).round() as usize).min(run.flight.samples.len() - 1);
+            if crate::telemetry::has_commands(s) {
+                for c in N_KINEMATIC..s.len() {
+                    let want = run.flight.samples[k][c];
+                    assert!((s[c] - want).abs() < 0.5, "{i} {c}: {} vs {want}", s[c]);
+                }
+            }
+        }
         let mut short = run.clone();
         short.commands.pop();
         assert!(frames_with_servos(&short, &l, 3).is_err());

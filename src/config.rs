@@ -8,6 +8,7 @@ use serde::Deserialize;
 
 use crate::ingest::{AirDataMode, Pipeline};
 use crate::link::Endpoint;
+use crate::telemetry::ServoOutput;
 
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Deserialize, Default)]
@@ -98,6 +99,9 @@ pub struct IngestConfig {
     /// this many of the model's grid periods apart (median interval): the 200 Hz models need
     /// ATTITUDE at 50 Hz or more. 1 to 1000.
     pub max_interpolated_periods: f64,
+    /// Which autopilot output carries each command a model may read (SERVO_OUTPUT_RAW), and
+    /// its pulse widths: ArduPlane's defaults unless set.
+    pub commands: CommandOutputs,
     /// Where angle of attack and sideslip come from: `"aoa_ssa"` (the AOA_SSA message),
     /// `"derived"` (ground velocity less the autopilot's wind estimate, in body axes: for
     /// PX4 and streams without AOA_SSA) or `"auto"` (AOA_SSA if it arrives, derived otherwise;
@@ -121,7 +125,64 @@ impl Default for IngestConfig {
             request_message_rate_hz: 0.0,
             air_data: AirDataMode::Auto,
             max_interpolated_periods: crate::ingest::MAX_INTERPOLATED_PERIODS,
+            commands: CommandOutputs::default(),
             signing_key_file: None,
+        }
+    }
+}
+
+/// `[ingest.commands]`: the autopilot output of each command channel, as ArduPilot's
+/// `SERVOn_FUNCTION`, `SERVOn_MIN`, `SERVOn_TRIM`, `SERVOn_MAX` and `SERVOn_REVERSED` set it
+/// (each key a table `{ output, min_us, trim_us, max_us, reversed }`). Read only by a model
+/// that reads the commands.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CommandOutputs {
+    /// Aileron (ArduPlane default: output 1, 1100/1500/1900 us).
+    pub aileron: ServoOutput,
+    /// Elevator (output 2).
+    pub elevator: ServoOutput,
+    /// Rudder (output 4).
+    pub rudder: ServoOutput,
+    /// Throttle (output 3, trimmed at its minimum, 1100 us).
+    pub throttle: ServoOutput,
+}
+
+impl Default for CommandOutputs {
+    fn default() -> Self {
+        let [aileron, elevator, rudder, throttle] = ServoOutput::ARDUPLANE;
+        CommandOutputs {
+            aileron,
+            elevator,
+            rudder,
+            throttle,
+        }
+    }
+}
+
+impl CommandOutputs {
+    /// In [`crate::telemetry::Channel::COMMANDS`] order.
+    pub fn outputs(&self) -> [ServoOutput; crate::telemetry::N_COMMANDS] {
+        [self.aileron, self.elevator, self.rudder, self.throttle]
+    }
+
+    fn problems(&self, out: &mut Vec<String>) {
+        let names = ["aileron", "elevator", "rudder", "throttle"];
+        let outputs = self.outputs();
+        for (name, o) in names.iter().zip(&outputs) {
+            if let Some(p) = o.problem() {
+                out.push(format!("ingest.commands.{name}: {p}"));
+            }
+        }
+        for i in 0..outputs.len() {
+            for j in i + 1..outputs.len() {
+                if outputs[i].output == outputs[j].output {
+                    out.push(format!(
+                        "ingest.commands: {} and {} are both on output {}",
+                        names[i], names[j], outputs[i].output
+                    ));
+                }
+            }
         }
     }
 }
@@ -288,23 +349,25 @@ pub fn load_signing_key(path: &Path) -> Result<[u8; 32], SigningKeyError> {
 }
 
 impl Config {
-    /// The ingest pipeline this configuration asks for, onto a model grid of `sample_rate_hz`:
-    /// the autopilot's system id, the staleness and gap limits, and MAVLink 2 signing when
-    /// `ingest.signing_key_file` is set. `serve` and `score` both build theirs here, so a
+    /// The ingest pipeline this configuration asks for, onto `model`'s grid: the autopilot's
+    /// system id, the staleness and gap limits, the command outputs (required when the model
+    /// reads the commands), and MAVLink 2 signing when `ingest.signing_key_file` is set. `serve` and `score` both build theirs here, so a
     /// recording is scored offline with the rules that apply live.
     ///
     /// # Errors
     /// [`SigningKeyError`] if the key file cannot be used.
-    pub fn pipeline(&self, sample_rate_hz: f64) -> Result<Pipeline, SigningKeyError> {
+    pub fn pipeline(&self, model: &crate::model::Model) -> Result<Pipeline, SigningKeyError> {
         let i = &self.ingest;
         let p = Pipeline::new(
             i.autopilot_system_id,
-            sample_rate_hz,
+            model.sample_rate_hz,
             i.stale_s,
             i.max_gap_s,
         )
         .air_data(i.air_data)
-        .max_interpolated_periods(i.max_interpolated_periods);
+        .max_interpolated_periods(i.max_interpolated_periods)
+        .commands(i.commands.outputs())
+        .require_commands(model.features.channels.commands());
         Ok(match &i.signing_key_file {
             Some(k) => p.require_signing(load_signing_key(k)?),
             None => p,
@@ -350,6 +413,7 @@ impl Config {
         if let Err(e) = parse_listen(&self.ingest.listen) {
             p.push(e);
         }
+        self.ingest.commands.problems(&mut p);
         let pos = |v: f64| v.is_finite() && v > 0.0;
         if self.ingest.queue_capacity == 0 {
             p.push("ingest.queue_capacity must be at least 1".into());
@@ -442,6 +506,38 @@ mod tests {
         assert_eq!(c.scorer.realtime_priority, Some(10));
         assert_eq!(c.ingest.air_data, AirDataMode::Auto);
         assert_eq!(c.ingest.max_interpolated_periods, 4.0);
+    }
+
+    #[test]
+    fn command_outputs_are_configured_and_checked() {
+        let c = Config::from_toml_str(
+            "[ingest.commands]\naileron = { output = 6, min_us = 1000, trim_us = 1520, max_us = 2000, reversed = true }\n",
+            Path::new("a.toml"),
+        )
+        .unwrap();
+        let o = c.ingest.commands.outputs();
+        assert_eq!((o[0].output, o[0].trim_us, o[0].reversed), (6, 1520, true));
+        assert_eq!(o[1..], ServoOutput::ARDUPLANE[1..]);
+        for (toml, want) in [
+            (
+                "elevator = { output = 1, min_us = 1100, trim_us = 1500, max_us = 1900 }",
+                "aileron and elevator are both on output 1",
+            ),
+            (
+                "rudder = { output = 4, min_us = 1600, trim_us = 1500, max_us = 1900 }",
+                "ingest.commands.rudder: output 4: min 1600 us, trim 1500 us",
+            ),
+            (
+                "throttle = { output = 17, min_us = 1100, trim_us = 1100, max_us = 1900 }",
+                "output 17 must be 1 to 16",
+            ),
+            ("flaps = { output = 5 }", "unknown field"),
+        ] {
+            let e = Config::from_toml_str(&format!("[ingest.commands]\n{toml}\n"), Path::new("a.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(want), "{toml}: {e}");
+        }
     }
 
     #[test]

@@ -116,6 +116,19 @@ impl ChannelSet {
     }
 }
 
+impl std::str::FromStr for ChannelSet {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "kinematic" => Ok(ChannelSet::Kinematic),
+            "with-commands" => Ok(ChannelSet::WithCommands),
+            _ => Err(format!(
+                "unknown channel set `{s}` (expected kinematic or with-commands)"
+            )),
+        }
+    }
+}
+
 /// Everything needed to turn a window into features.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FeatureSpec {

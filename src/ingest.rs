@@ -51,7 +51,10 @@
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MavHeader, MavlinkVersion, Message};
 
-use crate::telemetry::{Channel, N_CHANNELS, N_KINEMATIC, Sample, kinematic_finite};
+use crate::telemetry::{
+    Channel, N_CHANNELS, N_COMMANDS, N_KINEMATIC, Sample, ServoOutput, has_commands,
+    kinematic_finite,
+};
 
 /// Native frame magic.
 pub const NATIVE_MAGIC: [u8; 2] = *b"DM";
@@ -256,6 +259,13 @@ pub enum Update {
         /// Sideslip, deg.
         beta_deg: f64,
     },
+    /// SERVO_OUTPUT_RAW: eight of the autopilot's outputs, microseconds.
+    Servo {
+        /// The number of the first (1 on port 0, 9 on port 1), in the autopilot's numbering.
+        first_output: u8,
+        /// Outputs `first_output..first_output + 8` (0: not driven).
+        pwm_us: [u16; 8],
+    },
 }
 
 const M_TO_FT: f64 = 1.0 / 0.3048;
@@ -394,6 +404,29 @@ pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
             alpha_deg: a.AOA as f64,
             beta_deg: a.SSA as f64,
         },
+        MavMessage::SERVO_OUTPUT_RAW(o) => {
+            let raw = [
+                o.servo1_raw,
+                o.servo2_raw,
+                o.servo3_raw,
+                o.servo4_raw,
+                o.servo5_raw,
+                o.servo6_raw,
+                o.servo7_raw,
+                o.servo8_raw,
+            ];
+            // Port 0 carries outputs 1-8, port 1 outputs 9-16 (in the same eight fields); other
+            // ports are banks the four commands cannot be mapped to.
+            let first_output = match o.port {
+                0 => 1,
+                1 => 9,
+                _ => return None,
+            };
+            Update::Servo {
+                first_output,
+                pwm_us: raw,
+            }
+        }
         _ => return None,
     };
     let ok = match u {
@@ -421,6 +454,7 @@ pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
             alpha_deg,
             beta_deg,
         } => alpha_deg.is_finite() && beta_deg.is_finite(),
+        Update::Servo { .. } => true,
     };
     if ok {
         Some(u)
@@ -607,6 +641,10 @@ pub struct Pipeline {
     max_interpolated_periods: f64,
     /// Samples refused because ATTITUDE was slower than that.
     pub too_slow: u64,
+    /// Whether samples without the commands are refused (a model that reads them).
+    require_commands: bool,
+    /// Samples refused because their commands were not known.
+    pub no_commands: u64,
     /// Attitude from other systems.
     others: OtherSystems,
 }
@@ -636,6 +674,8 @@ impl Pipeline {
             own_frames: 0,
             max_interpolated_periods: f64::INFINITY,
             too_slow: 0,
+            require_commands: false,
+            no_commands: 0,
             others: OtherSystems::default(),
         }
     }
@@ -647,6 +687,20 @@ impl Pipeline {
     /// resampler draws across a slower one. Unset: no limit.
     pub fn max_interpolated_periods(mut self, periods: f64) -> Pipeline {
         self.max_interpolated_periods = periods;
+        self
+    }
+
+    /// Refuse samples whose commands are not known (no SERVO_OUTPUT_RAW within
+    /// `ingest.stale_s`), passing them on as [`Continuity::Unusable`] so the scorer says
+    /// DEGRADED and the diagnosis names the message: for a model that reads the commands.
+    pub fn require_commands(mut self, required: bool) -> Pipeline {
+        self.require_commands = required;
+        self
+    }
+
+    /// Map the autopilot's outputs onto the command channels (`ingest.commands`).
+    pub fn commands(mut self, outputs: [ServoOutput; N_COMMANDS]) -> Pipeline {
+        self.assembler.commands = outputs;
         self
     }
 
@@ -723,6 +777,8 @@ impl Pipeline {
         let signing = self.signing.as_ref();
         let own = &mut self.own_frames;
         let too_slow = &mut self.too_slow;
+        let no_commands = &mut self.no_commands;
+        let require_commands = self.require_commands;
         let slowest_s = self.max_interpolated_periods * rs.period_s * RATE_TOLERANCE;
         let used = split(
             d,
@@ -753,6 +809,10 @@ impl Pipeline {
                     {
                         *too_slow += 1;
                         emit(t, &asm.latest, Continuity::Unusable)
+                    }
+                    (Some((t, s)), _) if require_commands && !has_commands(&s) => {
+                        *no_commands += 1;
+                        emit(t, &s, Continuity::Unusable)
                     }
                     (Some((t, s)), _) => resample(rs, &mut values, t, &s, &mut emit),
                     (None, Some(t)) => emit(t, &asm.latest, Continuity::Unusable),
@@ -807,19 +867,28 @@ impl Pipeline {
                     c.datagrams
                 ));
             }
+            if self.no_commands > 0 {
+                out.push(format!(
+                    "{} samples refused because they carry no commands (native frames of version 1, a flight CSV without the command columns, or commands not known), and the model reads them",
+                    self.no_commands
+                ));
+            }
             return out;
         }
         let asm = &self.assembler;
         let derived = asm.air_data_source() == Some(AirDataSource::Derived);
         for (g, (msg, what)) in GROUPS.iter().enumerate() {
-            if g == 3 && derived {
+            if (g == 3 && derived) || (g == SERVO_GROUP && !self.require_commands) {
                 continue;
             }
             if h.count[g] == 0 {
-                let hint = if g == 3 {
-                    " (ingest.air_data = \"auto\" or \"derived\" derives them from ground velocity, attitude and wind)"
-                } else {
-                    ""
+                let hint = match g {
+                    3 => " (ingest.air_data = \"auto\" or \"derived\" derives them from ground velocity, attitude and wind)".to_string(),
+                    SERVO_GROUP => format!(
+                        ": the model reads them (or a model of the kinematic channels only); {}",
+                        rate_hint(g, self.needed_hz())
+                    ),
+                    _ => String::new(),
                 };
                 out.push(format!("{msg} ({what}) never received{hint}"));
                 continue;
@@ -839,12 +908,8 @@ impl Pipeline {
             }
         }
         let grid_hz = 1.0 / self.resampler.period_s;
-        let periods = if self.max_interpolated_periods.is_finite() {
-            self.max_interpolated_periods
-        } else {
-            MAX_INTERPOLATED_PERIODS
-        };
-        let need_hz = (grid_hz / periods).ceil();
+        let periods = self.interpolated_periods();
+        let need_hz = self.needed_hz();
         if let Some(dt) = h.interval_s(0)
             && dt > periods * self.resampler.period_s * RATE_TOLERANCE
         {
@@ -861,6 +926,19 @@ impl Pipeline {
                     String::new()
                 },
                 rate_hint(0, need_hz)
+            ));
+        }
+        if self.no_commands > 0 {
+            out.push(format!(
+                "{} samples refused because SERVO_OUTPUT_RAW had not arrived within ingest.stale_s = {} s (outputs {} for the aileron, elevator, rudder and throttle, ingest.commands)",
+                self.no_commands,
+                self.assembler.stale_s,
+                self.assembler
+                    .commands
+                    .iter()
+                    .map(|o| o.output.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ));
         }
         if derived && !asm.wind_in_use {
@@ -882,8 +960,29 @@ impl Pipeline {
         out
     }
 
+    /// The most grid periods ATTITUDE may come apart (the limit set, or
+    /// [`MAX_INTERPOLATED_PERIODS`]).
+    fn interpolated_periods(&self) -> f64 {
+        if self.max_interpolated_periods.is_finite() {
+            self.max_interpolated_periods
+        } else {
+            MAX_INTERPOLATED_PERIODS
+        }
+    }
+
+    /// The rate the model's grid needs ATTITUDE (and SERVO_OUTPUT_RAW) at, Hz.
+    fn needed_hz(&self) -> f64 {
+        let grid_hz = 1.0 / self.resampler.period_s;
+        (grid_hz / self.interpolated_periods()).ceil()
+    }
+
     /// One whole sample (native frames arrive as samples).
     pub fn sample(&mut self, t: f64, s: &Sample, mut emit: impl FnMut(f64, &Sample, Continuity)) {
+        if self.require_commands && !has_commands(s) {
+            self.no_commands += 1;
+            emit(t, s, Continuity::Unusable);
+            return;
+        }
         resample(&mut self.resampler, &mut self.counters, t, s, &mut emit);
     }
 }
@@ -904,6 +1003,7 @@ fn rate_hint(g: usize, hz: f64) -> String {
         0 => ("ATTITUDE", "SRn_EXTRA1"),
         1 => ("GLOBAL_POSITION_INT", "SRn_POSITION"),
         2 => ("VFR_HUD", "SRn_EXTRA2"),
+        SERVO_GROUP => ("SERVO_OUTPUT_RAW_0", "SRn_RC_CHAN"),
         _ => ("AOA_SSA", "SRn_EXTRA1"),
     };
     let px4 = if g == 3 {
@@ -1057,13 +1157,16 @@ pub struct Assembler {
     pub stale_s: f64,
     /// Where alpha and sideslip are to come from.
     pub air_data: AirDataMode,
-    /// Telemetry time at which each input (position, airspeed, AOA_SSA, ground velocity, wind)
-    /// last arrived.
-    heard: [Option<f64>; 5],
+    /// Which autopilot output carries each command, and how its pulse width maps onto it
+    /// (`ingest.commands`; ArduPlane's defaults unless set).
+    pub commands: [ServoOutput; N_COMMANDS],
+    /// Telemetry time at which each input (position, airspeed, AOA_SSA, ground velocity, wind,
+    /// SERVO_OUTPUT_RAW) last arrived.
+    heard: [Option<f64>; 6],
     last_t: Option<f64>,
     /// Inputs heard since the last ATTITUDE: at the first ATTITUDE of a stream (or after time
     /// went back) they are as new as it is.
-    since_attitude: [bool; 5],
+    since_attitude: [bool; 6],
     /// Telemetry time of the stream's first ATTITUDE (since the last restart).
     first_t: Option<f64>,
     /// The air data source in use (decided once per stream under [`AirDataMode::Auto`]).
@@ -1093,7 +1196,7 @@ pub struct Assembler {
 }
 
 /// Message groups in the order [`Health`] counts them.
-pub const GROUPS: [(&str, &str); 4] = [
+pub const GROUPS: [(&str, &str); N_GROUPS] = [
     ("ATTITUDE", "roll, pitch, yaw, p, q, r"),
     (
         "GLOBAL_POSITION_INT",
@@ -1101,7 +1204,18 @@ pub const GROUPS: [(&str, &str); 4] = [
     ),
     ("VFR_HUD", "equivalent airspeed"),
     ("AOA_SSA", "angle of attack, sideslip"),
+    (
+        "SERVO_OUTPUT_RAW",
+        "the aileron, elevator, rudder and throttle commands",
+    ),
 ];
+
+/// Number of message groups.
+pub const N_GROUPS: usize = 5;
+
+/// The group of SERVO_OUTPUT_RAW in [`GROUPS`]: needed only by a model that reads the
+/// commands.
+const SERVO_GROUP: usize = 4;
 
 /// Intervals kept per message group for [`Health::interval_s`].
 const INTERVALS: usize = 64;
@@ -1111,23 +1225,23 @@ const INTERVALS: usize = 64;
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Health {
     /// Messages of each group accepted.
-    pub count: [u64; 4],
+    pub count: [u64; N_GROUPS],
     /// Telemetry time (of the newest ATTITUDE) when each group last arrived, s; none until an
     /// ATTITUDE has given the time.
-    pub last_t_s: [Option<f64>; 4],
+    pub last_t_s: [Option<f64>; N_GROUPS],
     #[serde(skip)]
-    intervals: [[f64; INTERVALS]; 4],
+    intervals: [[f64; INTERVALS]; N_GROUPS],
     #[serde(skip)]
-    n_intervals: [usize; 4],
+    n_intervals: [usize; N_GROUPS],
 }
 
 impl Default for Health {
     fn default() -> Self {
         Health {
-            count: [0; 4],
-            last_t_s: [None; 4],
-            intervals: [[0.0; INTERVALS]; 4],
-            n_intervals: [0; 4],
+            count: [0; N_GROUPS],
+            last_t_s: [None; N_GROUPS],
+            intervals: [[0.0; INTERVALS]; N_GROUPS],
+            n_intervals: [0; N_GROUPS],
         }
     }
 }
@@ -1168,9 +1282,10 @@ impl Assembler {
             stale_s,
             air_data: AirDataMode::Auto,
             latest: crate::telemetry::sample_of([0.0; N_KINEMATIC]),
-            heard: [None; 5],
+            commands: ServoOutput::ARDUPLANE,
+            heard: [None; 6],
             last_t: None,
-            since_attitude: [false; 5],
+            since_attitude: [false; 6],
             first_t: None,
             source: None,
             v_ned_mps: None,
@@ -1264,6 +1379,25 @@ impl Assembler {
                 self.health.heard(3, self.last_t);
                 None
             }
+            Update::Servo {
+                first_output,
+                pwm_us,
+            } => {
+                let mut any = false;
+                for (k, o) in self.commands.iter().enumerate() {
+                    if let Some(i) = o.output.checked_sub(first_output)
+                        && let Some(&pwm) = pwm_us.get(usize::from(i))
+                    {
+                        self.latest[N_KINEMATIC + k] = o.percent(pwm);
+                        any = true;
+                    }
+                }
+                if any {
+                    self.heard_now(5);
+                    self.health.heard(SERVO_GROUP, self.last_t);
+                }
+                None
+            }
             Update::Attitude {
                 t_s,
                 angles_deg,
@@ -1298,7 +1432,7 @@ impl Assembler {
                     self.first_t = Some(t_s);
                     self.source = None;
                 }
-                self.since_attitude = [false; 5];
+                self.since_attitude = [false; 6];
                 self.last_t = Some(t_s);
                 self.health.heard(0, Some(t_s));
                 self.source = match self.air_data {
@@ -1317,6 +1451,7 @@ impl Assembler {
                 let fresh =
                     |i: usize| self.heard[i].is_some_and(|h| t_s - h <= self.stale_s + 1e-9);
                 let base = fresh(0) && fresh(1);
+                let fresh_commands = fresh(5);
                 let starting = t_s - self.first_t.unwrap_or(t_s) < self.stale_s - 1e-9;
                 let fresh = match self.source {
                     Some(AirDataSource::AoaSsa) => base && fresh(2),
@@ -1349,7 +1484,13 @@ impl Assembler {
                     return None;
                 }
                 if fresh {
-                    Some((t_s, self.latest))
+                    // Commands older than stale_s are not known (a model that reads them
+                    // refuses the sample; see Pipeline::require_commands).
+                    let mut s = self.latest;
+                    if !fresh_commands {
+                        s[N_KINEMATIC..].fill(f64::NAN);
+                    }
+                    Some((t_s, s))
                 } else {
                     self.stale += 1;
                     None
@@ -1752,6 +1893,122 @@ mod tests {
         }
     }
 
+    /// SERVO_OUTPUT_RAW fills the command channels through the configured outputs; without it
+    /// (or older than stale_s) they are not known, which a model that reads them refuses.
+    #[test]
+    fn servo_outputs_become_the_command_channels_and_a_model_that_needs_them_says_so() {
+        use crate::telemetry::{has_commands, ServoOutput};
+        // 50 Hz telemetry onto a 50 Hz grid, SERVO_OUTPUT_RAW for the first 2 s of 4.
+        let run = |p: &mut Pipeline, servos_until_s: f64| {
+            let mut enc = crate::replay::AutopilotEncoder::new(1);
+            let mut out = Vec::new();
+            for i in 0..200 {
+                let t = 10.0 + i as f64 * 0.02;
+                let mut b = Vec::new();
+                if t < 10.0 + servos_until_s {
+                    // Outputs 1-4: aileron +50 %, elevator -25 %, throttle 40 %, rudder +100 %.
+                    enc.servo_outputs(t, [1700, 1400, 1420, 1900], &mut b);
+                }
+                enc.encode(t, &[1.0; N_CHANNELS], &mut b);
+                p.datagram(&b, |_| {}, |t, s, c| out.push((t, *s, c)));
+            }
+            out
+        };
+        let mut p = Pipeline::new(1, 50.0, 0.5, 0.25);
+        let got = run(&mut p, 2.0);
+        let made: Vec<_> = got.iter().filter(|x| x.2 != Continuity::Unusable).collect();
+        assert!(made.len() > 190, "{}", made.len());
+        let early = made.iter().find(|x| x.0 > 10.5 && x.0 < 11.0).unwrap().1;
+        assert_eq!(early[N_KINEMATIC..], [50.0, -25.0, 100.0, 40.0][..]);
+        // After the last SERVO_OUTPUT_RAW plus stale_s the commands are not known.
+        let late = made.iter().find(|x| x.0 > 12.6).unwrap().1;
+        assert!(!has_commands(&late) && late[..N_KINEMATIC].iter().all(|v| v.is_finite()));
+        // A kinematic model's pipeline neither refuses nor diagnoses anything.
+        assert_eq!(p.no_commands, 0);
+        assert_eq!(p.diagnosis(), Vec::<String>::new());
+
+        // Required: the samples without commands are refused and the diagnosis names why.
+        let mut q = Pipeline::new(1, 50.0, 0.5, 0.25).require_commands(true);
+        let got = run(&mut q, 2.0);
+        let refused = got.iter().filter(|x| x.2 == Continuity::Unusable).count();
+        assert!(refused > 60 && refused as u64 == q.no_commands, "{refused}");
+        assert!(got.iter().filter(|x| x.2 != Continuity::Unusable).all(|x| has_commands(&x.1)));
+        let d = q.diagnosis().join("\n");
+        assert!(d.contains("samples refused because SERVO_OUTPUT_RAW had not arrived"), "{d}");
+        assert!(d.contains("outputs 1, 2, 4, 3"), "{d}");
+        let mut never = Pipeline::new(1, 50.0, 0.5, 0.25).require_commands(true);
+        run(&mut never, 0.0);
+        let d = never.diagnosis().join("\n");
+        assert!(
+            d.contains("SERVO_OUTPUT_RAW (the aileron, elevator, rudder and throttle commands) never received")
+                && d.contains("SRn_RC_CHAN")
+                && d.contains("SERVO_OUTPUT_RAW_0 -r 13"),
+            "{d}"
+        );
+
+        // Another airframe: aileron on output 6 (port 0), reversed, 1000-2000 us; rudder on
+        // output 10 (port 1's second field).
+        let mut outputs = ServoOutput::ARDUPLANE;
+        outputs[0] = ServoOutput {
+            output: 6,
+            min_us: 1000,
+            trim_us: 1500,
+            max_us: 2000,
+            reversed: true,
+        };
+        outputs[2].output = 10;
+        let mut a = Assembler::new(0.5);
+        a.commands = outputs;
+        let mut raw = [1500u16; 8];
+        raw[5] = 1250;
+        a.push(Update::Servo {
+            first_output: 1,
+            pwm_us: raw,
+        });
+        let mut bank = [0u16; 8];
+        bank[1] = 1300;
+        a.push(Update::Servo {
+            first_output: 9,
+            pwm_us: bank,
+        });
+        assert_eq!(a.latest[Channel::AileronCommand.index()], 50.0);
+        assert_eq!(a.latest[Channel::RudderCommand.index()], -50.0);
+        // Port 1 left outputs 1-8 as they were; an output reported 0 is not driven.
+        assert_eq!(a.latest[Channel::ElevatorCommand.index()], 0.0);
+        bank[1] = 0;
+        a.push(Update::Servo {
+            first_output: 9,
+            pwm_us: bank,
+        });
+        assert!(a.latest[Channel::RudderCommand.index()].is_nan());
+    }
+
+    #[test]
+    fn version_1_native_frames_are_read_without_commands() {
+        let s: Sample = std::array::from_fn(|k| k as f64 + 0.5);
+        let v2 = encode_native(3.0, &s);
+        let mut v1 = v2[..NATIVE_V1_LEN].to_vec();
+        v1[2] = 1;
+        let mut c = Counters::default();
+        let (t, got) = decode_native(&v1, &mut c).unwrap();
+        assert_eq!(t, 3.0);
+        assert_eq!(got[..N_KINEMATIC], s[..N_KINEMATIC]);
+        assert!(got[N_KINEMATIC..].iter().all(|v| v.is_nan()));
+        // A version 1 header on a version 2 frame, or the reverse, is a bad frame.
+        let mut wrong = v2;
+        wrong[2] = 1;
+        assert_eq!(decode_native(&wrong, &mut c), None);
+        v1[2] = 2;
+        assert_eq!(decode_native(&v1, &mut c), None);
+        assert_eq!(c.bad_native, 2);
+        // A model that reads the commands refuses such samples, and the diagnosis says why.
+        let mut p = Pipeline::new(1, 50.0, 0.5, 0.25).require_commands(true);
+        let mut unusable = 0;
+        p.sample(3.0, &got, |_, _, c| unusable += usize::from(c == Continuity::Unusable));
+        assert_eq!((unusable, p.no_commands), (1, 1));
+        assert!(p.diagnosis()[0].contains("carry no commands"), "{:?}", p.diagnosis());
+    }
+
     #[test]
     fn air_data_follow_from_the_air_velocity_in_body_axes() {
         let close =
@@ -2150,7 +2407,7 @@ mod tests {
         assert!((got[0].0 - 1.5).abs() < 1e-9 && (got[17].0 - 5.75).abs() < 1e-9);
         assert_eq!(p.counters.samples, 0);
         assert_eq!((p.assembler.starting, p.assembler.stale), (2, 18));
-        assert_eq!(p.assembler.health.count, [20, 0, 20, 0]);
+        assert_eq!(p.assembler.health.count, [20, 0, 20, 0, 0]);
         assert_eq!(p.assembler.health.interval_s(0), Some(0.25));
         let d = p.diagnosis().join("\n");
         assert!(d.contains("GLOBAL_POSITION_INT (latitude"), "{d}");

@@ -475,7 +475,7 @@ pub fn nominal_hours(
     config: &Config,
     model: Arc<Model>,
 ) -> Result<NominalHours, SigningKeyError> {
-    config.pipeline(model.sample_rate_hz)?;
+    config.pipeline(&model)?;
     let t = Instant::now();
     // Enough flights for the monitored hours (each flight's first window only warms up).
     let monitored_per_flight = (cfg.nominal_flight_s - model.window_s).max(1.0);

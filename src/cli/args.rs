@@ -383,6 +383,10 @@ pub struct TrainArgs {
     /// Feature transform: invariant (shipped) or paper (raw channels).
     #[arg(long, default_value = "invariant")]
     pub features: damage_monitor::features::FeatureKind,
+    /// Channels the model reads: kinematic (the paper's 13) or with-commands (and the
+    /// autopilot's aileron, elevator, rudder and throttle commands, from SERVO_OUTPUT_RAW).
+    #[arg(long, default_value = "kinematic")]
+    pub channels: damage_monitor::features::ChannelSet,
     /// Label every window of a damaged flight as damaged, as the paper does (default: only
     /// windows holding post-onset samples).
     #[arg(long)]

@@ -68,6 +68,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     }
     cfg.recent_weight = a.recent_weight;
     cfg.long_period_s = a.long_period_s;
+    cfg.channels = a.channels;
     cfg.pre_onset_step_s = a.pre_onset_step_s;
     cfg.half_precision_basis = a.basis_precision == "f16";
     if !(a.cpve > 0.0 && a.cpve <= 1.0) {
@@ -216,7 +217,10 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     if a.flights_per_class == 0 {
         bail!(UsageError("--flights-per-class must be at least 1".into()));
     }
-    let (mix, companion) = a.set.parse()?;
+    let (mix, mut companion) = a.set.parse()?;
+    if let Some(l) = &mut companion {
+        l.servo_outputs = model.features.channels.commands();
+    }
     let spec = dataset::SetSpec {
         seed: a.seed,
         flights_per_class: a.flights_per_class,

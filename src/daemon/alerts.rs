@@ -42,6 +42,7 @@ pub(super) fn alert_loop(
     cfg: &crate::config::AlertConfig,
     autopilot: u8,
     request_rate_hz: f64,
+    commands: bool,
     rx: &Receiver<Event>,
     shutdown: &Shutdown,
 ) -> AlertStats {
@@ -121,7 +122,7 @@ pub(super) fn alert_loop(
             && last_request.is_none_or(|t| t.elapsed() >= Duration::from_secs(60))
         {
             buf.clear();
-            framer.message_intervals(autopilot, request_rate_hz, &mut buf);
+            framer.message_intervals(autopilot, request_rate_hz, commands, &mut buf);
             if link.send(&buf) > 0 {
                 last_request = Some(Instant::now());
                 tracing::info!(

@@ -15,6 +15,7 @@ pub(super) struct IngestStats {
     pub(super) counters: Counters,
     pub(super) stale: u64,
     pub(super) too_slow: u64,
+    pub(super) no_commands: u64,
     pub(super) diagnosis: Vec<String>,
     pub(super) air_data: AirDataUse,
     pub(super) read_errors: u64,
@@ -82,8 +83,9 @@ pub(super) fn ingest_loop(
                 "Air data source"
             );
         }
-        // Samples refused: a message group stale or missing, or ATTITUDE too slow for the grid.
-        let stale = pipeline.assembler.stale + pipeline.too_slow;
+        // Samples refused: a message group stale or missing, ATTITUDE too slow for the grid, or
+        // the commands a model reads not known.
+        let stale = pipeline.assembler.stale + pipeline.too_slow + pipeline.no_commands;
         if stale != unusable.0
             && unusable
                 .1
@@ -103,6 +105,7 @@ pub(super) fn ingest_loop(
         counters: pipeline.counters,
         stale: pipeline.assembler.stale,
         too_slow: pipeline.too_slow,
+        no_commands: pipeline.no_commands,
         diagnosis: pipeline.diagnosis(),
         air_data: pipeline.assembler.air_data_use(),
         read_errors: rx.read_errors,

@@ -93,6 +93,9 @@ pub struct Report {
     /// Samples refused because ATTITUDE came too slowly for the model's grid
     /// (`ingest.max_interpolated_periods`).
     pub too_slow_samples: u64,
+    /// Samples refused because their commands were not known, for a model that reads them
+    /// (no SERVO_OUTPUT_RAW within `ingest.stale_s`).
+    pub no_commands_samples: u64,
     /// Where alpha and sideslip came from (`ingest.air_data`).
     pub air_data: crate::ingest::AirDataUse,
     /// Samples dropped because the ring was full.
@@ -231,9 +234,10 @@ impl Daemon {
         let (etx, erx) = bounded::<Event>(1024);
 
         let pipeline = config
-            .pipeline(model.sample_rate_hz)
+            .pipeline(&model)
             .map_err(|e| DaemonError::Config(e.into()))?;
         let signing_key = pipeline.signing_key();
+        let reads_commands = model.features.channels.commands();
         if let Some(k) = &config.ingest.signing_key_file {
             tracing::info!(key_file = %k.display(), "MAVLink 2 signing: required on the telemetry link, and every frame sent is signed");
         }
@@ -269,6 +273,7 @@ impl Daemon {
             let cfg = config.alerts.clone();
             let autopilot = config.ingest.autopilot_system_id;
             let rate = config.ingest.request_message_rate_hz;
+            let commands = reads_commands;
             let sd = shutdown.clone();
             let cpu = config.scorer.cpu;
             let mut framer = Framer::new(cfg.system_id);
@@ -284,7 +289,7 @@ impl Daemon {
                     link: tx,
                     framer,
                 };
-                alert_loop(out, &cfg, autopilot, rate, &erx, &sd)
+                alert_loop(out, &cfg, autopilot, rate, commands, &erx, &sd)
             })?
         };
         tracing::info!(link = %endpoint, %local, clock = ?config.scorer.clock, window = model.window_samples(), rate_hz = model.sample_rate_hz, "Monitoring started");
@@ -331,6 +336,7 @@ impl Daemon {
             ingest: i.counters,
             stale_samples: i.stale,
             too_slow_samples: i.too_slow,
+            no_commands_samples: i.no_commands,
             air_data: i.air_data,
             diagnosis: i.diagnosis,
             ring_drops: self.ring.drops(),

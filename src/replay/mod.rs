@@ -629,6 +629,8 @@ pub struct OfflineReport {
     /// Samples refused because ATTITUDE came too slowly for the model's grid
     /// (`ingest.max_interpolated_periods`).
     pub too_slow_samples: u64,
+    /// Samples refused because their commands were not known, for a model that reads them.
+    pub no_commands_samples: u64,
     /// Ticks run.
     pub ticks: u64,
     /// Ticks skipped inside long silences.
@@ -704,7 +706,7 @@ pub fn score_frames<'a>(
     model: Arc<Model>,
     config: &Config,
 ) -> Result<OfflineReport, SigningKeyError> {
-    let mut pipeline = config.pipeline(model.sample_rate_hz)?;
+    let mut pipeline = config.pipeline(&model)?;
     let mut clock = TelemetryClock::new(model.tick_period_s);
     let mut core = ScorerCore::new(model, config.scorer.max_age_s);
     let mut report = OfflineReport::default();
@@ -742,6 +744,7 @@ pub fn score_frames<'a>(
     report.ingest = pipeline.counters;
     report.stale_samples = pipeline.assembler.stale;
     report.too_slow_samples = pipeline.too_slow;
+    report.no_commands_samples = pipeline.no_commands;
     report.diagnosis = pipeline.diagnosis();
     report.health = pipeline.assembler.health;
     report.air_data = pipeline.assembler.air_data_use();

@@ -8,7 +8,7 @@ use super::dataset::{self, LabeledFlight, Labeling, SetSpec};
 use super::evaluate::{self, GridPoint};
 use super::forest::{ForestParams, fit};
 use super::pca::{PcaFit, fit_pca};
-use crate::features::{FeatureKind, FeatureSpec};
+use crate::features::{ChannelSet, FeatureKind, FeatureSpec};
 use crate::model::Model;
 use crate::model::envelope::Envelope;
 use crate::model::file::{Provenance, channel_infos, class_names};
@@ -58,6 +58,8 @@ pub struct TrainConfig {
     pub long_period_s: f64,
     /// Feature transform.
     pub features: FeatureKind,
+    /// The channels the model reads: the kinematic ones, or the autopilot's commands too.
+    pub channels: ChannelSet,
     /// Window labelling.
     pub labeling: Labeling,
     /// CPVE threshold (paper: 0.99).
@@ -114,6 +116,7 @@ impl TrainConfig {
             recent_weight: 3.0,
             long_period_s: 0.02,
             features: FeatureKind::Invariant,
+            channels: ChannelSet::Kinematic,
             labeling: Labeling::Honest,
             cpve_threshold: 0.99,
             n_trees: 200,
@@ -153,6 +156,9 @@ impl TrainConfig {
         s.noise_scale = self.noise_scale;
         s.closed_loop = self.closed_loop;
         s.companion = self.companion;
+        if let Some(l) = &mut s.companion {
+            l.servo_outputs = self.channels.commands();
+        }
         s.mix = self.mix;
         s
     }
@@ -172,6 +178,9 @@ impl TrainConfig {
             (Some((a, b)), _) => parts.push(format!("noise {a}:{b}x")),
             (None, true) => parts.push(format!("noise {}x", self.noise_scale)),
             (None, false) => {}
+        }
+        if self.channels.commands() {
+            parts.push("with commands".into());
         }
         if let Some(l) = &self.companion {
             parts.push(format!("ATTITUDE {} Hz", l.attitude_hz));
@@ -374,6 +383,7 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
         pre_step_s: cfg.pre_onset_step_s,
     };
     let mut spec = FeatureSpec::unscaled(cfg.features, window_samples);
+    spec.channels = cfg.channels;
     if !(cfg.recent_s >= 0.0 && cfg.recent_s <= cfg.window_s) {
         return Err(TrainError::Config(format!(
             "recent block {} s must be within the window",
