@@ -30,6 +30,12 @@
 //! 0.1 s after onset; this block gives the newest evidence weight in the PCA, so the first
 //! tenths of a second of damage are not averaged away.
 //!
+//! The recent block's changes are measured from its first sample ([`RecentReference::First`],
+//! the shipped models), or from the mean of the window's samples before the block
+//! ([`RecentReference::Mean`]): a reference averaged over seconds instead of one sample, so
+//! that a surface command that gusts move about, or a noisy rate, shows its shift after damage
+//! instead of the noise of one sample.
+//!
 //! [`extract`] writes into a caller's buffer and allocates nothing.
 
 use serde::{Deserialize, Serialize};
@@ -129,6 +135,39 @@ impl std::str::FromStr for ChannelSet {
     }
 }
 
+/// What the recent block's changes are measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum RecentReference {
+    /// The block's first sample.
+    #[default]
+    First,
+    /// The mean of the window's samples before the block.
+    Mean,
+}
+
+impl RecentReference {
+    /// Name in reports and on the command line.
+    pub const fn name(self) -> &'static str {
+        match self {
+            RecentReference::First => "first",
+            RecentReference::Mean => "mean",
+        }
+    }
+}
+
+impl std::str::FromStr for RecentReference {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "first" => Ok(RecentReference::First),
+            "mean" => Ok(RecentReference::Mean),
+            _ => Err(format!(
+                "unknown recent reference `{s}` (expected first or mean)"
+            )),
+        }
+    }
+}
+
 /// Everything needed to turn a window into features.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FeatureSpec {
@@ -150,6 +189,8 @@ pub struct FeatureSpec {
     pub long_stride: usize,
     /// The channels read.
     pub channels: ChannelSet,
+    /// What the recent block's changes are measured from.
+    pub recent_reference: RecentReference,
 }
 
 impl FeatureSpec {
@@ -164,6 +205,7 @@ impl FeatureSpec {
             recent_scales: [1.0; N_CHANNELS],
             long_stride: 1,
             channels: ChannelSet::Kinematic,
+            recent_reference: RecentReference::First,
         }
     }
 
@@ -210,6 +252,14 @@ impl FeatureSpec {
         if self.recent_samples == 1 || self.recent_samples > self.window_samples {
             return Err(format!(
                 "recent block of {} samples; must be 0 or 2..={}",
+                self.recent_samples, self.window_samples
+            ));
+        }
+        if self.recent_reference == RecentReference::Mean
+            && self.recent_samples >= self.window_samples
+        {
+            return Err(format!(
+                "a recent block of {} samples measured from the mean before it needs a longer window than {}",
                 self.recent_samples, self.window_samples
             ));
         }
@@ -269,6 +319,8 @@ struct Keep {
     countdown: usize,
     /// Window-block row of the last kept sample (rows are counted down from the last).
     row: usize,
+    /// Pass on every sample (with its window-block row, if it has one).
+    every: bool,
 }
 
 impl Keep {
@@ -279,6 +331,15 @@ impl Keep {
             recent_from: n.saturating_sub(recent),
             countdown: 0,
             row: n.saturating_sub(1) / stride + 1,
+            every: false,
+        }
+    }
+
+    /// As [`Keep::new`], passing on every sample.
+    fn every(n: usize, stride: usize, recent: usize) -> Keep {
+        Keep {
+            every: true,
+            ..Keep::new(n, stride, recent)
         }
     }
 
@@ -294,7 +355,7 @@ impl Keep {
             self.countdown -= 1;
             None
         };
-        (long.is_some() || i >= self.recent_from).then_some(long)
+        (self.every || long.is_some() || i >= self.recent_from).then_some(long)
     }
 }
 
@@ -387,8 +448,20 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     let r = spec.recent_samples;
     let nc = spec.n_channels();
     let (long, recent) = out.split_at_mut(spec.long_samples() * nc);
-    let keep = Keep::new(w, spec.long_stride, r);
+    let mean_reference = spec.recent_reference == RecentReference::Mean && r > 0;
+    let keep = if mean_reference {
+        Keep::every(w, spec.long_stride, r)
+    } else {
+        Keep::new(w, spec.long_stride, r)
+    };
+    // The sum of the samples before the recent block (its mean is the reference).
+    let mut before = [0.0f64; N_CHANNELS];
     transformed(spec.kind, window, keep, |i, row, v| {
+        if mean_reference && i + r < w {
+            for (b, x) in before[..nc].iter_mut().zip(v) {
+                *b += x;
+            }
+        }
         if let Some(j) = row {
             let row = &mut long[j * nc..(j + 1) * nc];
             for (c, o) in row.iter_mut().enumerate() {
@@ -419,7 +492,14 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
         *g = 1.0 / s;
     }
     let mut first = [0.0f32; N_CHANNELS];
-    first[..nc].copy_from_slice(&recent[..nc]);
+    if mean_reference {
+        let n = (w - r) as f64;
+        for (f, b) in first[..nc].iter_mut().zip(&before) {
+            *f = (b / n) as f32;
+        }
+    } else {
+        first[..nc].copy_from_slice(&recent[..nc]);
+    }
     for row in recent.chunks_exact_mut(nc) {
         for (c, v) in row.iter_mut().enumerate() {
             *v = (*v - first[c]) * inv_r[c];
@@ -468,13 +548,36 @@ impl ScaleFit {
     }
 
     /// Add the recent-block changes of one window: each of its last `recent` samples minus the
-    /// first of them.
-    pub fn add_recent(&mut self, kind: FeatureKind, window: &[Sample], recent: usize) {
+    /// reference (the first of them, or the mean of the samples before them), as [`extract`]
+    /// measures them.
+    pub fn add_recent(
+        &mut self,
+        kind: FeatureKind,
+        window: &[Sample],
+        recent: usize,
+        reference: RecentReference,
+    ) {
         if recent < 2 || recent > window.len() {
             return;
         }
-        let t = transformed_window(kind, &window[window.len() - recent..]);
-        let first = t[0];
+        let (t, first) = match reference {
+            RecentReference::Mean if recent < window.len() => {
+                let all = transformed_window(kind, window);
+                let (old, t) = all.split_at(window.len() - recent);
+                let mut sum = [0.0; N_CHANNELS];
+                for v in old {
+                    for (s, x) in sum.iter_mut().zip(v) {
+                        *s += x;
+                    }
+                }
+                (t.to_vec(), sum.map(|s| (s / old.len() as f64) as f32 as f64))
+            }
+            _ => {
+                let t = transformed_window(kind, &window[window.len() - recent..]);
+                let first = t[0];
+                (t, first)
+            }
+        };
         for v in &t {
             let mut d = [0.0; N_CHANNELS];
             for c in 0..N_CHANNELS {
@@ -619,9 +722,13 @@ mod tests {
                 (3, 21, ChannelSet::Kinematic),
                 (1, 0, ChannelSet::WithCommands),
                 (3, 21, ChannelSet::WithCommands),
+                (5, 26, ChannelSet::WithCommands),
             ] {
                 let mut spec = FeatureSpec::unscaled(kind, w.len());
                 spec.channels = channels;
+                if recent == 26 {
+                    spec.recent_reference = RecentReference::Mean;
+                }
                 spec.long_stride = stride;
                 spec.recent_samples = recent;
                 spec.recent_weight = 1.7;
@@ -662,6 +769,54 @@ mod tests {
         assert_eq!(inv[long..], fl[long..]);
         assert_eq!("flight".parse::<FeatureKind>(), Ok(FeatureKind::Flight));
         assert_eq!(FeatureKind::Flight.name(), "flight");
+    }
+
+    /// Measured from the mean before it, the recent block holds each sample's change from the
+    /// mean of the window's older samples; the window block is the same as measured from the
+    /// first.
+    #[test]
+    fn the_recent_block_can_be_measured_from_the_mean_before_it() {
+        let w = window_of(Origin::default());
+        let mut first = FeatureSpec::unscaled(FeatureKind::Flight, w.len());
+        first.channels = ChannelSet::WithCommands;
+        first.long_stride = 4;
+        first.recent_samples = 26;
+        first.recent_weight = 2.0;
+        first.recent_scales = [0.5; N_CHANNELS];
+        let mut mean = first.clone();
+        mean.recent_reference = RecentReference::Mean;
+        assert!(mean.validate().is_ok());
+        let (mut a, mut b) = (vec![0.0; first.n_features()], vec![0.0; mean.n_features()]);
+        extract(&first, &w, &mut a);
+        extract(&mean, &w, &mut b);
+        let long = first.long_samples() * N_CHANNELS;
+        assert_eq!(a[..long], b[..long]);
+        let t = transformed_window(FeatureKind::Flight, &w);
+        let old = &t[..w.len() - 26];
+        for c in 0..N_CHANNELS {
+            let m = old.iter().map(|v| v[c]).sum::<f64>() / old.len() as f64;
+            for j in 0..26 {
+                let want = ((t[w.len() - 26 + j][c] - m) / 0.5).asinh() * 2.0;
+                let got = b[long + j * N_CHANNELS + c] as f64;
+                assert!(
+                    (got - want).abs() <= 1e-3 * want.abs().max(1.0),
+                    "j {j} c {c}: {got} vs {want}"
+                );
+            }
+        }
+        // The scale fit measures the changes the same way.
+        let mut fit = ScaleFit::default();
+        fit.add_recent(FeatureKind::Flight, &w, 26, RecentReference::Mean);
+        let e = Channel::Q.index();
+        let m = old.iter().map(|v| v[e]).sum::<f64>() / old.len() as f64;
+        let d: Vec<f64> = t[w.len() - 26..].iter().map(|v| v[e] - m).collect();
+        let mu = d.iter().sum::<f64>() / 26.0;
+        let sd = (d.iter().map(|x| (x - mu) * (x - mu)).sum::<f64>() / 26.0).sqrt();
+        assert!(sd > 1e-3 && ((fit.scales()[e] as f64) - sd).abs() < 1e-3 * sd, "{sd}");
+        // A block as long as the window has nothing before it.
+        mean.recent_samples = w.len();
+        assert!(mean.validate().unwrap_err().contains("longer window"));
+        assert_eq!("mean".parse::<RecentReference>(), Ok(RecentReference::Mean));
     }
 
     /// A model that reads the commands has them after each sample's kinematic channels, and

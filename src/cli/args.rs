@@ -428,6 +428,10 @@ pub struct TrainArgs {
     /// Weight of the recent-change block.
     #[arg(long, default_value_t = 3.0)]
     pub recent_weight: f32,
+    /// What the recent block's changes are measured from: first (its first sample) or mean
+    /// (the mean of the window before it, steadier under gusts and noise).
+    #[arg(long, default_value = "first")]
+    pub recent_reference: damage_monitor::features::RecentReference,
     /// Spacing of the samples kept in the 5 s window, s (0: every sample, as the paper).
     #[arg(long, default_value_t = 0.02)]
     pub long_period_s: f64,

@@ -69,6 +69,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.recent_weight = a.recent_weight;
     cfg.long_period_s = a.long_period_s;
     cfg.channels = a.channels;
+    cfg.recent_reference = a.recent_reference;
     cfg.pre_onset_step_s = a.pre_onset_step_s;
     cfg.half_precision_basis = a.basis_precision == "f16";
     if !(a.cpve > 0.0 && a.cpve <= 1.0) {

@@ -10,14 +10,16 @@
 //! 12      8     payload length in bytes, u64 little-endian
 //! 20      4     CRC-32 (IEEE 802.3, as zlib's crc32) of the payload bytes, u32 little-endian
 //! 24      n     payload: the [`Model`] encoded with postcard; in versions 4 and 5, followed
-//!               by its `Option<Envelope>` (postcard); in version 5, then by the command
-//!               channels' window and recent scales (`[f32; 4]` twice, postcard)
+//!               by its `Option<Envelope>` (postcard); in version 5, then by its
+//!               [`Extensions`] (postcard): the command channels' window and recent scales
+//!               and the recent block's reference
 //! ```
 //!
 //! A model without an envelope and with a feature kind version 3 knew is written as version 3,
 //! byte for byte as before envelopes existed, so the shipped paper models are unchanged; one
 //! that reads the autopilot's commands ([`ChannelSet::WithCommands`], named in its channel
-//! list) as version 5; any other as version 4. All three are read.
+//! list) or measures its recent block from the mean before it as version 5; any other as
+//! version 4. All three are read.
 //!
 //! # Warning: do not reorder fields
 //!
@@ -37,7 +39,7 @@ use super::envelope::{Envelope, EnvelopeStats};
 use super::forest::Forest;
 use super::pca::Projection;
 use super::rule::Rule;
-use crate::features::{ChannelSet, FeatureSpec};
+use crate::features::{ChannelSet, FeatureSpec, RecentReference};
 use crate::telemetry::DamageCase;
 use crate::telemetry::{N_COMMANDS, N_KINEMATIC};
 
@@ -158,6 +160,17 @@ pub struct Model {
     pub envelope: Option<Envelope>,
 }
 
+/// What a version 5 file adds after the envelope.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Extensions {
+    /// The command channels' window-block scales (unit for a model that does not read them).
+    pub command_scales: [f32; N_COMMANDS],
+    /// Their recent-block scales.
+    pub command_recent_scales: [f32; N_COMMANDS],
+    /// What the recent block's changes are measured from.
+    pub recent_reference: RecentReference,
+}
+
 /// The payload's encoding of a [`FeatureSpec`]: its fields in their order of format versions
 /// 3 and 4, the scales of the kinematic channels only. The channel set and the commands' scales
 /// are not in it: a version 5 file gives them after the envelope; decoded, a spec reads the
@@ -211,6 +224,7 @@ mod wire_features {
             recent_scales: widened(w.recent_scales),
             long_stride: w.long_stride,
             channels: ChannelSet::Kinematic,
+            recent_reference: crate::features::RecentReference::First,
         })
     }
 }
@@ -410,24 +424,22 @@ impl Model {
     /// Never for a model built by this crate (postcard encoding of these types cannot fail).
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut payload = postcard::to_allocvec(self).expect("postcard encodes the model");
-        let commands = self.features.channels.commands();
         let version = self.format_version();
         if version != FORMAT_VERSION_NO_ENVELOPE {
             payload.extend(
                 postcard::to_allocvec(&self.envelope).expect("postcard encodes the envelope"),
             );
-            if commands {
-                let tail = |v: &[f32]| -> [f32; N_COMMANDS] {
-                    std::array::from_fn(|k| v[N_KINEMATIC + k])
-                };
-                let scales = (
-                    tail(&self.features.scales),
-                    tail(&self.features.recent_scales),
-                );
-                payload.extend(
-                    postcard::to_allocvec(&scales).expect("postcard encodes the command scales"),
-                );
-            }
+        }
+        if version == FORMAT_VERSION {
+            let tail = |v: &[f32]| -> [f32; N_COMMANDS] {
+                std::array::from_fn(|k| v[N_KINEMATIC + k])
+            };
+            let ext = Extensions {
+                command_scales: tail(&self.features.scales),
+                command_recent_scales: tail(&self.features.recent_scales),
+                recent_reference: self.features.recent_reference,
+            };
+            payload.extend(postcard::to_allocvec(&ext).expect("postcard encodes the extensions"));
         }
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
         out.extend_from_slice(&MAGIC);
@@ -440,9 +452,12 @@ impl Model {
     }
 
     /// The format version [`Model::to_bytes`] writes: the oldest whose reader understands the
-    /// model (3: no envelope, no feature kind newer than it; 5: reads the commands; else 4).
+    /// model (3: no envelope, no feature kind newer than it; 5: reads the commands or measures
+    /// its recent block from the mean before it; else 4).
     pub fn format_version(&self) -> u16 {
-        if self.features.channels.commands() {
+        if self.features.channels.commands()
+            || self.features.recent_reference != RecentReference::First
+        {
             FORMAT_VERSION
         } else if self.envelope.is_none()
             && self.features.kind != crate::features::FeatureKind::Flight
@@ -507,23 +522,18 @@ impl Model {
         } else {
             rest
         };
-        // The channel list says which set the model reads; only version 5 reads commands.
-        let with_commands = version == FORMAT_VERSION
-            && model.channels == channel_infos(ChannelSet::WithCommands);
-        let rest = if with_commands {
-            type Scales = ([f32; N_COMMANDS], [f32; N_COMMANDS]);
-            let ((window, recent), rest): (Scales, &[u8]) = postcard::take_from_bytes(rest)
-                .map_err(|e| LoadError::Decode(format!("command scales: {e}")))?;
-            model.features.channels = ChannelSet::WithCommands;
-            model.features.scales[N_KINEMATIC..].copy_from_slice(&window);
-            model.features.recent_scales[N_KINEMATIC..].copy_from_slice(&recent);
+        let rest = if version == FORMAT_VERSION {
+            let (ext, rest): (Extensions, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("extensions: {e}")))?;
+            // The channel list says which set the model reads (checked by validate).
+            if model.channels == channel_infos(ChannelSet::WithCommands) {
+                model.features.channels = ChannelSet::WithCommands;
+            }
+            model.features.scales[N_KINEMATIC..].copy_from_slice(&ext.command_scales);
+            model.features.recent_scales[N_KINEMATIC..]
+                .copy_from_slice(&ext.command_recent_scales);
+            model.features.recent_reference = ext.recent_reference;
             rest
-        } else if version == FORMAT_VERSION {
-            return Err(LoadError::ChannelMismatch(format!(
-                "a version {FORMAT_VERSION} file reads the autopilot's commands, but its {} channels are not this build's {}",
-                model.channels.len(),
-                channel_infos(ChannelSet::WithCommands).len()
-            )));
         } else {
             rest
         };
@@ -682,12 +692,12 @@ mod tests {
         assert_eq!(back, c);
         assert_eq!(back.features.scales[N_KINEMATIC + 3], 4.5);
         assert_eq!(back.features.recent_scales[N_KINEMATIC + 1], 0.5);
-        // The same payload under a version-4 header: the command scales are left over.
+        // The same payload under a version-4 header: the extensions are left over.
         let mut v4 = b.clone();
         v4[8..10].copy_from_slice(&FORMAT_VERSION_KINEMATIC.to_le_bytes());
         let err = Model::from_bytes(&v4).unwrap_err().to_string();
-        assert!(err.contains("32 bytes after the model"), "{err}");
-        // A version-5 header on a kinematic model: refused, naming the channels.
+        assert!(err.contains("33 bytes after the model"), "{err}");
+        // A version-5 header on a version-3 payload: its extensions are missing.
         let k = m.to_bytes();
         let mut payload = k[HEADER_LEN..].to_vec();
         payload.push(0); // no envelope
@@ -697,7 +707,14 @@ mod tests {
         wrong[20..24].copy_from_slice(&crc32fast::hash(&payload).to_le_bytes());
         wrong.extend(payload);
         let err = Model::from_bytes(&wrong).unwrap_err().to_string();
-        assert!(err.contains("commands"), "{err}");
+        assert!(err.contains("extensions"), "{err}");
+        // A kinematic model whose recent block is measured from the mean: version 5 too.
+        let mut r = m.clone();
+        r.features.recent_reference = RecentReference::Mean;
+        assert_eq!(r.format_version(), FORMAT_VERSION);
+        let back = Model::from_bytes(&r.to_bytes()).unwrap();
+        assert_eq!(back, r);
+        assert_eq!(back.features.channels, ChannelSet::Kinematic);
     }
 
     #[test]

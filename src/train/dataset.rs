@@ -365,7 +365,7 @@ pub fn fit_scales(
                     fit.add(spec.kind, win);
                 }
                 if undamaged {
-                    recent.add_recent(spec.kind, win, spec.recent_samples);
+                    recent.add_recent(spec.kind, win, spec.recent_samples, spec.recent_reference);
                 }
             }
         }

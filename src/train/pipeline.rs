@@ -8,7 +8,7 @@ use super::dataset::{self, LabeledFlight, Labeling, SetSpec};
 use super::evaluate::{self, GridPoint};
 use super::forest::{ForestParams, fit};
 use super::pca::{PcaFit, fit_pca};
-use crate::features::{ChannelSet, FeatureKind, FeatureSpec};
+use crate::features::{ChannelSet, FeatureKind, FeatureSpec, RecentReference};
 use crate::model::Model;
 use crate::model::envelope::Envelope;
 use crate::model::file::{Provenance, channel_infos, class_names};
@@ -60,6 +60,8 @@ pub struct TrainConfig {
     pub features: FeatureKind,
     /// The channels the model reads: the kinematic ones, or the autopilot's commands too.
     pub channels: ChannelSet,
+    /// What the recent block's changes are measured from.
+    pub recent_reference: RecentReference,
     /// Window labelling.
     pub labeling: Labeling,
     /// CPVE threshold (paper: 0.99).
@@ -117,6 +119,7 @@ impl TrainConfig {
             long_period_s: 0.02,
             features: FeatureKind::Invariant,
             channels: ChannelSet::Kinematic,
+            recent_reference: RecentReference::First,
             labeling: Labeling::Honest,
             cpve_threshold: 0.99,
             n_trees: 200,
@@ -400,6 +403,7 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
     if cfg.recent_s > 0.0 {
         spec.recent_samples = ((cfg.recent_s * cfg.rate_hz).round() as usize + 1).max(2);
         spec.recent_weight = cfg.recent_weight;
+        spec.recent_reference = cfg.recent_reference;
     }
     if matches!(cfg.features, FeatureKind::Invariant | FeatureKind::Flight) {
         let (scales, recent) = dataset::fit_scales(&flights, &spec, &plan);

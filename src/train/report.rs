@@ -79,7 +79,7 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         window_samples: model.features.window_samples,
         tick_period_s: model.tick_period_s,
         features: model.features.kind.name(),
-        feature_scales: model.features.scales.to_vec(),
+        feature_scales: model.features.scales[..model.features.n_channels()].to_vec(),
         n_components: model.projection.n_components(),
         basis_precision: model.projection.precision_name(),
         n_trees: model.forest.n_trees(),
@@ -222,8 +222,13 @@ pub fn report_md(model: &Model, m: &Metrics, title: &str, command: &str) -> Stri
     let _ = writeln!(s, "Command: `{command}`\n");
     let _ = writeln!(
         s,
-        "Model: {} features, {} components, {} trees, rule p > {:.3} for {} ticks of {} s; trained with seed {} ({} flights per class).\n",
+        "Model: {} features{}, {} components, {} trees, rule p > {:.3} for {} ticks of {} s; trained with seed {} ({} flights per class).\n",
         model.features.kind.name(),
+        if model.features.channels.commands() {
+            " of the kinematic channels and the autopilot's commands"
+        } else {
+            ""
+        },
         model.projection.n_components(),
         model.forest.n_trees(),
         m.thresholds.probability,
