@@ -811,8 +811,13 @@ impl Pipeline {
                         emit(t, &asm.latest, Continuity::Unusable)
                     }
                     (Some((t, s)), _) if require_commands && !has_commands(&s) => {
-                        *no_commands += 1;
-                        emit(t, &s, Continuity::Unusable)
+                        // In a stream's first stale_s the commands may not have come yet.
+                        if asm.is_starting(t) {
+                            asm.starting += 1;
+                        } else {
+                            *no_commands += 1;
+                            emit(t, &s, Continuity::Unusable)
+                        }
                     }
                     (Some((t, s)), _) => resample(rs, &mut values, t, &s, &mut emit),
                     (None, Some(t)) => emit(t, &asm.latest, Continuity::Unusable),
@@ -885,7 +890,7 @@ impl Pipeline {
                 let hint = match g {
                     3 => " (ingest.air_data = \"auto\" or \"derived\" derives them from ground velocity, attitude and wind)".to_string(),
                     SERVO_GROUP => format!(
-                        ": the model reads them (or a model of the kinematic channels only); {}",
+                        ", and the model reads them (a model of the kinematic channels does not); {}",
                         rate_hint(g, self.needed_hz())
                     ),
                     _ => String::new(),
@@ -1321,6 +1326,12 @@ impl Assembler {
                 _ => None,
             },
         }
+    }
+
+    /// Whether telemetry time `t` is within the stream's first `stale_s` (since its first
+    /// ATTITUDE or restart), when a message group may not have arrived yet.
+    pub fn is_starting(&self, t: f64) -> bool {
+        self.first_t.is_some_and(|f| t - f < self.stale_s - 1e-9)
     }
 
     fn heard_now(&mut self, i: usize) {

@@ -554,3 +554,98 @@ fn a_kill_9_right_after_an_alert_loses_no_alert_line() {
             .all(|l| serde_json::from_str::<serde_json::Value>(l).is_ok())
     );
 }
+
+/// A model that reads the autopilot's commands (issue 15): trained closed loop on them, it
+/// scores a closed-loop wing loss from its SERVO_OUTPUT_RAW, `score` and `serve` alike; a
+/// stream without SERVO_OUTPUT_RAW leaves it DEGRADED, and the diagnosis says which message
+/// and which autopilot setting it needs.
+#[test]
+#[cfg(all(feature = "sim", feature = "train"))]
+fn a_model_that_reads_the_commands_scores_servo_outputs_and_refuses_a_stream_without_them() {
+    let dir = Dir::new("commands");
+    let model = dir.join("commands.bin");
+    let o = run(&[
+        "train",
+        "--scenario",
+        "closed-loop",
+        "--rate-hz",
+        "50",
+        "--flights-per-class",
+        "20",
+        "--train-duration-s",
+        "40",
+        "--train-onset-range-s",
+        "10:35",
+        "--features",
+        "flight",
+        "--channels",
+        "with-commands",
+        "--recent-reference",
+        "mean",
+        "--trees",
+        "50",
+        "--long-period-s",
+        "0.1",
+        "--out",
+        model.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let card = std::fs::read_to_string(model.with_extension("json")).unwrap();
+    assert!(card.contains("aileron_cmd_pct") && card.contains("\"format_version\": 5"));
+    let tl = dir.join("wing.tlog");
+    let o = run(&[
+        "sim",
+        "--scenario",
+        "closed-loop",
+        "--damage",
+        "wing",
+        "--seed",
+        "5",
+        "--duration-s",
+        "40",
+        "--onset-s",
+        "20",
+        "--attitude-hz",
+        "50",
+        "--tlog",
+        tl.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = run(&["score", tl.to_str().unwrap(), "--model", model.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["no_commands_samples"], 0, "{v}");
+    assert_eq!(v["diagnosis"], serde_json::json!([]), "{v}");
+    let alerts = v["alerts"].as_array().unwrap();
+    assert_eq!(alerts.len(), 1, "{v}");
+    assert_eq!(alerts[0]["class"], "wing", "{v}");
+    let at = alerts[0]["telemetry_t_s"].as_f64().unwrap();
+    assert!(at > 20.0 && at <= 21.0, "alert at {at} s");
+    // Live, on the telemetry clock: the same decision.
+    let mut cfg = Config::default();
+    cfg.ingest.listen = "udpin:127.0.0.1:0".into();
+    cfg.alerts.file = dir.join("alerts.jsonl");
+    cfg.scorer.clock = Clock::Telemetry;
+    let m = damage_monitor::model::Model::load(&model).unwrap();
+    let d = Daemon::start(&cfg, Arc::new(m)).unwrap();
+    replay_into(&tl, &d, "10");
+    let r = settle_and_stop(d);
+    assert_eq!((r.ring_drops, r.no_commands_samples), (0, 0));
+    assert_eq!(r.alerts.len(), 1, "{r:?}");
+    assert_eq!(r.alerts[0].class.name(), "wing");
+    assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9);
+    // The paper's open-loop recording carries no SERVO_OUTPUT_RAW.
+    let paper = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/sim-wing-seed3.tlog");
+    let o = run(&["score", paper, "--model", model.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["final_state"], "Degraded", "{v}");
+    assert_eq!(v["alerts"], serde_json::json!([]), "{v}");
+    assert!(v["no_commands_samples"].as_u64().unwrap() > 1000, "{v}");
+    let d = v["diagnosis"].to_string();
+    assert!(
+        d.contains("SERVO_OUTPUT_RAW (the aileron, elevator, rudder and throttle commands) never received")
+            && d.contains("SRn_RC_CHAN"),
+        "{d}"
+    );
+}
