@@ -29,6 +29,32 @@ fn daemon(dir: &Dir, clock: Clock, record: bool) -> Daemon {
     Daemon::start(&cfg, Arc::new(default_model().unwrap())).unwrap()
 }
 
+/// `sim` a closed-loop flight of 40 s losing its left wingtip at 20 s (design seed 5) into the
+/// .tlog `out`, ATTITUDE at 50 Hz, with `extra` options.
+#[cfg(feature = "sim")]
+fn closed_loop_wing_loss(out: &std::path::Path, extra: &[&str]) {
+    let mut args = vec![
+        "sim",
+        "--scenario",
+        "closed-loop",
+        "--damage",
+        "wing",
+        "--seed",
+        "5",
+        "--duration-s",
+        "40",
+        "--onset-s",
+        "20",
+        "--attitude-hz",
+        "50",
+        "--tlog",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = run(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
 fn replay_into(file: &std::path::Path, d: &Daemon, speed: &str) -> String {
     let to = format!("udpout:{}", d.local_addr());
     let o = run(&[
@@ -429,28 +455,7 @@ fn closed_loop_streams_without_aoa_ssa_are_scored_on_derived_air_data() {
     let dir = Dir::new("no-aoa");
     for (autopilot, wind) in [("px4", "WIND_COV"), ("ardupilot", "WIND")] {
         let tl = dir.join(&format!("{autopilot}.tlog"));
-        let o = run(&[
-            "sim",
-            "--scenario",
-            "closed-loop",
-            "--damage",
-            "wing",
-            "--seed",
-            "5",
-            "--duration-s",
-            "40",
-            "--onset-s",
-            "20",
-            "--autopilot",
-            autopilot,
-            "--attitude-hz",
-            "50",
-            "--air-data-hz",
-            "0",
-            "--tlog",
-            tl.to_str().unwrap(),
-        ]);
-        assert!(o.status.success(), "{}", stderr(&o));
+        closed_loop_wing_loss(&tl, &["--autopilot", autopilot, "--air-data-hz", "0"]);
         let t = tlog::read(&tl).unwrap();
         let ids: std::collections::BTreeSet<u32> = t
             .frames
@@ -593,24 +598,7 @@ fn a_model_that_reads_the_commands_scores_servo_outputs_and_refuses_a_stream_wit
     let card = std::fs::read_to_string(model.with_extension("json")).unwrap();
     assert!(card.contains("aileron_cmd_pct") && card.contains("\"format_version\": 5"));
     let tl = dir.join("wing.tlog");
-    let o = run(&[
-        "sim",
-        "--scenario",
-        "closed-loop",
-        "--damage",
-        "wing",
-        "--seed",
-        "5",
-        "--duration-s",
-        "40",
-        "--onset-s",
-        "20",
-        "--attitude-hz",
-        "50",
-        "--tlog",
-        tl.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    closed_loop_wing_loss(&tl, &[]);
     let o = run(&["score", tl.to_str().unwrap(), "--model", model.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
