@@ -36,6 +36,16 @@
 //! that a surface command that gusts move about, or a noisy rate, shows its shift after damage
 //! instead of the noise of one sample.
 //!
+//! A model that reads the commands may end its vector with the response block
+//! ([`FeatureSpec::response_weight`] > 0): for each axis, the aileron's roll, the elevator's
+//! pitch and the rudder's yaw, a least-squares fit over the recent block of the angular
+//! acceleration (central differences of p, q, r) on the command one sample earlier and the
+//! rate itself, `p' = a (command) + b (rate) + c`; the block holds each axis's `a` and `b`,
+//! each divided by its spread over the nominal training windows, compressed and weighted like
+//! the recent block. `a` is the surface's effectiveness as the flight shows it: a surface that is
+//! gone no longer moves the aircraft however hard the autopilot commands it, and gusts, which
+//! shake the commands about, are what excites the fit.
+//!
 //! [`extract`] writes into a caller's buffer and allocates nothing.
 
 use serde::{Deserialize, Serialize};
@@ -135,6 +145,56 @@ impl std::str::FromStr for ChannelSet {
     }
 }
 
+/// Values in the response block: effectiveness and damping of each of the three axes.
+pub const N_RESPONSE: usize = 6;
+
+/// The axes of the response block: (command, angular rate).
+pub const RESPONSE_AXES: [(Channel, Channel); 3] = [
+    (Channel::AileronCommand, Channel::P),
+    (Channel::ElevatorCommand, Channel::Q),
+    (Channel::RudderCommand, Channel::R),
+];
+
+/// The response block's values of recent rows `row(j)` (`n` rows, oldest first, transformed and
+/// unscaled): per axis of [`RESPONSE_AXES`], the least-squares `a` and `b` of
+/// `rate'(j) = a command(j - 1) + b rate(j) + c` over the rows that have both neighbours, with
+/// the rate's derivative as the central difference per sample; 0 where the fit has no
+/// excitation.
+pub fn response_of(n: usize, row: impl Fn(usize) -> [f64; N_CHANNELS]) -> [f64; N_RESPONSE] {
+    let mut out = [0.0; N_RESPONSE];
+    if n < 4 {
+        return out;
+    }
+    for (k, &(cmd, rate)) in RESPONSE_AXES.iter().enumerate() {
+        let (c, w) = (cmd.index(), rate.index());
+        // Sums over j = 1..n-1 of x1 = command(j-1), x2 = rate(j), y = (rate(j+1) - rate(j-1))/2.
+        let (mut s1, mut s2, mut sy) = (0.0, 0.0, 0.0);
+        let (mut s11, mut s12, mut s22, mut s1y, mut s2y) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for j in 1..n - 1 {
+            let (prev, here, next) = (row(j - 1), row(j), row(j + 1));
+            let (x1, x2, y) = (prev[c], here[w], 0.5 * (next[w] - prev[w]));
+            s1 += x1;
+            s2 += x2;
+            sy += y;
+            s11 += x1 * x1;
+            s12 += x1 * x2;
+            s22 += x2 * x2;
+            s1y += x1 * y;
+            s2y += x2 * y;
+        }
+        let m = (n - 2) as f64;
+        let (c11, c12, c22) = (s11 - s1 * s1 / m, s12 - s1 * s2 / m, s22 - s2 * s2 / m);
+        let (c1y, c2y) = (s1y - s1 * sy / m, s2y - s2 * sy / m);
+        let det = c11 * c22 - c12 * c12;
+        // A command or a rate that did not move (a trimmed still-air cruise): no fit.
+        if det > 1e-9 * (c11 * c22).max(1e-30) && c11 > 1e-12 && c22 > 1e-12 {
+            out[2 * k] = (c1y * c22 - c2y * c12) / det;
+            out[2 * k + 1] = (c2y * c11 - c1y * c12) / det;
+        }
+    }
+    out
+}
+
 /// What the recent block's changes are measured from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum RecentReference {
@@ -191,6 +251,10 @@ pub struct FeatureSpec {
     pub channels: ChannelSet,
     /// What the recent block's changes are measured from.
     pub recent_reference: RecentReference,
+    /// Weight of the response block (0: none; a model that reads the commands only).
+    pub response_weight: f32,
+    /// Divisors of the response block's values.
+    pub response_scales: [f32; N_RESPONSE],
 }
 
 impl FeatureSpec {
@@ -206,6 +270,17 @@ impl FeatureSpec {
             long_stride: 1,
             channels: ChannelSet::Kinematic,
             recent_reference: RecentReference::First,
+            response_weight: 0.0,
+            response_scales: [1.0; N_RESPONSE],
+        }
+    }
+
+    /// Values in the response block (0 without one).
+    pub fn n_response(&self) -> usize {
+        if self.response_weight > 0.0 {
+            N_RESPONSE
+        } else {
+            0
         }
     }
 
@@ -221,7 +296,7 @@ impl FeatureSpec {
 
     /// Length of the feature vector.
     pub fn n_features(&self) -> usize {
-        (self.long_samples() + self.recent_samples) * self.n_channels()
+        (self.long_samples() + self.recent_samples) * self.n_channels() + self.n_response()
     }
 
     /// Check the spec is usable: at least two samples, finite positive scales.
@@ -262,6 +337,23 @@ impl FeatureSpec {
                 "a recent block of {} samples measured from the mean before it needs a longer window than {}",
                 self.recent_samples, self.window_samples
             ));
+        }
+        if !(self.response_weight.is_finite() && self.response_weight >= 0.0) {
+            return Err(format!(
+                "response weight {} must be finite and 0 or more",
+                self.response_weight
+            ));
+        }
+        if self.response_weight > 0.0 {
+            if !self.channels.commands() || self.recent_samples < 4 {
+                return Err(
+                    "a response block needs the commands and a recent block of 4 samples or more"
+                        .into(),
+                );
+            }
+            if let Some(s) = self.response_scales.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+                return Err(format!("response scale {s} must be finite and positive"));
+            }
         }
         if !(self.recent_weight.is_finite() && self.recent_weight > 0.0) {
             return Err(format!(
@@ -448,6 +540,7 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     let r = spec.recent_samples;
     let nc = spec.n_channels();
     let (long, recent) = out.split_at_mut(spec.long_samples() * nc);
+    let (recent, response) = recent.split_at_mut(r * nc);
     let mean_reference = spec.recent_reference == RecentReference::Mean && r > 0;
     let keep = if mean_reference {
         Keep::every(w, spec.long_stride, r)
@@ -484,6 +577,20 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     }
     if r == 0 {
         return;
+    }
+    if !response.is_empty() {
+        // From the raw recent rows, before they become changes.
+        let rows = &*recent;
+        let values = response_of(r, |j| {
+            let mut v = [0.0f64; N_CHANNELS];
+            for (x, y) in v.iter_mut().zip(&rows[j * nc..(j + 1) * nc]) {
+                *x = f64::from(*y);
+            }
+            v
+        });
+        for ((o, v), s) in response.iter_mut().zip(values).zip(spec.response_scales) {
+            *o = compress((v / f64::from(s)) as f32) * spec.response_weight;
+        }
     }
     // Changes since the first recent sample, newest first so that the first row is read
     // before it is overwritten.
@@ -585,6 +692,21 @@ impl ScaleFit {
             }
             self.add_values(&d);
         }
+    }
+
+    /// The response block's values of one window's last `recent` samples, as [`extract`] computes
+    /// them (for fitting their scales: pass them to a [`ScaleFit`] of their own with
+    /// [`ScaleFit::add_response`]).
+    pub fn add_response(&mut self, kind: FeatureKind, window: &[Sample], recent: usize) {
+        if recent < 4 || recent > window.len() {
+            return;
+        }
+        let t = transformed_window(kind, &window[window.len() - recent..]);
+        // As extract sees them: f32 rows.
+        let v = response_of(recent, |j| t[j].map(|x| f64::from(x as f32)));
+        let mut padded = [0.0; N_CHANNELS];
+        padded[..N_RESPONSE].copy_from_slice(&v);
+        self.add_values(&padded);
     }
 
     /// Standard deviation of each channel (1.0 for a channel that never varies).
@@ -728,6 +850,8 @@ mod tests {
                 spec.channels = channels;
                 if recent == 26 {
                     spec.recent_reference = RecentReference::Mean;
+                    spec.response_weight = 2.5;
+                    spec.response_scales = [0.01, 0.1, 1.0, 10.0, 0.2, 3.0];
                 }
                 spec.long_stride = stride;
                 spec.recent_samples = recent;
@@ -817,6 +941,60 @@ mod tests {
         mean.recent_samples = w.len();
         assert!(mean.validate().unwrap_err().contains("longer window"));
         assert_eq!("mean".parse::<RecentReference>(), Ok(RecentReference::Mean));
+    }
+
+    /// The response block recovers a surface's effectiveness and the axis's damping from a
+    /// record that obeys them exactly, reads 0 where nothing moved, and ends the features.
+    #[test]
+    fn the_response_block_fits_each_surfaces_effectiveness() {
+        // q' = -0.8 elevator(j-1) - 0.3 q(j), per sample, with a wandering elevator command.
+        let n = 51;
+        let mut rows = vec![[0.0f64; N_CHANNELS]; n];
+        let e = |j: usize| 3.0 * (j as f64 * 0.7).sin() + (j as f64 * 0.23).cos();
+        let (q, el) = (Channel::Q.index(), Channel::ElevatorCommand.index());
+        rows[0][q] = 0.4;
+        rows[1][q] = 0.1;
+        for j in 0..n {
+            rows[j][el] = e(j);
+        }
+        for j in 1..n - 1 {
+            // Central difference: q(j+1) = q(j-1) + 2 (a e(j-1) + b q(j)).
+            rows[j + 1][q] = rows[j - 1][q] + 2.0 * (-0.8 * e(j - 1) - 0.3 * rows[j][q]);
+        }
+        let v = response_of(n, |j| rows[j]);
+        assert!((v[2] + 0.8).abs() < 1e-9 && (v[3] + 0.3).abs() < 1e-9, "{v:?}");
+        // Roll and yaw did not move: no fit.
+        assert_eq!([v[0], v[1], v[4], v[5]], [0.0; 4]);
+        // In a window of the features, after the recent block: compressed, scaled, weighted.
+        let mut w = vec![[0.0; N_CHANNELS]; 101];
+        for (i, s) in w.iter_mut().enumerate() {
+            s[Channel::Latitude.index()] = 37.0;
+            if i >= 50 {
+                s[q] = rows[i - 50][q];
+                s[el] = rows[i - 50][el];
+            }
+        }
+        let mut spec = FeatureSpec::unscaled(FeatureKind::Flight, 101);
+        spec.channels = ChannelSet::WithCommands;
+        spec.recent_samples = n;
+        spec.response_weight = 2.0;
+        spec.response_scales = [0.5; N_RESPONSE];
+        assert!(spec.validate().is_ok());
+        assert_eq!(spec.n_features(), (101 + n) * N_CHANNELS + N_RESPONSE);
+        let mut f = vec![0.0; spec.n_features()];
+        extract(&spec, &w, &mut f);
+        let tail = &f[f.len() - N_RESPONSE..];
+        let want = compress((-0.8f64 / 0.5) as f32) * 2.0;
+        assert!((tail[2] - want).abs() < 1e-4, "{tail:?} vs {want}");
+        assert_eq!(tail[0], 0.0);
+        // The scale fit sees the same values.
+        let mut fit = ScaleFit::default();
+        fit.add_response(FeatureKind::Flight, &w, n);
+        fit.add_response(FeatureKind::Flight, &w[..100].iter().chain(&w[..1]).copied().collect::<Vec<_>>(), n);
+        assert!(fit.scales()[2] > 0.0);
+        // Only with the commands and a recent block.
+        spec.channels = ChannelSet::Kinematic;
+        assert!(spec.validate().unwrap_err().contains("needs the commands"));
     }
 
     /// A model that reads the commands has them after each sample's kinematic channels, and

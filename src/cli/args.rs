@@ -432,6 +432,10 @@ pub struct TrainArgs {
     /// (the mean of the window before it, steadier under gusts and noise).
     #[arg(long, default_value = "first")]
     pub recent_reference: damage_monitor::features::RecentReference,
+    /// Weight of the response block (0: none): each surface's effectiveness and each axis's
+    /// damping fitted over the recent block; needs --channels with-commands.
+    #[arg(long, default_value_t = 0.0)]
+    pub response_weight: f32,
     /// Spacing of the samples kept in the 5 s window, s (0: every sample, as the paper).
     #[arg(long, default_value_t = 0.02)]
     pub long_period_s: f64,

@@ -39,7 +39,7 @@ use super::envelope::{Envelope, EnvelopeStats};
 use super::forest::Forest;
 use super::pca::Projection;
 use super::rule::Rule;
-use crate::features::{ChannelSet, FeatureSpec, RecentReference};
+use crate::features::{ChannelSet, FeatureSpec, N_RESPONSE, RecentReference};
 use crate::telemetry::DamageCase;
 use crate::telemetry::{N_COMMANDS, N_KINEMATIC};
 
@@ -169,6 +169,8 @@ pub struct Extensions {
     pub command_recent_scales: [f32; N_COMMANDS],
     /// What the recent block's changes are measured from.
     pub recent_reference: RecentReference,
+    /// The response block's weight (0: none) and scales.
+    pub response: (f32, [f32; N_RESPONSE]),
 }
 
 /// The payload's encoding of a [`FeatureSpec`]: its fields in their order of format versions
@@ -225,6 +227,8 @@ mod wire_features {
             long_stride: w.long_stride,
             channels: ChannelSet::Kinematic,
             recent_reference: crate::features::RecentReference::First,
+            response_weight: 0.0,
+            response_scales: [1.0; crate::features::N_RESPONSE],
         })
     }
 }
@@ -438,6 +442,10 @@ impl Model {
                 command_scales: tail(&self.features.scales),
                 command_recent_scales: tail(&self.features.recent_scales),
                 recent_reference: self.features.recent_reference,
+                response: (
+                    self.features.response_weight,
+                    self.features.response_scales,
+                ),
             };
             payload.extend(postcard::to_allocvec(&ext).expect("postcard encodes the extensions"));
         }
@@ -457,6 +465,7 @@ impl Model {
     pub fn format_version(&self) -> u16 {
         if self.features.channels.commands()
             || self.features.recent_reference != RecentReference::First
+            || self.features.response_weight != 0.0
         {
             FORMAT_VERSION
         } else if self.envelope.is_none()
@@ -533,6 +542,10 @@ impl Model {
             model.features.recent_scales[N_KINEMATIC..]
                 .copy_from_slice(&ext.command_recent_scales);
             model.features.recent_reference = ext.recent_reference;
+            (
+                model.features.response_weight,
+                model.features.response_scales,
+            ) = ext.response;
             rest
         } else {
             rest
@@ -696,7 +709,7 @@ mod tests {
         let mut v4 = b.clone();
         v4[8..10].copy_from_slice(&FORMAT_VERSION_KINEMATIC.to_le_bytes());
         let err = Model::from_bytes(&v4).unwrap_err().to_string();
-        assert!(err.contains("33 bytes after the model"), "{err}");
+        assert!(err.contains("61 bytes after the model"), "{err}");
         // A version-5 header on a version-3 payload: its extensions are missing.
         let k = m.to_bytes();
         let mut payload = k[HEADER_LEN..].to_vec();

@@ -343,17 +343,25 @@ impl WindowPlan {
 /// The smallest change of a command channel: one microsecond of ArduPlane's 400 us throw.
 const COMMAND_STEP_PCT: f32 = 0.25;
 
+/// The scales [`fit_scales`] fits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FittedScales {
+    /// The window block's, per channel.
+    pub window: [f32; N_CHANNELS],
+    /// The recent block's, per channel.
+    pub recent: [f32; N_CHANNELS],
+    /// The response block's (unit without one).
+    pub response: [f32; features::N_RESPONSE],
+}
+
 /// Fit the feature scales of `spec` on the planned windows of every flight (for
-/// [`FeatureKind::Flight`], on those that hold no damage), and the recent block's scales on
-/// those windows that hold no damage (floored at the channel's sensor noise,
-/// or 1e-3).
-pub fn fit_scales(
-    flights: &[LabeledFlight],
-    spec: &FeatureSpec,
-    plan: &WindowPlan,
-) -> ([f32; N_CHANNELS], [f32; N_CHANNELS]) {
+/// [`FeatureKind::Flight`], on those that hold no damage), and the recent and response
+/// blocks' scales on those windows that hold no damage (the recent block's floored at the
+/// channel's sensor noise, or 1e-3).
+pub fn fit_scales(flights: &[LabeledFlight], spec: &FeatureSpec, plan: &WindowPlan) -> FittedScales {
     let mut fit = ScaleFit::default();
     let mut recent = ScaleFit::default();
+    let mut response = ScaleFit::default();
     let w = spec.window_samples;
     for lf in flights {
         for e in plan.ends(lf) {
@@ -366,6 +374,9 @@ pub fn fit_scales(
                 }
                 if undamaged {
                     recent.add_recent(spec.kind, win, spec.recent_samples, spec.recent_reference);
+                    if spec.n_response() > 0 {
+                        response.add_response(spec.kind, win, spec.recent_samples);
+                    }
                 }
             }
         }
@@ -387,7 +398,15 @@ pub fn fit_scales(
             *v = 1.0;
         }
     }
-    (ws, rs)
+    let mut rsp = [1.0f32; features::N_RESPONSE];
+    if spec.n_response() > 0 {
+        rsp.copy_from_slice(&response.scales()[..features::N_RESPONSE]);
+    }
+    FittedScales {
+        window: ws,
+        recent: rs,
+        response: rsp,
+    }
 }
 
 /// Stack the planned windows of every flight.

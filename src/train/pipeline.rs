@@ -62,6 +62,8 @@ pub struct TrainConfig {
     pub channels: ChannelSet,
     /// What the recent block's changes are measured from.
     pub recent_reference: RecentReference,
+    /// Weight of the response block (0: none; with the commands).
+    pub response_weight: f32,
     /// Window labelling.
     pub labeling: Labeling,
     /// CPVE threshold (paper: 0.99).
@@ -120,6 +122,7 @@ impl TrainConfig {
             features: FeatureKind::Invariant,
             channels: ChannelSet::Kinematic,
             recent_reference: RecentReference::First,
+            response_weight: 0.0,
             labeling: Labeling::Honest,
             cpve_threshold: 0.99,
             n_trees: 200,
@@ -404,11 +407,13 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
         spec.recent_samples = ((cfg.recent_s * cfg.rate_hz).round() as usize + 1).max(2);
         spec.recent_weight = cfg.recent_weight;
         spec.recent_reference = cfg.recent_reference;
+        spec.response_weight = cfg.response_weight;
     }
     if matches!(cfg.features, FeatureKind::Invariant | FeatureKind::Flight) {
-        let (scales, recent) = dataset::fit_scales(&flights, &spec, &plan);
-        spec.scales = scales;
-        spec.recent_scales = recent;
+        let fitted = dataset::fit_scales(&flights, &spec, &plan);
+        spec.scales = fitted.window;
+        spec.recent_scales = fitted.recent;
+        spec.response_scales = fitted.response;
     }
     spec.validate().map_err(TrainError::Config)?;
     Ok(Prepared {
