@@ -666,11 +666,15 @@ mod tests {
             assert_eq!(x[..N_KINEMATIC], y[..N_KINEMATIC]);
             assert!(!crate::telemetry::has_commands(y));
         }
-        let with = a.samples.iter().filter(|s| crate::telemetry::has_commands(s));
+        let with = a
+            .samples
+            .iter()
+            .filter(|s| crate::telemetry::has_commands(s));
         assert!(with.count() + 2 >= a.samples.len());
         // In the first second (trimmed flight) the commands are the simulator's.
         for (i, s) in a.samples.iter().enumerate().take(50) {
-            let k = ((a.time_s(i) * SIM_RATE_HZ).round() as usize).min(run.flight.samples.len() - 1);
+            let k =
+                ((a.time_s(i) * SIM_RATE_HZ).round() as usize).min(run.flight.samples.len() - 1);
             if crate::telemetry::has_commands(s) {
                 for c in N_KINEMATIC..s.len() {
                     let want = run.flight.samples[k][c];

@@ -533,9 +533,10 @@ mod tests {
             ),
             ("flaps = { output = 5 }", "unknown field"),
         ] {
-            let e = Config::from_toml_str(&format!("[ingest.commands]\n{toml}\n"), Path::new("a.toml"))
-                .unwrap_err()
-                .to_string();
+            let e =
+                Config::from_toml_str(&format!("[ingest.commands]\n{toml}\n"), Path::new("a.toml"))
+                    .unwrap_err()
+                    .to_string();
             assert!(e.contains(want), "{toml}: {e}");
         }
     }

@@ -351,7 +351,11 @@ impl FeatureSpec {
                         .into(),
                 );
             }
-            if let Some(s) = self.response_scales.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+            if let Some(s) = self
+                .response_scales
+                .iter()
+                .find(|s| !(s.is_finite() && **s > 0.0))
+            {
                 return Err(format!("response scale {s} must be finite and positive"));
             }
         }
@@ -677,7 +681,10 @@ impl ScaleFit {
                         *s += x;
                     }
                 }
-                (t.to_vec(), sum.map(|s| (s / old.len() as f64) as f32 as f64))
+                (
+                    t.to_vec(),
+                    sum.map(|s| (s / old.len() as f64) as f32 as f64),
+                )
             }
             _ => {
                 let t = transformed_window(kind, &window[window.len() - recent..]);
@@ -936,7 +943,10 @@ mod tests {
         let d: Vec<f64> = t[w.len() - 26..].iter().map(|v| v[e] - m).collect();
         let mu = d.iter().sum::<f64>() / 26.0;
         let sd = (d.iter().map(|x| (x - mu) * (x - mu)).sum::<f64>() / 26.0).sqrt();
-        assert!(sd > 1e-3 && ((fit.scales()[e] as f64) - sd).abs() < 1e-3 * sd, "{sd}");
+        assert!(
+            sd > 1e-3 && ((fit.scales()[e] as f64) - sd).abs() < 1e-3 * sd,
+            "{sd}"
+        );
         // A block as long as the window has nothing before it.
         mean.recent_samples = w.len();
         assert!(mean.validate().unwrap_err().contains("longer window"));
@@ -962,7 +972,10 @@ mod tests {
             rows[j + 1][q] = rows[j - 1][q] + 2.0 * (-0.8 * e(j - 1) - 0.3 * rows[j][q]);
         }
         let v = response_of(n, |j| rows[j]);
-        assert!((v[2] + 0.8).abs() < 1e-9 && (v[3] + 0.3).abs() < 1e-9, "{v:?}");
+        assert!(
+            (v[2] + 0.8).abs() < 1e-9 && (v[3] + 0.3).abs() < 1e-9,
+            "{v:?}"
+        );
         // Roll and yaw did not move: no fit.
         assert_eq!([v[0], v[1], v[4], v[5]], [0.0; 4]);
         // In a window of the features, after the recent block: compressed, scaled, weighted.
@@ -990,7 +1003,11 @@ mod tests {
         // The scale fit sees the same values.
         let mut fit = ScaleFit::default();
         fit.add_response(FeatureKind::Flight, &w, n);
-        fit.add_response(FeatureKind::Flight, &w[..100].iter().chain(&w[..1]).copied().collect::<Vec<_>>(), n);
+        fit.add_response(
+            FeatureKind::Flight,
+            &w[..100].iter().chain(&w[..1]).copied().collect::<Vec<_>>(),
+            n,
+        );
         assert!(fit.scales()[2] > 0.0);
         // Only with the commands and a recent block.
         spec.channels = ChannelSet::Kinematic;
@@ -1013,7 +1030,10 @@ mod tests {
         let (mut fk, mut fc) = (vec![0.0; k.n_features()], vec![0.0; c.n_features()]);
         extract(&k, &w, &mut fk);
         extract(&c, &w, &mut fc);
-        for (a, b) in fk.chunks_exact(N_KINEMATIC).zip(fc.chunks_exact(N_CHANNELS)) {
+        for (a, b) in fk
+            .chunks_exact(N_KINEMATIC)
+            .zip(fc.chunks_exact(N_CHANNELS))
+        {
             assert_eq!(a, &b[..N_KINEMATIC]);
         }
         // The newest sample's elevator command, scaled and compressed, ends the window block.
@@ -1021,7 +1041,10 @@ mod tests {
         let last = (c.long_samples() - 1) * N_CHANNELS + e;
         let want = compress((w[w.len() - 1][e] / 4.0) as f32);
         assert_eq!(fc[last], want);
-        assert!(w[w.len() - 1][e].abs() > 0.1, "the trimmed elevator is off neutral");
+        assert!(
+            w[w.len() - 1][e].abs() > 0.1,
+            "the trimmed elevator is off neutral"
+        );
         // A scale of a command channel is checked only when the model reads it.
         k.scales[Channel::RudderCommand.index()] = 0.0;
         assert!(k.validate().is_ok());
@@ -1078,7 +1101,9 @@ mod tests {
         extract(&spec, &w, &mut f);
         // Each scaled channel now has unit standard deviation over the window.
         for c in 0..N_KINEMATIC {
-            let v: Vec<f64> = (0..w.len()).map(|i| f[i * N_KINEMATIC + c] as f64).collect();
+            let v: Vec<f64> = (0..w.len())
+                .map(|i| f[i * N_KINEMATIC + c] as f64)
+                .collect();
             let m = v.iter().sum::<f64>() / v.len() as f64;
             let sd = (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64).sqrt();
             assert!(

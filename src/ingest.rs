@@ -1908,7 +1908,7 @@ mod tests {
     /// (or older than stale_s) they are not known, which a model that reads them refuses.
     #[test]
     fn servo_outputs_become_the_command_channels_and_a_model_that_needs_them_says_so() {
-        use crate::telemetry::{has_commands, ServoOutput};
+        use crate::telemetry::{ServoOutput, has_commands};
         // 50 Hz telemetry onto a 50 Hz grid, SERVO_OUTPUT_RAW for the first 2 s of 4.
         let run = |p: &mut Pipeline, servos_until_s: f64| {
             let mut enc = crate::replay::AutopilotEncoder::new(1);
@@ -1943,9 +1943,16 @@ mod tests {
         let got = run(&mut q, 2.0);
         let refused = got.iter().filter(|x| x.2 == Continuity::Unusable).count();
         assert!(refused > 60 && refused as u64 == q.no_commands, "{refused}");
-        assert!(got.iter().filter(|x| x.2 != Continuity::Unusable).all(|x| has_commands(&x.1)));
+        assert!(
+            got.iter()
+                .filter(|x| x.2 != Continuity::Unusable)
+                .all(|x| has_commands(&x.1))
+        );
         let d = q.diagnosis().join("\n");
-        assert!(d.contains("samples refused because SERVO_OUTPUT_RAW had not arrived"), "{d}");
+        assert!(
+            d.contains("samples refused because SERVO_OUTPUT_RAW had not arrived"),
+            "{d}"
+        );
         assert!(d.contains("outputs 1, 2, 4, 3"), "{d}");
         let mut never = Pipeline::new(1, 50.0, 0.5, 0.25).require_commands(true);
         run(&mut never, 0.0);
@@ -2015,9 +2022,15 @@ mod tests {
         // A model that reads the commands refuses such samples, and the diagnosis says why.
         let mut p = Pipeline::new(1, 50.0, 0.5, 0.25).require_commands(true);
         let mut unusable = 0;
-        p.sample(3.0, &got, |_, _, c| unusable += usize::from(c == Continuity::Unusable));
+        p.sample(3.0, &got, |_, _, c| {
+            unusable += usize::from(c == Continuity::Unusable)
+        });
         assert_eq!((unusable, p.no_commands), (1, 1));
-        assert!(p.diagnosis()[0].contains("carry no commands"), "{:?}", p.diagnosis());
+        assert!(
+            p.diagnosis()[0].contains("carry no commands"),
+            "{:?}",
+            p.diagnosis()
+        );
     }
 
     #[test]

@@ -85,7 +85,9 @@ impl ServoOutput {
         if !(1..=16).contains(&self.output) {
             return Some(format!("output {} must be 1 to 16", self.output));
         }
-        if !(self.min_us <= self.trim_us && self.trim_us <= self.max_us && self.min_us < self.max_us)
+        if !(self.min_us <= self.trim_us
+            && self.trim_us <= self.max_us
+            && self.min_us < self.max_us)
         {
             return Some(format!(
                 "output {}: min {} us, trim {} us, max {} us must be in that order, min below max",
@@ -759,7 +761,11 @@ mod tests {
             assert_eq!(a[..N_KINEMATIC], b[..N_KINEMATIC]);
         }
         // A command column that is not a number is refused like any other.
-        let bad = format!("{}\n0{}\n", csv_header_with_commands(), ",1".repeat(16) + ",x");
+        let bad = format!(
+            "{}\n0{}\n",
+            csv_header_with_commands(),
+            ",1".repeat(16) + ",x"
+        );
         let e = Flight::read_csv(bad.as_bytes()).unwrap_err();
         assert!(e.to_string().contains("field 18"), "{e}");
     }

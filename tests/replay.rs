@@ -91,7 +91,8 @@ fn settle_and_stop(d: Daemon) -> Report {
 fn a_replayed_tlog_gets_the_offline_decision_on_both_clocks_and_its_recording_too() {
     let dir = Dir::new("replay");
     let tl = dir.join("wing.tlog");
-    // 12 s flight, damage at 7 s, as an autopilot sends it (HEARTBEAT, four messages at 200 Hz).
+    // 12 s flight, damage at 7 s, as an autopilot sends it (HEARTBEAT, four messages and
+    // SERVO_OUTPUT_RAW at 200 Hz).
     let o = run(&[
         "sim",
         "--damage",
@@ -108,8 +109,8 @@ fn a_replayed_tlog_gets_the_offline_decision_on_both_clocks_and_its_recording_to
     assert!(o.status.success(), "{}", stderr(&o));
     let t = tlog::read(&tl).unwrap();
     assert_eq!(t.truncated_tail_bytes, 0);
-    // 2401 samples x 4 messages + 13 heartbeats.
-    assert_eq!(t.frames.len(), 2401 * 4 + 13);
+    // 2401 samples x 5 messages + 13 heartbeats.
+    assert_eq!(t.frames.len(), 2401 * 5 + 13);
     let want = offline(&tl);
     assert_eq!(want.len(), 1, "{want:?}");
     assert_eq!(want[0].class.name(), "wing");
@@ -599,7 +600,13 @@ fn a_model_that_reads_the_commands_scores_servo_outputs_and_refuses_a_stream_wit
     assert!(card.contains("aileron_cmd_pct") && card.contains("\"format_version\": 5"));
     let tl = dir.join("wing.tlog");
     closed_loop_wing_loss(&tl, &[]);
-    let o = run(&["score", tl.to_str().unwrap(), "--model", model.to_str().unwrap(), "--json"]);
+    let o = run(&[
+        "score",
+        tl.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["no_commands_samples"], 0, "{v}");
@@ -622,8 +629,41 @@ fn a_model_that_reads_the_commands_scores_servo_outputs_and_refuses_a_stream_wit
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].class.name(), "wing");
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9);
+    // A flight CSV with the command columns is sent with SERVO_OUTPUT_RAW beside its ATTITUDE.
+    let csv = dir.join("wing.csv");
+    let o = run(&[
+        "sim",
+        "--scenario",
+        "closed-loop",
+        "--damage",
+        "wing",
+        "--seed",
+        "5",
+        "--duration-s",
+        "40",
+        "--onset-s",
+        "20",
+        "--rate-hz",
+        "50",
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = run(&[
+        "score",
+        csv.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["no_commands_samples"], 0, "{v}");
+    assert_eq!(v["alerts"][0]["class"], "wing", "{v}");
     // The paper's open-loop recording carries no SERVO_OUTPUT_RAW.
-    let paper = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/sim-wing-seed3.tlog");
+    let paper = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/sim-wing-seed3.tlog"
+    );
     let o = run(&["score", paper, "--model", model.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
@@ -632,8 +672,9 @@ fn a_model_that_reads_the_commands_scores_servo_outputs_and_refuses_a_stream_wit
     assert!(v["no_commands_samples"].as_u64().unwrap() > 1000, "{v}");
     let d = v["diagnosis"].to_string();
     assert!(
-        d.contains("SERVO_OUTPUT_RAW (the aileron, elevator, rudder and throttle commands) never received")
-            && d.contains("SRn_RC_CHAN"),
+        d.contains(
+            "SERVO_OUTPUT_RAW (the aileron, elevator, rudder and throttle commands) never received"
+        ) && d.contains("SRn_RC_CHAN"),
         "{d}"
     );
 }

@@ -435,17 +435,13 @@ impl Model {
             );
         }
         if version == FORMAT_VERSION {
-            let tail = |v: &[f32]| -> [f32; N_COMMANDS] {
-                std::array::from_fn(|k| v[N_KINEMATIC + k])
-            };
+            let tail =
+                |v: &[f32]| -> [f32; N_COMMANDS] { std::array::from_fn(|k| v[N_KINEMATIC + k]) };
             let ext = Extensions {
                 command_scales: tail(&self.features.scales),
                 command_recent_scales: tail(&self.features.recent_scales),
                 recent_reference: self.features.recent_reference,
-                response: (
-                    self.features.response_weight,
-                    self.features.response_scales,
-                ),
+                response: (self.features.response_weight, self.features.response_scales),
             };
             payload.extend(postcard::to_allocvec(&ext).expect("postcard encodes the extensions"));
         }
@@ -539,8 +535,7 @@ impl Model {
                 model.features.channels = ChannelSet::WithCommands;
             }
             model.features.scales[N_KINEMATIC..].copy_from_slice(&ext.command_scales);
-            model.features.recent_scales[N_KINEMATIC..]
-                .copy_from_slice(&ext.command_recent_scales);
+            model.features.recent_scales[N_KINEMATIC..].copy_from_slice(&ext.command_recent_scales);
             model.features.recent_reference = ext.recent_reference;
             (
                 model.features.response_weight,

@@ -22,7 +22,7 @@ use crate::ingest::Counters;
 use crate::model::Model;
 use crate::scorer::{Detection, MonitorState, ScorerCore, TelemetryClock};
 use crate::shutdown::Shutdown;
-use crate::telemetry::{Channel, DamageCase, Flight, Sample};
+use crate::telemetry::{Channel, DamageCase, Flight, N_KINEMATIC, Sample, ServoOutput};
 use crate::tlog;
 
 /// Which autopilot's messages a stream is made of.
@@ -471,6 +471,10 @@ pub fn autopilot_frames(
     let per_second = (flight.rate_hz.round() as usize).max(1);
     let mut enc = AutopilotEncoder::new(system_id);
     let mut out = Vec::new();
+    // A flight that carries the autopilot's commands sends them as SERVO_OUTPUT_RAW beside
+    // each ATTITUDE (before it, so that the sample it completes has them), on ArduPlane's
+    // default outputs.
+    let servos = flight.has_commands();
     for (i, s) in flight.samples.iter().enumerate() {
         let t = flight.time_s(i) + t_offset_s;
         let mut one = |f: &mut dyn FnMut(&mut AutopilotEncoder, &mut Vec<u8>)| {
@@ -482,6 +486,9 @@ pub fn autopilot_frames(
             one(&mut |e, b| e.heartbeat(b));
         }
         for (m, k) in strides.iter().enumerate() {
+            if servos && m == 3 && i % k == 0 {
+                one(&mut |e, b| e.servo_outputs(t, servo_pwm(s), b));
+            }
             if i % k == 0 {
                 let mut which = [false; 4];
                 which[m] = true;
@@ -490,6 +497,18 @@ pub fn autopilot_frames(
         }
     }
     Ok(out)
+}
+
+/// SERVO_OUTPUT_RAW's outputs 1-4 for a sample's commands, on ArduPlane's default outputs
+/// ([`ServoOutput::ARDUPLANE`]).
+pub fn servo_pwm(s: &Sample) -> [u16; 4] {
+    let mut pwm = [0u16; 4];
+    for (k, o) in ServoOutput::ARDUPLANE.iter().enumerate() {
+        if let Some(p) = pwm.get_mut(usize::from(o.output) - 1) {
+            *p = o.pwm_us(s[N_KINEMATIC + k]);
+        }
+    }
+    pwm
 }
 
 /// Join frames of the same instant into one datagram each (as an autopilot's router often

@@ -358,7 +358,11 @@ pub struct FittedScales {
 /// [`FeatureKind::Flight`], on those that hold no damage), and the recent and response
 /// blocks' scales on those windows that hold no damage (the recent block's floored at the
 /// channel's sensor noise, or 1e-3).
-pub fn fit_scales(flights: &[LabeledFlight], spec: &FeatureSpec, plan: &WindowPlan) -> FittedScales {
+pub fn fit_scales(
+    flights: &[LabeledFlight],
+    spec: &FeatureSpec,
+    plan: &WindowPlan,
+) -> FittedScales {
     let mut fit = ScaleFit::default();
     let mut recent = ScaleFit::default();
     let mut response = ScaleFit::default();
@@ -517,7 +521,10 @@ mod tests {
         );
         let set = simulate_set(&spec).unwrap();
         // The same bits (commands not known are NaN, which `==` never matches).
-        assert_eq!(format!("{set:?}"), format!("{:?}", simulate_set(&spec).unwrap()));
+        assert_eq!(
+            format!("{set:?}"),
+            format!("{:?}", simulate_set(&spec).unwrap())
+        );
         for lf in &set {
             assert_eq!(lf.flight.rate_hz, 50.0);
             assert!(
