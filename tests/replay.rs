@@ -29,10 +29,11 @@ fn daemon(dir: &Dir, clock: Clock, record: bool) -> Daemon {
     Daemon::start(&cfg, Arc::new(default_model().unwrap())).unwrap()
 }
 
-/// `sim` a closed-loop flight of 40 s losing its left wingtip at 20 s (design seed 5) into the
-/// .tlog `out`, ATTITUDE at 50 Hz, with `extra` options.
+/// `sim` a closed-loop flight of 40 s losing its left wingtip at 20 s (design seed 5) into
+/// `out`: a .tlog with ATTITUDE at 50 Hz, or a 50 Hz .csv; with `extra` options.
 #[cfg(feature = "sim")]
 fn closed_loop_wing_loss(out: &std::path::Path, extra: &[&str]) {
+    let csv = out.extension().is_some_and(|e| e == "csv");
     let mut args = vec![
         "sim",
         "--scenario",
@@ -45,11 +46,12 @@ fn closed_loop_wing_loss(out: &std::path::Path, extra: &[&str]) {
         "40",
         "--onset-s",
         "20",
-        "--attitude-hz",
-        "50",
-        "--tlog",
-        out.to_str().unwrap(),
     ];
+    if csv {
+        args.extend(["--rate-hz", "50", "--out", out.to_str().unwrap()]);
+    } else {
+        args.extend(["--attitude-hz", "50", "--tlog", out.to_str().unwrap()]);
+    }
     args.extend_from_slice(extra);
     let o = run(&args);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -631,24 +633,7 @@ fn a_model_that_reads_the_commands_scores_servo_outputs_and_refuses_a_stream_wit
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9);
     // A flight CSV with the command columns is sent with SERVO_OUTPUT_RAW beside its ATTITUDE.
     let csv = dir.join("wing.csv");
-    let o = run(&[
-        "sim",
-        "--scenario",
-        "closed-loop",
-        "--damage",
-        "wing",
-        "--seed",
-        "5",
-        "--duration-s",
-        "40",
-        "--onset-s",
-        "20",
-        "--rate-hz",
-        "50",
-        "--out",
-        csv.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    closed_loop_wing_loss(&csv, &[]);
     let o = run(&[
         "score",
         csv.to_str().unwrap(),
