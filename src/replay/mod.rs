@@ -381,7 +381,8 @@ impl Default for Pacing {
     }
 }
 
-/// Send `flight` to `to` paced by its timestamps on an absolute schedule (no drift). Returns
+/// Send `flight` to `to` paced by its timestamps on an absolute schedule (no drift), each
+/// sample one datagram (as MAVLink, with SERVO_OUTPUT_RAW when it carries the commands). Returns
 /// the datagrams sent.
 ///
 /// # Errors
@@ -411,7 +412,13 @@ pub fn send_flight(
         }
         buf.clear();
         match format {
-            WireFormat::Mavlink => encoder.encode(t + t_offset_s, s, &mut buf),
+            WireFormat::Mavlink => {
+                // The commands, when the flight has them, ahead of the ATTITUDE they go with.
+                if crate::telemetry::has_commands(s) {
+                    encoder.servo_outputs(t + t_offset_s, servo_pwm(s), &mut buf);
+                }
+                encoder.encode(t + t_offset_s, s, &mut buf)
+            }
             WireFormat::Native => {
                 buf.extend_from_slice(&crate::ingest::encode_native(t + t_offset_s, s))
             }
