@@ -676,9 +676,9 @@ mod tests {
             let k =
                 ((a.time_s(i) * SIM_RATE_HZ).round() as usize).min(run.flight.samples.len() - 1);
             if crate::telemetry::has_commands(s) {
-                for c in N_KINEMATIC..s.len() {
-                    let want = run.flight.samples[k][c];
-                    assert!((s[c] - want).abs() < 0.5, "{i} {c}: {} vs {want}", s[c]);
+                let want = &run.flight.samples[k][N_KINEMATIC..];
+                for (c, (got, want)) in s[N_KINEMATIC..].iter().zip(want).enumerate() {
+                    assert!((got - want).abs() < 0.5, "{i} {c}: {got} vs {want}");
                 }
             }
         }

@@ -102,7 +102,7 @@ pub enum ChannelSet {
 }
 
 impl ChannelSet {
-    /// Channels read, in column order (the first [`ChannelSet::len`] of a sample).
+    /// Channels read, in column order (the first [`ChannelSet::count`] of a sample).
     pub const fn channels(self) -> &'static [Channel] {
         match self {
             ChannelSet::Kinematic => &Channel::KINEMATIC,
@@ -111,7 +111,7 @@ impl ChannelSet {
     }
 
     /// Number of channels read.
-    pub const fn len(self) -> usize {
+    pub const fn count(self) -> usize {
         match self {
             ChannelSet::Kinematic => N_KINEMATIC,
             ChannelSet::WithCommands => N_CHANNELS,
@@ -291,7 +291,7 @@ impl FeatureSpec {
 
     /// Channels per sample in the feature vector.
     pub fn n_channels(&self) -> usize {
-        self.channels.len()
+        self.channels.count()
     }
 
     /// Length of the feature vector.
@@ -964,8 +964,8 @@ mod tests {
         let (q, el) = (Channel::Q.index(), Channel::ElevatorCommand.index());
         rows[0][q] = 0.4;
         rows[1][q] = 0.1;
-        for j in 0..n {
-            rows[j][el] = e(j);
+        for (j, r) in rows.iter_mut().enumerate() {
+            r[el] = e(j);
         }
         for j in 1..n - 1 {
             // Central difference: q(j+1) = q(j-1) + 2 (a e(j-1) + b q(j)).

@@ -58,9 +58,9 @@ pub const HEADER_LEN: usize = 24;
 /// A channel as the model knows it.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ChannelInfo {
-    /// Machine name with unit suffix ([`Channel::name`]).
+    /// Machine name with unit suffix ([`crate::telemetry::Channel::name`]).
     pub name: String,
-    /// Unit ([`Channel::unit`]).
+    /// Unit ([`crate::telemetry::Channel::unit`]).
     pub unit: String,
 }
 
@@ -139,8 +139,8 @@ pub struct Model {
     pub window_s: f64,
     /// Scoring period, s (0.05: 20 Hz).
     pub tick_period_s: f64,
-    /// Window -> features (encoded as before the command channels existed, see
-    /// [`wire_features`]).
+    /// Window -> features (encoded in the payload as before the command channels existed, the
+    /// rest in a version 5 file's [`Extensions`]).
     #[serde(with = "wire_features")]
     pub features: FeatureSpec,
     /// Features -> principal component scores.
