@@ -23,7 +23,7 @@
 //!
 //! | layer | module | owns |
 //! |---|---|---|
-//! | vocabulary | [`telemetry`] | the 13 channels of the paper's Table 1 (names, units, order), the classes ([`telemetry::DamageCase`]), the angle helpers, a flight record |
+//! | vocabulary | [`telemetry`] | the 13 channels of the paper's Table 1 and the autopilot's 4 commands (names, units, order; [`telemetry::ServoOutput`]: pulse width to command), the classes ([`telemetry::DamageCase`]), the angle helpers, a flight record |
 //! | | [`shutdown`], [`stats`], [`tlog`] | the shutdown token every entry point takes; the one quantile every report uses; the .tlog format and the rotating recorder |
 //! | pure core | [`ingest`] | bytes -> samples on the model grid (`Pipeline`): MAVLink and native decoding, assembly, resampling, counters |
 //! | | [`features`], [`ring`] | one window -> one feature vector, the same function for training and the daemon; the bounded lock-free handoff, its `WhenFull` policy and drop counter |
