@@ -404,19 +404,6 @@ impl Flight {
         self.samples.iter().map(|s| s[c.index()]).collect()
     }
 
-    /// Whether two flights are the same bit for bit (commands not known, NaN, compare equal
-    /// to each other, which `==` on the numbers does not).
-    pub fn same_bits(&self, other: &Flight) -> bool {
-        self.rate_hz.to_bits() == other.rate_hz.to_bits()
-            && self.t0_s.to_bits() == other.t0_s.to_bits()
-            && self.samples.len() == other.samples.len()
-            && self
-                .samples
-                .iter()
-                .zip(&other.samples)
-                .all(|(a, b)| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()))
-    }
-
     /// Whether every sample carries the autopilot's commands.
     pub fn has_commands(&self) -> bool {
         !self.samples.is_empty() && self.samples.iter().all(has_commands)
