@@ -1,7 +1,9 @@
 //! Soak: the daemon on real loopback sockets for a long stretch, fed back-to-back simulated
 //! flights (every class, random design points, damage at a random time in longer flights,
 //! optional turbulence and sensor noise) while a thread burns the other core; then hours of
-//! nominal flight scored on the telemetry clock. The report says what was detected, missed,
+//! nominal flight scored on the telemetry clock. The flights are the paper's open-loop turn or
+//! ([`SoakScenario::ClosedLoop`]) the autopilot flying each flight's seeded mission, received
+//! as a companion computer receives it. The report says what was detected, missed,
 //! misclassified and falsely alarmed, how the tick held its deadline, whether anything was
 //! dropped, and whether memory grew.
 //!
@@ -21,6 +23,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::alert::AlertRecord;
+use crate::companion::{self, Link};
 use crate::config::{Config, SigningKeyError};
 use crate::daemon::{Daemon, DaemonError};
 use crate::ingest::{Counters, split_frames};
@@ -30,9 +33,30 @@ use crate::shutdown::Shutdown;
 use crate::sim::{self, DamageCase, DesignPoint, FlightSpec, Intensity};
 use crate::stats::{Spread, percentiles};
 
+/// What the soak flies.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum SoakScenario {
+    /// The paper's open-loop 45-degree turn, every message at the simulator's 200 Hz. Its
+    /// nominal hours fly in still air without noise.
+    #[default]
+    Paper,
+    /// The autopilot flying each flight's seeded mission
+    /// ([`FlightSpec::closed_loop`], what `sim --scenario closed-loop --seed` flies), received
+    /// as a companion computer receives it ([`companion::frames_with_servos`]: every message
+    /// at `attitude_hz` with jitter, SERVO_OUTPUT_RAW beside them). Its nominal hours fly in
+    /// the soak's turbulence and noise.
+    ClosedLoop {
+        /// ATTITUDE's rate (and every other message's), Hz.
+        attitude_hz: f64,
+    },
+}
+
 /// What to soak.
 #[derive(Debug, Clone)]
 pub struct SoakConfig {
+    /// The flights.
+    pub scenario: SoakScenario,
     /// Wall-clock seconds of live flights.
     pub duration_s: f64,
     /// Master seed: the same seed flies the same flights.
@@ -45,9 +69,9 @@ pub struct SoakConfig {
     pub noise_scale: f64,
     /// Run a thread that burns a core meanwhile.
     pub burn_cpu: bool,
-    /// Length of each live flight, s (drawn uniformly in this range). The simulator flies open
-    /// loop (no autopilot), and its trimmed turn drifts after about 25 s; flights stay within
-    /// the 25 s the anytime model was trained on (see docs/validation.md).
+    /// Length of each live flight, s (drawn uniformly in this range). The paper's open-loop
+    /// turn drifts after about 25 s, so its flights stay within the 25 s the anytime model was
+    /// trained on (see docs/validation.md); closed-loop flights may be longer.
     pub flight_s: (f64, f64),
     /// Hours of nominal flight scored afterwards on the telemetry clock (0: none).
     pub nominal_hours: f64,
@@ -62,6 +86,7 @@ pub struct SoakConfig {
 impl Default for SoakConfig {
     fn default() -> Self {
         SoakConfig {
+            scenario: SoakScenario::Paper,
             duration_s: 600.0,
             seed: 1,
             turbulence: Intensity::None,
@@ -75,6 +100,83 @@ impl Default for SoakConfig {
                 .join(format!("damage-monitor-soak-{}.jsonl", std::process::id())),
             model_path: None,
         }
+    }
+}
+
+impl SoakConfig {
+    /// A closed-loop soak at `attitude_hz`: live flights of 30-120 s with the damage 10 s or
+    /// more into the mission and 5 s or more before its end, nominal flights of 120 s (the
+    /// lengths of the closed-loop test sets).
+    pub fn closed_loop(attitude_hz: f64) -> SoakConfig {
+        SoakConfig {
+            scenario: SoakScenario::ClosedLoop { attitude_hz },
+            flight_s: (30.0, 120.0),
+            nominal_flight_s: 120.0,
+            ..SoakConfig::default()
+        }
+    }
+
+    /// The frames the soak sends for a flight simulated from `spec` whose seed is `seed`.
+    fn frames(&self, spec: &FlightSpec, seed: u64) -> Result<Vec<(f64, Vec<u8>)>, String> {
+        let run = sim::simulate(spec).map_err(|e| e.to_string())?;
+        match self.scenario {
+            SoakScenario::Paper => autopilot_frames(&run.flight, &Rates::default(), 1, 0.0),
+            SoakScenario::ClosedLoop { attitude_hz } => {
+                companion::frames_with_servos(&run, &Link::uniform(attitude_hz), seed)
+                    .map_err(|e| e.to_string())
+            }
+        }
+    }
+
+    /// The nominal flight number `i` of the nominal hours, and its design seed.
+    fn nominal_flight(&self, i: u64) -> Result<(FlightSpec, u64), String> {
+        let design_seed = derive(self.seed, 6, i);
+        let d = self.nominal_flight_s;
+        let spec = match self.scenario {
+            SoakScenario::Paper => FlightSpec {
+                duration_s: d,
+                onset_s: d,
+                noise_seed: derive(self.seed, 5, i),
+                ..FlightSpec::paper(DesignPoint::from_seed(design_seed), DamageCase::Nominal)
+            },
+            SoakScenario::ClosedLoop { .. } => FlightSpec {
+                turbulence: self.turbulence,
+                sensor_noise: self.sensor_noise,
+                noise_scale: self.noise_scale,
+                ..FlightSpec::closed_loop(design_seed, DamageCase::Nominal, d, d)
+                    .map_err(|e| e.to_string())?
+            },
+        };
+        Ok((spec, design_seed))
+    }
+
+    /// The commands that fly nominal flight `design_seed` again and score it.
+    fn reproduce(&self, design_seed: u64) -> String {
+        let d = self.nominal_flight_s;
+        let flight = match self.scenario {
+            SoakScenario::Paper => {
+                format!("--damage nominal --seed {design_seed} --duration-s {d} --onset-s {d}")
+            }
+            SoakScenario::ClosedLoop { attitude_hz } => {
+                let mut f = format!(
+                    "--scenario closed-loop --damage nominal --seed {design_seed} --duration-s {d} --onset-s {d} --attitude-hz {attitude_hz}"
+                );
+                if self.turbulence != sim::Intensity::None {
+                    f += &format!(" --turbulence {}", self.turbulence.name());
+                }
+                if self.sensor_noise {
+                    f += &format!(" --noise-scale {}", self.noise_scale);
+                }
+                f
+            }
+        };
+        format!(
+            "damage-monitor sim {flight} --tlog F.tlog && damage-monitor score F.tlog{}",
+            self.model_path
+                .as_ref()
+                .map(|p| format!(" --model {}", p.display()))
+                .unwrap_or_default()
+        )
     }
 }
 
@@ -149,6 +251,8 @@ pub struct FlightOutcome {
 pub struct SoakReport {
     /// UTC date of the run (YYYY-MM-DD).
     pub date_utc: String,
+    /// What was flown.
+    pub scenario: SoakScenario,
     /// Model file or "embedded".
     pub model: String,
     /// Wall-clock seconds of live flights.
@@ -254,8 +358,12 @@ fn derive(seed: u64, stream: u64, i: u64) -> u64 {
 }
 
 /// The live flight number `i`: every block of six flights flies each class once, in a random
-/// order.
-pub fn live_flight(cfg: &SoakConfig, i: u64) -> FlightSpec {
+/// order. Its seed is `derive(cfg.seed, 4, i)` (closed loop: the seed of the design, the
+/// mission, the noise and the link).
+///
+/// # Errors
+/// [`sim::SimError`] if a closed-loop flight's design point does not trim.
+pub fn live_flight(cfg: &SoakConfig, i: u64) -> Result<FlightSpec, sim::SimError> {
     let block = i / 6;
     let mut order = DamageCase::ALL;
     let mut rng = ChaCha8Rng::seed_from_u64(derive(cfg.seed, 1, block));
@@ -270,16 +378,35 @@ pub fn live_flight(cfg: &SoakConfig, i: u64) -> FlightSpec {
     } else {
         lo
     };
-    let onset_s = rng.random_range(6.0..(duration_s - 3.0).max(6.5));
-    FlightSpec {
-        onset_s: (onset_s * 200.0).round() / 200.0,
-        duration_s,
-        turbulence: cfg.turbulence,
-        sensor_noise: cfg.sensor_noise,
-        noise_scale: cfg.noise_scale,
-        noise_seed: derive(cfg.seed, 3, i),
-        ..FlightSpec::paper(DesignPoint::from_seed(derive(cfg.seed, 4, i)), class)
-    }
+    let seed = derive(cfg.seed, 4, i);
+    Ok(match cfg.scenario {
+        SoakScenario::Paper => {
+            let onset_s = rng.random_range(6.0..(duration_s - 3.0).max(6.5));
+            FlightSpec {
+                onset_s: (onset_s * 200.0).round() / 200.0,
+                duration_s,
+                turbulence: cfg.turbulence,
+                sensor_noise: cfg.sensor_noise,
+                noise_scale: cfg.noise_scale,
+                noise_seed: derive(cfg.seed, 3, i),
+                ..FlightSpec::paper(DesignPoint::from_seed(seed), class)
+            }
+        }
+        SoakScenario::ClosedLoop { .. } => {
+            let onset_s = rng.random_range(10.0..(duration_s - 5.0).max(10.5));
+            FlightSpec {
+                turbulence: cfg.turbulence,
+                sensor_noise: cfg.sensor_noise,
+                noise_scale: cfg.noise_scale,
+                ..FlightSpec::closed_loop(
+                    seed,
+                    class,
+                    duration_s,
+                    (onset_s * 200.0).round() / 200.0,
+                )?
+            }
+        }
+    })
 }
 
 /// Run the soak: live flights through the daemon (on `config`, whose link is replaced by an
@@ -352,17 +479,18 @@ pub fn run(
     let never = Shutdown::new();
     let mut i = 0u64;
     while started.elapsed().as_secs_f64() < cfg.duration_s && !shutdown.is_triggered() {
-        let spec = live_flight(cfg, i);
         let design_seed = derive(cfg.seed, 4, i);
+        let spec = live_flight(cfg, i);
         i += 1;
-        let Ok(run) = sim::simulate(&spec) else {
+        // A design point that does not trim or a flight that cannot be flown is passed over.
+        let Ok(spec) = spec else {
+            continue;
+        };
+        let Ok(frames) = cfg.frames(&spec, design_seed) else {
             continue;
         };
         // One datagram per instant: what the autopilot sends at that time.
-        let frames = group_by_time(
-            &autopilot_frames(&run.flight, &Rates::default(), 1, 0.0)
-                .map_err(|e| io("flight frames")(std::io::Error::other(e)))?,
-        );
+        let frames = group_by_time(&frames);
         if rss_start == 0 {
             rss_start = rss_kib();
         }
@@ -414,6 +542,7 @@ pub fn run(
     }
     let mut r = SoakReport {
         date_utc: utc_date(),
+        scenario: cfg.scenario,
         duration_s,
         flights: outcomes.len(),
         card_detection_rate,
@@ -480,22 +609,15 @@ pub fn nominal_hours(
     // Enough flights for the monitored hours (each flight's first window only warms up).
     let monitored_per_flight = (cfg.nominal_flight_s - model.window_s).max(1.0);
     let n = ((cfg.nominal_hours * 3600.0) / monitored_per_flight).ceil() as u64;
-    let flight_s = cfg.nominal_flight_s;
     // Per flight: monitored seconds, its false alarms, ticks; or why it could not be flown.
     type Scored = Result<(f64, Vec<NominalFalseAlarm>, u64), String>;
     let per: Vec<Scored> = (0..n)
         .into_par_iter()
         .map(|i| {
-            let design_seed = derive(cfg.seed, 6, i);
-            let spec = FlightSpec {
-                duration_s: flight_s,
-                onset_s: flight_s,
-                noise_seed: derive(cfg.seed, 5, i),
-                ..FlightSpec::paper(DesignPoint::from_seed(design_seed), DamageCase::Nominal)
-            };
+            let fail = |e: String| format!("nominal flight {i}: {e}");
+            let (spec, design_seed) = cfg.nominal_flight(i).map_err(fail)?;
             let fail = |e: String| format!("nominal flight {i} (design seed {design_seed}): {e}");
-            let run = sim::simulate(&spec).map_err(|e| fail(e.to_string()))?;
-            let frames = autopilot_frames(&run.flight, &Rates::default(), 1, 0.0).map_err(fail)?;
+            let frames = cfg.frames(&spec, design_seed).map_err(fail)?;
             let rep = score_frames(frames.iter().map(|f| f.1.as_slice()), model.clone(), config)
                 .map_err(|e| fail(e.to_string()))?;
             let monitored = (rep.telemetry_s - model.window_s).max(0.0);
@@ -508,13 +630,7 @@ pub fn nominal_hours(
                     class: a.class,
                     probability: a.probability,
                     telemetry_t_s: a.telemetry_t_s,
-                    reproduce: format!(
-                        "damage-monitor sim --damage nominal --seed {design_seed} --duration-s {flight_s} --onset-s {flight_s} --tlog F.tlog && damage-monitor score F.tlog{}",
-                        cfg.model_path
-                            .as_ref()
-                            .map(|p| format!(" --model {}", p.display()))
-                            .unwrap_or_default()
-                    ),
+                    reproduce: cfg.reproduce(design_seed),
                 })
                 .collect();
             Ok((monitored, alarms, rep.ticks))
@@ -639,8 +755,8 @@ mod tests {
     #[test]
     fn live_flights_are_seeded_and_cover_every_class_each_block() {
         let cfg = SoakConfig::default();
-        let a: Vec<_> = (0..12).map(|i| live_flight(&cfg, i)).collect();
-        let b: Vec<_> = (0..12).map(|i| live_flight(&cfg, i)).collect();
+        let a: Vec<_> = (0..12).map(|i| live_flight(&cfg, i).unwrap()).collect();
+        let b: Vec<_> = (0..12).map(|i| live_flight(&cfg, i).unwrap()).collect();
         assert_eq!(a, b);
         for block in a.chunks(6) {
             let mut c: Vec<_> = block.iter().map(|s| s.damage.index()).collect();
@@ -652,5 +768,42 @@ mod tests {
             assert!(s.onset_s >= 6.0 && s.onset_s <= s.duration_s - 3.0 + 1e-9);
         }
         assert_eq!(utc_date().len(), 10);
+    }
+
+    #[test]
+    fn closed_loop_flights_are_the_sim_commands_flights_with_the_soaks_realism() {
+        let cfg = SoakConfig {
+            turbulence: sim::Intensity::LIGHT,
+            sensor_noise: true,
+            ..SoakConfig::closed_loop(50.0)
+        };
+        let mut classes = Vec::new();
+        for i in 0..6 {
+            let s = live_flight(&cfg, i).unwrap();
+            let seed = derive(cfg.seed, 4, i);
+            let own = FlightSpec::closed_loop(seed, s.damage, s.duration_s, s.onset_s).unwrap();
+            assert_eq!(s.mission, own.mission);
+            assert_eq!((s.design, s.noise_seed), (own.design, seed));
+            assert_eq!(s.turbulence, sim::Intensity::LIGHT);
+            assert!(s.sensor_noise);
+            assert!((30.0..120.0).contains(&s.duration_s));
+            assert!(s.onset_s >= 10.0 && s.onset_s <= s.duration_s - 5.0 + 1e-9);
+            classes.push(s.damage.index());
+        }
+        classes.sort_unstable();
+        assert_eq!(classes, vec![0, 1, 2, 3, 4, 5]);
+        let (n, seed) = cfg.nominal_flight(3).unwrap();
+        assert_eq!(
+            (n.damage, n.duration_s, n.onset_s),
+            (DamageCase::Nominal, 120.0, 120.0)
+        );
+        assert_eq!(n.turbulence, sim::Intensity::LIGHT);
+        let again = cfg.reproduce(seed);
+        assert!(
+            again.starts_with(&format!(
+                "damage-monitor sim --scenario closed-loop --damage nominal --seed {seed} --duration-s 120 --onset-s 120 --attitude-hz 50 --turbulence light --noise-scale 1 --tlog F.tlog && damage-monitor score F.tlog"
+            )),
+            "{again}"
+        );
     }
 }

@@ -661,8 +661,30 @@ fn train_and_evaluate_refuse_an_unwritable_output_before_they_start() {
 #[test]
 #[cfg(feature = "sim")]
 fn a_nominal_false_alarm_is_named_and_its_command_reproduces_it() {
+    nominal_false_alarm_reproduces("nominal-fa", damage_monitor::soak::SoakConfig::default());
+}
+
+/// The same in a closed-loop soak: its nominal flights fly the soak's turbulence and noise, and
+/// the command names them.
+#[test]
+#[cfg(feature = "sim")]
+fn a_closed_loop_nominal_false_alarm_is_named_and_its_command_reproduces_it() {
+    use damage_monitor::soak::SoakConfig;
+    nominal_false_alarm_reproduces(
+        "nominal-fa-closed",
+        SoakConfig {
+            turbulence: damage_monitor::sim::Intensity::LIGHT,
+            sensor_noise: true,
+            noise_scale: 1.5,
+            ..SoakConfig::closed_loop(50.0)
+        },
+    );
+}
+
+#[cfg(feature = "sim")]
+fn nominal_false_alarm_reproduces(name: &str, base: damage_monitor::soak::SoakConfig) {
     use damage_monitor::soak::{self, SoakConfig};
-    let dir = Dir::new("nominal-fa");
+    let dir = Dir::new(name);
     let mut model = damage_monitor::model::anytime_model().unwrap();
     model.rule.probability = 0.05;
     model.rule.steps = 1;
@@ -671,7 +693,7 @@ fn a_nominal_false_alarm_is_named_and_its_command_reproduces_it() {
     let cfg = SoakConfig {
         nominal_hours: 0.1,
         model_path: Some(path.clone()),
-        ..SoakConfig::default()
+        ..base
     };
     let n = soak::nominal_hours(
         &cfg,

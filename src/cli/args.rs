@@ -6,9 +6,7 @@ use std::path::PathBuf;
 use clap::{Parser, Subcommand};
 
 #[cfg(feature = "sim")]
-use damage_monitor::sim::mission::Mission;
-#[cfg(feature = "sim")]
-use damage_monitor::sim::{DT, DesignPoint, FlightSpec, Intensity, MAX_DURATION_S, SimError};
+use damage_monitor::sim::{DT, DesignPoint, FlightSpec, Intensity, SimError};
 #[cfg(feature = "sim")]
 use damage_monitor::telemetry::DamageCase;
 
@@ -221,6 +219,15 @@ pub struct ExportArgs {
 #[cfg(feature = "sim")]
 #[derive(clap::Args)]
 pub struct SoakArgs {
+    /// The flights: `paper` (the open-loop turn, 15-25 s, nominal hours in still air) or
+    /// `closed-loop` (each flight's autopilot flies its own seeded mission, 30-120 s, received as
+    /// a companion computer receives it; nominal hours in the soak's turbulence and noise).
+    #[arg(long, value_enum, default_value_t = Scenario::Paper)]
+    pub scenario: Scenario,
+    /// Closed loop: the rate of ATTITUDE and every other message, Hz (default: the model's
+    /// grid rate).
+    #[arg(long)]
+    pub attitude_hz: Option<f64>,
     /// Wall-clock seconds of live flights.
     #[arg(long, default_value_t = 600.0)]
     pub duration_s: f64,
@@ -557,33 +564,23 @@ impl SimArgs {
     /// # Errors
     /// [`SimError`] if the design point does not trim (closed loop: its mission's speed floor).
     pub fn spec(&self, damage: DamageCase) -> Result<FlightSpec, SimError> {
-        let design = DesignPoint::from_seed(self.seed);
-        let mut spec = FlightSpec::paper(design, damage);
-        match self.scenario {
+        let mut spec = match self.scenario {
             Scenario::Paper => {
+                let mut spec = FlightSpec::paper(DesignPoint::from_seed(self.seed), damage);
                 spec.duration_s = self.duration_s.unwrap_or(8.0);
                 spec.onset_s = self.onset_s.unwrap_or(5.0);
+                spec
             }
             Scenario::ClosedLoop => {
                 let duration = self.duration_s.unwrap_or(60.0);
-                spec.duration_s = duration;
-                spec.onset_s = self.onset_s.unwrap_or_else(|| {
+                let onset = self.onset_s.unwrap_or_else(|| {
                     let u = (self.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) >> 11) as f64
                         / (1u64 << 53) as f64;
                     (duration * (0.2 + 0.7 * u) / DT).round() * DT
                 });
-                if duration.is_finite() && duration > 0.0 && duration <= MAX_DURATION_S {
-                    let vmin = damage_monitor::sim::min_level_tas_kt(&design)?;
-                    spec.mission = Some(Mission::generate(
-                        self.seed,
-                        duration,
-                        design.altitude_ft,
-                        design.airspeed_kt,
-                        vmin,
-                    ));
-                }
+                FlightSpec::closed_loop(self.seed, damage, duration, onset)?
             }
-        }
+        };
         spec.rate_hz = self.rate_hz;
         spec.turbulence = self.realism.turbulence;
         (spec.sensor_noise, spec.noise_scale) = self.realism.noise();

@@ -249,6 +249,26 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         ),
     };
     let card = damage_monitor::model::card_detection_rate(&model);
+    let base = match a.scenario {
+        super::args::Scenario::Paper => {
+            if a.attitude_hz.is_some() {
+                bail!(UsageError(
+                    "--attitude-hz is for --scenario closed-loop (the paper's soak sends every message at 200 Hz)".into()
+                ));
+            }
+            SoakConfig::default()
+        }
+        super::args::Scenario::ClosedLoop => {
+            let hz = a.attitude_hz.unwrap_or(model.sample_rate_hz);
+            if !(hz.is_finite() && (0.5..=sim::SIM_RATE_HZ).contains(&hz)) {
+                bail!(UsageError(format!(
+                    "--attitude-hz {hz} must be 0.5 to {} Hz",
+                    sim::SIM_RATE_HZ
+                )));
+            }
+            SoakConfig::closed_loop(hz)
+        }
+    };
     let cfg = SoakConfig {
         duration_s: a.duration_s,
         seed: a.seed,
@@ -258,12 +278,17 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         burn_cpu: !a.no_burn,
         nominal_hours: a.nominal_hours,
         model_path: a.model.clone(),
-        ..SoakConfig::default()
+        ..base
     };
     let shutdown = interrupt_token()?;
     outln!(
-        "soak: {} s of live flights over loopback{}, then {} h of nominal flight on the telemetry clock; model {name}",
+        "soak: {} s of live {} flights over loopback{}, then {} h of nominal flight on the telemetry clock; model {name}",
         a.duration_s,
+        match cfg.scenario {
+            soak::SoakScenario::Paper => "open-loop".to_string(),
+            soak::SoakScenario::ClosedLoop { attitude_hz } =>
+                format!("closed-loop ({attitude_hz} Hz)"),
+        },
         if cfg.burn_cpu {
             " with a core burning"
         } else {

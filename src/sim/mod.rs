@@ -124,6 +124,36 @@ impl FlightSpec {
         }
     }
 
+    /// The closed-loop flight of `seed` (what `damage-monitor sim --scenario closed-loop --seed
+    /// SEED` flies): the design point, its autopilot's mission, the sensor noise and the gusts
+    /// are all drawn from `seed`; still air, no noise, 200 Hz until the caller sets them. A
+    /// duration out of range gets no mission, and [`simulate`] refuses it.
+    ///
+    /// # Errors
+    /// [`SimError`] if the design point does not trim (the mission's speed floor).
+    pub fn closed_loop(
+        seed: u64,
+        damage: DamageCase,
+        duration_s: f64,
+        onset_s: f64,
+    ) -> Result<FlightSpec, SimError> {
+        let design = DesignPoint::from_seed(seed);
+        let mut spec = FlightSpec::paper(design, damage);
+        spec.duration_s = duration_s;
+        spec.onset_s = onset_s;
+        spec.noise_seed = seed;
+        if duration_s.is_finite() && duration_s > 0.0 && duration_s <= MAX_DURATION_S {
+            spec.mission = Some(mission::Mission::generate(
+                seed,
+                duration_s,
+                design.altitude_ft,
+                design.airspeed_kt,
+                min_level_tas_kt(&design)?,
+            ));
+        }
+        Ok(spec)
+    }
+
     /// Number of output samples.
     pub fn n_samples(&self) -> usize {
         (self.duration_s * self.rate_hz + 1e-9).floor() as usize + 1
