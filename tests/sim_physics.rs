@@ -558,7 +558,11 @@ fn under_the_autopilot_light_turbulence_buries_all_but_the_wing_within_half_a_se
     let s = measure(6, 1).unwrap();
     let class = |c: DamageCase| s.signature.iter().position(|(d, _)| *d == c).unwrap();
     let (noise, light) = (0, 1);
-    let best = |c, l| (0..2).map(|k| s.snr(class(c), k, l).0).fold(0.0, f64::max);
+    let best = |c, l| {
+        (0..2)
+            .map(|k| s.snr(class(c), k, l, false).0)
+            .fold(0.0, f64::max)
+    };
     assert!(best(DamageCase::Wing, light) > 4.0, "{s}");
     assert!(best(DamageCase::Stabilizer, noise) > 5.0, "{s}");
     assert!(best(DamageCase::Stabilizer, light) < 2.0, "{s}");
@@ -568,6 +572,28 @@ fn under_the_autopilot_light_turbulence_buries_all_but_the_wing_within_half_a_se
     let q = 3;
     assert!(
         s.disturbance[light].1[0][q] > 5.0 * s.disturbance[noise].1[0][q],
+        "{s}"
+    );
+}
+
+/// Under the autopilot in the standard's light turbulence, each surface's fitted effectiveness
+/// (the response block's `a`, `survey --responses`) barely leaves its nominal range within half
+/// a second of the rudder's or the elevator's loss, while the vertical tail's loss moves it in
+/// most flights within two seconds, and the elevator's in more as the fit grows: the physical
+/// limit behind those classes' detection times (docs/validation.md).
+#[test]
+#[cfg(feature = "train")]
+fn the_response_fit_finds_the_fin_within_two_seconds_but_not_the_rudder_within_half_a_second() {
+    use damage_monitor::train::separability::measure;
+    let s = measure(8, 1).unwrap();
+    let (level, light) = &s.separated[1];
+    assert_eq!(*level, "MIL light");
+    let any = |c: DamageCase, j: usize| light.iter().find(|(d, _)| *d == c).unwrap().1[j][3];
+    assert!(any(DamageCase::Rudder, 0) < 0.3, "{s}");
+    assert!(any(DamageCase::Elevator, 0) < 0.3, "{s}");
+    assert!(any(DamageCase::Tail, 2) > 0.7, "{s}");
+    assert!(
+        any(DamageCase::Elevator, 3) > any(DamageCase::Elevator, 0) + 0.3,
         "{s}"
     );
 }

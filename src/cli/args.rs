@@ -545,6 +545,11 @@ pub struct SurveyArgs {
     /// without (default 20 points of 60 s).
     #[arg(long, conflicts_with = "signatures")]
     pub air_data: bool,
+    /// With `closed-loop`: how soon each surface's fitted effectiveness (the response block's
+    /// `a`) leaves its nominal range after each damage, over fits of 0.5-4 s, in sensor noise
+    /// and the standard's light and moderate turbulence (default 20 points).
+    #[arg(long, conflicts_with_all = ["signatures", "air_data"])]
+    pub responses: bool,
 }
 
 /// Which flight `sim` and `survey` fly.

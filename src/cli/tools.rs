@@ -362,13 +362,13 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
 
 pub fn run_survey(a: &SurveyArgs) -> Result<u8> {
     use super::args::Scenario;
-    let points = a
-        .points
-        .unwrap_or(match (a.scenario, a.signatures || a.air_data) {
+    let points = a.points.unwrap_or(
+        match (a.scenario, a.signatures || a.air_data || a.responses) {
             (Scenario::Paper, _) => 600,
             (Scenario::ClosedLoop, false) => 30,
             (Scenario::ClosedLoop, true) => 20,
-        });
+        },
+    );
     if points == 0 {
         bail!(UsageError("--points must be at least 1".into()));
     }
@@ -380,6 +380,25 @@ pub fn run_survey(a: &SurveyArgs) -> Result<u8> {
         }
         out!("{}", sim::signatures::measure(points, a.seed)?);
         return Ok(0);
+    }
+    if a.responses {
+        if a.scenario != Scenario::ClosedLoop {
+            bail!(UsageError(
+                "--responses needs --scenario closed-loop".into()
+            ));
+        }
+        #[cfg(feature = "train")]
+        {
+            out!(
+                "{}",
+                damage_monitor::train::separability::measure(points, a.seed)?
+            );
+            return Ok(0);
+        }
+        #[cfg(not(feature = "train"))]
+        bail!(UsageError(
+            "--responses needs a build with the `train` feature".into()
+        ));
     }
     if a.air_data {
         if a.scenario != Scenario::ClosedLoop {

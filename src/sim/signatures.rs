@@ -1,6 +1,6 @@
-//! How large each damage's kinematic signature is under the autopilot, against what gusts and
-//! sensor noise do to the same channels in the same time: the physical limit of detecting
-//! damage from the 13 channels alone within a fraction of a second.
+//! How large each damage's signature is under the autopilot, in the kinematic channels and in
+//! the autopilot's commands, against what gusts and sensor noise do to the same channels in the
+//! same time: the physical limit of detecting damage within a fraction of a second.
 //!
 //! At each design point the autopilot flies the point's own mission ([`Mission::generate`]);
 //! damage strikes at a drawn time in a steady stretch. The signature of a class at a lag `tau`
@@ -10,6 +10,13 @@
 //! in a nominal flight: `d(t + tau) - d(t)`, where `d` is that flight minus its still-air,
 //! noise-free twin. The ratio of the median signature to the disturbance's standard deviation
 //! is the signal-to-noise ratio a detector looking `tau` back has to work with.
+//!
+//! The commands' disturbance is what the gusts make the autopilot do. The simulated autopilot
+//! flies on the true state, so sensor noise never reaches its commands: without turbulence their
+//! disturbance is zero and their ratio infinite (`inf`), which a real autopilot flying on its
+//! estimator's output would not give. The signature is measured in still air, so it shows what
+//! the damage does to the trimmed flight, not what it does to the aircraft's answer to a gust
+//! (the rudder's loss, on a mission that needs no rudder, changes almost nothing but that).
 
 use std::fmt;
 
@@ -20,17 +27,27 @@ use super::{
 use crate::stats::quantile;
 use crate::telemetry::{Channel, Flight};
 
-/// The channels compared.
-pub const CHANNELS: [Channel; 5] = [
+/// The channels compared: five kinematic ones, then the autopilot's three surface commands
+/// (SERVO_OUTPUT_RAW, percent of throw), which answer the damage rather than the gust.
+pub const CHANNELS: [Channel; 8] = [
     Channel::Alpha,
     Channel::Beta,
     Channel::P,
     Channel::Q,
     Channel::R,
+    Channel::AileronCommand,
+    Channel::ElevatorCommand,
+    Channel::RudderCommand,
 ];
 
+/// How many of [`CHANNELS`] are kinematic (the rest are commands).
+pub const N_KINEMATIC: usize = 5;
+
 /// The lags, s.
-pub const LAGS_S: [f64; 2] = [0.2, 0.5];
+pub const LAGS_S: [f64; 4] = [0.2, 0.5, 1.0, 2.0];
+
+/// One value per lag and channel.
+pub type PerLag = [[f64; CHANNELS.len()]; LAGS_S.len()];
 
 /// The disturbance levels, with 1x sensor noise each.
 pub const LEVELS: [(&str, Intensity); 3] = [
@@ -44,19 +61,34 @@ pub const LEVELS: [(&str, Intensity); 3] = [
 pub struct Signatures {
     /// Design points flown.
     pub points: usize,
-    /// Per damaged class, per lag: the median |signature| of each channel (deg, deg/s).
-    pub signature: Vec<(DamageCase, [[f64; 5]; 2])>,
+    /// Per damaged class, per lag: the median |signature| of each channel (deg, deg/s, %).
+    pub signature: Vec<(DamageCase, PerLag)>,
     /// Per level, per lag: the standard deviation of each channel's disturbance.
-    pub disturbance: Vec<(&'static str, [[f64; 5]; 2])>,
+    pub disturbance: Vec<(&'static str, PerLag)>,
 }
 
 impl Signatures {
-    /// The best signal-to-noise ratio over the channels of `class` at lag `k` against level `l`.
-    pub fn snr(&self, class: usize, k: usize, l: usize) -> (f64, Channel) {
+    /// The best signal-to-noise ratio of `class` at lag `k` against level `l` over the
+    /// kinematic channels, or over all of them (`commands`).
+    pub fn snr(&self, class: usize, k: usize, l: usize, commands: bool) -> (f64, Channel) {
         let s = &self.signature[class].1[k];
         let d = &self.disturbance[l].1[k];
-        (0..CHANNELS.len())
-            .map(|c| (s[c] / d[c].max(1e-12), CHANNELS[c]))
+        let n = if commands {
+            CHANNELS.len()
+        } else {
+            N_KINEMATIC
+        };
+        (0..n)
+            .map(|c| {
+                let r = if d[c] > 0.0 {
+                    s[c] / d[c]
+                } else if s[c] > 0.0 {
+                    f64::INFINITY
+                } else {
+                    0.0
+                };
+                (r, CHANNELS[c])
+            })
             .fold((0.0, Channel::Alpha), |a, b| if b.0 > a.0 { b } else { a })
     }
 }
@@ -74,15 +106,16 @@ fn at(f: &Flight, t: f64, c: Channel) -> f64 {
 pub fn measure(points: usize, seed: u64) -> Result<Signatures, SimError> {
     let design = latin_hypercube(points, seed);
     let damaged = &DamageCase::ALL[1..];
-    let mut sig: Vec<[[Vec<f64>; 5]; 2]> = damaged.iter().map(|_| Default::default()).collect();
-    let mut dist: Vec<[[Vec<f64>; 5]; 2]> = LEVELS.iter().map(|_| Default::default()).collect();
+    type Draws = [[Vec<f64>; CHANNELS.len()]; LAGS_S.len()];
+    let mut sig: Vec<Draws> = damaged.iter().map(|_| Default::default()).collect();
+    let mut dist: Vec<Draws> = LEVELS.iter().map(|_| Default::default()).collect();
     for (i, d) in design.iter().enumerate() {
         let s = seed
             .wrapping_mul(0x9e37_79b9_7f4a_7c15)
             .wrapping_add(i as u64);
-        // Onset 20-40 s, drawn from the point's seed; one second of flight after it.
+        // Onset 20-40 s, drawn from the point's seed; the longest lag of flight after it.
         let onset = 20.0 + ((s >> 11) % 4001) as f64 * 0.005;
-        let duration = onset + 1.0;
+        let duration = onset + LAGS_S[LAGS_S.len() - 1] + 0.05;
         let mission = Mission::generate(
             s,
             duration,
@@ -141,14 +174,19 @@ pub fn measure(points: usize, seed: u64) -> Result<Signatures, SimError> {
             .map(|(c, s)| {
                 (
                     *c,
-                    [0, 1].map(|j| [0, 1, 2, 3, 4].map(|k| median(&mut s[j][k]))),
+                    std::array::from_fn(|j| std::array::from_fn(|k| median(&mut s[j][k]))),
                 )
             })
             .collect(),
         disturbance: LEVELS
             .iter()
             .zip(&dist)
-            .map(|((n, _), s)| (*n, [0, 1].map(|j| [0, 1, 2, 3, 4].map(|k| sd(&s[j][k])))))
+            .map(|((n, _), s)| {
+                (
+                    *n,
+                    std::array::from_fn(|j| std::array::from_fn(|k| sd(&s[j][k]))),
+                )
+            })
             .collect(),
     })
 }
@@ -165,37 +203,50 @@ impl fmt::Display for Signatures {
             writeln!(
                 f,
                 "{tau} s after onset          {}",
-                names.iter().map(|n| format!("{n:>10}")).collect::<String>()
+                names.iter().map(|n| format!("{n:>17}")).collect::<String>()
             )?;
             for (case, s) in &self.signature {
                 write!(f, "  {:<22}", case.name())?;
                 for v in s[j] {
-                    write!(f, "{v:>10.3}")?;
+                    write!(f, "{v:>17.3}")?;
                 }
                 writeln!(f)?;
             }
             for (name, d) in &self.disturbance {
                 write!(f, "  sd, {:<18}", name)?;
                 for v in d[j] {
-                    write!(f, "{v:>10.3}")?;
+                    write!(f, "{v:>17.3}")?;
                 }
                 writeln!(f)?;
             }
         }
-        writeln!(f, "best signal-to-noise ratio (channel) at 0.2 s / 0.5 s:")?;
-        for (k, (case, _)) in self.signature.iter().enumerate() {
-            write!(f, "  {:<11}", case.name())?;
-            for (l, (name, _)) in self.disturbance.iter().enumerate() {
-                let (a, ca) = self.snr(k, 0, l);
-                let (b, cb) = self.snr(k, 1, l);
-                write!(
-                    f,
-                    "  {name}: {a:.1} ({}) / {b:.1} ({})",
-                    ca.name(),
-                    cb.name()
-                )?;
+        let lags: Vec<String> = LAGS_S.iter().map(|t| format!("{t}")).collect();
+        for (commands, what) in [
+            (false, "the kinematic channels"),
+            (true, "with the commands"),
+        ] {
+            writeln!(
+                f,
+                "best signal-to-noise ratio (channel), {what}, at {} s:",
+                lags.join(" / ")
+            )?;
+            for (k, (case, _)) in self.signature.iter().enumerate() {
+                write!(f, "  {:<11}", case.name())?;
+                for (l, (name, _)) in self.disturbance.iter().enumerate() {
+                    let v: Vec<String> = (0..LAGS_S.len())
+                        .map(|j| {
+                            let (r, c) = self.snr(k, j, l, commands);
+                            if r.is_finite() {
+                                format!("{r:.1} ({})", c.name())
+                            } else {
+                                format!("inf ({})", c.name())
+                            }
+                        })
+                        .collect();
+                    write!(f, "  {name}: {}", v.join(" / "))?;
+                }
+                writeln!(f)?;
             }
-            writeln!(f)?;
         }
         Ok(())
     }

@@ -5,7 +5,8 @@
 //! [`pipeline`] runs the paper's protocol end to end: [`dataset`] (flights and windows),
 //! [`pca`], [`forest`], and [`evaluate`] (tick-by-tick traces, threshold search, metrics).
 //! [`export`] writes the same training windows, before the PCA, as NumPy files for the peer
-//! benchmarks (`benches/peers/`).
+//! benchmarks (`benches/peers/`). [`separability`] measures how soon the response block's fit
+//! can tell each damage from nominal flight under the autopilot.
 
 pub mod dataset;
 pub mod evaluate;
@@ -14,3 +15,4 @@ pub mod forest;
 pub mod pca;
 pub mod pipeline;
 pub mod report;
+pub mod separability;

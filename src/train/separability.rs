@@ -1,0 +1,228 @@
+//! How soon the response block can tell each damage from nominal flight under the autopilot:
+//! the physical side of the detection-time curves.
+//!
+//! The signature survey ([`crate::sim::signatures`]) compares a damaged flight with its
+//! still-air twin, so it sees what the damage does to the trimmed flight, not what it does to
+//! the aircraft's answer to a gust. A surface's loss often changes little but that: on a mission
+//! that needs no rudder, the rudder's loss shows only in how the yaw rate answers the yaw
+//! damper's commands. This measures that answer directly, with the response block's own fit
+//! ([`crate::features::response_of`]): per axis of [`RESPONSE_AXES`], the least-squares
+//! effectiveness `a` of `rate' = a command + b rate + c` over the last `T` seconds at 50 Hz.
+//!
+//! At each design point the autopilot flies the point's own mission, with turbulence and 1x
+//! sensor noise; damage strikes at a drawn time in 20-40 s. A damaged flight's fit over
+//! `[onset, onset + T]` is what a detector with a `T`-long response window sees `T` after the
+//! onset. Its undamaged twin (same mission, same gusts and noise) gives the nominal fits, every
+//! 0.5 s from 5 s on. A damaged fit counts as separated when its `a` on some axis lies outside
+//! the nominal fits' central 99 % (0.5-99.5 % quantiles) of the same length and level: the
+//! share of separated fits is the detection rate such a one-feature test would reach at 1 %
+//! false positives per fit.
+
+use std::fmt;
+
+use crate::features::{N_RESPONSE, RESPONSE_AXES, response_of};
+use crate::sim::mission::Mission;
+use crate::sim::{
+    DamageCase, FlightSpec, Intensity, SimError, latin_hypercube, min_level_tas_kt, simulate,
+};
+use crate::stats::quantile;
+use crate::telemetry::Flight;
+
+/// The fit lengths, s.
+pub const FIT_S: [f64; 4] = [0.5, 1.0, 2.0, 4.0];
+
+/// The turbulence levels, each with 1x sensor noise.
+pub const LEVELS: [(&str, Intensity); 3] = [
+    ("noise only", Intensity::None),
+    ("MIL light", Intensity::LIGHT),
+    ("MIL moderate", Intensity::MODERATE),
+];
+
+/// The fit's grid rate, Hz (the closed-loop models').
+pub const RATE_HZ: f64 = 50.0;
+
+/// Per fit length: the share of damaged fits separated on each axis of [`RESPONSE_AXES`], and
+/// on any of them (last).
+pub type Shares = [[f64; 4]; FIT_S.len()];
+
+/// The measurement.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Separability {
+    /// Design points flown.
+    pub points: usize,
+    /// Per level, per damaged class: its [`Shares`].
+    pub separated: Vec<(&'static str, Vec<(DamageCase, Shares)>)>,
+    /// Per level, per fit length, per axis: the nominal fits' median `a`.
+    pub nominal_median: Vec<[[f64; 3]; FIT_S.len()]>,
+    /// Nominal fits per level and length.
+    pub nominal_fits: usize,
+}
+
+/// The effectiveness of each axis fitted over `[t0, t0 + len]` of `f` (on its own grid).
+fn fit(f: &Flight, t0: f64, len: f64) -> Option<[f64; 3]> {
+    let i0 = ((t0 - f.t0_s) * f.rate_hz).round();
+    let n = (len * f.rate_hz).round() as usize + 1;
+    if i0 < 0.0 || i0 as usize + n > f.samples.len() {
+        return None;
+    }
+    let i0 = i0 as usize;
+    let r = response_of(n, |j| f.samples[i0 + j]);
+    let a: [f64; N_RESPONSE / 2] = std::array::from_fn(|k| r[2 * k]);
+    Some(a)
+}
+
+/// Fly `points` design points of the Latin hypercube `seed` and measure the separability.
+///
+/// # Errors
+/// [`SimError`] if a design point does not trim.
+pub fn measure(points: usize, seed: u64) -> Result<Separability, SimError> {
+    use rayon::prelude::*;
+    let design = latin_hypercube(points, seed);
+    let damaged = &DamageCase::ALL[1..];
+    let longest = FIT_S[FIT_S.len() - 1];
+    // Per point: per level, (nominal fits per length, damaged fits per class per length).
+    type PerPoint = Vec<(Vec<Vec<[f64; 3]>>, Vec<Vec<Option<[f64; 3]>>>)>;
+    let per: Vec<PerPoint> = design
+        .par_iter()
+        .enumerate()
+        .map(|(i, d)| -> Result<PerPoint, SimError> {
+            let s = seed
+                .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+                .wrapping_add(i as u64);
+            let onset = 20.0 + ((s >> 11) % 4001) as f64 * 0.005;
+            let duration = onset + longest + 0.1;
+            let mission = Mission::generate(
+                s,
+                duration,
+                d.altitude_ft,
+                d.airspeed_kt,
+                min_level_tas_kt(d)?,
+            );
+            LEVELS
+                .iter()
+                .map(|(_, turb)| {
+                    let spec = |case: DamageCase| {
+                        let mut f = FlightSpec::paper(*d, case);
+                        f.mission = Some(mission.clone());
+                        f.duration_s = duration;
+                        f.onset_s = onset;
+                        f.rate_hz = RATE_HZ;
+                        f.turbulence = *turb;
+                        f.sensor_noise = true;
+                        f.noise_seed = s;
+                        f
+                    };
+                    let twin = simulate(&spec(DamageCase::Nominal))?.flight;
+                    let nominal = FIT_S
+                        .iter()
+                        .map(|&len| {
+                            let mut out = Vec::new();
+                            let mut t = 5.0;
+                            while t + len <= duration - 0.05 {
+                                out.extend(fit(&twin, t, len));
+                                t += 0.5;
+                            }
+                            out
+                        })
+                        .collect();
+                    let hit = damaged
+                        .iter()
+                        .map(|case| {
+                            let f = simulate(&spec(*case))?.flight;
+                            Ok(FIT_S.iter().map(|&len| fit(&f, onset, len)).collect())
+                        })
+                        .collect::<Result<_, SimError>>()?;
+                    Ok((nominal, hit))
+                })
+                .collect()
+        })
+        .collect::<Result<_, _>>()?;
+    let mut separated = Vec::new();
+    let mut nominal_median = Vec::new();
+    let mut nominal_fits = 0;
+    for (l, (name, _)) in LEVELS.iter().enumerate() {
+        // The nominal range of each length and axis.
+        let mut range = [[(0.0, 0.0); 3]; FIT_S.len()];
+        let mut med = [[0.0; 3]; FIT_S.len()];
+        for (j, _) in FIT_S.iter().enumerate() {
+            for k in 0..3 {
+                let mut v: Vec<f64> = per
+                    .iter()
+                    .flat_map(|p| p[l].0[j].iter().map(|a| a[k]))
+                    .collect();
+                v.sort_by(f64::total_cmp);
+                nominal_fits = v.len();
+                range[j][k] = (quantile(&v, 0.005), quantile(&v, 0.995));
+                med[j][k] = quantile(&v, 0.5);
+            }
+        }
+        let classes = damaged
+            .iter()
+            .enumerate()
+            .map(|(c, case)| {
+                let share: Shares = std::array::from_fn(|j| {
+                    let fits: Vec<[f64; 3]> = per.iter().filter_map(|p| p[l].1[c][j]).collect();
+                    let n = fits.len().max(1) as f64;
+                    let out = |a: &[f64; 3], k: usize| a[k] < range[j][k].0 || a[k] > range[j][k].1;
+                    let mut s = [0.0; 4];
+                    for a in &fits {
+                        for (k, v) in s.iter_mut().take(3).enumerate() {
+                            *v += f64::from(u8::from(out(a, k)));
+                        }
+                        s[3] += f64::from(u8::from((0..3).any(|k| out(a, k))));
+                    }
+                    s.map(|v| v / n)
+                });
+                (*case, share)
+            })
+            .collect();
+        separated.push((*name, classes));
+        nominal_median.push(med);
+    }
+    Ok(Separability {
+        points,
+        separated,
+        nominal_median,
+        nominal_fits,
+    })
+}
+
+impl fmt::Display for Separability {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "response separability under the autopilot, {} design points: share of damaged fits (over [onset, onset + T] at {RATE_HZ} Hz) whose surface effectiveness lies outside the central 99 % of {} nominal fits of the same length, by axis and on any",
+            self.points, self.nominal_fits
+        )?;
+        let axes: Vec<&str> = RESPONSE_AXES.iter().map(|(c, _)| c.name()).collect();
+        for (l, (level, classes)) in self.separated.iter().enumerate() {
+            writeln!(f, "{level} (1x sensor noise)")?;
+            write!(f, "  {:<12}", "T (s)")?;
+            for t in FIT_S {
+                write!(f, "{:>28}", format!("{t}: ail / ele / rud / any"))?;
+            }
+            writeln!(f)?;
+            for (case, share) in classes {
+                write!(f, "  {:<12}", case.name())?;
+                for s in share {
+                    write!(
+                        f,
+                        "{:>28}",
+                        format!("{:.2} / {:.2} / {:.2} / {:.2}", s[0], s[1], s[2], s[3])
+                    )?;
+                }
+                writeln!(f)?;
+            }
+            write!(f, "  {:<12}", "nominal a")?;
+            for m in &self.nominal_median[l] {
+                write!(
+                    f,
+                    "{:>28}",
+                    format!("{:.4} / {:.4} / {:.4}", m[0], m[1], m[2])
+                )?;
+            }
+            writeln!(f, "  (median; {})", axes.join(", "))?;
+        }
+        Ok(())
+    }
+}
