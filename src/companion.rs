@@ -313,14 +313,22 @@ pub struct Reception {
 }
 
 /// Receive `frames` through the daemon's own [`Pipeline`] (the default `[ingest]` limits)
-/// onto a grid of `grid_hz`: the contiguous flight from the first whole sample.
+/// onto a grid of `grid_hz`: the contiguous flight from the first whole sample. With
+/// `require_commands` (for a model that reads them, as the daemon sets it), a sample is whole
+/// only with the commands too, so the flight starts once the first SERVO_OUTPUT_RAW is in:
+/// the scorer never holds a sample without them, and neither do training and test windows.
 ///
 /// # Errors
 /// [`SimError::Invalid`] if the stream made no sample, or broke (a gap longer than
-/// `ingest.max_gap_s`, or a rejected frame) once it had begun.
-pub fn receive(frames: &[(f64, Vec<u8>)], grid_hz: f64) -> Result<(Flight, Reception), SimError> {
+/// `ingest.max_gap_s`, a sample that could not be made, or a rejected frame) once it had begun.
+pub fn receive(
+    frames: &[(f64, Vec<u8>)],
+    grid_hz: f64,
+    require_commands: bool,
+) -> Result<(Flight, Reception), SimError> {
     let ic = IngestConfig::default();
-    let mut p = Pipeline::new(1, grid_hz, ic.stale_s, ic.max_gap_s);
+    let mut p =
+        Pipeline::new(1, grid_hz, ic.stale_s, ic.max_gap_s).require_commands(require_commands);
     let mut samples = Vec::new();
     let mut t0: Option<f64> = None;
     let mut broke: Option<(f64, Continuity)> = None;
@@ -330,7 +338,7 @@ pub fn receive(frames: &[(f64, Vec<u8>)], grid_hz: f64) -> Result<(Flight, Recep
             f,
             |_| {},
             |t, s, c| match c {
-                Continuity::Unusable => unusable += 1,
+                Continuity::Unusable if t0.is_none() => unusable += 1,
                 _ if t0.is_none() => {
                     t0 = Some(t);
                     samples.push(*s);
@@ -383,7 +391,7 @@ pub fn through(run: &SimRun, link: &Link, seed: u64, grid_hz: f64) -> Result<Fli
     } else {
         frames(run, link, seed)?
     };
-    receive(&frames, grid_hz).map(|(f, _)| f)
+    receive(&frames, grid_hz, link.servo_outputs).map(|(f, _)| f)
 }
 
 /// The air a derived-air-data measurement flies in: still air and the standard's light and
@@ -590,7 +598,7 @@ mod tests {
         assert_ne!(a, frames(&run, &l, 8).unwrap());
         // About 6 s x (10 + 5 + 10 + 25 + 1) messages plus the heartbeats.
         assert!((286..=316).contains(&a.len()), "{}", a.len());
-        let (g, r) = receive(&a, 50.0).unwrap();
+        let (g, r) = receive(&a, 50.0, false).unwrap();
         assert!(r.unusable < 5, "{r:?}");
         let span = g.duration_s();
         assert!(span > 5.5 && g.t0_s < 0.4, "{} from {}", span, g.t0_s);
@@ -659,18 +667,20 @@ mod tests {
         );
         // The daemon's ingest makes the same kinematic channels with or without them, and the
         // commands only with them: those the simulator recorded, to the microsecond.
-        let (a, _) = receive(&fr, 50.0).unwrap();
-        let (b, _) = receive(&frames(&run, &l, 3).unwrap(), 50.0).unwrap();
-        assert_eq!(a.samples.len(), b.samples.len());
-        for (x, y) in a.samples.iter().zip(&b.samples) {
+        // Required, the commands start the flight: it begins at most two grid samples later
+        // (the first SERVO_OUTPUT_RAW), and every sample of it has them.
+        let (a, _) = receive(&fr, 50.0, true).unwrap();
+        let (b, _) = receive(&frames(&run, &l, 3).unwrap(), 50.0, false).unwrap();
+        let late = ((a.t0_s - b.t0_s) * 50.0).round() as usize;
+        assert!(late <= 2, "{} vs {}", a.t0_s, b.t0_s);
+        assert_eq!(a.samples.len() + late, b.samples.len());
+        for (x, y) in a.samples.iter().zip(&b.samples[late..]) {
             assert_eq!(x[..N_KINEMATIC], y[..N_KINEMATIC]);
+            assert!(crate::telemetry::has_commands(x));
             assert!(!crate::telemetry::has_commands(y));
         }
-        let with = a
-            .samples
-            .iter()
-            .filter(|s| crate::telemetry::has_commands(s));
-        assert!(with.count() + 2 >= a.samples.len());
+        let (c, _) = receive(&fr, 50.0, false).unwrap();
+        assert_eq!(c.t0_s, b.t0_s);
         // In the first second (trimmed flight) the commands are the simulator's.
         for (i, s) in a.samples.iter().enumerate().take(50) {
             let k =
@@ -724,6 +734,6 @@ mod tests {
         let mut low = run.clone();
         low.flight.rate_hz = 50.0;
         assert!(frames(&low, &Link::uniform(50.0), 1).is_err());
-        assert!(receive(&[], 50.0).is_err());
+        assert!(receive(&[], 50.0, false).is_err());
     }
 }

@@ -81,6 +81,8 @@ pub struct SoakConfig {
     pub alert_file: PathBuf,
     /// The model's file, for the commands that fly a false alarm again (`None`: embedded).
     pub model_path: Option<PathBuf>,
+    /// The rule the model's own was replaced with, for the same commands (`None`: its own).
+    pub rule: Option<crate::model::rule::Rule>,
 }
 
 impl Default for SoakConfig {
@@ -99,6 +101,7 @@ impl Default for SoakConfig {
             alert_file: std::env::temp_dir()
                 .join(format!("damage-monitor-soak-{}.jsonl", std::process::id())),
             model_path: None,
+            rule: None,
         }
     }
 }
@@ -171,10 +174,13 @@ impl SoakConfig {
             }
         };
         format!(
-            "damage-monitor sim {flight} --tlog F.tlog && damage-monitor score F.tlog{}",
+            "damage-monitor sim {flight} --tlog F.tlog && damage-monitor score F.tlog{}{}",
             self.model_path
                 .as_ref()
                 .map(|p| format!(" --model {}", p.display()))
+                .unwrap_or_default(),
+            self.rule
+                .map(|r| format!(" --rule {}:{}", r.probability, r.steps))
                 .unwrap_or_default()
         )
     }

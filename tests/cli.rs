@@ -388,6 +388,10 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
         "--turbulence",
         "light",
         "--sensor-noise",
+        "--rule",
+        "0.6:3",
+        "--rule",
+        "0.05:1",
         "--out",
         out.to_str().unwrap(),
     ]);
@@ -395,6 +399,28 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     assert_eq!(m["flights"], 12, "{m}");
+    // The report is the first rule's; the second gets its line on the same traces, with at
+    // least as many false alarms as the stricter rule.
+    assert_eq!(m["thresholds"]["steps"], 3, "{m}");
+    assert!(
+        (m["thresholds"]["probability"].as_f64().unwrap() - 0.6).abs() < 1e-6,
+        "{m}"
+    );
+    let so = stdout(&o);
+    let line = so
+        .lines()
+        .find(|l| l.starts_with("rule p > 0.050 for 1 ticks: accuracy "))
+        .unwrap_or_else(|| panic!("{so}"));
+    let fa = |l: &str| -> usize {
+        let rest = &l[l.find("false alarms ").unwrap() + 13..];
+        rest[..rest.find(|c: char| !c.is_ascii_digit()).unwrap()]
+            .parse()
+            .unwrap()
+    };
+    assert!(
+        fa(line) >= m["false_alarms"].as_u64().unwrap() as usize,
+        "{so}"
+    );
     let acc = m["accuracy"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&acc), "{m}");
     assert!(
@@ -415,6 +441,23 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
     ]);
     assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
     assert!(stderr(&o).contains("gale"), "{}", stderr(&o));
+    let o = run(&[
+        "evaluate",
+        "--model",
+        model,
+        "--seed",
+        "1",
+        "--rule",
+        "0.5",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("--rule 0.5: expected PROBABILITY:STEPS"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 /// `evaluate --attitude-hz` receives each test flight as a companion computer does (its own
@@ -686,13 +729,23 @@ fn nominal_false_alarm_reproduces(name: &str, base: damage_monitor::soak::SoakCo
     use damage_monitor::soak::{self, SoakConfig};
     let dir = Dir::new(name);
     let mut model = damage_monitor::model::anytime_model().unwrap();
-    model.rule.probability = 0.05;
-    model.rule.steps = 1;
+    let jumpy = damage_monitor::model::rule::Rule {
+        probability: 0.05,
+        steps: 1,
+    };
+    // The paper's soak stores the loosened rule in the file; the closed-loop one passes it as
+    // `--rule`, which its command must then give `score` too.
+    let closed = base.scenario != soak::SoakScenario::Paper;
+    if !closed {
+        model.rule = jumpy;
+    }
     let path = dir.join("jumpy.bin");
     std::fs::write(&path, model.to_bytes()).unwrap();
+    model.rule = jumpy;
     let cfg = SoakConfig {
         nominal_hours: 0.1,
         model_path: Some(path.clone()),
+        rule: closed.then_some(jumpy),
         ..base
     };
     let n = soak::nominal_hours(
@@ -706,6 +759,12 @@ fn nominal_false_alarm_reproduces(name: &str, base: damage_monitor::soak::SoakCo
     let a = n.alarms.first().expect("the loosened rule false-alarms");
     assert!(
         a.reproduce.contains(&format!("--model {}", path.display())),
+        "{}",
+        a.reproduce
+    );
+    assert_eq!(
+        a.reproduce.contains("--rule 0.05:1"),
+        closed,
         "{}",
         a.reproduce
     );

@@ -198,6 +198,9 @@ pub struct ScoreArgs {
     /// Print the whole report as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Alert with this rule, PROBABILITY:STEPS, instead of the model's.
+    #[arg(long)]
+    pub rule: Option<String>,
     #[command(flatten)]
     pub rates: RatesArgs,
 }
@@ -248,6 +251,9 @@ pub struct SoakArgs {
     /// Hours of nominal flight scored afterwards on the telemetry clock.
     #[arg(long, default_value_t = 10.0)]
     pub nominal_hours: f64,
+    /// Alert with this rule, PROBABILITY:STEPS, instead of the model's.
+    #[arg(long)]
+    pub rule: Option<String>,
 }
 
 #[cfg(feature = "sim")]
@@ -517,6 +523,10 @@ pub struct EvaluateArgs {
     pub realism: RealismArgs,
     #[command(flatten)]
     pub set: SetRealismArgs,
+    /// Score with this alert rule, PROBABILITY:STEPS, instead of the model's; again for each
+    /// further rule to compare on the same traces (one line each; the report is the first's).
+    #[arg(long)]
+    pub rule: Vec<String>,
     /// Output directory.
     #[arg(long)]
     pub out: PathBuf,

@@ -140,10 +140,13 @@ pub fn run_replay(a: &ReplayArgs) -> Result<u8> {
 
 pub fn run_score(a: &ScoreArgs) -> Result<u8> {
     let (config, model) = load_config_and_model(a.config.as_deref())?;
-    let model = match &a.model {
+    let mut model = match &a.model {
         Some(p) => model::load(Some(p))?.0,
         None => model,
     };
+    if let Some(r) = &a.rule {
+        model.rule = super::parse_rule("--rule", r)?;
+    }
     let rec = replay::read_recording(&a.file, config.ingest.autopilot_system_id, &a.rates.rates())?;
     warn_if_cut(&a.file, &rec);
     let mut r = replay::score_frames(

@@ -248,6 +248,15 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
             "embedded gtm-bank45-anytime".to_string(),
         ),
     };
+    let mut model = model;
+    let rule = a
+        .rule
+        .as_deref()
+        .map(|r| super::parse_rule("--rule", r))
+        .transpose()?;
+    if let Some(r) = rule {
+        model.rule = r;
+    }
     let card = damage_monitor::model::card_detection_rate(&model);
     let base = match a.scenario {
         super::args::Scenario::Paper => {
@@ -278,6 +287,7 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         burn_cpu: !a.no_burn,
         nominal_hours: a.nominal_hours,
         model_path: a.model.clone(),
+        rule,
         ..base
     };
     let shutdown = interrupt_token()?;

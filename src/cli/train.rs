@@ -83,19 +83,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
         _ => pipeline::PcaRoute::Auto,
     };
     if let Some(r) = &a.rule {
-        let bad = || {
-            UsageError(format!(
-                "--rule {r}: expected PROBABILITY:STEPS, e.g. 0.575:2"
-            ))
-        };
-        let (p, k) = r.split_once(':').ok_or_else(bad)?;
-        let rule = damage_monitor::model::rule::Rule {
-            probability: p.trim().parse().map_err(|_| bad())?,
-            steps: k.trim().parse().map_err(|_| bad())?,
-        };
-        rule.validate()
-            .map_err(|e| UsageError(format!("--rule {r}: {e}")))?;
-        cfg.fixed_rule = Some(rule);
+        cfg.fixed_rule = Some(super::parse_rule("--rule", r)?);
     }
     let ticks = a
         .envelope_ticks
@@ -191,7 +179,15 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     use damage_monitor::train::{dataset, evaluate, report};
     // The report folder first: one that cannot be made fails now, not after the scoring.
     fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let model = damage_monitor::model::load(Some(&a.model))?.0;
+    let mut model = damage_monitor::model::load(Some(&a.model))?.0;
+    let rules = a
+        .rule
+        .iter()
+        .map(|r| super::parse_rule("--rule", r))
+        .collect::<Result<Vec<_>>>()?;
+    if let Some(r) = rules.first() {
+        model.rule = *r;
+    }
     let onset = match (&a.onset_range_s, a.onset_s) {
         (Some(r), _) => {
             let (x, y) = parse_range(r)?;
@@ -251,6 +247,24 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     write_atomically(&a.out.join("report.md"), |w| w.write_all(md.as_bytes()))?;
     outln!("{} flights (seed {}):", flights.len(), a.seed);
     outln!("{metrics}");
+    // Every further rule on the same traces, one line each.
+    for rule in rules.iter().skip(1) {
+        let m = evaluate::metrics(rule, &flights, &traces, model.n_classes());
+        let det: Vec<String> = m
+            .detection_time_s
+            .iter()
+            .map(|(c, t)| format!("{c} {} at {:.3} s", t.n, t.mean))
+            .collect();
+        outln!(
+            "rule p > {:.3} for {} ticks: accuracy {:.4}, false negatives {}, false alarms {}; {}",
+            rule.probability,
+            rule.steps,
+            m.accuracy,
+            m.false_negatives,
+            m.false_alarms,
+            det.join(", ")
+        );
+    }
     outln!("wrote {}", a.out.display());
     Ok(0)
 }

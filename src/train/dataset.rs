@@ -242,6 +242,26 @@ pub fn simulate_set_with_progress(
                 Some(link) => companion::through(&run, link, fs.noise_seed, spec.rate_hz)?,
                 None => run.flight,
             };
+            // What the scorer would be handed: every kinematic value, and the commands unless
+            // the stream leaves them out, known. One unknown value in a window would poison
+            // the scales fitted over every window (a NaN sum) and teach the forest from a
+            // window the daemon never scores.
+            let commands = r.companion.is_none_or(|l| l.servo_outputs);
+            let read = if commands { N_CHANNELS } else { N_KINEMATIC };
+            if let Some((k, c)) = flight.samples.iter().enumerate().find_map(|(k, smp)| {
+                smp[..read]
+                    .iter()
+                    .position(|v| !v.is_finite())
+                    .map(|c| (k, c))
+            }) {
+                return Err(SimError::Invalid(format!(
+                    "flight {i} ({}) of the set of seed {} has no {} at {:.3} s",
+                    class.name(),
+                    spec.seed,
+                    Channel::ALL[c].name(),
+                    flight.time_s(k)
+                )));
+            }
             progress.inc(1);
             let segment = fs
                 .mission
@@ -539,6 +559,57 @@ mod tests {
             ..Mix::default()
         });
         assert!(simulate_set(&bad).unwrap_err().to_string().contains("W20"));
+    }
+
+    /// A set received with the servo outputs (for a model that reads the commands) starts each
+    /// flight once the first SERVO_OUTPUT_RAW is in, so every window holds the commands, and the
+    /// scales fitted over a first window are the commands' own: one unknown command in a window
+    /// used to turn their sums into NaN and leave every command unscaled (1.0) for the whole
+    /// model.
+    #[test]
+    fn a_set_with_the_servo_outputs_has_every_command_and_fits_their_scales() {
+        use crate::features::ChannelSet;
+        let mut spec = SetSpec::paper(21, 2, 50.0);
+        spec.closed_loop = true;
+        spec.duration_s = 12.0;
+        spec.onset = Onset::Range(8.0, 10.0);
+        spec.turbulence = Intensity::LIGHT;
+        let mut link = Link::uniform(50.0);
+        link.servo_outputs = true;
+        spec.companion = Some(link);
+        let set = simulate_set(&spec).unwrap();
+        for lf in &set {
+            assert!(
+                lf.flight
+                    .samples
+                    .iter()
+                    .all(|s| s.iter().all(|v| v.is_finite()))
+            );
+            assert!(lf.flight.t0_s < 0.1, "{}", lf.flight.t0_s);
+        }
+        let mut fs = FeatureSpec::unscaled(FeatureKind::Flight, 251);
+        fs.channels = ChannelSet::WithCommands;
+        // Windows from the first whole one on: the earliest samples are in.
+        let plan = WindowPlan {
+            window_s: 5.0,
+            step_s: 0.02,
+            post_s: 0.0,
+            early_s: vec![],
+            pre_step_s: 0.02,
+        };
+        let scales = fit_scales(&set, &fs, &plan).window;
+        for (c, v) in Channel::COMMANDS.iter().zip(&scales[N_KINEMATIC..]) {
+            assert!(*v != 1.0 && v.is_finite() && *v > 0.0, "{}: {v}", c.name());
+        }
+        // A stream without them is refused with the flight and the channel named.
+        let mut lost = spec.clone();
+        lost.companion = Some(Link::uniform(50.0)).map(|mut l| {
+            l.servo_outputs = true;
+            l.servo_hz = 0.5;
+            l
+        });
+        let e = simulate_set(&lost).map(|_| ()).unwrap_err().to_string();
+        assert!(e.contains("cmd") || e.contains("stream"), "{e}");
     }
 
     #[test]
