@@ -428,36 +428,25 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
         "{}",
         stdout(&o)
     );
-    let o = run(&[
-        "evaluate",
-        "--model",
-        model,
-        "--seed",
-        "1",
-        "--turbulence",
-        "gale",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
-    assert!(stderr(&o).contains("gale"), "{}", stderr(&o));
-    let o = run(&[
-        "evaluate",
-        "--model",
-        model,
-        "--seed",
-        "1",
-        "--rule",
-        "0.5",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains("--rule 0.5: expected PROBABILITY:STEPS"),
-        "{}",
-        stderr(&o)
-    );
+    // Bad values exit 64 naming what is wrong.
+    for (flag, value, says) in [
+        ("--turbulence", "gale", "gale"),
+        ("--rule", "0.5", "--rule 0.5: expected PROBABILITY:STEPS"),
+    ] {
+        let o = run(&[
+            "evaluate",
+            "--model",
+            model,
+            "--seed",
+            "1",
+            flag,
+            value,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{}", stderr(&o));
+    }
 }
 
 /// `evaluate --attitude-hz` receives each test flight as a companion computer does (its own
