@@ -523,6 +523,10 @@ pub struct EvaluateArgs {
     pub realism: RealismArgs,
     #[command(flatten)]
     pub set: SetRealismArgs,
+    /// Every flight at this gross weight, lb (the design's range is 39-65), its moments of
+    /// inertia scaled with it: an aircraft outside the training envelope.
+    #[arg(long)]
+    pub weight_lb: Option<f64>,
     /// Score with this alert rule, PROBABILITY:STEPS, instead of the model's; again for each
     /// further rule to compare on the same traces (one line each; the report is the first's).
     #[arg(long)]

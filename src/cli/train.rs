@@ -231,6 +231,7 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
         closed_loop: a.scenario == super::args::Scenario::ClosedLoop,
         mix,
         companion,
+        weight_lb: a.weight_lb,
     };
     let flights = dataset::simulate_set(&spec)?;
     let traces = evaluate::traces(&model, &flights, true);

@@ -48,6 +48,9 @@ pub struct SetSpec {
     pub companion: Option<Link>,
     /// Realism drawn per flight instead of the set's fixed `turbulence` and `noise_scale`.
     pub mix: Option<Mix>,
+    /// Every flight at this gross weight, lb, its moments of inertia scaled with it (the mass
+    /// laid out as before): an aircraft outside the design's 39-65 lb. `None`: the design's.
+    pub weight_lb: Option<f64>,
 }
 
 /// Realism drawn per flight, uniformly in each range given (seeded by the set); a range not
@@ -110,6 +113,7 @@ impl SetSpec {
             closed_loop: false,
             companion: None,
             mix: None,
+            weight_lb: None,
         }
     }
 
@@ -171,6 +175,9 @@ pub struct LabeledFlight {
     pub segment: Option<&'static str>,
 }
 
+/// The heaviest weight a set may fly, lb (twice the design's heaviest).
+pub const MAX_WEIGHT_LB: f64 = 130.0;
+
 /// Simulate a set: a Latin hypercube of `6 * flights_per_class` design points, flight `i`
 /// of class `DamageCase::ALL[i % 6]`. Parallel, and the same for a seed whatever the thread
 /// count.
@@ -206,6 +213,32 @@ pub fn simulate_set_with_progress(
     {
         return Err(SimError::Invalid(problems.join("; ")));
     }
+    if let Some(w) = spec.weight_lb
+        && !(w.is_finite() && w > 0.0 && w <= MAX_WEIGHT_LB)
+    {
+        return Err(SimError::Invalid(format!(
+            "weight {w} lb must be positive and at most {MAX_WEIGHT_LB} lb"
+        )));
+    }
+    let design: Vec<DesignPoint> = match spec.weight_lb {
+        None => design,
+        Some(w) => design
+            .into_iter()
+            .map(|d| {
+                let k = w / d.weight_lb;
+                DesignPoint {
+                    weight_lb: w,
+                    ixx: d.ixx * k,
+                    iyy: d.iyy * k,
+                    izz: d.izz * k,
+                    ixz: d.ixz * k,
+                    iyz: d.iyz * k,
+                    ixy: d.ixy * k,
+                    ..d
+                }
+            })
+            .collect(),
+    };
     let realism = spec.realism(n);
     (0..n)
         .into_par_iter()
@@ -610,6 +643,28 @@ mod tests {
         });
         let e = simulate_set(&lost).map(|_| ()).unwrap_err().to_string();
         assert!(e.contains("cmd") || e.contains("stream"), "{e}");
+    }
+
+    /// `weight_lb` flies every flight of a set at that weight with its inertias scaled alike
+    /// (an aircraft outside the design's range), and refuses a weight that is no weight.
+    #[test]
+    fn a_set_at_a_fixed_weight_scales_each_design_points_inertias() {
+        let base = simulate_set(&SetSpec::paper(5, 1, 50.0)).unwrap();
+        let mut spec = SetSpec::paper(5, 1, 50.0);
+        spec.weight_lb = Some(78.0);
+        let heavy = simulate_set(&spec).unwrap();
+        for (a, b) in base.iter().zip(&heavy) {
+            let k = 78.0 / a.design.weight_lb;
+            assert_eq!(b.design.weight_lb, 78.0);
+            assert!((b.design.iyy - k * a.design.iyy).abs() < 1e-12);
+            assert_eq!(b.design.altitude_ft, a.design.altitude_ft);
+            assert_ne!(a.flight.samples.last(), b.flight.samples.last());
+        }
+        for w in [0.0, -5.0, f64::NAN, 500.0] {
+            spec.weight_lb = Some(w);
+            let e = simulate_set(&spec).map(|_| ()).unwrap_err().to_string();
+            assert!(e.contains("weight"), "{e}");
+        }
     }
 
     #[test]

@@ -304,6 +304,12 @@ pub struct EnvelopeRates {
     pub nominal_flights_flagged: usize,
     /// Damaged flights flagged before their first alert (or with no alert).
     pub damaged_flights_flagged_before_alert: usize,
+    /// Flights whose first alert was a false alarm (on a nominal flight, or at or before the
+    /// onset).
+    pub false_alarm_flights: usize,
+    /// Of them, those the envelope test flagged first: out of envelope said before the false
+    /// damage alert.
+    pub false_alarms_flagged_first: usize,
 }
 
 impl Metrics {
@@ -359,12 +365,14 @@ impl std::fmt::Display for Metrics {
         if let Some(e) = &self.out_of_envelope {
             writeln!(
                 f,
-                "  out of envelope: {:.3} % of nominal ticks ({} flights), {:.3} % of damaged ticks before onset, {:.1} % after; {} damaged flights flagged before their alert",
+                "  out of envelope: {:.3} % of nominal ticks ({} flights), {:.3} % of damaged ticks before onset, {:.1} % after; {} damaged flights flagged before their alert; {} of {} false alarms flagged first",
                 100.0 * e.nominal_ticks,
                 e.nominal_flights_flagged,
                 100.0 * e.damaged_ticks_before_onset,
                 100.0 * e.damaged_ticks_after_onset,
-                e.damaged_flights_flagged_before_alert
+                e.damaged_flights_flagged_before_alert,
+                e.false_alarms_flagged_first,
+                e.false_alarm_flights
             )?;
         }
         for (k, r) in &self.by_segment {
@@ -506,8 +514,19 @@ fn envelope_rates(flights: &[LabeledFlight], traces: &[Trace]) -> EnvelopeRates 
     let mut n = [(0usize, 0usize); 3];
     let mut nominal_flagged = 0;
     let mut damaged_flagged = 0;
+    let (mut false_alarms, mut flagged_first) = (0, 0);
     for (lf, tr) in flights.iter().zip(traces) {
         let alert_t = tr.alert.map_or(f64::INFINITY, |(t, _)| t);
+        if alert_t.is_finite() && (lf.class == DamageCase::Nominal || alert_t <= lf.onset_s + 1e-9)
+        {
+            false_alarms += 1;
+            let first = tr
+                .t_s
+                .iter()
+                .zip(&tr.flagged)
+                .any(|(&t, &f)| f && t < alert_t);
+            flagged_first += usize::from(first);
+        }
         let mut any = false;
         for (&t, &f) in tr.t_s.iter().zip(&tr.flagged) {
             let k = if lf.class == DamageCase::Nominal {
@@ -534,6 +553,8 @@ fn envelope_rates(flights: &[LabeledFlight], traces: &[Trace]) -> EnvelopeRates 
         damaged_ticks_before_onset: frac(n[2]),
         nominal_flights_flagged: nominal_flagged,
         damaged_flights_flagged_before_alert: damaged_flagged,
+        false_alarm_flights: false_alarms,
+        false_alarms_flagged_first: flagged_first,
     }
 }
 
@@ -714,6 +735,51 @@ mod tests {
                 steps: 1
             }
         );
+    }
+
+    /// The envelope's rates count the false alarms it said OUT_OF_ENVELOPE before, and only
+    /// those: a flag at or after the false alert, or an alert after the onset, is not one.
+    #[test]
+    fn envelope_rates_count_the_false_alarms_flagged_first() {
+        let flights = vec![
+            flight(DamageCase::Nominal),
+            flight(DamageCase::Nominal),
+            flight(DamageCase::Wing),
+            flight(DamageCase::Tail),
+        ];
+        let flagged_at = |k: usize| -> Vec<bool> { (0..61).map(|i| i == k).collect() };
+        let traced = |class: DamageCase, alert_k: usize, flag_k: usize| {
+            let mut t = ramp(class, 0.0, 0.0);
+            t.alert = Some((t.t_s[alert_k], DamageCase::Wing));
+            t.flagged = flagged_at(flag_k);
+            t.envelope = vec![[0.0, 0.0]; 61];
+            t
+        };
+        let mut early = flights[3].clone();
+        early.onset_s = 6.0;
+        let flights = vec![
+            flights[0].clone(),
+            flights[1].clone(),
+            flights[2].clone(),
+            early,
+        ];
+        let traces = vec![
+            // Flagged at 5.10 s, false alert at 5.50 s: flagged first.
+            traced(DamageCase::Nominal, 10, 2),
+            // Flagged only at the alert's own tick: not first.
+            traced(DamageCase::Nominal, 10, 10),
+            // An alert after the onset is no false alarm.
+            traced(DamageCase::Wing, 10, 2),
+            // Alert at 5.50 s before the 6 s onset, flagged at 5.05 s: flagged first.
+            traced(DamageCase::Tail, 10, 1),
+        ];
+        let e = envelope_rates(&flights, &traces);
+        assert_eq!(
+            (e.false_alarm_flights, e.false_alarms_flagged_first),
+            (3, 2),
+            "{e:?}"
+        );
+        assert_eq!(e.nominal_flights_flagged, 2);
     }
 
     #[test]
