@@ -741,12 +741,6 @@ mod tests {
     /// those: a flag at or after the false alert, or an alert after the onset, is not one.
     #[test]
     fn envelope_rates_count_the_false_alarms_flagged_first() {
-        let flights = vec![
-            flight(DamageCase::Nominal),
-            flight(DamageCase::Nominal),
-            flight(DamageCase::Wing),
-            flight(DamageCase::Tail),
-        ];
         let flagged_at = |k: usize| -> Vec<bool> { (0..61).map(|i| i == k).collect() };
         let traced = |class: DamageCase, alert_k: usize, flag_k: usize| {
             let mut t = ramp(class, 0.0, 0.0);
@@ -755,12 +749,12 @@ mod tests {
             t.envelope = vec![[0.0, 0.0]; 61];
             t
         };
-        let mut early = flights[3].clone();
+        let mut early = flight(DamageCase::Tail);
         early.onset_s = 6.0;
-        let flights = vec![
-            flights[0].clone(),
-            flights[1].clone(),
-            flights[2].clone(),
+        let flights = [
+            flight(DamageCase::Nominal),
+            flight(DamageCase::Nominal),
+            flight(DamageCase::Wing),
             early,
         ];
         let traces = vec![
