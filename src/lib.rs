@@ -32,8 +32,9 @@
 //! | | [`alert`] | the alert record and log, STATUSTEXT, HEARTBEAT, NAMED_VALUE_FLOAT and SET_MESSAGE_INTERVAL frames |
 //! | service | [`daemon`], [`replay`] | the threads by stage around the pure core; recorded flights: flights as an autopilot sends them, paced sending, offline scoring |
 //! | tools (feature `sim`) | `sim`, `plot` | the bundled GTM simulator; the paper's figures |
-//! | | `companion`, `soak`, `bench`, `demo` | a simulated flight as a companion computer receives it (its own message rates, jitter and latency, through [`ingest`]'s pipeline); the soak, the tick benchmark, the demo: each returns a typed report |
-//! | tools (feature `train`) | `train` | fitting only: dataset, PCA fit, forest fit, threshold search, evaluation through the daemon's scorer |
+//! | | `companion`, `bench`, `demo` | a simulated flight as a companion computer receives it (its own message rates, jitter and latency, through [`ingest`]'s pipeline); the tick benchmark, the demo: each returns a typed report |
+//! | | `soak` | live flights through the daemon (the paper's turn, or closed-loop missions as a companion receives them), then nominal hours; a typed report |
+//! | tools (feature `train`) | `train` | fitting only: dataset, PCA fit, forest fit, threshold search, evaluation through the daemon's scorer, the response survey |
 //!
 //! The core is pure and synchronous: ingest's pipeline, the features, the scorer and the alert
 //! rule are plain functions over borrowed data, so tests, benchmarks, training, offline scoring

@@ -28,8 +28,8 @@ const LAYERS: &[(&str, u32)] = &[
     ("bench", 7),
     ("companion", 7),
     ("demo", 7),
-    ("soak", 7),
-    // Training builds its sets through the companion stream.
+    // The soak and training fly the companion's stream; neither imports the other.
+    ("soak", 8),
     ("train", 8),
 ];
 
