@@ -3,6 +3,7 @@
 
 mod cli;
 
+use std::io::Write as _;
 use std::process::ExitCode;
 
 use anyhow::Result;
@@ -54,7 +55,8 @@ fn main() -> ExitCode {
         Ok(code) => ExitCode::from(code),
         Err(e) if cli::is_stdout_closed(&e) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", cli::describe(&e));
+            // A stderr that cannot be written loses the message, not the exit code.
+            let _ = writeln!(std::io::stderr(), "error: {}", cli::describe(&e));
             ExitCode::from(cli::exit_code(&e))
         }
     }

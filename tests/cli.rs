@@ -621,6 +621,47 @@ fn commands_stop_quietly_when_stdout_is_a_closed_pipe() {
     }
 }
 
+/// Warnings and errors into a closed pipe on stderr (`damage-monitor score F 2>&1 | head`, where
+/// the pipe closes first): the command keeps its own exit code, never a panic (exit 101).
+#[test]
+fn commands_keep_their_exit_code_when_stderr_is_a_closed_pipe() {
+    let dir = Dir::new("closed-stderr");
+    // A recording cut mid-record: `score` warns on stderr and scores it (exit 0).
+    let whole = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/sim-wing-seed3.tlog"
+    ))
+    .unwrap();
+    let cut = dir.join("cut.tlog");
+    std::fs::write(&cut, &whole[..whole.len() - 5]).unwrap();
+    let missing = dir.join("missing.tlog");
+    for (args, code) in [
+        (vec!["score", cut.to_str().unwrap()], 0),
+        (vec!["score", missing.to_str().unwrap()], 64),
+    ] {
+        let open = run(&args);
+        assert_eq!(
+            open.status.code(),
+            Some(code),
+            "{args:?}: {}",
+            stderr(&open)
+        );
+        assert!(
+            !stderr(&open).is_empty(),
+            "{args:?}: nothing on stderr to lose"
+        );
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_damage-monitor"))
+            .args(&args)
+            .stdout(std::process::Stdio::null())
+            .stderr(writer)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(code), "{args:?}");
+    }
+}
+
 /// `soak --report` where the report cannot be written fails at once with exit 64 naming the
 /// path, before any flight, not after the soak (issue 16, item 3).
 #[test]

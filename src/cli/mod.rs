@@ -17,6 +17,15 @@ macro_rules! outln {
     }};
 }
 
+/// `writeln!` to stderr for what a person reads (progress, warnings): a stderr that cannot be
+/// written (a closed pipe) loses the line, never the command (`eprintln!` would panic).
+macro_rules! errln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+
 /// `write!` to stdout, as [`outln!`] (only the simulator's tools print without a newline).
 #[cfg(feature = "sim")]
 macro_rules! out {
@@ -295,7 +304,7 @@ pub fn stream_frames(
         if !repeat || shutdown.is_triggered() {
             break;
         }
-        eprintln!("pass {passes} done ({sent} frames so far); starting again");
+        errln!("pass {passes} done ({sent} frames so far); starting again");
     }
     Ok(sent)
 }

@@ -84,7 +84,7 @@ pub fn run_serve(a: &ServeArgs) -> Result<u8> {
                 Ok(Endpoint::TcpIn(_)) => format!("tcpin:{addr}"),
                 _ => config.ingest.listen.clone(),
             };
-            eprintln!(
+            errln!(
                 "damage-monitor: listening on {shown}, {:?} clock",
                 config.scorer.clock
             );
@@ -101,7 +101,7 @@ pub fn run_serve(a: &ServeArgs) -> Result<u8> {
     );
     let r = report?;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
-    eprintln!(
+    errln!(
         "damage-monitor: stopped: {}",
         serde_json::to_string(&r).unwrap_or_default()
     );
@@ -112,7 +112,7 @@ pub fn run_serve(a: &ServeArgs) -> Result<u8> {
 /// read up to the cut.
 fn warn_if_cut(file: &std::path::Path, rec: &replay::Recording) {
     if rec.truncated_tail_bytes > 0 {
-        eprintln!(
+        errln!(
             "warning: {}: the last {} bytes hold no whole record (cut off); ignored",
             file.display(),
             rec.truncated_tail_bytes

@@ -314,7 +314,7 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         &shutdown,
         |n, t| {
             if n % 5 == 0 {
-                eprintln!("  {n} flights, {t:.0} s");
+                errln!("  {n} flights, {t:.0} s");
             }
         },
     )?;
