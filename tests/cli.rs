@@ -726,6 +726,23 @@ fn train_and_evaluate_refuse_an_unwritable_output_before_they_start() {
         "{e}"
     );
     assert!(stdout(&o).is_empty(), "it started: {}", stdout(&o));
+    // `train --report` too, before any flight.
+    let m = dir.join("m.bin");
+    let o = run(&[
+        "train",
+        "--out",
+        m.to_str().unwrap(),
+        "--report",
+        out.to_str().unwrap(),
+    ]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains(&format!("cannot create {}", out.display())),
+        "{e}"
+    );
+    assert!(stdout(&o).is_empty(), "it started: {}", stdout(&o));
+    assert!(!m.exists());
 }
 
 /// The soak names each false alarm of its nominal hours, and the command it gives flies the

@@ -12,6 +12,10 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     // The model and its card are written at the end: a path they cannot take fails now, not
     // after minutes of training.
     super::check_output_path("--out", &a.out)?;
+    // So is the report folder: made now (as `evaluate` makes its own first).
+    if let Some(dir) = &a.report {
+        fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
     let mut cfg = pipeline::TrainConfig::paper(a.seed);
     cfg.flights_per_class = a.flights_per_class;
     cfg.validation_flights_per_class = a.flights_per_class.div_ceil(2);
