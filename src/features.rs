@@ -255,6 +255,9 @@ pub struct FeatureSpec {
     pub response_weight: f32,
     /// Divisors of the response block's values.
     pub response_scales: [f32; N_RESPONSE],
+    /// Samples the response block is fitted over, counted back from the newest (0: the recent
+    /// block's); see [`FeatureSpec::response_span`].
+    pub response_samples: usize,
 }
 
 impl FeatureSpec {
@@ -272,6 +275,19 @@ impl FeatureSpec {
             recent_reference: RecentReference::First,
             response_weight: 0.0,
             response_scales: [1.0; N_RESPONSE],
+            response_samples: 0,
+        }
+    }
+
+    /// Samples the response block is fitted over: `response_samples`, or the recent block's
+    /// when that is 0. A longer fit sees more of the gusts' excitation (the surfaces'
+    /// effectiveness needs one to four seconds of it, `survey --responses`) without lengthening
+    /// the recent block.
+    pub fn response_span(&self) -> usize {
+        if self.response_samples == 0 {
+            self.recent_samples
+        } else {
+            self.response_samples
         }
     }
 
@@ -350,6 +366,13 @@ impl FeatureSpec {
                     "a response block needs the commands and a recent block of 4 samples or more"
                         .into(),
                 );
+            }
+            if !(4..=self.window_samples).contains(&self.response_span()) {
+                return Err(format!(
+                    "a response fit over {} samples must take 4 to the window's {}",
+                    self.response_span(),
+                    self.window_samples
+                ));
             }
             if let Some(s) = self
                 .response_scales
@@ -583,12 +606,14 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
         return;
     }
     if !response.is_empty() {
-        // From the raw recent rows, before they become changes.
-        let rows = &*recent;
-        let values = response_of(r, |j| {
+        // From the window's last samples, rounded to f32 as the recent block holds them (its
+        // rates and commands are the samples' own, untransformed).
+        let q = spec.response_span();
+        let from = w - q;
+        let values = response_of(q, |j| {
             let mut v = [0.0f64; N_CHANNELS];
-            for (x, y) in v.iter_mut().zip(&rows[j * nc..(j + 1) * nc]) {
-                *x = f64::from(*y);
+            for (x, y) in v[..nc].iter_mut().zip(&window[from + j][..nc]) {
+                *x = f64::from(*y as f32);
             }
             v
         });
@@ -1009,6 +1034,26 @@ mod tests {
             n,
         );
         assert!(fit.scales()[2] > 0.0);
+        // Its own span: the same fit from a short recent block, and a span given as the recent
+        // block's own length is the same bits as none given.
+        let mut own = spec.clone();
+        own.recent_samples = 5;
+        own.response_samples = n;
+        assert!(own.validate().is_ok());
+        let mut g = vec![0.0; own.n_features()];
+        extract(&own, &w, &mut g);
+        assert_eq!(g[g.len() - N_RESPONSE..], *tail);
+        let mut same = spec.clone();
+        same.response_samples = n;
+        let mut h = vec![0.0; same.n_features()];
+        extract(&same, &w, &mut h);
+        assert_eq!(h, f);
+        own.response_samples = 102;
+        assert!(
+            own.validate()
+                .unwrap_err()
+                .contains("response fit over 102")
+        );
         // Only with the commands and a recent block.
         spec.channels = ChannelSet::Kinematic;
         assert!(spec.validate().unwrap_err().contains("needs the commands"));

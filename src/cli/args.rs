@@ -449,6 +449,10 @@ pub struct TrainArgs {
     /// damping fitted over the recent block; needs --channels with-commands.
     #[arg(long, default_value_t = 0.0)]
     pub response_weight: f32,
+    /// Fit the response block over the last this many seconds instead of the recent block
+    /// (its surfaces' effectiveness needs one to four seconds of gusts; `survey --responses`).
+    #[arg(long)]
+    pub response_s: Option<f64>,
     /// Spacing of the samples kept in the 5 s window, s (0: every sample, as the paper).
     #[arg(long, default_value_t = 0.02)]
     pub long_period_s: f64,

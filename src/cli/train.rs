@@ -75,6 +75,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.channels = a.channels;
     cfg.recent_reference = a.recent_reference;
     cfg.response_weight = a.response_weight;
+    cfg.response_s = a.response_s.unwrap_or(0.0);
     cfg.pre_onset_step_s = a.pre_onset_step_s;
     cfg.half_precision_basis = a.basis_precision == "f16";
     if !(a.cpve > 0.0 && a.cpve <= 1.0) {

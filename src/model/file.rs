@@ -9,17 +9,19 @@
 //! 10      2     flags, u16 little-endian, zero
 //! 12      8     payload length in bytes, u64 little-endian
 //! 20      4     CRC-32 (IEEE 802.3, as zlib's crc32) of the payload bytes, u32 little-endian
-//! 24      n     payload: the [`Model`] encoded with postcard; in versions 4 and 5, followed
-//!               by its `Option<Envelope>` (postcard); in version 5, then by its
+//! 24      n     payload: the [`Model`] encoded with postcard; in versions 4 to 6, followed
+//!               by its `Option<Envelope>` (postcard); in versions 5 and 6, then by its
 //!               [`Extensions`] (postcard): the command channels' window and recent scales
-//!               and the recent block's reference
+//!               and the recent block's reference; in version 6, then by the response
+//!               block's span in samples (postcard `u32`)
 //! ```
 //!
 //! A model without an envelope and with a feature kind version 3 knew is written as version 3,
 //! byte for byte as before envelopes existed, so the shipped paper models are unchanged; one
 //! that reads the autopilot's commands ([`ChannelSet::WithCommands`], named in its channel
-//! list) or measures its recent block from the mean before it as version 5; any other as
-//! version 4. All three are read.
+//! list) or measures its recent block from the mean before it as version 5, or as version 6
+//! when its response block is fitted over a span of its own; any other as version 4. All four
+//! are read.
 //!
 //! # Warning: do not reorder fields
 //!
@@ -45,8 +47,12 @@ use crate::telemetry::{N_COMMANDS, N_KINEMATIC};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"DMGMODEL";
-/// Version of the layout and of the payload's field order: models that read the commands.
-pub const FORMAT_VERSION: u16 = 5;
+/// Version of the layout and of the payload's field order: models whose response block is
+/// fitted over a span of its own ([`FeatureSpec::response_samples`]).
+pub const FORMAT_VERSION: u16 = 6;
+/// The version of models that read the commands (or measure the recent block from the mean)
+/// with the response block over the recent block (still written and read).
+pub const FORMAT_VERSION_COMMANDS: u16 = 5;
 /// The version of models of the kinematic channels with an [`Envelope`] or the flight
 /// features (still written and read).
 pub const FORMAT_VERSION_KINEMATIC: u16 = 4;
@@ -160,7 +166,7 @@ pub struct Model {
     pub envelope: Option<Envelope>,
 }
 
-/// What a version 5 file adds after the envelope.
+/// What a version 5 or 6 file adds after the envelope.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Extensions {
     /// The command channels' window-block scales (unit for a model that does not read them).
@@ -229,6 +235,7 @@ mod wire_features {
             recent_reference: crate::features::RecentReference::First,
             response_weight: 0.0,
             response_scales: [1.0; crate::features::N_RESPONSE],
+            response_samples: 0,
         })
     }
 }
@@ -434,7 +441,7 @@ impl Model {
                 postcard::to_allocvec(&self.envelope).expect("postcard encodes the envelope"),
             );
         }
-        if version == FORMAT_VERSION {
+        if version >= FORMAT_VERSION_COMMANDS {
             let tail =
                 |v: &[f32]| -> [f32; N_COMMANDS] { std::array::from_fn(|k| v[N_KINEMATIC + k]) };
             let ext = Extensions {
@@ -444,6 +451,10 @@ impl Model {
                 response: (self.features.response_weight, self.features.response_scales),
             };
             payload.extend(postcard::to_allocvec(&ext).expect("postcard encodes the extensions"));
+        }
+        if version == FORMAT_VERSION {
+            let span = u32::try_from(self.features.response_samples).unwrap_or(u32::MAX);
+            payload.extend(postcard::to_allocvec(&span).expect("postcard encodes a u32"));
         }
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
         out.extend_from_slice(&MAGIC);
@@ -459,11 +470,13 @@ impl Model {
     /// model (3: no envelope, no feature kind newer than it; 5: reads the commands or measures
     /// its recent block from the mean before it; else 4).
     pub fn format_version(&self) -> u16 {
-        if self.features.channels.commands()
+        if self.features.response_samples != 0 {
+            FORMAT_VERSION
+        } else if self.features.channels.commands()
             || self.features.recent_reference != RecentReference::First
             || self.features.response_weight != 0.0
         {
-            FORMAT_VERSION
+            FORMAT_VERSION_COMMANDS
         } else if self.envelope.is_none()
             && self.features.kind != crate::features::FeatureKind::Flight
         {
@@ -527,7 +540,7 @@ impl Model {
         } else {
             rest
         };
-        let rest = if version == FORMAT_VERSION {
+        let rest = if version >= FORMAT_VERSION_COMMANDS {
             let (ext, rest): (Extensions, &[u8]) = postcard::take_from_bytes(rest)
                 .map_err(|e| LoadError::Decode(format!("extensions: {e}")))?;
             // The channel list says which set the model reads (checked by validate).
@@ -541,6 +554,14 @@ impl Model {
                 model.features.response_weight,
                 model.features.response_scales,
             ) = ext.response;
+            rest
+        } else {
+            rest
+        };
+        let rest = if version == FORMAT_VERSION {
+            let (span, rest): (u32, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("response span: {e}")))?;
+            model.features.response_samples = span as usize;
             rest
         } else {
             rest
@@ -695,7 +716,7 @@ mod tests {
         }
         c.projection = crate::model::pca::Projection::new(vec![0.0; n], basis, k, n).unwrap();
         let b = c.to_bytes();
-        assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION);
+        assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION_COMMANDS);
         let back = Model::from_bytes(&b).unwrap();
         assert_eq!(back, c);
         assert_eq!(back.features.scales[N_KINEMATIC + 3], 4.5);
@@ -710,7 +731,7 @@ mod tests {
         let mut payload = k[HEADER_LEN..].to_vec();
         payload.push(0); // no envelope
         let mut wrong = k[..HEADER_LEN].to_vec();
-        wrong[8..10].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+        wrong[8..10].copy_from_slice(&FORMAT_VERSION_COMMANDS.to_le_bytes());
         wrong[12..20].copy_from_slice(&(payload.len() as u64).to_le_bytes());
         wrong[20..24].copy_from_slice(&crc32fast::hash(&payload).to_le_bytes());
         wrong.extend(payload);
@@ -719,10 +740,21 @@ mod tests {
         // A kinematic model whose recent block is measured from the mean: version 5 too.
         let mut r = m.clone();
         r.features.recent_reference = RecentReference::Mean;
-        assert_eq!(r.format_version(), FORMAT_VERSION);
+        assert_eq!(r.format_version(), FORMAT_VERSION_COMMANDS);
         let back = Model::from_bytes(&r.to_bytes()).unwrap();
         assert_eq!(back, r);
         assert_eq!(back.features.channels, ChannelSet::Kinematic);
+        // A response block over a span of its own: version 6, the span after the extensions.
+        let mut s6 = c.clone();
+        s6.features.response_samples = 101;
+        let b6 = s6.to_bytes();
+        assert_eq!(u16::from_le_bytes([b6[8], b6[9]]), FORMAT_VERSION);
+        assert_eq!(Model::from_bytes(&b6).unwrap(), s6);
+        // Under a version-5 header the span is left over.
+        let mut v5 = b6.clone();
+        v5[8..10].copy_from_slice(&FORMAT_VERSION_COMMANDS.to_le_bytes());
+        let err = Model::from_bytes(&v5).unwrap_err().to_string();
+        assert!(err.contains("1 bytes after the model"), "{err}");
     }
 
     #[test]

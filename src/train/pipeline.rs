@@ -64,6 +64,8 @@ pub struct TrainConfig {
     pub recent_reference: RecentReference,
     /// Weight of the response block (0: none; with the commands).
     pub response_weight: f32,
+    /// How far back the response block is fitted, s (0: over the recent block).
+    pub response_s: f64,
     /// Window labelling.
     pub labeling: Labeling,
     /// CPVE threshold (paper: 0.99).
@@ -123,6 +125,7 @@ impl TrainConfig {
             channels: ChannelSet::Kinematic,
             recent_reference: RecentReference::First,
             response_weight: 0.0,
+            response_s: 0.0,
             labeling: Labeling::Honest,
             cpve_threshold: 0.99,
             n_trees: 200,
@@ -408,6 +411,15 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
         spec.recent_weight = cfg.recent_weight;
         spec.recent_reference = cfg.recent_reference;
         spec.response_weight = cfg.response_weight;
+        if cfg.response_s > 0.0 {
+            spec.response_samples = (cfg.response_s * cfg.rate_hz).round() as usize + 1;
+        }
+    }
+    if !(cfg.response_s.is_finite() && cfg.response_s >= 0.0 && cfg.response_s <= cfg.window_s) {
+        return Err(TrainError::Config(format!(
+            "response fit {} s must be within the window",
+            cfg.response_s
+        )));
     }
     if matches!(cfg.features, FeatureKind::Invariant | FeatureKind::Flight) {
         let fitted = dataset::fit_scales(&flights, &spec, &plan);
