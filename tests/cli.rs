@@ -710,38 +710,23 @@ fn train_and_evaluate_refuse_an_unwritable_output_before_they_start() {
     let file = dir.join("a-file");
     std::fs::write(&file, b"x").unwrap();
     let out = file.join("report");
-    let o = run(&[
-        "evaluate",
-        "--model",
-        concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-bank45.bin"),
-        "--seed",
-        "5",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    let e = stderr(&o);
-    assert_eq!(o.status.code(), Some(1), "{e}");
-    assert!(
-        e.contains(&format!("cannot create {}", out.display())),
-        "{e}"
-    );
-    assert!(stdout(&o).is_empty(), "it started: {}", stdout(&o));
-    // `train --report` too, before any flight.
+    let out_s = out.to_str().unwrap();
     let m = dir.join("m.bin");
-    let o = run(&[
-        "train",
-        "--out",
-        m.to_str().unwrap(),
-        "--report",
-        out.to_str().unwrap(),
-    ]);
-    let e = stderr(&o);
-    assert_eq!(o.status.code(), Some(1), "{e}");
-    assert!(
-        e.contains(&format!("cannot create {}", out.display())),
-        "{e}"
-    );
-    assert!(stdout(&o).is_empty(), "it started: {}", stdout(&o));
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-bank45.bin");
+    // `evaluate --out` and `train --report` alike, before any flight.
+    for args in [
+        vec!["evaluate", "--model", model, "--seed", "5", "--out", out_s],
+        vec!["train", "--out", m.to_str().unwrap(), "--report", out_s],
+    ] {
+        let o = run(&args);
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {e}");
+        assert!(
+            e.contains(&format!("cannot create {}", out.display())),
+            "{e}"
+        );
+        assert!(stdout(&o).is_empty(), "it started: {}", stdout(&o));
+    }
     assert!(!m.exists());
 }
 
