@@ -97,7 +97,8 @@ pub struct IngestConfig {
     pub request_message_rate_hz: f64,
     /// Samples are refused (DEGRADED, the rate needed named) while ATTITUDE arrives more than
     /// this many of the model's grid periods apart (median interval): the 200 Hz models need
-    /// ATTITUDE at 50 Hz or more. 1 to 1000.
+    /// ATTITUDE at 50 Hz or more. 1 to 1000; at most 2 for a model that reads the commands
+    /// ([`crate::ingest::COMMANDS_MAX_INTERPOLATED_PERIODS`]).
     pub max_interpolated_periods: f64,
     /// Which autopilot output carries each command a model may read (SERVO_OUTPUT_RAW), and
     /// its pulse widths: ArduPlane's defaults unless set.
@@ -365,7 +366,12 @@ impl Config {
             i.max_gap_s,
         )
         .air_data(i.air_data)
-        .max_interpolated_periods(i.max_interpolated_periods)
+        .max_interpolated_periods(if model.features.channels.commands() {
+            i.max_interpolated_periods
+                .min(crate::ingest::COMMANDS_MAX_INTERPOLATED_PERIODS)
+        } else {
+            i.max_interpolated_periods
+        })
         .commands(i.commands.outputs())
         .require_commands(model.features.channels.commands());
         Ok(match &i.signing_key_file {

@@ -923,10 +923,19 @@ impl Pipeline {
                 1.0 / dt,
                 dt / self.resampler.period_s,
                 if self.too_slow > 0 {
-                    format!(
-                        "; {} samples refused, ingest.max_interpolated_periods = {}",
-                        self.too_slow, self.max_interpolated_periods
-                    )
+                    if self.require_commands
+                        && self.max_interpolated_periods >= COMMANDS_MAX_INTERPOLATED_PERIODS
+                    {
+                        format!(
+                            "; {} samples refused, {} grid periods apart at most for a model that reads the commands, whatever ingest.max_interpolated_periods says",
+                            self.too_slow, COMMANDS_MAX_INTERPOLATED_PERIODS
+                        )
+                    } else {
+                        format!(
+                            "; {} samples refused, ingest.max_interpolated_periods = {}",
+                            self.too_slow, self.max_interpolated_periods
+                        )
+                    }
                 } else {
                     String::new()
                 },
@@ -996,6 +1005,12 @@ impl Pipeline {
 /// before the diagnosis calls the stream too slow for the model (a 200 Hz model needs
 /// ATTITUDE at 50 Hz, what a companion computer's serial link gets).
 pub const MAX_INTERPOLATED_PERIODS: f64 = 4.0;
+
+/// The most grid periods ATTITUDE may come apart for a model that reads the autopilot's
+/// commands, whatever `ingest.max_interpolated_periods` says: interpolated across more, the
+/// commands' steps look like damage (a 50 Hz such model on a 10 Hz stream raised 282 false
+/// alarms in 600 flights, docs/validation.md); such a stream needs a model of its own rate.
+pub const COMMANDS_MAX_INTERPOLATED_PERIODS: f64 = 2.0;
 
 /// How far ATTITUDE's median interval may stretch beyond `ingest.max_interpolated_periods`
 /// grid periods before the stream is refused: an autopilot asked for 50 Hz whose scheduler

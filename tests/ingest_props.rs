@@ -105,3 +105,46 @@ proptest! {
         }
     }
 }
+
+/// A model that reads the autopilot's commands takes ATTITUDE at most 2 of its grid periods
+/// apart, whatever `ingest.max_interpolated_periods` allows (4 by default): the stream a
+/// kinematic model of the same grid accepts is refused for it, and the diagnosis says why.
+#[test]
+fn a_model_that_reads_the_commands_refuses_a_stream_a_kinematic_model_takes() {
+    use damage_monitor::companion::{Link, frames_with_servos};
+    use damage_monitor::config::Config;
+    use damage_monitor::features::ChannelSet;
+    let kinematic = damage_monitor::model::anytime_model().unwrap();
+    assert_eq!(kinematic.sample_rate_hz, 200.0);
+    let mut commands = kinematic.clone();
+    commands.features.channels = ChannelSet::WithCommands;
+    let run =
+        sim::simulate(&FlightSpec::closed_loop(3, DamageCase::Nominal, 8.0, 8.0).unwrap()).unwrap();
+    let config = Config::default();
+    let samples = |model: &damage_monitor::model::Model, hz: f64| -> (usize, Pipeline) {
+        let mut p = config.pipeline(model).unwrap();
+        let mut n = 0;
+        for (_, f) in frames_with_servos(&run, &Link::uniform(hz), 3).unwrap() {
+            p.datagram(
+                &f,
+                |_| {},
+                |_, _, c| n += usize::from(c == Continuity::Continuous),
+            );
+        }
+        (n, p)
+    };
+    // 50 Hz: four grid periods apart.
+    let (n, p) = samples(&kinematic, 50.0);
+    assert!(n > 1000 && p.too_slow == 0, "{n} {}", p.too_slow);
+    let (n, p) = samples(&commands, 50.0);
+    assert!(n < 10 && p.too_slow > 300, "{n} {}", p.too_slow);
+    let d = p.diagnosis().join("; ");
+    assert!(
+        d.contains("needs it at 100 Hz or more")
+            && d.contains("2 grid periods apart at most for a model that reads the commands"),
+        "{d}"
+    );
+    // 100 Hz: two periods, taken by both.
+    let (n, p) = samples(&commands, 100.0);
+    assert!(n > 1000 && p.too_slow == 0, "{n} {}", p.too_slow);
+}
