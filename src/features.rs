@@ -165,24 +165,29 @@ pub fn response_of(n: usize, row: impl Fn(usize) -> [f64; N_CHANNELS]) -> [f64; 
     if n < 4 {
         return out;
     }
-    for (k, &(cmd, rate)) in RESPONSE_AXES.iter().enumerate() {
-        let (c, w) = (cmd.index(), rate.index());
-        // Sums over j = 1..n-1 of x1 = command(j-1), x2 = rate(j), y = (rate(j+1) - rate(j-1))/2.
-        let (mut s1, mut s2, mut sy) = (0.0, 0.0, 0.0);
-        let (mut s11, mut s12, mut s22, mut s1y, mut s2y) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for j in 1..n - 1 {
-            let (prev, here, next) = (row(j - 1), row(j), row(j + 1));
+    // Per axis, sums over j = 1..n-1 of x1 = command(j-1), x2 = rate(j),
+    // y = (rate(j+1) - rate(j-1))/2: [s1, s2, sy, s11, s12, s22, s1y, s2y]. One pass over the
+    // rows, each read once, carried as (prev, here).
+    let mut sums = [[0.0f64; 8]; 3];
+    let (mut prev, mut here) = (row(0), row(1));
+    for j in 1..n - 1 {
+        let next = row(j + 1);
+        for (sm, &(cmd, rate)) in sums.iter_mut().zip(&RESPONSE_AXES) {
+            let (c, w) = (cmd.index(), rate.index());
             let (x1, x2, y) = (prev[c], here[w], 0.5 * (next[w] - prev[w]));
-            s1 += x1;
-            s2 += x2;
-            sy += y;
-            s11 += x1 * x1;
-            s12 += x1 * x2;
-            s22 += x2 * x2;
-            s1y += x1 * y;
-            s2y += x2 * y;
+            sm[0] += x1;
+            sm[1] += x2;
+            sm[2] += y;
+            sm[3] += x1 * x1;
+            sm[4] += x1 * x2;
+            sm[5] += x2 * x2;
+            sm[6] += x1 * y;
+            sm[7] += x2 * y;
         }
-        let m = (n - 2) as f64;
+        (prev, here) = (here, next);
+    }
+    let m = (n - 2) as f64;
+    for (k, [s1, s2, sy, s11, s12, s22, s1y, s2y]) in sums.into_iter().enumerate() {
         let (c11, c12, c22) = (s11 - s1 * s1 / m, s12 - s1 * s2 / m, s22 - s2 * s2 / m);
         let (c1y, c2y) = (s1y - s1 * sy / m, s2y - s2 * sy / m);
         let det = c11 * c22 - c12 * c12;

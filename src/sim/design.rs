@@ -130,6 +130,22 @@ pub struct DesignPoint {
 pub struct DesignError(pub String);
 
 impl DesignPoint {
+    /// This point at gross weight `weight_lb`, its moments and products of inertia scaled
+    /// with the weight (the mass laid out as before).
+    pub fn at_weight(&self, weight_lb: f64) -> DesignPoint {
+        let k = weight_lb / self.weight_lb;
+        DesignPoint {
+            weight_lb,
+            ixx: self.ixx * k,
+            iyy: self.iyy * k,
+            izz: self.izz * k,
+            ixz: self.ixz * k,
+            iyz: self.iyz * k,
+            ixy: self.ixy * k,
+            ..*self
+        }
+    }
+
     /// The centre of every range (NASA's older nominal aircraft: 52 lb, 800 ft, 75 kt, alpha 3).
     pub fn nominal() -> DesignPoint {
         DesignPoint::from_unit(&[0.5; N_INPUTS])

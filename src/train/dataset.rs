@@ -222,22 +222,7 @@ pub fn simulate_set_with_progress(
     }
     let design: Vec<DesignPoint> = match spec.weight_lb {
         None => design,
-        Some(w) => design
-            .into_iter()
-            .map(|d| {
-                let k = w / d.weight_lb;
-                DesignPoint {
-                    weight_lb: w,
-                    ixx: d.ixx * k,
-                    iyy: d.iyy * k,
-                    izz: d.izz * k,
-                    ixz: d.ixz * k,
-                    iyz: d.iyz * k,
-                    ixy: d.ixy * k,
-                    ..d
-                }
-            })
-            .collect(),
+        Some(w) => design.iter().map(|d| d.at_weight(w)).collect(),
     };
     let realism = spec.realism(n);
     (0..n)
