@@ -108,11 +108,10 @@ pub fn run(
     let daemon = Daemon::start(&cfg, model.clone())?;
     let to = daemon.local_addr();
     say(format!(
-        "daemon listening on udpin:{to} with the embedded flight model gtm-bank45-anytime ({} components, {} trees, alert when p > {:.3} for {} ticks of {} s)",
+        "daemon listening on udpin:{to} with the embedded flight model gtm-bank45-anytime ({} components, {} trees, alert when {} of {} s)",
         model.projection.n_components(),
         model.forest.n_trees(),
-        model.rule.probability,
-        model.rule.steps,
+        model.rule,
         model.tick_period_s
     ));
     say(format!(

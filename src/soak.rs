@@ -180,7 +180,7 @@ impl SoakConfig {
                 .map(|p| format!(" --model {}", p.display()))
                 .unwrap_or_default(),
             self.rule
-                .map(|r| format!(" --rule {}:{}", r.probability, r.steps))
+                .map(|r| format!(" --rule {}", r.spec()))
                 .unwrap_or_default()
         )
     }

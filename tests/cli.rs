@@ -389,9 +389,11 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
         "light",
         "--sensor-noise",
         "--rule",
-        "0.6:3",
+        "0.6:3,tail=0.65:4",
         "--rule",
         "0.05:1",
+        "--rule",
+        "0.6:3,wing=0.05:1",
         "--out",
         out.to_str().unwrap(),
     ]);
@@ -402,6 +404,12 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
     // The report is the first rule's; the second gets its line on the same traces, with at
     // least as many false alarms as the stricter rule.
     assert_eq!(m["thresholds"]["steps"], 3, "{m}");
+    assert_eq!(m["thresholds"]["classes"]["tail"]["steps"], 4, "{m}");
+    assert!(
+        stdout(&o).contains("rule p > 0.600 for 3 ticks; wing p > 0.050 for 1 ticks: accuracy "),
+        "{}",
+        stdout(&o)
+    );
     assert!(
         (m["thresholds"]["probability"].as_f64().unwrap() - 0.6).abs() < 1e-6,
         "{m}"
@@ -432,6 +440,7 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
     for (flag, value, says) in [
         ("--turbulence", "gale", "gale"),
         ("--rule", "0.5", "--rule 0.5: expected PROBABILITY:STEPS"),
+        ("--rule", "0.5:2,fin=0.6:2", "\"fin\" is not a damage class"),
     ] {
         let o = run(&[
             "evaluate",
@@ -761,10 +770,7 @@ fn nominal_false_alarm_reproduces(name: &str, base: damage_monitor::soak::SoakCo
     use damage_monitor::soak::{self, SoakConfig};
     let dir = Dir::new(name);
     let mut model = damage_monitor::model::anytime_model().unwrap();
-    let jumpy = damage_monitor::model::rule::Rule {
-        probability: 0.05,
-        steps: 1,
-    };
+    let jumpy = damage_monitor::model::rule::Rule::new(0.05, 1);
     // The paper's soak stores the loosened rule in the file; the closed-loop one passes it as
     // `--rule`, which its command must then give `score` too.
     let closed = base.scenario != soak::SoakScenario::Paper;

@@ -238,3 +238,48 @@ fn a_small_end_to_end_training_runs_and_round_trips() {
     let sum: f32 = scratch.proba.iter().sum();
     assert!((sum - 1.0).abs() < 1e-5);
 }
+
+/// With a false-alarm budget the rule is searched on nominal flights of their own seed, and
+/// the model's rule gives no more false alarms there than the budget, as the scorer counts
+/// them; the search is as deterministic as the rest of training.
+#[test]
+#[cfg(feature = "train")]
+fn a_rule_searched_within_a_false_alarm_budget_keeps_to_it() {
+    use damage_monitor::telemetry::DamageCase;
+    let mut cfg = pipeline::TrainConfig::paper(11);
+    cfg.closed_loop = true;
+    cfg.turbulence = damage_monitor::sim::Intensity::LIGHT;
+    cfg.sensor_noise = true;
+    cfg.flights_per_class = 3;
+    cfg.validation_flights_per_class = 3;
+    cfg.n_trees = 10;
+    cfg.rate_hz = 50.0;
+    cfg.duration_s = 40.0;
+    cfg.onset = dataset::Onset::Range(10.0, 35.0);
+    cfg.rule_budget = Some(pipeline::RuleBudget {
+        nominal_hours: 0.2,
+        false_alarms: 0,
+        per_class: true,
+    });
+    let out = pipeline::train(&cfg).unwrap();
+    let (found, hours) = out.rule_search.clone().unwrap();
+    assert!((hours - 0.2).abs() < 1e-9, "6 flights of 120 s: {hours}");
+    assert_eq!(out.model.rule, found.rule);
+    assert_eq!(found.nominal_false_alarms, 0);
+    // The nominal flights: all nominal, 120 s, on a seed none of the sets uses.
+    let spec = cfg.rule_nominal_set(0.2);
+    assert!(!cfg.seeds().contains(&spec.seed));
+    let nominal = dataset::simulate_set(&spec).unwrap();
+    assert_eq!(nominal.len(), 6);
+    assert!(nominal.iter().all(|lf| lf.class == DamageCase::Nominal));
+    let traces = evaluate::traces(&out.model, &nominal, false);
+    for (lf, tr) in nominal.iter().zip(&traces) {
+        assert_eq!(tr.t_s.last().copied(), Some(120.0));
+        let o = evaluate::outcome(&out.model.rule, lf, tr, out.model.n_classes());
+        assert_eq!(o.alert_s, None, "{}", out.model.rule);
+    }
+    let back = Model::from_bytes(&out.model.to_bytes()).unwrap();
+    assert_eq!(back, out.model);
+    let again = pipeline::train(&cfg).unwrap();
+    assert_eq!(again.model.to_bytes(), out.model.to_bytes());
+}

@@ -198,7 +198,8 @@ pub struct ScoreArgs {
     /// Print the whole report as JSON.
     #[arg(long)]
     pub json: bool,
-    /// Alert with this rule, PROBABILITY:STEPS, instead of the model's.
+    /// Alert with this rule, PROBABILITY:STEPS[,CLASS=PROBABILITY:STEPS...] (a class held
+    /// to its own), instead of the model's.
     #[arg(long)]
     pub rule: Option<String>,
     #[command(flatten)]
@@ -251,7 +252,8 @@ pub struct SoakArgs {
     /// Hours of nominal flight scored afterwards on the telemetry clock.
     #[arg(long, default_value_t = 10.0)]
     pub nominal_hours: f64,
-    /// Alert with this rule, PROBABILITY:STEPS, instead of the model's.
+    /// Alert with this rule, PROBABILITY:STEPS[,CLASS=PROBABILITY:STEPS...] (a class held
+    /// to its own), instead of the model's.
     #[arg(long)]
     pub rule: Option<String>,
 }
@@ -463,10 +465,23 @@ pub struct TrainArgs {
     /// model's rate; 20: the paper's).
     #[arg(long, default_value_t = 20.0)]
     pub tick_hz: f64,
-    /// Use this alert rule, PROBABILITY:STEPS (e.g. the paper's 0.575:2), instead of the one
-    /// the validation search picks.
+    /// Use this alert rule, PROBABILITY:STEPS[,CLASS=PROBABILITY:STEPS...] (e.g. the
+    /// paper's 0.575:2), instead of the one the validation search picks.
     #[arg(long)]
     pub rule: Option<String>,
+    /// Search the rule within a false-alarm budget on this many hours of nominal flight
+    /// (120 s flights of the sets' realism, a seed of their own): the most accurate rule on the
+    /// validation flights among those with at most --rule-false-alarms there. 0: validation
+    /// flights only (the paper's search).
+    #[arg(long, default_value_t = 0.0)]
+    pub rule_nominal_hours: f64,
+    /// False alarms the rule may give on the --rule-nominal-hours.
+    #[arg(long, default_value_t = 0)]
+    pub rule_false_alarms: usize,
+    /// With --rule-nominal-hours, search each damage class's own threshold and persistence
+    /// too (the model file is then format version 7).
+    #[arg(long)]
+    pub rule_per_class: bool,
     /// Precision of the stored PCA basis: f32, or f16 (rounded before the forest is grown; the
     /// tick then streams half the bytes, with the same scores on every CPU).
     #[arg(long, default_value = "f32", value_parser = ["f32", "f16"])]
@@ -531,8 +546,9 @@ pub struct EvaluateArgs {
     /// inertia scaled with it: an aircraft outside the training envelope.
     #[arg(long)]
     pub weight_lb: Option<f64>,
-    /// Score with this alert rule, PROBABILITY:STEPS, instead of the model's; again for each
-    /// further rule to compare on the same traces (one line each; the report is the first's).
+    /// Score with this alert rule, PROBABILITY:STEPS[,CLASS=PROBABILITY:STEPS...] (a class
+    /// held to its own), instead of the model's; again for each further rule to compare on
+    /// the same traces (one line each; the report is the first's).
     #[arg(long)]
     pub rule: Vec<String>,
     /// Output directory.

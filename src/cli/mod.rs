@@ -247,24 +247,13 @@ pub fn write_json<T: serde::Serialize>(path: &std::path::Path, v: &T) -> Result<
     })
 }
 
-/// Refuse a replay speed outside (0, 10000].
-/// An alert rule given as `PROBABILITY:STEPS` to `flag`.
+/// An alert rule given to `flag` as `PROBABILITY:STEPS[,CLASS=PROBABILITY:STEPS...]`.
 pub fn parse_rule(flag: &str, r: &str) -> Result<damage_monitor::model::rule::Rule> {
-    let bad = || {
-        UsageError(format!(
-            "{flag} {r}: expected PROBABILITY:STEPS, e.g. 0.575:2"
-        ))
-    };
-    let (p, k) = r.split_once(':').ok_or_else(bad)?;
-    let rule = damage_monitor::model::rule::Rule {
-        probability: p.trim().parse().map_err(|_| bad())?,
-        steps: k.trim().parse().map_err(|_| bad())?,
-    };
-    rule.validate()
-        .map_err(|e| UsageError(format!("{flag} {r}: {e}")))?;
-    Ok(rule)
+    damage_monitor::model::rule::Rule::parse(r)
+        .map_err(|e| UsageError(format!("{flag} {r}: {e}")).into())
 }
 
+/// Refuse a replay speed outside (0, 10000].
 pub fn check_speed(speed: f64) -> Result<()> {
     if !(speed.is_finite() && speed > 0.0 && speed <= 10_000.0) {
         bail!(UsageError(format!("--speed {speed} must be in (0, 10000]")));

@@ -31,14 +31,13 @@ pub fn run_validate(a: &ServeArgs) -> Result<u8> {
         config.alerts.file.display()
     );
     outln!(
-        "model OK: {} Hz, {} s window, {} components ({} basis), {} trees, rule p > {:.3} for {} ticks of {} s",
+        "model OK: {} Hz, {} s window, {} components ({} basis), {} trees, rule {} of {} s",
         model.sample_rate_hz,
         model.window_s,
         model.projection.n_components(),
         model.projection.precision_name(),
         model.forest.n_trees(),
-        model.rule.probability,
-        model.rule.steps,
+        model.rule,
         model.tick_period_s
     );
     match &model.envelope {

@@ -90,6 +90,25 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     if let Some(r) = &a.rule {
         cfg.fixed_rule = Some(super::parse_rule("--rule", r)?);
     }
+    let hours = a.rule_nominal_hours;
+    if !(hours.is_finite() && (0.0..=pipeline::MAX_RULE_NOMINAL_HOURS).contains(&hours)) {
+        bail!(UsageError(format!(
+            "--rule-nominal-hours {hours} must be in [0, {}]",
+            pipeline::MAX_RULE_NOMINAL_HOURS
+        )));
+    }
+    if hours == 0.0 && (a.rule_per_class || a.rule_false_alarms > 0) {
+        bail!(UsageError(
+            "--rule-per-class and --rule-false-alarms need --rule-nominal-hours".into()
+        ));
+    }
+    if hours > 0.0 {
+        cfg.rule_budget = Some(pipeline::RuleBudget {
+            nominal_hours: hours,
+            false_alarms: a.rule_false_alarms,
+            per_class: a.rule_per_class,
+        });
+    }
     let ticks = a
         .envelope_ticks
         .unwrap_or(if cfg.closed_loop { 10 } else { 0 });
@@ -126,7 +145,12 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     model.evaluation = Some(metrics.summary());
     write_atomically(&a.out, |w| w.write_all(&model.to_bytes()))?;
     let card_path = a.out.with_extension("json");
-    write_json(&card_path, &report::card(&model, &metrics))?;
+    let mut card = report::card(&model, &metrics);
+    card.rule_search = out
+        .rule_search
+        .as_ref()
+        .map(|(found, hours)| report::CardRuleSearch::of(found, *hours));
+    write_json(&card_path, &card)?;
     outln!(
         "wrote {} and {} ({} components, {} trees, {} nodes, OOB error {:.4})",
         a.out.display(),
@@ -204,6 +228,7 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     let latest = match onset {
         dataset::Onset::Fixed(t) => t,
         dataset::Onset::Range(_, b) => b,
+        dataset::Onset::Never => 0.0,
     };
     if !(a.duration_s.is_finite() && a.duration_s > model.window_s) {
         bail!(UsageError(format!(
@@ -262,9 +287,7 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
             .map(|(c, t)| format!("{c} {} at {:.3} s", t.n, t.mean))
             .collect();
         outln!(
-            "rule p > {:.3} for {} ticks: accuracy {:.4}, false negatives {}, false alarms {}; {}",
-            rule.probability,
-            rule.steps,
+            "rule {rule}: accuracy {:.4}, false negatives {}, false alarms {}; {}",
             m.accuracy,
             m.false_negatives,
             m.false_alarms,

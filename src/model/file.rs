@@ -12,16 +12,18 @@
 //! 24      n     payload: the [`Model`] encoded with postcard; in versions 4 to 6, followed
 //!               by its `Option<Envelope>` (postcard); in versions 5 and 6, then by its
 //!               [`Extensions`] (postcard): the command channels' window and recent scales
-//!               and the recent block's reference; in version 6, then by the response
-//!               block's span in samples (postcard `u32`)
+//!               and the recent block's reference; in versions 6 and 7, then by the
+//!               response block's span in samples (postcard `u32`); in version 7, then by
+//!               each class's own alert rule ([`Rule::classes`], postcard
+//!               `Vec<Option<ClassRule>>`, one per class)
 //! ```
 //!
 //! A model without an envelope and with a feature kind version 3 knew is written as version 3,
 //! byte for byte as before envelopes existed, so the shipped paper models are unchanged; one
 //! that reads the autopilot's commands ([`ChannelSet::WithCommands`], named in its channel
 //! list) or measures its recent block from the mean before it as version 5, or as version 6
-//! when its response block is fitted over a span of its own; any other as version 4. All four
-//! are read.
+//! when its response block is fitted over a span of its own, or as version 7 when a class is
+//! held to an alert rule of its own; any other as version 4. All five are read.
 //!
 //! # Warning: do not reorder fields
 //!
@@ -40,16 +42,20 @@ use serde::{Deserialize, Serialize};
 use super::envelope::{Envelope, EnvelopeStats};
 use super::forest::Forest;
 use super::pca::Projection;
-use super::rule::Rule;
+use super::rule::{ClassRule, MAX_CLASSES, Rule};
 use crate::features::{ChannelSet, FeatureSpec, N_RESPONSE, RecentReference};
 use crate::telemetry::DamageCase;
 use crate::telemetry::{N_COMMANDS, N_KINEMATIC};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"DMGMODEL";
-/// Version of the layout and of the payload's field order: models whose response block is
-/// fitted over a span of its own ([`FeatureSpec::response_samples`]).
-pub const FORMAT_VERSION: u16 = 6;
+/// Version of the layout and of the payload's field order: models with a class held to an
+/// alert rule of its own ([`Rule::classes`]).
+pub const FORMAT_VERSION: u16 = 7;
+/// The version of models whose response block is fitted over a span of its own
+/// ([`FeatureSpec::response_samples`]) and whose rule is one for every class (still written
+/// and read).
+pub const FORMAT_VERSION_SPAN: u16 = 6;
 /// The version of models that read the commands (or measure the recent block from the mean)
 /// with the response block over the recent block (still written and read).
 pub const FORMAT_VERSION_COMMANDS: u16 = 5;
@@ -419,6 +425,10 @@ impl Model {
             ));
         }
         self.rule.validate().map_err(LoadError::Invalid)?;
+        if let Some(k) = (self.classes.len()..MAX_CLASSES).find(|&k| self.rule.classes[k].is_some())
+        {
+            return bad(format!("a rule for class {k} of {}", self.classes.len()));
+        }
         if let Some(p) = self
             .envelope
             .as_ref()
@@ -452,9 +462,15 @@ impl Model {
             };
             payload.extend(postcard::to_allocvec(&ext).expect("postcard encodes the extensions"));
         }
-        if version == FORMAT_VERSION {
+        if version >= FORMAT_VERSION_SPAN {
             let span = u32::try_from(self.features.response_samples).unwrap_or(u32::MAX);
             payload.extend(postcard::to_allocvec(&span).expect("postcard encodes a u32"));
+        }
+        if version == FORMAT_VERSION {
+            let own: Vec<Option<ClassRule>> = (0..self.n_classes().min(MAX_CLASSES))
+                .map(|k| self.rule.classes[k])
+                .collect();
+            payload.extend(postcard::to_allocvec(&own).expect("postcard encodes the rules"));
         }
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
         out.extend_from_slice(&MAGIC);
@@ -468,10 +484,13 @@ impl Model {
 
     /// The format version [`Model::to_bytes`] writes: the oldest whose reader understands the
     /// model (3: no envelope, no feature kind newer than it; 5: reads the commands or measures
-    /// its recent block from the mean before it; else 4).
+    /// its recent block from the mean before it; 6: a response span of its own; 7: a class
+    /// held to a rule of its own; else 4).
     pub fn format_version(&self) -> u16 {
-        if self.features.response_samples != 0 {
+        if self.rule.is_per_class() {
             FORMAT_VERSION
+        } else if self.features.response_samples != 0 {
+            FORMAT_VERSION_SPAN
         } else if self.features.channels.commands()
             || self.features.recent_reference != RecentReference::First
             || self.features.response_weight != 0.0
@@ -558,10 +577,25 @@ impl Model {
         } else {
             rest
         };
-        let rest = if version == FORMAT_VERSION {
+        let rest = if version >= FORMAT_VERSION_SPAN {
             let (span, rest): (u32, &[u8]) = postcard::take_from_bytes(rest)
                 .map_err(|e| LoadError::Decode(format!("response span: {e}")))?;
             model.features.response_samples = span as usize;
+            rest
+        } else {
+            rest
+        };
+        let rest = if version == FORMAT_VERSION {
+            let (own, rest): (Vec<Option<ClassRule>>, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("class rules: {e}")))?;
+            if own.len() != model.classes.len() || own.len() > MAX_CLASSES {
+                return Err(LoadError::Invalid(format!(
+                    "{} class rules for {} classes",
+                    own.len(),
+                    model.classes.len()
+                )));
+            }
+            model.rule.classes[..own.len()].copy_from_slice(&own);
             rest
         } else {
             rest
@@ -748,13 +782,34 @@ mod tests {
         let mut s6 = c.clone();
         s6.features.response_samples = 101;
         let b6 = s6.to_bytes();
-        assert_eq!(u16::from_le_bytes([b6[8], b6[9]]), FORMAT_VERSION);
+        assert_eq!(u16::from_le_bytes([b6[8], b6[9]]), FORMAT_VERSION_SPAN);
         assert_eq!(Model::from_bytes(&b6).unwrap(), s6);
         // Under a version-5 header the span is left over.
         let mut v5 = b6.clone();
         v5[8..10].copy_from_slice(&FORMAT_VERSION_COMMANDS.to_le_bytes());
         let err = Model::from_bytes(&v5).unwrap_err().to_string();
         assert!(err.contains("1 bytes after the model"), "{err}");
+        // A class held to its own rule: version 7, the rules last; the paper model too.
+        for base in [&m, &s6] {
+            let mut s7 = base.clone();
+            s7.rule = s7.rule.with_class(1, 0.6, 3).with_class(4, 0.45, 5);
+            let b7 = s7.to_bytes();
+            assert_eq!(u16::from_le_bytes([b7[8], b7[9]]), FORMAT_VERSION);
+            let back = Model::from_bytes(&b7).unwrap();
+            assert_eq!(back, s7);
+            assert_eq!(back.rule.for_class(4).steps, 5);
+            assert_eq!(back.rule.for_class(2).steps, s7.rule.steps);
+            // Under a version-6 header the rules are left over.
+            let mut v6 = b7.clone();
+            v6[8..10].copy_from_slice(&FORMAT_VERSION_SPAN.to_le_bytes());
+            let err = Model::from_bytes(&v6).unwrap_err().to_string();
+            assert!(err.contains("bytes after the model"), "{err}");
+        }
+        // A rule for a class the model does not have is refused.
+        let mut extra = m.clone();
+        extra.rule = extra.rule.with_class(7, 0.6, 3);
+        let err = extra.validate().unwrap_err().to_string();
+        assert!(err.contains("a rule for class 7 of 6"), "{err}");
     }
 
     #[test]

@@ -18,6 +18,9 @@ pub enum Onset {
     Fixed(f64),
     /// Uniformly drawn per flight in [a, b] s, seeded.
     Range(f64, f64),
+    /// Never: every flight of the set is nominal, whatever class its place in the set would
+    /// give it (long nominal flights for a false-alarm count).
+    Never,
 }
 
 /// One set of flights (training, validation or test).
@@ -204,6 +207,7 @@ pub fn simulate_set_with_progress(
         .map(|_| match spec.onset {
             Onset::Fixed(t) => t,
             Onset::Range(a, b) => a + (b - a) * rng.random::<f64>(),
+            Onset::Never => spec.duration_s,
         })
         .map(|t| (t / sim::DT).round() * sim::DT)
         .collect();
@@ -228,7 +232,10 @@ pub fn simulate_set_with_progress(
     (0..n)
         .into_par_iter()
         .map(|i| {
-            let class = DamageCase::ALL[i % DamageCase::ALL.len()];
+            let class = match spec.onset {
+                Onset::Never => DamageCase::Nominal,
+                _ => DamageCase::ALL[i % DamageCase::ALL.len()],
+            };
             let mut fs = FlightSpec::paper(design[i], class);
             fs.onset_s = onsets[i];
             fs.duration_s = spec.duration_s;

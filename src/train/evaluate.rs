@@ -14,7 +14,7 @@ use super::dataset::LabeledFlight;
 use crate::ingest::Continuity;
 use crate::model::Model;
 use crate::model::file::EvalSummary;
-use crate::model::rule::{Rule, RuleState};
+use crate::model::rule::{ClassRule, Rule, RuleState};
 use crate::scorer::{ScorerCore, TelemetryClock, TickOutcome};
 use crate::telemetry::DamageCase;
 
@@ -234,12 +234,29 @@ pub struct ComputeStats {
 }
 
 /// The rule's parameters as metrics.json names them.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Thresholds {
     /// Probability threshold.
     pub probability: f64,
     /// Consecutive ticks.
     pub steps: u32,
+    /// The classes held to a threshold and persistence of their own, by name (absent when
+    /// none is).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub classes: BTreeMap<String, ClassRule>,
+}
+
+impl Thresholds {
+    /// The rule these are.
+    pub fn rule(&self) -> Rule {
+        let mut r = Rule::new(self.probability as f32, self.steps);
+        for (k, d) in DamageCase::ALL.iter().enumerate() {
+            if let Some(c) = self.classes.get(d.name()) {
+                r = r.with_class(k, c.probability, c.steps);
+            }
+        }
+        r
+    }
 }
 
 /// The evaluation metrics (the keys of metrics.json).
@@ -348,12 +365,11 @@ impl std::fmt::Display for Metrics {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "accuracy {:.4}, false negatives {}, false alarms {}, rule p > {:.3} for {} ticks",
+            "accuracy {:.4}, false negatives {}, false alarms {}, rule {}",
             self.accuracy,
             self.false_negatives,
             self.false_alarms,
-            self.thresholds.probability,
-            self.thresholds.steps
+            self.thresholds.rule()
         )?;
         for (c, t) in &self.detection_time_s {
             writeln!(
@@ -499,6 +515,7 @@ pub fn metrics(
         thresholds: Thresholds {
             probability: rule.probability as f64,
             steps: rule.steps,
+            classes: rule.named_classes(),
         },
         tick_compute_us: ComputeStats {
             median: quantile(&compute, 0.5),
@@ -592,10 +609,7 @@ pub fn search_thresholds(
     let mut grid = Vec::new();
     for &s in steps {
         for &p in probabilities {
-            let rule = Rule {
-                probability: p,
-                steps: s,
-            };
+            let rule = Rule::new(p, s);
             let mut wrong = 0usize;
             let mut det = Vec::new();
             for (lf, tr) in flights.iter().zip(traces) {
@@ -630,17 +644,236 @@ pub fn search_thresholds(
                 .then(a.probability.total_cmp(&b.probability))
         })
         .copied();
-    let rule = best.map_or(
-        Rule {
-            probability: 0.575,
-            steps: 2,
-        },
-        |g| Rule {
-            probability: g.probability,
-            steps: g.steps,
-        },
-    );
+    let rule = best.map_or(Rule::new(0.575, 2), |g| Rule::new(g.probability, g.steps));
     (rule, grid)
+}
+
+/// What [`search_rule_within_budget`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BudgetedRule {
+    /// The rule.
+    pub rule: Rule,
+    /// Its fraction of validation flights misclassified.
+    pub validation_error: f64,
+    /// Its mean detection time over the validation flights it detects correctly, s.
+    pub mean_detection_s: f64,
+    /// The false alarms it gives on the nominal flights of the budget.
+    pub nominal_false_alarms: usize,
+    /// The same grid's best rule for every class alike, when a class is held to its own.
+    pub shared: Option<(Rule, f64, usize)>,
+}
+
+/// For one flight's trace, the first tick at which each damage class's streak above each
+/// threshold of a grid reaches each persistence, within the time [`outcome`] searches
+/// (`u32::MAX`: never); indexed `[class][probability][steps]`, flattened.
+struct FirstFire {
+    first: Vec<u32>,
+    t_s: Vec<f64>,
+    proba: Vec<f32>,
+}
+
+impl FirstFire {
+    fn of(lf: &LabeledFlight, tr: &Trace, nc: usize, probabilities: &[f32], steps: &[u32]) -> Self {
+        let (np, ns) = (probabilities.len(), steps.len());
+        let limit_s = if lf.class == DamageCase::Nominal {
+            f64::INFINITY
+        } else {
+            lf.onset_s + SEARCH_AFTER_ONSET_S
+        };
+        let ticks = tr
+            .t_s
+            .iter()
+            .take_while(|&&t| t <= limit_s + 1e-9)
+            .count()
+            .min(tr.proba.len() / nc.max(1));
+        let mut first = vec![u32::MAX; nc * np * ns];
+        for k in 1..nc {
+            for (pi, &th) in probabilities.iter().enumerate() {
+                let cell = &mut first[(k * np + pi) * ns..][..ns];
+                let mut streak = 0u32;
+                for (i, row) in tr.proba.chunks_exact(nc).take(ticks).enumerate() {
+                    streak = if row[k] > th { streak + 1 } else { 0 };
+                    for (si, &st) in steps.iter().enumerate() {
+                        if streak == st && cell[si] == u32::MAX {
+                            cell[si] = i as u32;
+                        }
+                    }
+                }
+            }
+        }
+        FirstFire {
+            first,
+            t_s: tr.t_s[..ticks].to_vec(),
+            proba: tr.proba[..ticks * nc].to_vec(),
+        }
+    }
+
+    /// The class and time of the first alert under the rule given as grid indices per class
+    /// (`cells[k]` = (probability, steps) index), as [`RuleState::update`] fires it: the
+    /// earliest tick, and at one tick the most probable class (the lowest index on a tie).
+    fn fire(&self, cells: &[(usize, usize)], np: usize, ns: usize) -> Option<(usize, f64)> {
+        let nc = cells.len();
+        let mut best: Option<(u32, usize)> = None;
+        for (k, &(pi, si)) in cells.iter().enumerate().skip(1) {
+            let i = self.first[(k * np + pi) * ns + si];
+            if i == u32::MAX {
+                continue;
+            }
+            let p = |i: u32, k: usize| self.proba[i as usize * nc + k];
+            if best.is_none_or(|(bi, bk)| i < bi || (i == bi && p(i, k) > p(bi, bk))) {
+                best = Some((i, k));
+            }
+        }
+        best.map(|(i, k)| (k, self.t_s[i as usize]))
+    }
+}
+
+/// Errors, detection-time sum and detections of the rule `cells` over `flights`, and false
+/// alarms over `nominal`.
+fn budget_score(
+    flights: &[(&LabeledFlight, FirstFire)],
+    nominal: &[FirstFire],
+    cells: &[(usize, usize)],
+    np: usize,
+    ns: usize,
+) -> (usize, f64, usize, usize) {
+    let (mut wrong, mut det, mut n) = (0, 0.0, 0);
+    for (lf, ff) in flights {
+        match ff.fire(cells, np, ns) {
+            None if lf.class == DamageCase::Nominal => {}
+            None => wrong += 1,
+            Some((k, t)) => {
+                let false_alarm = lf.class == DamageCase::Nominal || t <= lf.onset_s + 1e-9;
+                if false_alarm || k != lf.class.index() {
+                    wrong += 1;
+                } else {
+                    det += t - lf.onset_s;
+                    n += 1;
+                }
+            }
+        }
+    }
+    let alarms = nominal
+        .iter()
+        .filter(|ff| ff.fire(cells, np, ns).is_some())
+        .count();
+    (wrong, det, n, alarms)
+}
+
+/// The rule of the grid with the fewest misclassified validation flights among those that
+/// give at most `budget` false alarms on the long nominal flights `nominal` (every alert there
+/// is one); ties go to the shorter mean detection time. The rule shared by every class is
+/// searched first (ties as [`search_thresholds`]); with `per_class`, each damage class's own
+/// threshold and persistence are then searched in turn, class by class, until none improves.
+/// `None` when no rule of the grid keeps within the budget.
+pub fn search_rule_within_budget(
+    validation: (&[LabeledFlight], &[Trace]),
+    nominal: (&[LabeledFlight], &[Trace]),
+    n_classes: usize,
+    probabilities: &[f32],
+    steps: &[u32],
+    budget: usize,
+    per_class: bool,
+) -> Option<BudgetedRule> {
+    let (np, ns) = (probabilities.len(), steps.len());
+    if np == 0 || ns == 0 || n_classes < 2 {
+        return None;
+    }
+    let table =
+        |lf: &LabeledFlight, tr: &Trace| FirstFire::of(lf, tr, n_classes, probabilities, steps);
+    let flights: Vec<(&LabeledFlight, FirstFire)> = validation
+        .0
+        .par_iter()
+        .zip(validation.1)
+        .map(|(lf, tr)| (lf, table(lf, tr)))
+        .collect();
+    let nominal: Vec<FirstFire> = nominal
+        .0
+        .par_iter()
+        .zip(nominal.1)
+        .map(|(lf, tr)| table(lf, tr))
+        .collect();
+    let nf = flights.len().max(1) as f64;
+    // (errors, mean detection) of a rule within the budget.
+    let score = |cells: &[(usize, usize)]| -> Option<(usize, f64)> {
+        let (wrong, det, n, alarms) = budget_score(&flights, &nominal, cells, np, ns);
+        (alarms <= budget).then(|| {
+            (
+                wrong,
+                if n == 0 {
+                    f64::INFINITY
+                } else {
+                    det / n as f64
+                },
+            )
+        })
+    };
+    // (errors, mean detection) and the grid cell of each class.
+    type Scored = ((usize, f64), Vec<(usize, usize)>);
+    let mut best: Option<Scored> = None;
+    for si in 0..ns {
+        for pi in 0..np {
+            let cells = vec![(pi, si); n_classes];
+            if let Some(o) = score(&cells) {
+                let better = best.as_ref().is_none_or(|(b, bc)| {
+                    o.0.cmp(&b.0)
+                        .then(steps[si].cmp(&steps[bc[0].1]))
+                        .then(o.1.total_cmp(&b.1))
+                        .then(probabilities[pi].total_cmp(&probabilities[bc[0].0]))
+                        .is_lt()
+                });
+                if better {
+                    best = Some((o, cells));
+                }
+            }
+        }
+    }
+    let (shared_score, shared_cells) = best?;
+    let to_rule = |cells: &[(usize, usize)]| {
+        let (p0, s0) = cells[1.min(cells.len() - 1)];
+        let mut r = Rule::new(probabilities[p0], steps[s0]);
+        if cells.iter().skip(1).any(|&c| c != (p0, s0)) {
+            for (k, &(pi, si)) in cells.iter().enumerate().skip(1) {
+                r = r.with_class(k, probabilities[pi], steps[si]);
+            }
+        }
+        r
+    };
+    let (mut cur, mut cells) = (shared_score, shared_cells.clone());
+    if per_class {
+        let mut improved = true;
+        while improved {
+            improved = false;
+            for k in 1..n_classes {
+                for si in 0..ns {
+                    for pi in 0..np {
+                        let mut c = cells.clone();
+                        c[k] = (pi, si);
+                        if let Some(o) = score(&c)
+                            && (o.0 < cur.0 || (o.0 == cur.0 && o.1 < cur.1 - 1e-12))
+                        {
+                            (cur, cells, improved) = (o, c, true);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let alarms = |c: &[(usize, usize)]| budget_score(&flights, &nominal, c, np, ns).3;
+    let rule = to_rule(&cells);
+    Some(BudgetedRule {
+        rule,
+        validation_error: cur.0 as f64 / nf,
+        mean_detection_s: cur.1,
+        nominal_false_alarms: alarms(&cells),
+        shared: rule.is_per_class().then(|| {
+            (
+                to_rule(&shared_cells),
+                shared_score.0 as f64 / nf,
+                alarms(&shared_cells),
+            )
+        }),
+    })
 }
 
 #[cfg(test)]
@@ -694,6 +927,145 @@ mod tests {
         }
     }
 
+    /// A trace of these rows, one tick every 0.05 s from `t0`.
+    fn rows(t0: f64, rows: &[[f32; 6]]) -> Trace {
+        Trace {
+            t_s: (0..rows.len()).map(|k| t0 + 0.05 * k as f64).collect(),
+            proba: rows.iter().flatten().copied().collect(),
+            compute_us: vec![],
+            alert: None,
+            envelope: vec![],
+            flagged: vec![],
+        }
+    }
+
+    #[test]
+    fn the_budget_search_fires_as_the_rule_does() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let probs = [0.4f32, 0.5, 0.6, 0.7];
+        let steps = [1u32, 2, 3, 5];
+        let mut flights = Vec::new();
+        let mut traces = Vec::new();
+        for i in 0..60 {
+            let mut lf = flight(DamageCase::ALL[i % 6]);
+            lf.onset_s = 5.0 + 0.05 * rng.random_range(0..40) as f64;
+            // Probabilities from a coarse set, so ties between classes at one tick happen.
+            let r: Vec<[f32; 6]> = (0..120)
+                .map(|_| {
+                    std::array::from_fn(|_| [0.1, 0.45, 0.55, 0.65, 0.8][rng.random_range(0..5)])
+                })
+                .collect();
+            traces.push(rows(5.0, &r));
+            flights.push(lf);
+        }
+        for _ in 0..300 {
+            let cells: Vec<(usize, usize)> = (0..6)
+                .map(|_| (rng.random_range(0..4), rng.random_range(0..4)))
+                .collect();
+            let mut rule = Rule::new(probs[cells[1].0], steps[cells[1].1]);
+            for (k, &(pi, si)) in cells.iter().enumerate().skip(1) {
+                rule = rule.with_class(k, probs[pi], steps[si]);
+            }
+            for (lf, tr) in flights.iter().zip(&traces) {
+                let o = outcome(&rule, lf, tr, 6);
+                let ff = FirstFire::of(lf, tr, 6, &probs, &steps);
+                let got = ff.fire(&cells, 4, 4);
+                assert_eq!(got.map(|g| g.1), o.alert_s, "{rule}");
+                if let Some((k, _)) = got {
+                    assert_eq!(DamageCase::ALL[k], o.predicted, "{rule}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_budget_search_holds_a_noisy_class_to_its_own_threshold() {
+        // Validation: every damaged class's probability jumps to 0.65 after the onset, except
+        // the rudder's, which rises to 0.55 only. The long nominal flights hold a wing
+        // probability of 0.58 for eight ticks: any wing threshold under 0.6 false-alarms
+        // there.
+        let after = |k: usize, p: f32| -> Trace {
+            let mut r = vec![[0.9, 0.0, 0.0, 0.0, 0.0, 0.0]; 20];
+            let mut row = [0.0f32; 6];
+            row[k] = p;
+            row[0] = 1.0 - p;
+            r.extend(std::iter::repeat_n(row, 40));
+            rows(4.0, &r)
+        };
+        let mut flights = Vec::new();
+        let mut traces = Vec::new();
+        for c in DamageCase::ALL {
+            for _ in 0..5 {
+                flights.push(flight(c));
+                traces.push(match c {
+                    DamageCase::Nominal => after(0, 0.0),
+                    DamageCase::Rudder => after(c.index(), 0.55),
+                    _ => after(c.index(), 0.65),
+                });
+            }
+        }
+        let mut nominal = Vec::new();
+        let mut nominal_traces = Vec::new();
+        for _ in 0..4 {
+            nominal.push(flight(DamageCase::Nominal));
+            let mut r = vec![[0.9, 0.05, 0.0, 0.0, 0.05, 0.0]; 200];
+            for row in &mut r[100..108] {
+                *row = [0.42, 0.58, 0.0, 0.0, 0.0, 0.0];
+            }
+            nominal_traces.push(rows(5.0, &r));
+        }
+        let probs = [0.4f32, 0.5, 0.6];
+        let steps = [2u32, 3];
+        // Without the budget the lowest threshold is error-free on validation.
+        let (plain, _) = search_thresholds(&flights, &traces, 6, &probs, &steps);
+        assert_eq!(plain, Rule::new(0.4, 2));
+        let v = (&flights[..], &traces[..]);
+        let n = (&nominal[..], &nominal_traces[..]);
+        // One shared rule within no false alarm must rise above 0.58 and loses the rudder.
+        let shared = search_rule_within_budget(v, n, 6, &probs, &steps, 0, false).unwrap();
+        assert_eq!(shared.rule, Rule::new(0.6, 2));
+        assert!((shared.validation_error - 5.0 / 30.0).abs() < 1e-12);
+        assert_eq!(shared.nominal_false_alarms, 0);
+        assert_eq!(shared.shared, None);
+        // Per class, the wing stays held above 0.58 while the rudder comes down to its 0.55,
+        // and nothing is lost; a change that gains nothing is not made.
+        let own = search_rule_within_budget(v, n, 6, &probs, &steps, 0, true).unwrap();
+        assert_eq!(own.validation_error, 0.0);
+        assert_eq!(own.nominal_false_alarms, 0);
+        assert_eq!(
+            own.rule.for_class(1),
+            ClassRule {
+                probability: 0.6,
+                steps: 2
+            }
+        );
+        assert_eq!(
+            own.rule.for_class(4),
+            ClassRule {
+                probability: 0.4,
+                steps: 2
+            }
+        );
+        assert_eq!(
+            own.rule.for_class(2),
+            ClassRule {
+                probability: 0.6,
+                steps: 2
+            }
+        );
+        assert_eq!(own.shared.map(|s| s.0), Some(Rule::new(0.6, 2)));
+        // A budget of four false alarms allows the lowest threshold again.
+        let loose = search_rule_within_budget(v, n, 6, &probs, &steps, 4, true).unwrap();
+        assert_eq!(loose.rule, Rule::new(0.4, 2));
+        assert_eq!(loose.nominal_false_alarms, 4);
+        // A grid with no rule within the budget gives none.
+        assert_eq!(
+            search_rule_within_budget(v, n, 6, &[0.4], &steps, 0, true),
+            None
+        );
+    }
+
     #[test]
     fn search_finds_the_known_optimum_on_constructed_traces() {
         // Every flight has a one-tick decoy of another class at 0.95, above every threshold:
@@ -715,26 +1087,14 @@ mod tests {
             &[0.4, 0.5, 0.6, 0.65, 0.75],
             &[1, 2, 3],
         );
-        assert_eq!(
-            rule,
-            Rule {
-                probability: 0.4,
-                steps: 2
-            }
-        );
+        assert_eq!(rule, Rule::new(0.4, 2));
         assert!(grid.iter().filter(|g| g.steps == 1).all(|g| g.error > 0.5));
         assert!(grid.iter().filter(|g| g.steps >= 2).all(|g| g.error == 0.0));
         // With a decoy at 0.7, a threshold above it needs no persistence: equal error, and the
         // shorter persistence wins (the paper's tie-break).
         let traces: Vec<Trace> = flights.iter().map(|f| ramp(f.class, 0.05, 0.7)).collect();
         let (rule, _) = search_thresholds(&flights, &traces, 6, &[0.5, 0.75], &[1, 2]);
-        assert_eq!(
-            rule,
-            Rule {
-                probability: 0.75,
-                steps: 1
-            }
-        );
+        assert_eq!(rule, Rule::new(0.75, 1));
     }
 
     /// The envelope's rates count the false alarms it said OUT_OF_ENVELOPE before, and only
@@ -778,10 +1138,7 @@ mod tests {
 
     #[test]
     fn metrics_count_false_alarms_and_misses() {
-        let rule = Rule {
-            probability: 0.575,
-            steps: 2,
-        };
+        let rule = Rule::new(0.575, 2);
         let flights = vec![
             flight(DamageCase::Nominal),
             flight(DamageCase::Wing),
@@ -809,10 +1166,7 @@ mod tests {
 
     #[test]
     fn metrics_break_closed_loop_flights_down_by_the_segment_of_their_onset() {
-        let rule = Rule {
-            probability: 0.575,
-            steps: 2,
-        };
+        let rule = Rule::new(0.575, 2);
         let mut flights = vec![
             flight(DamageCase::Nominal),
             flight(DamageCase::Wing),
@@ -863,10 +1217,7 @@ mod tests {
     /// diagonal is the flights counted correct (issue 16).
     #[test]
     fn an_early_alert_naming_the_true_class_is_a_false_alarm_off_the_diagonal() {
-        let rule = Rule {
-            probability: 0.575,
-            steps: 2,
-        };
+        let rule = Rule::new(0.575, 2);
         // Wing at 0.9 from 4.0 s to 4.5 s, then nominal to the end: before the 5 s onset.
         let mut early = ramp(DamageCase::Nominal, 0.0, 0.0);
         early.t_s = (0..61).map(|k| 4.0 + 0.05 * k as f64).collect();

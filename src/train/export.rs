@@ -258,6 +258,7 @@ fn onset_json(o: Onset) -> serde_json::Value {
     match o {
         Onset::Fixed(t) => serde_json::json!(t),
         Onset::Range(a, b) => serde_json::json!([a, b]),
+        Onset::Never => serde_json::Value::Null,
     }
 }
 

@@ -99,7 +99,30 @@ pub struct TrainConfig {
     /// projected, so the forest is grown on the scores the on-board tick computes from the
     /// half-size basis it streams (see [`crate::model::pca`]). Off in the paper's protocol.
     pub half_precision_basis: bool,
+    /// The rule search's false-alarm budget on long nominal flights of the sets' realism
+    /// ([`RuleBudget`]); `None` (the paper's protocol): the validation flights only.
+    pub rule_budget: Option<RuleBudget>,
 }
+
+/// The rule search's false-alarm budget: the rule must give at most `false_alarms` on
+/// `nominal_hours` of nominal flights ([`NOMINAL_FLIGHT_S`] long, a seed stream of their own,
+/// the sets' realism), and among those the most accurate on the validation flights wins
+/// ([`evaluate::search_rule_within_budget`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RuleBudget {
+    /// Hours of nominal flight.
+    pub nominal_hours: f64,
+    /// False alarms allowed on them.
+    pub false_alarms: usize,
+    /// Search each damage class's own threshold and persistence too.
+    pub per_class: bool,
+}
+
+/// Length of each nominal flight of the rule's false-alarm budget, s (the soak's).
+pub const NOMINAL_FLIGHT_S: f64 = 120.0;
+
+/// Most hours of nominal flight the rule search takes.
+pub const MAX_RULE_NOMINAL_HOURS: f64 = 1000.0;
 
 impl TrainConfig {
     /// The paper's protocol with the project's invariant features and honest labels.
@@ -140,7 +163,20 @@ impl TrainConfig {
             half_precision_basis: false,
             pca: PcaRoute::Auto,
             envelope: None,
+            rule_budget: None,
         }
+    }
+
+    /// The nominal flights of the rule's false-alarm budget: [`NOMINAL_FLIGHT_S`] each, enough
+    /// for the hours asked (a whole number per class slot of the set), never damaged, on a seed
+    /// of their own (the master seed's fifth stream).
+    pub fn rule_nominal_set(&self, nominal_hours: f64) -> SetSpec {
+        let flights = (nominal_hours * 3600.0 / NOMINAL_FLIGHT_S).ceil().max(1.0) as usize;
+        let mut s = self.set(0, flights.div_ceil(DamageCase::ALL.len()));
+        s.seed = self.seed.wrapping_mul(1_000_003).wrapping_add(5);
+        s.onset = dataset::Onset::Never;
+        s.duration_s = NOMINAL_FLIGHT_S;
+        s
     }
 
     /// Seeds of the training, validation and test sets and of the forest: distinct streams
@@ -262,6 +298,9 @@ pub struct TrainOutput {
     pub grid: Vec<GridPoint>,
     /// The validation flights.
     pub validation: Vec<LabeledFlight>,
+    /// The rule search within the false-alarm budget, with the nominal hours it flew (`None`
+    /// without a budget).
+    pub rule_search: Option<(evaluate::BudgetedRule, f64)>,
 }
 
 /// Why training failed.
@@ -377,6 +416,7 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
     let (onset_min_s, onset_max_s) = match cfg.onset {
         dataset::Onset::Fixed(t) => (t, t),
         dataset::Onset::Range(a, b) => (a, b),
+        dataset::Onset::Never => (f64::NAN, f64::NAN),
     };
     if !(onset_min_s >= cfg.window_s && onset_max_s + 1e-9 < cfg.duration_s) {
         return Err(TrainError::Config(format!(
@@ -545,10 +585,7 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         features: spec,
         projection,
         forest: fitres.forest,
-        rule: Rule {
-            probability: 0.575,
-            steps: 2,
-        },
+        rule: Rule::new(0.575, 2),
         classes: class_names(),
         provenance: Provenance {
             crate_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -600,8 +637,40 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         dataset::simulate_set_with_progress(&cfg.set(1, cfg.validation_flights_per_class), &pb)?;
     let traces = evaluate::traces(&model, &validation, false);
     let (probs, steps) = evaluate::paper_grid();
-    let (rule, grid) =
+    let (mut rule, grid) =
         evaluate::search_thresholds(&validation, &traces, model.n_classes(), &probs, &steps);
+    let mut rule_search = None;
+    if let Some(b) = cfg.rule_budget {
+        let spec = cfg.rule_nominal_set(b.nominal_hours);
+        let pb = bar(
+            cfg.progress,
+            "simulating and scoring the nominal flights of the rule's false-alarm budget",
+        );
+        let nominal = dataset::simulate_set_with_progress(&spec, &pb)?;
+        let hours = nominal.len() as f64 * NOMINAL_FLIGHT_S / 3600.0;
+        let nominal_traces = evaluate::traces(&model, &nominal, false);
+        let found = evaluate::search_rule_within_budget(
+            (&validation, &traces),
+            (&nominal, &nominal_traces),
+            model.n_classes(),
+            &probs,
+            &steps,
+            b.false_alarms,
+            b.per_class,
+        )
+        .ok_or_else(|| {
+            TrainError::Config(format!(
+                "no rule of the grid gives at most {} false alarms in {hours:.1} nominal hours",
+                b.false_alarms
+            ))
+        })?;
+        pb.finish_with_message(format!(
+            "rule within {} false alarms in {hours:.1} nominal hours: {} ({} there), validation error {:.4}",
+            b.false_alarms, found.rule, found.nominal_false_alarms, found.validation_error
+        ));
+        rule = found.rule;
+        rule_search = Some((found, hours));
+    }
     model.rule = cfg.fixed_rule.unwrap_or(rule);
     if let (Some(ef), Some(e)) = (&cfg.envelope, model.envelope.as_mut()) {
         let (mut spe, mut t2) = (Vec::new(), Vec::new());
@@ -623,14 +692,9 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         e.t2_limit = limit(&t2);
     }
     pb.finish_with_message(format!(
-        "learned rule: probability > {:.3} for {} ticks{}",
-        rule.probability,
-        rule.steps,
+        "learned rule: {rule}{}",
         match cfg.fixed_rule {
-            Some(f) => format!(
-                "; using the given rule > {:.3} for {}",
-                f.probability, f.steps
-            ),
+            Some(f) => format!("; using the given rule {f}"),
             None => String::new(),
         }
     ));
@@ -641,6 +705,7 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         oob_error_by_trees: fitres.oob_error_by_trees,
         grid,
         validation,
+        rule_search,
     })
 }
 

@@ -41,8 +41,14 @@ pub struct Card<'a> {
     pub n_trees: usize,
     /// Forest nodes.
     pub n_nodes: usize,
-    /// The learned rule.
+    /// The learned rule (shared by every class).
     pub rule: crate::model::rule::Rule,
+    /// The classes held to a threshold and persistence of their own, by name.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub rule_classes: std::collections::BTreeMap<String, crate::model::rule::ClassRule>,
+    /// How the rule was searched within a false-alarm budget on nominal flights, when it was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rule_search: Option<CardRuleSearch>,
     /// Classes.
     pub classes: &'a [String],
     /// Training provenance.
@@ -52,6 +58,32 @@ pub struct Card<'a> {
     /// The out-of-envelope test's limits and persistence (models with one).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub envelope: Option<CardEnvelope>,
+}
+
+/// The rule search within a false-alarm budget, as the card shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct CardRuleSearch {
+    /// Hours of nominal flight searched on.
+    pub nominal_hours: f64,
+    /// False alarms the rule gives there.
+    pub nominal_false_alarms: usize,
+    /// Its validation error.
+    pub validation_error: f64,
+    /// The best rule shared by every class within the same budget, for comparison (with a
+    /// class held to its own): the rule, its validation error and its false alarms.
+    pub shared: Option<(String, f64, usize)>,
+}
+
+impl CardRuleSearch {
+    /// The card's view of a search over `hours` of nominal flight.
+    pub fn of(found: &crate::train::evaluate::BudgetedRule, hours: f64) -> CardRuleSearch {
+        CardRuleSearch {
+            nominal_hours: hours,
+            nominal_false_alarms: found.nominal_false_alarms,
+            validation_error: found.validation_error,
+            shared: found.shared.map(|(r, e, a)| (r.spec(), e, a)),
+        }
+    }
 }
 
 /// The envelope as the card shows it.
@@ -85,6 +117,8 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         n_trees: model.forest.n_trees(),
         n_nodes: model.forest.n_nodes(),
         rule: model.rule,
+        rule_classes: model.rule.named_classes(),
+        rule_search: None,
         classes: &model.classes,
         provenance: &model.provenance,
         evaluation: metrics,
@@ -222,7 +256,7 @@ pub fn report_md(model: &Model, m: &Metrics, title: &str, command: &str) -> Stri
     let _ = writeln!(s, "Command: `{command}`\n");
     let _ = writeln!(
         s,
-        "Model: {} features{}, {} components, {} trees, rule p > {:.3} for {} ticks of {} s; trained with seed {} ({} flights per class).\n",
+        "Model: {} features{}, {} components, {} trees, rule {} of {} s; trained with seed {} ({} flights per class).\n",
         model.features.kind.name(),
         if model.features.channels.commands() {
             " of the kinematic channels and the autopilot's commands"
@@ -231,8 +265,7 @@ pub fn report_md(model: &Model, m: &Metrics, title: &str, command: &str) -> Stri
         },
         model.projection.n_components(),
         model.forest.n_trees(),
-        m.thresholds.probability,
-        m.thresholds.steps,
+        m.thresholds.rule(),
         model.tick_period_s,
         model.provenance.train_seed,
         model.provenance.train_flights_per_class
