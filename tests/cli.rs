@@ -394,6 +394,8 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
         "0.05:1",
         "--rule",
         "0.6:3,wing=0.05:1",
+        "--horizon-s",
+        "3",
         "--out",
         out.to_str().unwrap(),
     ]);
@@ -405,6 +407,7 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
     // least as many false alarms as the stricter rule.
     assert_eq!(m["thresholds"]["steps"], 3, "{m}");
     assert_eq!(m["thresholds"]["classes"]["tail"]["steps"], 4, "{m}");
+    assert_eq!(m["horizon_s"], 3.0, "{m}");
     assert!(
         stdout(&o).contains("rule p > 0.600 for 3 ticks; wing p > 0.050 for 1 ticks: accuracy "),
         "{}",
@@ -441,6 +444,7 @@ fn evaluate_scores_a_model_on_closed_loop_flights() {
         ("--turbulence", "gale", "gale"),
         ("--rule", "0.5", "--rule 0.5: expected PROBABILITY:STEPS"),
         ("--rule", "0.5:2,fin=0.6:2", "\"fin\" is not a damage class"),
+        ("--horizon-s", "0", "--horizon-s 0 must be positive"),
     ] {
         let o = run(&[
             "evaluate",

@@ -538,6 +538,10 @@ pub struct EvaluateArgs {
     /// Flight length, s.
     #[arg(long, default_value_t = 8.0)]
     pub duration_s: f64,
+    /// Search each damaged flight's alert up to this long after the onset, s (the paper's 2 s;
+    /// an alert after it is a miss).
+    #[arg(long, default_value_t = 2.0)]
+    pub horizon_s: f64,
     #[command(flatten)]
     pub realism: RealismArgs,
     #[command(flatten)]

@@ -245,6 +245,12 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     if a.flights_per_class == 0 {
         bail!(UsageError("--flights-per-class must be at least 1".into()));
     }
+    if !(a.horizon_s.is_finite() && a.horizon_s > 0.0 && a.horizon_s <= a.duration_s) {
+        bail!(UsageError(format!(
+            "--horizon-s {} must be positive and at most the {} s flight",
+            a.horizon_s, a.duration_s
+        )));
+    }
     let (mix, mut companion) = a.set.parse()?;
     if let Some(l) = &mut companion {
         l.servo_outputs = model.features.channels.commands();
@@ -265,7 +271,8 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     };
     let flights = dataset::simulate_set(&spec)?;
     let traces = evaluate::traces(&model, &flights, true);
-    let metrics = evaluate::metrics(&model.rule, &flights, &traces, model.n_classes());
+    let nc = model.n_classes();
+    let metrics = evaluate::metrics_within(&model.rule, &flights, &traces, nc, a.horizon_s);
     write_json(&a.out.join("metrics.json"), &metrics)?;
     report::evaluation_figures(&a.out, &model, &flights, &traces)?;
     let cmd: Vec<String> = std::env::args().skip(1).collect();
@@ -280,7 +287,7 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     outln!("{metrics}");
     // Every further rule on the same traces, one line each.
     for rule in rules.iter().skip(1) {
-        let m = evaluate::metrics(rule, &flights, &traces, model.n_classes());
+        let m = evaluate::metrics_within(rule, &flights, &traces, nc, a.horizon_s);
         let det: Vec<String> = m
             .detection_time_s
             .iter()

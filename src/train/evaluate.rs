@@ -153,13 +153,25 @@ pub struct Outcome {
     pub false_alarm: bool,
 }
 
-/// Apply `rule` to a trace. Damaged flights are searched up to 2 s after onset; nominal flights
-/// over their whole length. An alert at or before the onset is a false alarm.
+/// Apply `rule` to a trace. Damaged flights are searched up to 2 s after onset
+/// ([`SEARCH_AFTER_ONSET_S`], the paper's); nominal flights over their whole length. An alert at
+/// or before the onset is a false alarm.
 pub fn outcome(rule: &Rule, lf: &LabeledFlight, tr: &Trace, n_classes: usize) -> Outcome {
+    outcome_within(rule, lf, tr, n_classes, SEARCH_AFTER_ONSET_S)
+}
+
+/// [`outcome`] with damaged flights searched up to `horizon_s` after the onset.
+pub fn outcome_within(
+    rule: &Rule,
+    lf: &LabeledFlight,
+    tr: &Trace,
+    n_classes: usize,
+    horizon_s: f64,
+) -> Outcome {
     let limit_s = if lf.class == DamageCase::Nominal {
         f64::INFINITY
     } else {
-        lf.onset_s + SEARCH_AFTER_ONSET_S
+        lf.onset_s + horizon_s
     };
     let mut st = RuleState::default();
     for (k, row) in tr.proba.chunks_exact(n_classes).enumerate() {
@@ -262,6 +274,9 @@ impl Thresholds {
 /// The evaluation metrics (the keys of metrics.json).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Metrics {
+    /// How long after the onset a damaged flight's alert is searched for, s (an alert after it
+    /// is a miss).
+    pub horizon_s: f64,
     /// Flights evaluated.
     pub flights: usize,
     /// Class names.
@@ -365,11 +380,19 @@ impl std::fmt::Display for Metrics {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "accuracy {:.4}, false negatives {}, false alarms {}, rule {}",
+            "accuracy {:.4}, false negatives {}, false alarms {}, rule {}{}",
             self.accuracy,
             self.false_negatives,
             self.false_alarms,
-            self.thresholds.rule()
+            self.thresholds.rule(),
+            if self.horizon_s == SEARCH_AFTER_ONSET_S {
+                String::new()
+            } else {
+                format!(
+                    ", alerts searched up to {} s after the onset",
+                    self.horizon_s
+                )
+            }
         )?;
         for (c, t) in &self.detection_time_s {
             writeln!(
@@ -412,12 +435,24 @@ pub fn correct(lf: &LabeledFlight, o: &Outcome) -> bool {
     o.predicted == lf.class && !o.false_alarm
 }
 
-/// Metrics of `rule` over scored flights.
+/// Metrics of `rule` over scored flights, damaged flights searched up to
+/// [`SEARCH_AFTER_ONSET_S`] after the onset (the paper's horizon).
 pub fn metrics(
     rule: &Rule,
     flights: &[LabeledFlight],
     traces: &[Trace],
     n_classes: usize,
+) -> Metrics {
+    metrics_within(rule, flights, traces, n_classes, SEARCH_AFTER_ONSET_S)
+}
+
+/// [`metrics`] with damaged flights searched up to `horizon_s` after the onset.
+pub fn metrics_within(
+    rule: &Rule,
+    flights: &[LabeledFlight],
+    traces: &[Trace],
+    n_classes: usize,
+    horizon_s: f64,
 ) -> Metrics {
     let names: Vec<String> = DamageCase::ALL
         .iter()
@@ -439,7 +474,7 @@ pub fn metrics(
     let mut segments: BTreeMap<&str, (usize, usize, usize, Vec<f64>)> = BTreeMap::new();
     for (lf, tr) in flights.iter().zip(traces) {
         compute.extend_from_slice(&tr.compute_us);
-        let o = outcome(rule, lf, tr, n_classes);
+        let o = outcome_within(rule, lf, tr, n_classes, horizon_s);
         if let Some(seg) = lf.segment {
             let e = segments.entry(seg).or_default();
             e.0 += 1;
@@ -497,6 +532,7 @@ pub fn metrics(
         .collect();
     Metrics {
         by_segment,
+        horizon_s,
         flights: flights.len(),
         classes: names,
         confusion,
@@ -937,6 +973,32 @@ mod tests {
             envelope: vec![],
             flagged: vec![],
         }
+    }
+
+    #[test]
+    fn a_longer_horizon_counts_a_late_detection_the_papers_two_seconds_miss() {
+        // Rudder damage at 5 s, its probability above the rule 3 s later.
+        let lf = flight(DamageCase::Rudder);
+        let mut r = vec![[0.9f32, 0.0, 0.0, 0.0, 0.1, 0.0]; 160];
+        for row in &mut r[60..] {
+            *row = [0.2, 0.0, 0.0, 0.0, 0.8, 0.0];
+        }
+        let tr = rows(5.0, &r);
+        let rule = Rule::new(0.5, 2);
+        let (flights, traces) = (vec![lf], vec![tr]);
+        let m = metrics(&rule, &flights, &traces, 6);
+        assert_eq!((m.accuracy, m.false_negatives, m.horizon_s), (0.0, 1, 2.0));
+        let m = metrics_within(&rule, &flights, &traces, 6, 4.0);
+        assert_eq!((m.accuracy, m.false_negatives, m.horizon_s), (1.0, 0, 4.0));
+        assert!(
+            (m.detection_time_s["rudder"].mean - 3.05).abs() < 1e-9,
+            "{m}"
+        );
+        assert!(
+            m.to_string()
+                .contains("alerts searched up to 4 s after the onset"),
+            "{m}"
+        );
     }
 
     #[test]
