@@ -68,6 +68,10 @@ pub struct ModelConfig {
     /// Model file; empty or absent: the flight model embedded in the binary
     /// (`models/gtm-bank45-anytime.bin`, trained for damage at any time in the flight).
     pub path: Option<PathBuf>,
+    /// Further model files for slower streams, in order of preference after `path`: the
+    /// daemon scores with the first model whose grid the stream's ATTITUDE rate fits
+    /// (`ingest.max_interpolated_periods`), and changes when the rate does.
+    pub alternatives: Vec<PathBuf>,
 }
 
 /// The longest `ingest.max_gap_s` allowed, s.

@@ -727,6 +727,23 @@ impl Pipeline {
         self.signing_key
     }
 
+    /// Whether ATTITUDE's median interval is within what this pipeline's grid takes
+    /// (`ingest.max_interpolated_periods` grid periods, with [`RATE_TOLERANCE`]); `None` before
+    /// [`CHOICE_MIN_INTERVALS`] intervals are measured.
+    pub fn attitude_fits(&self) -> Option<bool> {
+        let slowest_s = self.max_interpolated_periods * self.resampler.period_s * RATE_TOLERANCE;
+        let h = &self.assembler.health;
+        if h.n_intervals[0] < CHOICE_MIN_INTERVALS {
+            return None;
+        }
+        h.interval_s(0).map(|dt| dt <= slowest_s)
+    }
+
+    /// The grid rate, Hz.
+    pub fn grid_hz(&self) -> f64 {
+        1.0 / self.resampler.period_s
+    }
+
     /// One datagram (MAVLink frames or one native frame, told apart by the first bytes).
     /// `on_frame` sees each accepted MAVLink frame's bytes; grid samples go to `emit`.
     pub fn datagram(
@@ -985,7 +1002,7 @@ impl Pipeline {
     }
 
     /// The rate the model's grid needs ATTITUDE (and SERVO_OUTPUT_RAW) at, Hz.
-    fn needed_hz(&self) -> f64 {
+    pub fn needed_hz(&self) -> f64 {
         let grid_hz = 1.0 / self.resampler.period_s;
         (grid_hz / self.interpolated_periods()).ceil()
     }
@@ -998,6 +1015,152 @@ impl Pipeline {
             return;
         }
         resample(&mut self.resampler, &mut self.counters, t, s, &mut emit);
+    }
+}
+
+/// Where a link's bytes go: one [`Pipeline`], or a [`Choice`] of several.
+pub trait FrameSink {
+    /// One datagram ([`Pipeline::datagram`]).
+    fn datagram(
+        &mut self,
+        d: &[u8],
+        on_frame: impl FnMut(&[u8]),
+        emit: impl FnMut(f64, &Sample, Continuity),
+    );
+    /// Stream bytes; returns how many were consumed ([`Pipeline::stream`]).
+    fn stream(
+        &mut self,
+        d: &[u8],
+        on_frame: impl FnMut(&[u8]),
+        emit: impl FnMut(f64, &Sample, Continuity),
+    ) -> usize;
+}
+
+impl FrameSink for Pipeline {
+    fn datagram(
+        &mut self,
+        d: &[u8],
+        on_frame: impl FnMut(&[u8]),
+        emit: impl FnMut(f64, &Sample, Continuity),
+    ) {
+        Pipeline::datagram(self, d, on_frame, emit);
+    }
+
+    fn stream(
+        &mut self,
+        d: &[u8],
+        on_frame: impl FnMut(&[u8]),
+        emit: impl FnMut(f64, &Sample, Continuity),
+    ) -> usize {
+        Pipeline::stream(self, d, on_frame, emit)
+    }
+}
+
+/// ATTITUDE intervals measured before a [`Choice`] is made on their median.
+pub const CHOICE_MIN_INTERVALS: usize = 8;
+
+/// Several pipelines over the same link, one per model in order of preference, each onto its
+/// own model's grid: every one reads every frame (so each knows the stream's rates), and the
+/// samples of the chosen one go on. [`Choice::update`] chooses the first whose ATTITUDE rate
+/// fits its grid ([`Pipeline::attitude_fits`]); while none is known to fit the choice stays,
+/// and the first is the one chosen at the start. The first pipeline alone sees `on_frame`
+/// (a frame is recorded once).
+#[derive(Debug)]
+pub struct Choice {
+    pipelines: Vec<Pipeline>,
+    chosen: usize,
+    /// Times the choice changed.
+    pub switches: u64,
+}
+
+impl Choice {
+    /// A choice among `pipelines` (at least one), the first chosen.
+    ///
+    /// # Panics
+    /// If `pipelines` is empty.
+    pub fn new(pipelines: Vec<Pipeline>) -> Choice {
+        assert!(!pipelines.is_empty(), "a choice needs a pipeline");
+        Choice {
+            pipelines,
+            chosen: 0,
+            switches: 0,
+        }
+    }
+
+    /// The chosen pipeline's index.
+    pub fn chosen(&self) -> usize {
+        self.chosen
+    }
+
+    /// The chosen pipeline (its counters and diagnosis are the stream's as its model gets it).
+    pub fn pipeline(&self) -> &Pipeline {
+        &self.pipelines[self.chosen]
+    }
+
+    /// The pipelines, in order of preference.
+    pub fn pipelines(&self) -> &[Pipeline] {
+        &self.pipelines
+    }
+
+    /// Choose again from the rates measured so far; returns the new choice when it changed.
+    pub fn update(&mut self) -> Option<usize> {
+        let best = self
+            .pipelines
+            .iter()
+            .position(|p| p.attitude_fits() == Some(true))?;
+        if best == self.chosen {
+            return None;
+        }
+        self.chosen = best;
+        self.switches += 1;
+        Some(best)
+    }
+}
+
+impl FrameSink for Choice {
+    fn datagram(
+        &mut self,
+        d: &[u8],
+        mut on_frame: impl FnMut(&[u8]),
+        mut emit: impl FnMut(f64, &Sample, Continuity),
+    ) {
+        let chosen = self.chosen;
+        for (i, p) in self.pipelines.iter_mut().enumerate() {
+            let pass = |t: f64, s: &Sample, c: Continuity| {
+                if i == chosen {
+                    emit(t, s, c)
+                }
+            };
+            if i == 0 {
+                p.datagram(d, &mut on_frame, pass);
+            } else {
+                p.datagram(d, |_| {}, pass);
+            }
+        }
+    }
+
+    fn stream(
+        &mut self,
+        d: &[u8],
+        mut on_frame: impl FnMut(&[u8]),
+        mut emit: impl FnMut(f64, &Sample, Continuity),
+    ) -> usize {
+        let chosen = self.chosen;
+        let mut used = 0;
+        for (i, p) in self.pipelines.iter_mut().enumerate() {
+            let pass = |t: f64, s: &Sample, c: Continuity| {
+                if i == chosen {
+                    emit(t, s, c)
+                }
+            };
+            // The same bytes split the same way in every pipeline.
+            if i == 0 {
+                used = p.stream(d, &mut on_frame, pass);
+            } else {
+                p.stream(d, |_| {}, pass);
+            }
+        }
+        used
     }
 }
 
@@ -2390,6 +2553,85 @@ mod tests {
         );
         assert_eq!((n, p.counters.unsigned), (1, 3));
         assert_eq!(p.counters.datagrams, 6);
+    }
+
+    #[test]
+    fn a_choice_scores_with_the_first_model_whose_grid_the_attitude_rate_fits() {
+        // A 50 Hz and a 10 Hz grid, each taking ATTITUDE at most 2 grid periods apart.
+        let pipelines = || {
+            vec![
+                Pipeline::new(1, 50.0, 0.5, 0.25).max_interpolated_periods(2.0),
+                Pipeline::new(1, 10.0, 0.5, 0.5).max_interpolated_periods(2.0),
+            ]
+        };
+        let mut choice = Choice::new(pipelines());
+        let mut enc = crate::replay::AutopilotEncoder::new(1);
+        let mut s = [0.0; N_CHANNELS];
+        s[Channel::Eas.index()] = 80.0;
+        let mut send = |choice: &mut Choice, t: f64| {
+            let mut b = Vec::new();
+            enc.encode(t, &s, &mut b);
+            let mut got = Vec::new();
+            FrameSink::datagram(choice, &b, |_| {}, |t, _, c| got.push((t, c)));
+            (got, choice.update())
+        };
+        // A 10 Hz stream: the first model until the rate is measured, then the second, whose
+        // samples fall on its 10 Hz grid.
+        let mut changes = Vec::new();
+        let mut after = Vec::new();
+        for k in 0..40 {
+            let (got, change) = send(&mut choice, 10.0 + 0.1 * k as f64);
+            changes.extend(change.map(|c| (k, c)));
+            if choice.chosen() == 1 && changes.len() == 1 && changes[0].0 < k {
+                after.extend(got);
+            }
+        }
+        assert_eq!(changes, vec![(CHOICE_MIN_INTERVALS, 1)]);
+        assert_eq!(choice.pipeline().grid_hz(), 10.0);
+        assert!(after.len() >= 25, "{after:?}");
+        assert!(
+            after
+                .iter()
+                .all(|(t, c)| ((t * 10.0) - (t * 10.0).round()).abs() < 1e-6
+                    && *c != Continuity::Unusable),
+            "{after:?}"
+        );
+        // The same stream at 50 Hz: back to the first once the median interval is 0.02 s.
+        let mut back = None;
+        for k in 0..80 {
+            if let (_, Some(c)) = send(&mut choice, 14.0 + 0.02 * k as f64) {
+                back = Some((k, c));
+            }
+        }
+        assert_eq!(back.map(|b| b.1), Some(0));
+        assert_eq!(choice.switches, 2);
+        // Too slow for both (3 Hz): the choice stays, and the chosen pipeline refuses it.
+        let mut slow = Choice::new(pipelines());
+        for k in 0..30 {
+            let (got, change) = send(&mut slow, 30.0 + 0.34 * k as f64);
+            assert_eq!(change, None);
+            if k > CHOICE_MIN_INTERVALS {
+                assert!(got.iter().all(|g| g.1 == Continuity::Unusable), "{got:?}");
+            }
+        }
+        assert_eq!((slow.chosen(), slow.switches), (0, 0));
+        assert!(slow.pipeline().too_slow > 0);
+        // A stream read (TCP, serial) splits the same way in every pipeline.
+        let mut bytes = Vec::new();
+        let mut enc2 = crate::replay::AutopilotEncoder::new(1);
+        for k in 0..20 {
+            enc2.encode(50.0 + 0.1 * k as f64, &s, &mut bytes);
+        }
+        let mut c = Choice::new(pipelines());
+        let used = FrameSink::stream(&mut c, &bytes[..bytes.len() - 3], |_| {}, |_, _, _| {});
+        assert!(used < bytes.len() - 3 && used > bytes.len() / 2);
+        let (a, b) = (&c.pipelines()[0].counters, &c.pipelines()[1].counters);
+        assert_eq!((a.frames, a.garbage_bytes), (b.frames, b.garbage_bytes));
+        assert_eq!(
+            a.frames,
+            4 * 20 - 1,
+            "the cut frame waits for the next read"
+        );
     }
 
     #[test]

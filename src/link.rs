@@ -20,7 +20,7 @@ use std::str::FromStr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use crate::ingest::{Continuity, Pipeline};
+use crate::ingest::{Continuity, FrameSink};
 use crate::telemetry::Sample;
 
 /// How long a read waits before it returns to check for shutdown.
@@ -339,7 +339,7 @@ impl LinkRx {
     /// (reconnect, accept); it never returns an error.
     pub fn poll(
         &mut self,
-        pipeline: &mut Pipeline,
+        pipeline: &mut impl FrameSink,
         on_frame: impl FnMut(&[u8]),
         emit: impl FnMut(f64, &Sample, Continuity),
     ) {
@@ -479,7 +479,7 @@ fn read_stream(
     s: &mut TcpStream,
     buf: &mut [u8],
     pending: &mut usize,
-    pipeline: &mut Pipeline,
+    pipeline: &mut impl FrameSink,
     on_frame: impl FnMut(&[u8]),
     emit: impl FnMut(f64, &Sample, Continuity),
 ) -> std::io::Result<()> {
@@ -500,7 +500,7 @@ fn consume(
     buf: &mut [u8],
     pending: &mut usize,
     n: usize,
-    pipeline: &mut Pipeline,
+    pipeline: &mut impl FrameSink,
     on_frame: impl FnMut(&[u8]),
     emit: impl FnMut(f64, &Sample, Continuity),
 ) {

@@ -663,3 +663,88 @@ fn a_model_that_reads_the_commands_scores_servo_outputs_and_refuses_a_stream_wit
         "{d}"
     );
 }
+
+/// Issue 16: a stream too slow for the preferred model's grid is scored by the configured
+/// alternative whose grid it fits, `score` and `serve` alike; `validate` names the rate each
+/// model needs; with the preferred model alone the stream stays DEGRADED.
+#[test]
+#[cfg(feature = "sim")]
+fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
+    let dir = Dir::new("choice");
+    let tl = dir.join("wing20.tlog");
+    let o = run(&[
+        "sim",
+        "--damage",
+        "wing",
+        "--seed",
+        "3",
+        "--attitude-hz",
+        "20",
+        "--tlog",
+        tl.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let alt = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-bank45-50hz.bin");
+    let cfg_path = dir.join("two.toml");
+    std::fs::write(
+        &cfg_path,
+        format!(
+            "[model]\nalternatives = [{alt:?}]\n[alerts]\nfile = {:?}\n",
+            dir.join("a.jsonl")
+        ),
+    )
+    .unwrap();
+    let cfg_s = cfg_path.to_str().unwrap();
+    let o = run(&["validate", "--config", cfg_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let so = stdout(&o);
+    assert!(
+        so.contains("model 0 (embedded): for ATTITUDE at 50 Hz or more (preferred)")
+            && so.contains("gtm-bank45-50hz.bin): for ATTITUDE at 13 Hz or more"),
+        "{so}"
+    );
+    let score = |extra: &[&str]| -> serde_json::Value {
+        let mut a = vec!["score", tl.to_str().unwrap(), "--json"];
+        a.extend_from_slice(extra);
+        let o = run(&a);
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_str(&stdout(&o)).unwrap()
+    };
+    let v = score(&["--config", cfg_s]);
+    assert_eq!(
+        (v["model_in_use"].as_u64(), v["model_switches"].as_u64()),
+        (Some(1), Some(1)),
+        "{v}"
+    );
+    assert_eq!(v["final_state"], "Alert", "{v}");
+    assert_eq!(v["alerts"].as_array().map(Vec::len), Some(1), "{v}");
+    assert_eq!(v["alerts"][0]["class"], "wing", "{v}");
+    assert_eq!(v["diagnosis"], serde_json::json!([]), "{v}");
+    let at = v["alerts"][0]["telemetry_t_s"].as_f64().unwrap();
+    // The preferred model alone refuses the stream, naming the rate.
+    let alone = score(&[]);
+    assert_eq!(alone["final_state"], "Degraded", "{alone}");
+    assert!(
+        alone["diagnosis"].to_string().contains("needs it at 50 Hz"),
+        "{alone}"
+    );
+    // Live, on the telemetry clock: the same choice and the same alert.
+    let mut cfg = Config::load(&cfg_path).unwrap();
+    cfg.ingest.listen = "udpin:127.0.0.1:0".into();
+    cfg.scorer.clock = Clock::Telemetry;
+    let models = vec![
+        Arc::new(default_model().unwrap()),
+        Arc::new(damage_monitor::model::Model::load(alt.as_ref()).unwrap()),
+    ];
+    let d = Daemon::start_choosing(&cfg, models).unwrap();
+    replay_into(&tl, &d, "10");
+    let r = settle_and_stop(d);
+    assert_eq!(
+        (r.model_in_use, r.model_switches, r.ring_drops),
+        (1, 1, 0),
+        "{r:?}"
+    );
+    assert_eq!(r.alerts.len(), 1, "{r:?}");
+    assert_eq!(r.alerts[0].class.name(), "wing");
+    assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9, "{r:?}");
+}

@@ -12,24 +12,56 @@ use damage_monitor::replay;
 use super::args::{ClockArg, ReplayArgs, ScoreArgs, ServeArgs};
 use super::{check_speed, interrupt_token, stream_frames, udpout};
 
-/// The configuration (or the defaults) and the model it names (or the embedded default).
-fn load_config_and_model(config: Option<&std::path::Path>) -> Result<(Config, Model)> {
+/// The configuration (or the defaults), the model it names (or the embedded default) and its
+/// alternatives for slower streams, in its order.
+fn load_config_and_models(config: Option<&std::path::Path>) -> Result<(Config, Vec<Model>)> {
     let config = match config {
         Some(p) => Config::load(p)?,
         None => Config::default(),
     };
-    let (model, _) = model::load_configured(&config.model.path)?;
-    Ok((config, model))
+    let (first, _) = model::load_configured(&config.model.path)?;
+    let mut models = vec![first];
+    for p in &config.model.alternatives {
+        let m = model::load(Some(p))
+            .map_err(|e| {
+                anyhow::anyhow!(e).context(format!("model.alternatives: {}", p.display()))
+            })?
+            .0;
+        models.push(m);
+    }
+    Ok((config, models))
 }
 
 pub fn run_validate(a: &ServeArgs) -> Result<u8> {
-    let (config, model) = load_config_and_model(a.config.as_deref())?;
+    let (config, models) = load_config_and_models(a.config.as_deref())?;
     outln!(
         "config OK: listen {}, autopilot system {}, alert log {}",
         config.ingest.listen,
         config.ingest.autopilot_system_id,
         config.alerts.file.display()
     );
+    for (k, model) in models.iter().enumerate() {
+        if models.len() > 1 {
+            let need = config.pipeline(model)?.needed_hz();
+            outln!(
+                "model {k} ({}): for ATTITUDE at {need:.0} Hz or more{}",
+                match k {
+                    0 => config
+                        .model
+                        .path
+                        .as_ref()
+                        .map_or("embedded".to_string(), |p| p.display().to_string()),
+                    _ => config.model.alternatives[k - 1].display().to_string(),
+                },
+                if k == 0 { " (preferred)" } else { "" }
+            );
+        }
+        validate_model(model)?;
+    }
+    Ok(0)
+}
+
+fn validate_model(model: &Model) -> Result<()> {
     outln!(
         "model OK: {} Hz, {} s window, {} components ({} basis), {} trees, rule {} of {} s",
         model.sample_rate_hz,
@@ -49,11 +81,11 @@ pub fn run_validate(a: &ServeArgs) -> Result<u8> {
         ),
         None => outln!("envelope: none (the model has no out-of-envelope test)"),
     }
-    Ok(0)
+    Ok(())
 }
 
 pub fn run_serve(a: &ServeArgs) -> Result<u8> {
-    let (mut config, model) = load_config_and_model(a.config.as_deref())?;
+    let (mut config, models) = load_config_and_models(a.config.as_deref())?;
     match a.clock {
         Some(ClockArg::Wall) => config.scorer.clock = Clock::Wall,
         Some(ClockArg::Telemetry) => config.scorer.clock = Clock::Telemetry,
@@ -74,7 +106,7 @@ pub fn run_serve(a: &ServeArgs) -> Result<u8> {
     let mut last_ping = std::time::Instant::now();
     let report = daemon::run(
         &config,
-        Arc::new(model),
+        models.into_iter().map(Arc::new).collect(),
         shutdown,
         |addr| {
             use damage_monitor::link::Endpoint;
@@ -138,21 +170,18 @@ pub fn run_replay(a: &ReplayArgs) -> Result<u8> {
 }
 
 pub fn run_score(a: &ScoreArgs) -> Result<u8> {
-    let (config, model) = load_config_and_model(a.config.as_deref())?;
-    let mut model = match &a.model {
-        Some(p) => model::load(Some(p))?.0,
-        None => model,
-    };
+    let (config, mut models) = load_config_and_models(a.config.as_deref())?;
+    if let Some(p) = &a.model {
+        models[0] = model::load(Some(p))?.0;
+    }
     if let Some(r) = &a.rule {
-        model.rule = super::parse_rule("--rule", r)?;
+        models[0].rule = super::parse_rule("--rule", r)?;
     }
     let rec = replay::read_recording(&a.file, config.ingest.autopilot_system_id, &a.rates.rates())?;
     warn_if_cut(&a.file, &rec);
-    let mut r = replay::score_frames(
-        rec.frames.iter().map(|f| f.1.as_slice()),
-        Arc::new(model),
-        &config,
-    )?;
+    let models: Vec<Arc<Model>> = models.into_iter().map(Arc::new).collect();
+    let mut r =
+        replay::score_frames_choosing(rec.frames.iter().map(|f| f.1.as_slice()), &models, &config)?;
     r.truncated_tail_bytes = rec.truncated_tail_bytes;
     if a.json {
         outln!("{}", serde_json::to_string_pretty(&r)?);
@@ -166,6 +195,15 @@ pub fn run_score(a: &ScoreArgs) -> Result<u8> {
         r.telemetry_s,
         r.ticks
     );
+    if models.len() > 1 {
+        let m = &models[r.model_in_use];
+        outln!(
+            "  scored with model {} ({} Hz grid) after {} change(s) of model",
+            r.model_in_use,
+            m.sample_rate_hz,
+            r.model_switches
+        );
+    }
     for c in &r.states {
         outln!("  t={:9.3} s  {}", c.tick_t_s, c.state);
     }

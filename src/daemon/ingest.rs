@@ -4,7 +4,7 @@
 use std::time::{Duration, Instant};
 
 use super::Handoff;
-use crate::ingest::{AirDataUse, Continuity, Counters, Pipeline, Reject};
+use crate::ingest::{AirDataUse, Choice, Continuity, Counters, Reject};
 use crate::link::LinkRx;
 use crate::ring::Ring;
 use crate::shutdown::Shutdown;
@@ -22,11 +22,13 @@ pub(super) struct IngestStats {
     pub(super) connections: u64,
     pub(super) recorded: u64,
     pub(super) record_errors: u64,
+    pub(super) model_in_use: usize,
+    pub(super) model_switches: u64,
 }
 
 pub(super) fn ingest_loop(
     mut rx: LinkRx,
-    mut pipeline: Pipeline,
+    mut choice: Choice,
     mut recorder: Option<Recorder>,
     ring: &Ring<Handoff>,
     shutdown: &Shutdown,
@@ -40,8 +42,9 @@ pub(super) fn ingest_loop(
     let mut air_data = AirDataUse::default();
     while !shutdown.is_triggered() {
         let rec = &mut recorder;
+        let model = choice.chosen() as u8;
         rx.poll(
-            &mut pipeline,
+            &mut choice,
             |frame| {
                 if let Some(r) = rec.as_mut() {
                     r.record(tlog::now_us(), frame);
@@ -57,6 +60,7 @@ pub(super) fn ingest_loop(
                     t,
                     sample: *s,
                     continuity,
+                    model,
                 };
                 let restart = matches!(continuity, Continuity::Gap | Continuity::TimeJump);
                 if !ring.push(h, shutdown) && restart {
@@ -64,6 +68,18 @@ pub(super) fn ingest_loop(
                 }
             },
         );
+        if let Some(m) = choice.update() {
+            let p = choice.pipeline();
+            tracing::warn!(
+                model = m,
+                grid_hz = p.grid_hz(),
+                switches = choice.switches,
+                "The telemetry's ATTITUDE rate fits another model: scoring with it (its window fills again)"
+            );
+            // The stream restarts on the new grid.
+            carry = Some(Continuity::Gap);
+        }
+        let pipeline = choice.pipeline();
         let c = &pipeline.counters;
         if (c.gaps, c.time_jumps) != restarts {
             restarts = (c.gaps, c.time_jumps);
@@ -101,7 +117,10 @@ pub(super) fn ingest_loop(
             );
         }
     }
+    let pipeline = choice.pipeline();
     let mut stats = IngestStats {
+        model_in_use: choice.chosen(),
+        model_switches: choice.switches,
         counters: pipeline.counters,
         stale: pipeline.assembler.stale,
         too_slow: pipeline.too_slow,

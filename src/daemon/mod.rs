@@ -65,12 +65,14 @@ pub enum DaemonError {
     },
 }
 
-/// One sample handed from ingest to the scorer.
+/// One sample handed from ingest to the scorer, on the grid of the model it is for.
 #[derive(Debug, Clone, Copy)]
 struct Handoff {
     t: f64,
     sample: Sample,
     continuity: Continuity,
+    /// Index of the model (in the configuration's order) whose grid the sample is on.
+    model: u8,
 }
 
 /// Something the scorer tells the alert thread.
@@ -98,6 +100,11 @@ pub struct Report {
     pub no_commands_samples: u64,
     /// Where alpha and sideslip came from (`ingest.air_data`).
     pub air_data: crate::ingest::AirDataUse,
+    /// The model scoring at the end, by its index in the configuration's order (`model.path`,
+    /// then `model.alternatives`).
+    pub model_in_use: usize,
+    /// Times the stream's rate made the daemon change models.
+    pub model_switches: u64,
     /// Samples dropped because the ring was full.
     pub ring_drops: u64,
     /// Times ingest waited for the scorer (telemetry clock only).
@@ -186,6 +193,24 @@ impl Daemon {
     /// [`DaemonError::Config`] for a bad configuration, [`DaemonError::Io`] if the link, the
     /// alert log or the recording cannot be opened.
     pub fn start(config: &Config, model: Arc<Model>) -> Result<Daemon, DaemonError> {
+        Daemon::start_choosing(config, vec![model])
+    }
+
+    /// [`Daemon::start`] with several models in order of preference (`model.path`, then
+    /// `model.alternatives`): the daemon scores with the first whose grid the stream's
+    /// ATTITUDE rate fits ([`crate::ingest::Choice`]), the first until the rate is known, and
+    /// changes when the rate does (the window then fills again on the new grid).
+    ///
+    /// # Errors
+    /// As [`Daemon::start`]; no model, or more than 255, is a configuration error.
+    pub fn start_choosing(config: &Config, models: Vec<Arc<Model>>) -> Result<Daemon, DaemonError> {
+        if models.is_empty() || models.len() > usize::from(u8::MAX) {
+            return Err(DaemonError::Config(ConfigError::Invalid {
+                path: PathBuf::new(),
+                problems: vec![format!("{} models: 1 to 255 are taken", models.len())],
+            }));
+        }
+        let model = models[0].clone();
         let problems = config.problems();
         if !problems.is_empty() {
             return Err(DaemonError::Config(ConfigError::Invalid {
@@ -233,11 +258,14 @@ impl Daemon {
         ));
         let (etx, erx) = bounded::<Event>(1024);
 
-        let pipeline = config
-            .pipeline(&model)
+        let pipelines = models
+            .iter()
+            .map(|m| config.pipeline(m))
+            .collect::<Result<Vec<_>, _>>()
             .map_err(|e| DaemonError::Config(e.into()))?;
-        let signing_key = pipeline.signing_key();
-        let reads_commands = model.features.channels.commands();
+        let signing_key = pipelines[0].signing_key();
+        let pipeline = crate::ingest::Choice::new(pipelines);
+        let reads_commands = models.iter().any(|m| m.features.channels.commands());
         if let Some(k) = &config.ingest.signing_key_file {
             tracing::info!(key_file = %k.display(), "MAVLink 2 signing: required on the telemetry link, and every frame sent is signed");
         }
@@ -255,7 +283,7 @@ impl Daemon {
             let (ring, sd) = (ring.clone(), shutdown.clone());
             let cfg = config.scorer.clone();
             let proba = config.alerts.named_value_float;
-            let model = model.clone();
+            let models = models.clone();
             spawn("scorer", move || {
                 if let Some(c) = cfg.cpu {
                     pin(c, true);
@@ -264,8 +292,8 @@ impl Daemon {
                     realtime(p);
                 }
                 match cfg.clock {
-                    Clock::Wall => wall_loop(model, &cfg, proba, &ring, &etx, &sd),
-                    Clock::Telemetry => telemetry_loop(model, &cfg, proba, &ring, &etx, &sd),
+                    Clock::Wall => wall_loop(models, &cfg, proba, &ring, &etx, &sd),
+                    Clock::Telemetry => telemetry_loop(models, &cfg, proba, &ring, &etx, &sd),
                 }
             })?
         };
@@ -339,6 +367,8 @@ impl Daemon {
             no_commands_samples: i.no_commands,
             air_data: i.air_data,
             diagnosis: i.diagnosis,
+            model_in_use: i.model_in_use,
+            model_switches: i.model_switches,
             ring_drops: self.ring.drops(),
             ring_waits: self.ring.waits(),
             ticks: s.ticks,
@@ -367,19 +397,20 @@ impl Daemon {
     }
 }
 
-/// Run until `shutdown` is triggered, calling `ready` once the link is open and the threads
+/// Run with `models` in order of preference ([`Daemon::start_choosing`]) until `shutdown` is
+/// triggered, calling `ready` once the link is open and the threads
 /// run, and `alive` every 20 ms while running (the service's watchdog ping).
 ///
 /// # Errors
 /// As [`Daemon::start`].
 pub fn run(
     config: &Config,
-    model: Arc<Model>,
+    models: Vec<Arc<Model>>,
     shutdown: Shutdown,
     ready: impl FnOnce(SocketAddr),
     mut alive: impl FnMut(),
 ) -> Result<Report, DaemonError> {
-    let d = Daemon::start(config, model)?;
+    let d = Daemon::start_choosing(config, models)?;
     ready(d.local_addr());
     while !shutdown.is_triggered() {
         std::thread::sleep(Duration::from_millis(20));

@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 use crossbeam::channel::{Sender, TrySendError};
 
 use super::{Event, Handoff};
+use crate::ingest::Continuity;
 use crate::model::Model;
 use crate::ring::Ring;
 use crate::scorer::{Detection, MonitorState, ScorerCore, TelemetryClock, TickOutcome};
@@ -170,21 +171,64 @@ impl<'a> Book<'a> {
     }
 }
 
+/// One scorer core per model, built before the first tick; the one scoring is the model of
+/// the samples ingest hands over ([`Handoff::model`]).
+struct Cores {
+    cores: Vec<ScorerCore>,
+    current: usize,
+}
+
+impl Cores {
+    fn new(models: Vec<Arc<Model>>, max_age_s: f64) -> Cores {
+        Cores {
+            cores: models
+                .into_iter()
+                .map(|m| ScorerCore::new(m, max_age_s))
+                .collect(),
+            current: 0,
+        }
+    }
+
+    fn core(&mut self) -> &mut ScorerCore {
+        &mut self.cores[self.current]
+    }
+
+    /// Push a sample into its model's core; a sample for another model than the last makes
+    /// that core the scoring one, its window begun again (returns true then).
+    fn push(&mut self, h: &Handoff) -> bool {
+        let m = usize::from(h.model).min(self.cores.len() - 1);
+        let switched = m != self.current;
+        let continuity = if switched {
+            self.current = m;
+            Continuity::Gap
+        } else {
+            h.continuity
+        };
+        self.cores[m].push(h.t, &h.sample, continuity);
+        switched
+    }
+
+    fn period(&self) -> Duration {
+        Duration::from_secs_f64(self.cores[self.current].model().tick_period_s)
+    }
+}
+
 /// The flight clock: an absolute schedule (tick k is due at start + k periods, no drift);
-/// ticks whose time has passed entirely are counted as skipped, never run in a burst.
+/// ticks whose time has passed entirely are counted as skipped, never run in a burst. A change
+/// of model restarts the schedule on its tick period.
 pub(super) fn wall_loop(
-    model: Arc<Model>,
+    models: Vec<Arc<Model>>,
     cfg: &crate::config::ScorerConfig,
     proba: bool,
     ring: &Ring<Handoff>,
     tx: &Sender<Event>,
     shutdown: &Shutdown,
 ) -> ScorerStats {
-    let period = Duration::from_secs_f64(model.tick_period_s);
-    let mut core = ScorerCore::new(model, cfg.max_age_s);
+    let mut cores = Cores::new(models, cfg.max_age_s);
+    let mut period = cores.period();
     let mut book = Book::new(period, cfg.summary_interval_s, proba, tx, ring);
-    let period_ns = period.as_nanos().max(1) as u64;
-    let start = Instant::now();
+    let mut period_ns = period.as_nanos().max(1) as u64;
+    let mut start = Instant::now();
     let mut k: u64 = 1;
     let mut last_push: Option<Instant> = None;
     let prewarm = Duration::from_secs_f64(cfg.prewarm_us * 1e-6);
@@ -204,7 +248,7 @@ pub(super) fn wall_loop(
                     if t + pass >= due {
                         break;
                     }
-                    core.prewarm();
+                    cores.core().prewarm();
                     pass = t.elapsed();
                 }
                 // Spin the rest of the way: a sleep this short lets the core idle and lose
@@ -227,10 +271,12 @@ pub(super) fn wall_loop(
         }
         k += 1;
         let t0 = Instant::now();
+        let mut switched = false;
         while let Some(h) = ring.pop() {
-            core.push(h.t, &h.sample, h.continuity);
+            switched |= cores.push(&h);
             last_push = Some(t0);
         }
+        let core = cores.core();
         // Telemetry time now: the newest sample's time plus the wall time since it arrived.
         let now_t = match (core.last_heard_t(), last_push) {
             (Some(t), Some(p)) => t + t0.duration_since(p).as_secs_f64(),
@@ -238,7 +284,13 @@ pub(super) fn wall_loop(
         };
         let out = core.tick(now_t);
         let compute = t0.elapsed();
-        book.tick(&core, &out, compute, late);
+        book.tick(core, &out, compute, late);
+        if switched {
+            period = cores.period();
+            period_ns = period.as_nanos().max(1) as u64;
+            book.period = period;
+            (start, k) = (Instant::now(), 1);
+        }
     }
     book.stats
 }
@@ -246,17 +298,16 @@ pub(super) fn wall_loop(
 /// The telemetry clock: ticks fall on telemetry time (see [`TelemetryClock`]); ingest blocks
 /// instead of dropping, so every sample is scored whatever the replay speed.
 pub(super) fn telemetry_loop(
-    model: Arc<Model>,
+    models: Vec<Arc<Model>>,
     cfg: &crate::config::ScorerConfig,
     proba: bool,
     ring: &Ring<Handoff>,
     tx: &Sender<Event>,
     shutdown: &Shutdown,
 ) -> ScorerStats {
-    let period = Duration::from_secs_f64(model.tick_period_s);
-    let mut clock = TelemetryClock::new(model.tick_period_s);
-    let mut core = ScorerCore::new(model, cfg.max_age_s);
-    let mut book = Book::new(period, cfg.summary_interval_s, proba, tx, ring);
+    let mut cores = Cores::new(models, cfg.max_age_s);
+    let mut clock = TelemetryClock::new(cores.period().as_secs_f64());
+    let mut book = Book::new(cores.period(), cfg.summary_interval_s, proba, tx, ring);
     loop {
         let Some(h) = ring.pop() else {
             // Drain what ingest handed over before stopping.
@@ -269,8 +320,17 @@ pub(super) fn telemetry_loop(
         // Every tick goes to the book as it runs (the clock lends the core for it), so none is
         // lost however many one sample brings (a silence brings up to max_age_s of them).
         let mut since = Instant::now();
+        let m = usize::from(h.model).min(cores.cores.len() - 1);
+        let mut continuity = h.continuity;
+        if m != cores.current {
+            // The new model's ticks fall on its own period, from its window's start.
+            cores.current = m;
+            clock = TelemetryClock::new(cores.period().as_secs_f64());
+            book.period = cores.period();
+            continuity = Continuity::Gap;
+        }
         let before = clock.skipped;
-        clock.push(&mut core, h.t, &h.sample, h.continuity, |_, o, core| {
+        clock.push(cores.core(), h.t, &h.sample, continuity, |_, o, core| {
             book.tick(core, o, since.elapsed(), Duration::ZERO);
             since = Instant::now();
         });

@@ -18,7 +18,7 @@ use mavlink::{MavHeader, MavlinkVersion};
 
 use crate::config::Config;
 use crate::config::SigningKeyError;
-use crate::ingest::Counters;
+use crate::ingest::{Choice, Counters, FrameSink};
 use crate::model::Model;
 use crate::scorer::{Detection, MonitorState, ScorerCore, TelemetryClock};
 use crate::shutdown::Shutdown;
@@ -648,7 +648,12 @@ pub fn read_recording(
 /// What scoring a recording on the telemetry clock decided.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct OfflineReport {
-    /// Ingest counters.
+    /// The model that scored at the end, by its index in the order given
+    /// ([`score_frames_choosing`]; 0 for [`score_frames`]).
+    pub model_in_use: usize,
+    /// Times the stream's rate made the scoring change models.
+    pub model_switches: u64,
+    /// Ingest counters (the chosen model's pipeline's).
     pub ingest: Counters,
     /// Samples not made because a message group was stale.
     pub stale_samples: u64,
@@ -732,9 +737,35 @@ pub fn score_frames<'a>(
     model: Arc<Model>,
     config: &Config,
 ) -> Result<OfflineReport, SigningKeyError> {
-    let mut pipeline = config.pipeline(&model)?;
-    let mut clock = TelemetryClock::new(model.tick_period_s);
-    let mut core = ScorerCore::new(model, config.scorer.max_age_s);
+    score_frames_choosing(frames, &[model], config)
+}
+
+/// [`score_frames`] with several models in order of preference, chosen by the stream's
+/// ATTITUDE rate as the daemon chooses them ([`crate::daemon::Daemon::start_choosing`],
+/// [`crate::ingest::Choice`]): the report's counters and diagnosis are the chosen model's.
+///
+/// # Errors
+/// As [`score_frames`].
+///
+/// # Panics
+/// If `models` is empty.
+pub fn score_frames_choosing<'a>(
+    frames: impl IntoIterator<Item = &'a [u8]>,
+    models: &[Arc<Model>],
+    config: &Config,
+) -> Result<OfflineReport, SigningKeyError> {
+    let pipelines = models
+        .iter()
+        .map(|m| config.pipeline(m))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut choice = Choice::new(pipelines);
+    let mut cores: Vec<ScorerCore> = models
+        .iter()
+        .map(|m| ScorerCore::new(m.clone(), config.scorer.max_age_s))
+        .collect();
+    let mut current = 0;
+    let mut clock = TelemetryClock::new(models[0].tick_period_s);
+    let (mut ticks, mut skipped) = (0, 0);
     let mut report = OfflineReport::default();
     let mut last_t: Option<f64> = None;
     let on_tick = |report: &mut OfflineReport, t: f64, o: &crate::scorer::TickOutcome| {
@@ -749,24 +780,46 @@ pub fn score_frames<'a>(
         }
         report.final_state = Some(o.state);
     };
+    let mut restart = false;
     for f in frames {
-        pipeline.datagram(
+        let core = &mut cores[current];
+        choice.datagram(
             f,
             |_| {},
-            |t, s, c| {
+            |t, s, mut c| {
                 if c == crate::ingest::Continuity::Continuous
                     && let Some(l) = last_t
                 {
                     report.telemetry_s += t - l;
                 }
                 last_t = Some(t);
-                clock.push(&mut core, t, s, c, |tt, o, _| on_tick(&mut report, tt, o));
+                if std::mem::take(&mut restart) {
+                    c = crate::ingest::Continuity::Gap;
+                }
+                clock.push(core, t, s, c, |tt, o, _| on_tick(&mut report, tt, o));
             },
         );
+        if let Some(m) = choice.update() {
+            // The new model's ticks on its own period, its window from the next sample.
+            if let Some(t) = last_t {
+                clock.finish(&mut cores[current], t, |tt, o, _| {
+                    on_tick(&mut report, tt, o)
+                });
+            }
+            (ticks, skipped) = (ticks + clock.ticks, skipped + clock.skipped);
+            current = m;
+            clock = TelemetryClock::new(models[m].tick_period_s);
+            restart = true;
+        }
     }
     if let Some(t) = last_t {
-        clock.finish(&mut core, t, |tt, o, _| on_tick(&mut report, tt, o));
+        clock.finish(&mut cores[current], t, |tt, o, _| {
+            on_tick(&mut report, tt, o)
+        });
     }
+    let pipeline = choice.pipeline();
+    report.model_in_use = current;
+    report.model_switches = choice.switches;
     report.ingest = pipeline.counters;
     report.stale_samples = pipeline.assembler.stale;
     report.too_slow_samples = pipeline.too_slow;
@@ -774,8 +827,9 @@ pub fn score_frames<'a>(
     report.diagnosis = pipeline.diagnosis();
     report.health = pipeline.assembler.health;
     report.air_data = pipeline.assembler.air_data_use();
-    report.ticks = clock.ticks;
-    report.skipped_ticks = clock.skipped;
+    report.ticks = ticks + clock.ticks;
+    report.skipped_ticks = skipped + clock.skipped;
+    let core = &cores[current];
     report.outside_windows = core.outside_windows;
     report.out_of_envelope_entries = core.out_of_envelope_entries;
     Ok(report)
