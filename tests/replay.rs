@@ -736,7 +736,7 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
         Arc::new(default_model().unwrap()),
         Arc::new(damage_monitor::model::Model::load(alt.as_ref()).unwrap()),
     ];
-    let d = Daemon::start_choosing(&cfg, models).unwrap();
+    let d = Daemon::start_choosing(&cfg, models.clone()).unwrap();
     replay_into(&tl, &d, "10");
     let r = settle_and_stop(d);
     assert_eq!(
@@ -747,4 +747,13 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].class.name(), "wing");
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9, "{r:?}");
+    // And on the wall clock in real time: the schedule restarts on the chosen model's ticks.
+    cfg.scorer.clock = Clock::Wall;
+    let d = Daemon::start_choosing(&cfg, models).unwrap();
+    replay_into(&tl, &d, "1");
+    let r = settle_and_stop(d);
+    assert_eq!((r.model_in_use, r.model_switches), (1, 1), "{r:?}");
+    assert_eq!(r.alerts.len(), 1, "{r:?}");
+    assert_eq!(r.alerts[0].class.name(), "wing");
+    assert!((r.alerts[0].telemetry_t_s - at).abs() < 0.2, "{r:?}");
 }
