@@ -201,6 +201,22 @@ pub fn simulate_set_with_progress(
 ) -> Result<Vec<LabeledFlight>, SimError> {
     let n = spec.flights_per_class * DamageCase::ALL.len();
     progress.set_length(n as u64);
+    simulate_set_part(spec, 0..n, progress)
+}
+
+/// The flights `part` of the set (by index, in the set's order): the same flights
+/// [`simulate_set`] gives there, so a long set can be flown a part at a time. `progress`
+/// advances by one per flight.
+///
+/// # Errors
+/// The first [`SimError`].
+pub fn simulate_set_part(
+    spec: &SetSpec,
+    part: std::ops::Range<usize>,
+    progress: &indicatif::ProgressBar,
+) -> Result<Vec<LabeledFlight>, SimError> {
+    let n = spec.flights_per_class * DamageCase::ALL.len();
+    let part = part.start.min(n)..part.end.min(n);
     let design = latin_hypercube(n, spec.seed);
     let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0x6f6e_7365_7473_6565);
     let onsets: Vec<f64> = (0..n)
@@ -229,8 +245,7 @@ pub fn simulate_set_with_progress(
         Some(w) => design.iter().map(|d| d.at_weight(w)).collect(),
     };
     let realism = spec.realism(n);
-    (0..n)
-        .into_par_iter()
+    part.into_par_iter()
         .map(|i| {
             let class = match spec.onset {
                 Onset::Never => DamageCase::Nominal,
@@ -672,6 +687,20 @@ mod tests {
         let s = simulate_set(&r).unwrap();
         assert!(s.iter().all(|f| (5.0..=20.0).contains(&f.onset_s)));
         assert!(s.iter().any(|f| f.onset_s > 6.0));
+        // A part of the set is those flights of the whole; past the end, none.
+        let hidden = indicatif::ProgressBar::hidden();
+        assert_eq!(simulate_set_part(&r, 3..9, &hidden).unwrap(), s[3..9]);
+        assert_eq!(simulate_set_part(&r, 10..20, &hidden).unwrap(), s[10..]);
+        // Never damaged: every flight nominal, however its place in the set.
+        let mut never = r.clone();
+        never.onset = Onset::Never;
+        let n = simulate_set_part(&never, 0..6, &hidden).unwrap();
+        assert!(
+            n.iter().all(|f| f.class == DamageCase::Nominal),
+            "{:?}",
+            n.iter().map(|f| f.class).collect::<Vec<_>>()
+        );
+        assert_eq!(n[0].flight, s[0].flight, "the nominal slot flies as before");
         // In long flights, windows before the onset every 5 s, after it every 0.5 s for 3 s,
         // and the early ones.
         let plan = WindowPlan {

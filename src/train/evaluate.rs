@@ -709,13 +709,19 @@ struct FirstFire {
 }
 
 impl FirstFire {
+    /// The table of `lf`'s trace, searched as [`outcome`] searches it.
     fn of(lf: &LabeledFlight, tr: &Trace, nc: usize, probabilities: &[f32], steps: &[u32]) -> Self {
-        let (np, ns) = (probabilities.len(), steps.len());
         let limit_s = if lf.class == DamageCase::Nominal {
             f64::INFINITY
         } else {
             lf.onset_s + SEARCH_AFTER_ONSET_S
         };
+        FirstFire::until(limit_s, tr, nc, probabilities, steps)
+    }
+
+    /// The table of the ticks of `tr` up to `limit_s`.
+    fn until(limit_s: f64, tr: &Trace, nc: usize, probabilities: &[f32], steps: &[u32]) -> Self {
+        let (np, ns) = (probabilities.len(), steps.len());
         let ticks = tr
             .t_s
             .iter()
@@ -764,11 +770,74 @@ impl FirstFire {
     }
 }
 
+/// The long nominal flights of a rule's false-alarm budget, kept only as what the search needs
+/// of them: for each flight, damage class, threshold and persistence of the grid, whether the
+/// class's streak ever reaches it. Filled a part of the flights at a time
+/// ([`NominalFires::add`]), so hundreds of hours need not be held at once.
+#[derive(Debug, Clone)]
+pub struct NominalFires {
+    n_classes: usize,
+    probabilities: Vec<f32>,
+    steps: Vec<u32>,
+    /// Per flight, `[class][probability][steps]` flattened: the streak reaches it.
+    fires: Vec<Vec<bool>>,
+}
+
+impl NominalFires {
+    /// None yet, for this grid.
+    pub fn new(n_classes: usize, probabilities: &[f32], steps: &[u32]) -> NominalFires {
+        NominalFires {
+            n_classes,
+            probabilities: probabilities.to_vec(),
+            steps: steps.to_vec(),
+            fires: Vec::new(),
+        }
+    }
+
+    /// Add nominal flights' traces (every alert on them is a false alarm).
+    pub fn add(&mut self, traces: &[Trace]) {
+        let nc = self.n_classes;
+        let more: Vec<Vec<bool>> = traces
+            .par_iter()
+            .map(|tr| {
+                let ff = FirstFire::until(f64::INFINITY, tr, nc, &self.probabilities, &self.steps);
+                ff.first.iter().map(|&i| i != u32::MAX).collect()
+            })
+            .collect();
+        self.fires.extend(more);
+    }
+
+    /// Nominal flights added.
+    pub fn len(&self) -> usize {
+        self.fires.len()
+    }
+
+    /// Whether none was added.
+    pub fn is_empty(&self) -> bool {
+        self.fires.is_empty()
+    }
+
+    /// Flights on which the rule `cells` fires.
+    fn alarms(&self, cells: &[(usize, usize)]) -> usize {
+        let (np, ns) = (self.probabilities.len(), self.steps.len());
+        self.fires
+            .iter()
+            .filter(|f| {
+                cells
+                    .iter()
+                    .enumerate()
+                    .skip(1)
+                    .any(|(k, &(pi, si))| f[(k * np + pi) * ns + si])
+            })
+            .count()
+    }
+}
+
 /// Errors, detection-time sum and detections of the rule `cells` over `flights`, and false
 /// alarms over `nominal`.
 fn budget_score(
     flights: &[(&LabeledFlight, FirstFire)],
-    nominal: &[FirstFire],
+    nominal: &NominalFires,
     cells: &[(usize, usize)],
     np: usize,
     ns: usize,
@@ -789,28 +858,26 @@ fn budget_score(
             }
         }
     }
-    let alarms = nominal
-        .iter()
-        .filter(|ff| ff.fire(cells, np, ns).is_some())
-        .count();
-    (wrong, det, n, alarms)
+    (wrong, det, n, nominal.alarms(cells))
 }
 
-/// The rule of the grid with the fewest misclassified validation flights among those that
-/// give at most `budget` false alarms on the long nominal flights `nominal` (every alert there
+/// The rule of the grid of `nominal` with the fewest misclassified validation flights among
+/// those that give at most `budget` false alarms on its long nominal flights (every alert there
 /// is one); ties go to the shorter mean detection time. The rule shared by every class is
 /// searched first (ties as [`search_thresholds`]); with `per_class`, each damage class's own
 /// threshold and persistence are then searched in turn, class by class, until none improves.
 /// `None` when no rule of the grid keeps within the budget.
 pub fn search_rule_within_budget(
     validation: (&[LabeledFlight], &[Trace]),
-    nominal: (&[LabeledFlight], &[Trace]),
-    n_classes: usize,
-    probabilities: &[f32],
-    steps: &[u32],
+    nominal: &NominalFires,
     budget: usize,
     per_class: bool,
 ) -> Option<BudgetedRule> {
+    let (n_classes, probabilities, steps) = (
+        nominal.n_classes,
+        &nominal.probabilities[..],
+        &nominal.steps[..],
+    );
     let (np, ns) = (probabilities.len(), steps.len());
     if np == 0 || ns == 0 || n_classes < 2 {
         return None;
@@ -823,16 +890,10 @@ pub fn search_rule_within_budget(
         .zip(validation.1)
         .map(|(lf, tr)| (lf, table(lf, tr)))
         .collect();
-    let nominal: Vec<FirstFire> = nominal
-        .0
-        .par_iter()
-        .zip(nominal.1)
-        .map(|(lf, tr)| table(lf, tr))
-        .collect();
     let nf = flights.len().max(1) as f64;
     // (errors, mean detection) of a rule within the budget.
     let score = |cells: &[(usize, usize)]| -> Option<(usize, f64)> {
-        let (wrong, det, n, alarms) = budget_score(&flights, &nominal, cells, np, ns);
+        let (wrong, det, n, alarms) = budget_score(&flights, nominal, cells, np, ns);
         (alarms <= budget).then(|| {
             (
                 wrong,
@@ -895,7 +956,7 @@ pub fn search_rule_within_budget(
             }
         }
     }
-    let alarms = |c: &[(usize, usize)]| budget_score(&flights, &nominal, c, np, ns).3;
+    let alarms = |c: &[(usize, usize)]| nominal.alarms(c);
     let rule = to_rule(&cells);
     Some(BudgetedRule {
         rule,
@@ -1067,10 +1128,8 @@ mod tests {
                 });
             }
         }
-        let mut nominal = Vec::new();
         let mut nominal_traces = Vec::new();
         for _ in 0..4 {
-            nominal.push(flight(DamageCase::Nominal));
             let mut r = vec![[0.9, 0.05, 0.0, 0.0, 0.05, 0.0]; 200];
             for row in &mut r[100..108] {
                 *row = [0.42, 0.58, 0.0, 0.0, 0.0, 0.0];
@@ -1083,16 +1142,20 @@ mod tests {
         let (plain, _) = search_thresholds(&flights, &traces, 6, &probs, &steps);
         assert_eq!(plain, Rule::new(0.4, 2));
         let v = (&flights[..], &traces[..]);
-        let n = (&nominal[..], &nominal_traces[..]);
+        // Added in two parts, as training adds them.
+        let mut n = NominalFires::new(6, &probs, &steps);
+        n.add(&nominal_traces[..1]);
+        n.add(&nominal_traces[1..]);
+        assert_eq!(n.len(), 4);
         // One shared rule within no false alarm must rise above 0.58 and loses the rudder.
-        let shared = search_rule_within_budget(v, n, 6, &probs, &steps, 0, false).unwrap();
+        let shared = search_rule_within_budget(v, &n, 0, false).unwrap();
         assert_eq!(shared.rule, Rule::new(0.6, 2));
         assert!((shared.validation_error - 5.0 / 30.0).abs() < 1e-12);
         assert_eq!(shared.nominal_false_alarms, 0);
         assert_eq!(shared.shared, None);
         // Per class, the wing stays held above 0.58 while the rudder comes down to its 0.55,
         // and nothing is lost; a change that gains nothing is not made.
-        let own = search_rule_within_budget(v, n, 6, &probs, &steps, 0, true).unwrap();
+        let own = search_rule_within_budget(v, &n, 0, true).unwrap();
         assert_eq!(own.validation_error, 0.0);
         assert_eq!(own.nominal_false_alarms, 0);
         assert_eq!(
@@ -1118,14 +1181,13 @@ mod tests {
         );
         assert_eq!(own.shared.map(|s| s.0), Some(Rule::new(0.6, 2)));
         // A budget of four false alarms allows the lowest threshold again.
-        let loose = search_rule_within_budget(v, n, 6, &probs, &steps, 4, true).unwrap();
+        let loose = search_rule_within_budget(v, &n, 4, true).unwrap();
         assert_eq!(loose.rule, Rule::new(0.4, 2));
         assert_eq!(loose.nominal_false_alarms, 4);
         // A grid with no rule within the budget gives none.
-        assert_eq!(
-            search_rule_within_budget(v, n, 6, &[0.4], &steps, 0, true),
-            None
-        );
+        let mut low = NominalFires::new(6, &[0.4], &steps);
+        low.add(&nominal_traces);
+        assert_eq!(search_rule_within_budget(v, &low, 0, true), None);
     }
 
     #[test]

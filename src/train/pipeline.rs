@@ -121,6 +121,9 @@ pub struct RuleBudget {
 /// Length of each nominal flight of the rule's false-alarm budget, s (the soak's).
 pub const NOMINAL_FLIGHT_S: f64 = 120.0;
 
+/// Nominal flights of the rule's budget flown and scored at a time.
+pub const RULE_NOMINAL_PART: usize = 300;
+
 /// Most hours of nominal flight the rule search takes.
 pub const MAX_RULE_NOMINAL_HOURS: f64 = 1000.0;
 
@@ -642,19 +645,22 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     let mut rule_search = None;
     if let Some(b) = cfg.rule_budget {
         let spec = cfg.rule_nominal_set(b.nominal_hours);
+        let n = spec.flights_per_class * DamageCase::ALL.len();
         let pb = bar(
             cfg.progress,
             "simulating and scoring the nominal flights of the rule's false-alarm budget",
         );
-        let nominal = dataset::simulate_set_with_progress(&spec, &pb)?;
-        let hours = nominal.len() as f64 * NOMINAL_FLIGHT_S / 3600.0;
-        let nominal_traces = evaluate::traces(&model, &nominal, false);
+        pb.set_length(n as u64);
+        // A part at a time: only what the search needs of each flight is kept.
+        let mut fires = evaluate::NominalFires::new(model.n_classes(), &probs, &steps);
+        for start in (0..n).step_by(RULE_NOMINAL_PART) {
+            let part = dataset::simulate_set_part(&spec, start..start + RULE_NOMINAL_PART, &pb)?;
+            fires.add(&evaluate::traces(&model, &part, false));
+        }
+        let hours = fires.len() as f64 * NOMINAL_FLIGHT_S / 3600.0;
         let found = evaluate::search_rule_within_budget(
             (&validation, &traces),
-            (&nominal, &nominal_traces),
-            model.n_classes(),
-            &probs,
-            &steps,
+            &fires,
             b.false_alarms,
             b.per_class,
         )
