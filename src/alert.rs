@@ -23,6 +23,7 @@ pub const COMPONENT_ID: u8 = 191;
 /// ```text
 /// {"kind":"damage","time_unix_s":1765900000.12,"class":"wing","probability":0.83,"telemetry_t_s":5.15,"text":"DAMAGE wing p=0.83"}
 /// {"kind":"state","time_unix_s":1765900000.02,"state":"MONITORING","text":"DMGMON MONITORING"}
+/// {"kind":"model","time_unix_s":1765900000.40,"model":1,"grid_hz":50.0,"text":"DMGMON MODEL 1 50HZ"}
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
@@ -50,9 +51,33 @@ pub enum AlertRecord {
         /// The STATUSTEXT text sent.
         text: String,
     },
+    /// The stream's rate made the daemon score with another of its models
+    /// (`model.alternatives`); its window fills again.
+    Model {
+        /// Wall-clock time, seconds since the Unix epoch.
+        time_unix_s: f64,
+        /// The model's index in the configuration's order (0: `model.path`).
+        model: usize,
+        /// Its grid rate, Hz.
+        grid_hz: f64,
+        /// The STATUSTEXT text sent.
+        text: String,
+    },
 }
 
 impl AlertRecord {
+    /// The line of a change to model `model` (grid `grid_hz`) at `time_unix_s`.
+    pub fn model(model: usize, grid_hz: f64, time_unix_s: f64) -> AlertRecord {
+        let mut text = format!("DMGMON MODEL {model} {grid_hz:.0}HZ");
+        text.truncate(50);
+        AlertRecord::Model {
+            time_unix_s,
+            model,
+            grid_hz,
+            text,
+        }
+    }
+
     /// The line of a damage alert at `time_unix_s`.
     pub fn damage(d: &Detection, time_unix_s: f64) -> AlertRecord {
         AlertRecord::Damage {
@@ -76,7 +101,9 @@ impl AlertRecord {
     /// The STATUSTEXT text the line records.
     pub fn text(&self) -> &str {
         match self {
-            AlertRecord::Damage { text, .. } | AlertRecord::State { text, .. } => text,
+            AlertRecord::Damage { text, .. }
+            | AlertRecord::State { text, .. }
+            | AlertRecord::Model { text, .. } => text,
         }
     }
 }
@@ -480,8 +507,11 @@ mod tests {
             telemetry_t_s: 17.25,
         };
         log.append(&AlertRecord::damage(&d, 3.0)).unwrap();
+        log.append(&AlertRecord::model(1, 50.0, 4.0)).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
-        assert_eq!(text.lines().count(), 3);
+        assert_eq!(text.lines().count(), 4);
+        let v: serde_json::Value = serde_json::from_str(text.lines().nth(3).unwrap()).unwrap();
+        assert_eq!((v["kind"].as_str(), v["model"].as_u64()), (Some("model"), Some(1)));
         let v: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
         assert_eq!(v["kind"], "state");
         assert_eq!(v["state"], "MONITORING");
@@ -490,9 +520,11 @@ mod tests {
         assert_eq!(back[0], AlertRecord::state(MonitorState::Monitoring, 0.0));
         assert_eq!(back[2], AlertRecord::damage(&d, 3.0));
         assert_eq!(back[2].text(), "DAMAGE rudder p=0.62");
+        assert_eq!(back[3], AlertRecord::model(1, 50.0, 4.0));
+        assert_eq!(back[3].text(), "DMGMON MODEL 1 50HZ");
         let torn = format!("{text}{{\"kind\":\"dam");
         let last = read_log(&torn).last().unwrap();
-        assert_eq!(last.unwrap_err().0, 4);
+        assert_eq!(last.unwrap_err().0, 5);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -747,6 +747,19 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].class.name(), "wing");
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9, "{r:?}");
+    // The change is a line of the alert log (and a WARNING STATUSTEXT), before the alert.
+    let text = std::fs::read_to_string(dir.join("a.jsonl")).unwrap();
+    let log: Vec<_> = damage_monitor::alert::read_log(&text)
+        .map(Result::unwrap)
+        .collect();
+    let at_model = log.iter().position(|l| {
+        matches!(l, damage_monitor::alert::AlertRecord::Model { model: 1, grid_hz, .. } if *grid_hz == 50.0)
+    });
+    let at_damage = log
+        .iter()
+        .position(|l| matches!(l, damage_monitor::alert::AlertRecord::Damage { .. }));
+    assert!(at_model.is_some() && at_model < at_damage, "{text}");
+    assert_eq!(log[at_model.unwrap()].text(), "DMGMON MODEL 1 50HZ");
     // And on the wall clock in real time: the schedule restarts on the chosen model's ticks.
     cfg.scorer.clock = Clock::Wall;
     let d = Daemon::start_choosing(&cfg, models).unwrap();

@@ -94,6 +94,19 @@ pub(super) fn alert_loop(
                     latched = None;
                 }
             }
+            Ok(Event::Model(m, grid_hz)) => {
+                let rec = AlertRecord::model(m, grid_hz, unix_now());
+                if log.append(&rec).is_err() {
+                    stats.log_errors += 1;
+                }
+                tracing::warn!(
+                    model = m,
+                    grid_hz,
+                    "Scoring with another model: the stream's rate fits it"
+                );
+                link.send(&framer.statustext(MavSeverity::MAV_SEVERITY_WARNING, rec.text()));
+                stats.statustext_sent += 1;
+            }
             Ok(Event::Proba(t, p, ratio)) => {
                 buf.clear();
                 let ms = (t * 1000.0).round().clamp(0.0, u32::MAX as f64) as u32;

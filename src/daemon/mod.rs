@@ -83,6 +83,8 @@ enum Event {
     /// Class probabilities of one scored window (telemetry time of its last sample) and its
     /// envelope ratio.
     Proba(f64, [f32; MAX_CLASSES], Option<f32>),
+    /// The scorer went over to this model (index, grid rate in Hz).
+    Model(usize, f64),
 }
 
 /// What the daemon did, returned when it stops.

@@ -286,6 +286,10 @@ pub(super) fn wall_loop(
         let compute = t0.elapsed();
         book.tick(core, &out, compute, late);
         if switched {
+            book.send(Event::Model(
+                cores.current,
+                cores.core().model().sample_rate_hz,
+            ));
             period = cores.period();
             period_ns = period.as_nanos().max(1) as u64;
             book.period = period;
@@ -328,6 +332,7 @@ pub(super) fn telemetry_loop(
             clock = TelemetryClock::new(cores.period().as_secs_f64());
             book.period = cores.period();
             continuity = Continuity::Gap;
+            book.send(Event::Model(m, cores.core().model().sample_rate_hz));
         }
         let before = clock.skipped;
         clock.push(cores.core(), h.t, &h.sample, continuity, |_, o, core| {
