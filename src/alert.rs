@@ -511,7 +511,10 @@ mod tests {
         let text = std::fs::read_to_string(&p).unwrap();
         assert_eq!(text.lines().count(), 4);
         let v: serde_json::Value = serde_json::from_str(text.lines().nth(3).unwrap()).unwrap();
-        assert_eq!((v["kind"].as_str(), v["model"].as_u64()), (Some("model"), Some(1)));
+        assert_eq!(
+            (v["kind"].as_str(), v["model"].as_u64()),
+            (Some("model"), Some(1))
+        );
         let v: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
         assert_eq!(v["kind"], "state");
         assert_eq!(v["state"], "MONITORING");

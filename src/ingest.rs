@@ -1056,7 +1056,8 @@ impl FrameSink for Pipeline {
     }
 }
 
-/// ATTITUDE intervals measured before a [`Choice`] is made on their median.
+/// ATTITUDE intervals measured before a [`Choice`] is made on their median, and ATTITUDE
+/// messages a better fit must stay the best before the choice changes to it.
 pub const CHOICE_MIN_INTERVALS: usize = 8;
 
 /// Several pipelines over the same link, one per model in order of preference, each onto its
@@ -1069,6 +1070,8 @@ pub const CHOICE_MIN_INTERVALS: usize = 8;
 pub struct Choice {
     pipelines: Vec<Pipeline>,
     chosen: usize,
+    /// Another pipeline found to fit better, and the ATTITUDE count when it was first found.
+    candidate: Option<(usize, u64)>,
     /// Times the choice changed.
     pub switches: u64,
 }
@@ -1083,6 +1086,7 @@ impl Choice {
         Choice {
             pipelines,
             chosen: 0,
+            candidate: None,
             switches: 0,
         }
     }
@@ -1103,14 +1107,30 @@ impl Choice {
     }
 
     /// Choose again from the rates measured so far; returns the new choice when it changed.
+    /// A better fit is taken once it has stayed the best for [`CHOICE_MIN_INTERVALS`] more
+    /// ATTITUDE messages, so a rate at a model's limit does not change models at every message.
     pub fn update(&mut self) -> Option<usize> {
         let best = self
             .pipelines
             .iter()
-            .position(|p| p.attitude_fits() == Some(true))?;
-        if best == self.chosen {
+            .position(|p| p.attitude_fits() == Some(true));
+        let Some(best) = best.filter(|&b| b != self.chosen) else {
+            self.candidate = None;
             return None;
+        };
+        let seen = self.pipelines[0].assembler.health.count[0];
+        match self.candidate {
+            Some((c, since)) if c == best => {
+                if seen.saturating_sub(since) < CHOICE_MIN_INTERVALS as u64 {
+                    return None;
+                }
+            }
+            _ => {
+                self.candidate = Some((best, seen));
+                return None;
+            }
         }
+        self.candidate = None;
         self.chosen = best;
         self.switches += 1;
         Some(best)
@@ -2586,9 +2606,10 @@ mod tests {
                 after.extend(got);
             }
         }
-        assert_eq!(changes, vec![(CHOICE_MIN_INTERVALS, 1)]);
+        // Measured over 8 intervals, then held for 8 more messages.
+        assert_eq!(changes, vec![(2 * CHOICE_MIN_INTERVALS, 1)]);
         assert_eq!(choice.pipeline().grid_hz(), 10.0);
-        assert!(after.len() >= 25, "{after:?}");
+        assert!(after.len() >= 20, "{after:?}");
         assert!(
             after
                 .iter()
@@ -2605,6 +2626,15 @@ mod tests {
         }
         assert_eq!(back.map(|b| b.1), Some(0));
         assert_eq!(choice.switches, 2);
+        // At the first model's limit (ATTITUDE 0.049 s and 0.051 s apart in turn, the median
+        // across it at every other message) the choice does not change.
+        let mut edge = Choice::new(pipelines());
+        let mut t = 60.0;
+        for k in 0..60 {
+            t += if k % 2 == 1 { 0.049 } else { 0.051 };
+            let (_, change) = send(&mut edge, t);
+            assert_eq!(change, None, "message {k}");
+        }
         // Too slow for both (3 Hz): the choice stays, and the chosen pipeline refuses it.
         let mut slow = Choice::new(pipelines());
         for k in 0..30 {

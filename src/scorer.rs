@@ -253,6 +253,18 @@ impl ScorerCore {
         self.latched
     }
 
+    /// Take over another core's latched alert (or its absence, `None`), and the state that
+    /// goes with it: when the monitor goes over to this core's model, a damage already
+    /// reported stays latched and an old one of this core's is forgotten.
+    pub fn take_latch(&mut self, latched: Option<Detection>) {
+        self.latched = latched;
+        self.state = if self.latched.is_some() {
+            MonitorState::Alert
+        } else {
+            MonitorState::WarmingUp
+        };
+    }
+
     /// Telemetry time of the newest sample.
     pub fn last_sample_t(&self) -> Option<f64> {
         self.last_sample_t

@@ -97,6 +97,11 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
             pipeline::MAX_RULE_NOMINAL_HOURS
         )));
     }
+    if hours > 0.0 && a.rule.is_some() {
+        bail!(UsageError(
+            "--rule gives the rule; --rule-nominal-hours searches it: give one".into()
+        ));
+    }
     if hours == 0.0 && (a.rule_per_class || a.rule_false_alarms > 0) {
         bail!(UsageError(
             "--rule-per-class and --rule-false-alarms need --rule-nominal-hours".into()
@@ -169,7 +174,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     if let Some(dir) = &a.report {
         fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         report::training_figures(dir, &out)?;
-        report::evaluation_figures(dir, &model, &test, &traces)?;
+        report::evaluation_figures(dir, &model, &test, &traces, evaluate::SEARCH_AFTER_ONSET_S)?;
         write_json(&dir.join("metrics.json"), &metrics)?;
         write_json(&dir.join("validation-grid.json"), &out.grid)?;
         let cmd = format!(
@@ -274,7 +279,7 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     let nc = model.n_classes();
     let metrics = evaluate::metrics_within(&model.rule, &flights, &traces, nc, a.horizon_s);
     write_json(&a.out.join("metrics.json"), &metrics)?;
-    report::evaluation_figures(&a.out, &model, &flights, &traces)?;
+    report::evaluation_figures(&a.out, &model, &flights, &traces, a.horizon_s)?;
     let cmd: Vec<String> = std::env::args().skip(1).collect();
     let md = report::report_md(
         &model,

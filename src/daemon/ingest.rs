@@ -76,8 +76,12 @@ pub(super) fn ingest_loop(
                 switches = choice.switches,
                 "The telemetry's ATTITUDE rate fits another model: scoring with it (its window fills again)"
             );
-            // The stream restarts on the new grid.
-            carry = Some(Continuity::Gap);
+            // The logs count on from the new pipeline's counters (the scorer restarts the
+            // window on the new grid).
+            let c = &p.counters;
+            restarts = (c.gaps, c.time_jumps);
+            rejects = RejectLog::from(c);
+            unusable.0 = p.assembler.stale + p.too_slow + p.no_commands;
         }
         let pipeline = choice.pipeline();
         let c = &pipeline.counters;
@@ -107,7 +111,7 @@ pub(super) fn ingest_loop(
                 .1
                 .is_none_or(|t| t.elapsed() >= Duration::from_secs(60))
         {
-            let since = stale - unusable.0;
+            let since = stale.saturating_sub(unusable.0);
             unusable = (stale, Some(Instant::now()));
             tracing::warn!(
                 total = stale,
@@ -150,6 +154,15 @@ struct RejectLog {
 }
 
 impl RejectLog {
+    /// A log that counts on from these counters.
+    fn from(c: &Counters) -> RejectLog {
+        let mut r = RejectLog::default();
+        for (k, (_, now)) in c.rejects().enumerate() {
+            r.last[k] = now;
+        }
+        r
+    }
+
     fn note(&mut self, c: &Counters) {
         for (k, (kind, now)) in c.rejects().enumerate() {
             if now == self.last[k] {
@@ -159,7 +172,7 @@ impl RejectLog {
             if due {
                 tracing::warn!(
                     total = now,
-                    since_last_report = now - self.last[k],
+                    since_last_report = now.saturating_sub(self.last[k]),
                     "Rejected telemetry: {}",
                     kind.describe()
                 );

@@ -90,7 +90,8 @@ enum Event {
 /// What the daemon did, returned when it stops.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct Report {
-    /// Ingest counters.
+    /// Ingest counters (with `model.alternatives`, those of the chosen model's pipeline, as
+    /// are the stale, too-slow and no-commands counts and the diagnosis).
     pub ingest: Counters,
     /// Samples made stale by a missing message group.
     pub stale_samples: u64,

@@ -87,14 +87,29 @@ impl<'a> Book<'a> {
         }
     }
 
-    /// Account for one tick and pass on what it decided.
-    fn tick(&mut self, core: &ScorerCore, out: &TickOutcome, compute: Duration, late: Duration) {
+    /// Account for one tick of `core` and pass on what it decided; `others` are the window
+    /// counters of the other models' cores ([`Cores::others`]), added to its own.
+    fn tick(
+        &mut self,
+        core: &ScorerCore,
+        others: [u64; 4],
+        out: &TickOutcome,
+        compute: Duration,
+        late: Duration,
+    ) {
         let st = &mut self.stats;
         st.ticks += 1;
-        st.windows_scored = core.windows_scored;
-        st.lagged_windows = core.lagged_windows;
-        st.outside_windows = core.outside_windows;
-        st.out_of_envelope_entries = core.out_of_envelope_entries;
+        let now = [
+            core.windows_scored,
+            core.lagged_windows,
+            core.outside_windows,
+            core.out_of_envelope_entries,
+        ];
+        let total = |k: usize| others[k] + now[k];
+        st.windows_scored = total(0);
+        st.lagged_windows = total(1);
+        st.outside_windows = total(2);
+        st.out_of_envelope_entries = total(3);
         st.catch_up_ticks += u64::from(out.scored[1].is_some());
         let cu = compute.as_secs_f64() * 1e6;
         let lu = late.as_secs_f64() * 1e6;
@@ -176,6 +191,8 @@ impl<'a> Book<'a> {
 struct Cores {
     cores: Vec<ScorerCore>,
     current: usize,
+    /// After a change of model, the new core's window begins again at its next grid sample.
+    restart: bool,
 }
 
 impl Cores {
@@ -186,6 +203,7 @@ impl Cores {
                 .map(|m| ScorerCore::new(m, max_age_s))
                 .collect(),
             current: 0,
+            restart: false,
         }
     }
 
@@ -193,19 +211,67 @@ impl Cores {
         &mut self.cores[self.current]
     }
 
-    /// Push a sample into its model's core; a sample for another model than the last makes
-    /// that core the scoring one, its window begun again (returns true then).
-    fn push(&mut self, h: &Handoff) -> bool {
-        let m = usize::from(h.model).min(self.cores.len() - 1);
-        let switched = m != self.current;
-        let continuity = if switched {
-            self.current = m;
-            Continuity::Gap
-        } else {
-            h.continuity
-        };
-        self.cores[m].push(h.t, &h.sample, continuity);
-        switched
+    /// The model a sample is for.
+    fn model_of(&self, h: &Handoff) -> usize {
+        usize::from(h.model).min(self.cores.len() - 1)
+    }
+
+    /// Go over to model `m`: its core takes the current one's latched alert and state, and
+    /// its window begins again. Returns the new state when the model changed.
+    fn switch_to(&mut self, m: usize) -> Option<MonitorState> {
+        if m == self.current {
+            return None;
+        }
+        let latched = self.cores[self.current].latched();
+        let to = &mut self.cores[m];
+        to.take_latch(latched);
+        self.current = m;
+        self.restart = true;
+        Some(to.state())
+    }
+
+    /// The continuity to push a sample with: the first grid sample after a change of model
+    /// restarts the window (a break or a time jump already does; an unusable or dropped
+    /// sample passes on as it is and the restart waits).
+    fn continuity(&mut self, h: &Handoff) -> Continuity {
+        if !self.restart {
+            return h.continuity;
+        }
+        match h.continuity {
+            Continuity::Continuous => {
+                self.restart = false;
+                Continuity::Gap
+            }
+            c @ (Continuity::Gap | Continuity::TimeJump) => {
+                self.restart = false;
+                c
+            }
+            c => c,
+        }
+    }
+
+    /// Push a sample into the current core.
+    fn push(&mut self, h: &Handoff) {
+        let c = self.continuity(h);
+        self.cores[self.current].push(h.t, &h.sample, c);
+    }
+
+    /// Windows scored, lagged and outside the envelope, and out-of-envelope entries, over
+    /// every model's core but the current one.
+    fn others(&self) -> [u64; 4] {
+        let mut t = [0; 4];
+        for (_, c) in self
+            .cores
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| *i != self.current)
+        {
+            t[0] += c.windows_scored;
+            t[1] += c.lagged_windows;
+            t[2] += c.outside_windows;
+            t[3] += c.out_of_envelope_entries;
+        }
+        t
     }
 
     fn period(&self) -> Duration {
@@ -273,9 +339,23 @@ pub(super) fn wall_loop(
         let t0 = Instant::now();
         let mut switched = false;
         while let Some(h) = ring.pop() {
-            switched |= cores.push(&h);
+            let m = cores.model_of(&h);
+            if m != cores.current {
+                // The old model's windows first, as far as its samples went.
+                let others = cores.others();
+                let core = cores.core();
+                let out = core.tick(core.last_heard_t().unwrap_or(0.0));
+                book.tick(core, others, &out, t0.elapsed(), late);
+                if let Some(state) = cores.switch_to(m) {
+                    book.send(Event::Model(m, cores.core().model().sample_rate_hz));
+                    book.send(Event::State(state));
+                }
+                switched = true;
+            }
+            cores.push(&h);
             last_push = Some(t0);
         }
+        let others = cores.others();
         let core = cores.core();
         // Telemetry time now: the newest sample's time plus the wall time since it arrived.
         let now_t = match (core.last_heard_t(), last_push) {
@@ -284,12 +364,8 @@ pub(super) fn wall_loop(
         };
         let out = core.tick(now_t);
         let compute = t0.elapsed();
-        book.tick(core, &out, compute, late);
+        book.tick(core, others, &out, compute, late);
         if switched {
-            book.send(Event::Model(
-                cores.current,
-                cores.core().model().sample_rate_hz,
-            ));
             period = cores.period();
             period_ns = period.as_nanos().max(1) as u64;
             book.period = period;
@@ -324,22 +400,95 @@ pub(super) fn telemetry_loop(
         // Every tick goes to the book as it runs (the clock lends the core for it), so none is
         // lost however many one sample brings (a silence brings up to max_age_s of them).
         let mut since = Instant::now();
-        let m = usize::from(h.model).min(cores.cores.len() - 1);
-        let mut continuity = h.continuity;
+        let m = cores.model_of(&h);
         if m != cores.current {
-            // The new model's ticks fall on its own period, from its window's start.
-            cores.current = m;
+            // The old model's last windows first, then the new model's ticks on its own
+            // period from its window's start.
+            let others = cores.others();
+            if let Some(t) = cores.core().last_sample_t() {
+                let before = clock.skipped;
+                clock.finish(cores.core(), t, |_, o, core| {
+                    book.tick(core, others, o, since.elapsed(), Duration::ZERO);
+                    since = Instant::now();
+                });
+                book.stats.skipped += clock.skipped - before;
+            }
+            if let Some(state) = cores.switch_to(m) {
+                book.send(Event::Model(m, cores.core().model().sample_rate_hz));
+                book.send(Event::State(state));
+            }
             clock = TelemetryClock::new(cores.period().as_secs_f64());
             book.period = cores.period();
-            continuity = Continuity::Gap;
-            book.send(Event::Model(m, cores.core().model().sample_rate_hz));
         }
+        let continuity = cores.continuity(&h);
+        let others = cores.others();
         let before = clock.skipped;
         clock.push(cores.core(), h.t, &h.sample, continuity, |_, o, core| {
-            book.tick(core, o, since.elapsed(), Duration::ZERO);
+            book.tick(core, others, o, since.elapsed(), Duration::ZERO);
             since = Instant::now();
         });
         book.stats.skipped += clock.skipped - before;
     }
     book.stats
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::telemetry::{DamageCase, N_CHANNELS};
+
+    #[test]
+    fn a_change_of_model_keeps_a_reported_alert_and_restarts_the_window() {
+        let m = Arc::new(crate::model::anytime_model().unwrap());
+        let mut cores = Cores::new(vec![m.clone(), m], 0.5);
+        let d = Detection {
+            class: DamageCase::Wing,
+            probability: 0.9,
+            telemetry_t_s: 5.0,
+        };
+        cores.cores[0].take_latch(Some(d));
+        assert_eq!(cores.switch_to(0), None);
+        // The new core takes the alert: ALERT, the same detection.
+        assert_eq!(cores.switch_to(1), Some(MonitorState::Alert));
+        assert_eq!(cores.cores[1].latched(), Some(d));
+        // Its window restarts at the first grid sample, past unusable ones.
+        let h = |continuity| Handoff {
+            t: 1.0,
+            sample: [0.0; N_CHANNELS],
+            continuity,
+            model: 1,
+        };
+        assert_eq!(cores.model_of(&h(Continuity::Continuous)), 1);
+        assert_eq!(
+            cores.continuity(&h(Continuity::Unusable)),
+            Continuity::Unusable
+        );
+        assert_eq!(
+            cores.continuity(&h(Continuity::Continuous)),
+            Continuity::Gap
+        );
+        assert_eq!(
+            cores.continuity(&h(Continuity::Continuous)),
+            Continuity::Continuous
+        );
+        // A time jump stays one (it releases the latch in the core).
+        cores.cores[1].take_latch(None);
+        assert_eq!(cores.switch_to(0), Some(MonitorState::WarmingUp));
+        assert_eq!(
+            cores.cores[0].latched(),
+            None,
+            "core 0's old alert is forgotten"
+        );
+        assert_eq!(
+            cores.continuity(&h(Continuity::TimeJump)),
+            Continuity::TimeJump
+        );
+        assert_eq!(
+            cores.continuity(&h(Continuity::Continuous)),
+            Continuity::Continuous
+        );
+        // The others' counters: every core but the current one.
+        cores.cores[1].windows_scored = 7;
+        assert_eq!(cores.others(), [7, 0, 0, 0]);
+    }
 }

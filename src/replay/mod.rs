@@ -793,8 +793,13 @@ pub fn score_frames_choosing<'a>(
                     report.telemetry_s += t - l;
                 }
                 last_t = Some(t);
-                if std::mem::take(&mut restart) {
-                    c = crate::ingest::Continuity::Gap;
+                // After a change of model the first grid sample restarts the window (a break
+                // or a time jump already does; the restart waits past unusable samples).
+                use crate::ingest::Continuity as C;
+                match c {
+                    C::Continuous if std::mem::take(&mut restart) => c = C::Gap,
+                    C::Gap | C::TimeJump => restart = false,
+                    _ => {}
                 }
                 clock.push(core, t, s, c, |tt, o, _| on_tick(&mut report, tt, o));
             },
@@ -807,6 +812,17 @@ pub fn score_frames_choosing<'a>(
                 });
             }
             (ticks, skipped) = (ticks + clock.ticks, skipped + clock.skipped);
+            // The new model's core takes the latched alert (or its absence) with its state.
+            let latched = cores[current].latched();
+            cores[m].take_latch(latched);
+            let state = cores[m].state();
+            if report.final_state != Some(state) {
+                report.states.push(StateChange {
+                    tick_t_s: last_t.unwrap_or(0.0),
+                    state,
+                });
+                report.final_state = Some(state);
+            }
             current = m;
             clock = TelemetryClock::new(models[m].tick_period_s);
             restart = true;
@@ -829,9 +845,8 @@ pub fn score_frames_choosing<'a>(
     report.air_data = pipeline.assembler.air_data_use();
     report.ticks = ticks + clock.ticks;
     report.skipped_ticks = skipped + clock.skipped;
-    let core = &cores[current];
-    report.outside_windows = core.outside_windows;
-    report.out_of_envelope_entries = core.out_of_envelope_entries;
+    report.outside_windows = cores.iter().map(|c| c.outside_windows).sum();
+    report.out_of_envelope_entries = cores.iter().map(|c| c.out_of_envelope_entries).sum();
     Ok(report)
 }
 

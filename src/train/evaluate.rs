@@ -926,11 +926,19 @@ pub fn search_rule_within_budget(
         }
     }
     let (shared_score, shared_cells) = best?;
+    // The damage classes' most common cell is the shared rule (the first on a tie), and each
+    // class that differs from it is held to its own.
     let to_rule = |cells: &[(usize, usize)]| {
-        let (p0, s0) = cells[1.min(cells.len() - 1)];
+        let damage = &cells[1.min(cells.len() - 1)..];
+        let count = |c: &(usize, usize)| damage.iter().filter(|d| *d == c).count();
+        let (p0, s0) =
+            damage.iter().fold(
+                damage[0],
+                |best, c| if count(c) > count(&best) { *c } else { best },
+            );
         let mut r = Rule::new(probabilities[p0], steps[s0]);
-        if cells.iter().skip(1).any(|&c| c != (p0, s0)) {
-            for (k, &(pi, si)) in cells.iter().enumerate().skip(1) {
+        for (k, &(pi, si)) in cells.iter().enumerate().skip(1) {
+            if (pi, si) != (p0, s0) {
                 r = r.with_class(k, probabilities[pi], steps[si]);
             }
         }
@@ -1179,6 +1187,8 @@ mod tests {
                 steps: 2
             }
         );
+        // The classes' common value is the shared rule; only the rudder is its own.
+        assert_eq!(own.rule.spec(), "0.6:2,rudder=0.4:2");
         assert_eq!(own.shared.map(|s| s.0), Some(Rule::new(0.6, 2)));
         // A budget of four false alarms allows the lowest threshold again.
         let loose = search_rule_within_budget(v, &n, 4, true).unwrap();

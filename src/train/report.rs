@@ -7,7 +7,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::dataset::LabeledFlight;
-use super::evaluate::{FALSE_ALARM, Metrics, Trace, outcome};
+use super::evaluate::{FALSE_ALARM, Metrics, Trace, outcome_within};
 use super::pipeline::TrainOutput;
 use crate::model::Model;
 use crate::plot::{self, PlotError, Series, class_color};
@@ -178,6 +178,7 @@ pub fn evaluation_figures(
     model: &Model,
     flights: &[LabeledFlight],
     traces: &[Trace],
+    horizon_s: f64,
 ) -> Result<(), PlotError> {
     let nc = model.n_classes();
     for class in DamageCase::ALL {
@@ -216,7 +217,7 @@ pub fn evaluation_figures(
             .zip(traces)
             .filter(|(f, _)| f.class == class)
             .filter_map(|(f, t)| {
-                let o = outcome(&model.rule, f, t, nc);
+                let o = outcome_within(&model.rule, f, t, nc, horizon_s);
                 (o.predicted == class && !o.false_alarm)
                     .then(|| o.alert_s.map(|a| a - f.onset_s))
                     .flatten()
