@@ -115,6 +115,22 @@ pub struct ScoredWindow {
     pub flagged: bool,
 }
 
+/// How the first grid sample at `t` after a change of model restarts the window: a time jump
+/// when it is more than [`SWITCH_TIME_JUMP_S`] before what the old model's core last heard (a
+/// new flight whose jump only the new model's pipeline saw, which releases a latched alert),
+/// else a break.
+pub fn switch_restart(heard_before: Option<f64>, t: f64) -> Continuity {
+    if heard_before.is_some_and(|b| t < b - SWITCH_TIME_JUMP_S) {
+        Continuity::TimeJump
+    } else {
+        Continuity::Gap
+    }
+}
+
+/// How far before the old model's last telemetry the new model's first sample may fall and
+/// still be the same stream, s (its grid trails the newest ATTITUDE by a few periods).
+pub const SWITCH_TIME_JUMP_S: f64 = 1.0;
+
 /// Windows a tick may still score after the scorer fell behind the telemetry (a stall of the
 /// scorer thread, or telemetry that arrives in bunches): each is one tick period of telemetry
 /// time. Older ones are dropped, counted in [`ScorerCore::lagged_windows`], and the rule's

@@ -81,6 +81,14 @@ impl<'a> Book<'a> {
         }
     }
 
+    /// The state a change of model leaves the monitor in, passed on when it differs.
+    fn state(&mut self, state: MonitorState) {
+        if self.stats.state != Some(state) {
+            self.send(Event::State(state));
+        }
+        self.stats.state = Some(state);
+    }
+
     fn send(&mut self, e: Event) {
         if let Err(TrySendError::Full(_)) = self.tx.try_send(e) {
             self.stats.event_drops += 1;
@@ -193,6 +201,8 @@ struct Cores {
     current: usize,
     /// After a change of model, the new core's window begins again at its next grid sample.
     restart: bool,
+    /// Telemetry time last heard by the core scoring before the change.
+    heard_before: Option<f64>,
 }
 
 impl Cores {
@@ -204,6 +214,7 @@ impl Cores {
                 .collect(),
             current: 0,
             restart: false,
+            heard_before: None,
         }
     }
 
@@ -223,6 +234,7 @@ impl Cores {
             return None;
         }
         let latched = self.cores[self.current].latched();
+        self.heard_before = self.cores[self.current].last_heard_t();
         let to = &mut self.cores[m];
         to.take_latch(latched);
         self.current = m;
@@ -240,7 +252,7 @@ impl Cores {
         match h.continuity {
             Continuity::Continuous => {
                 self.restart = false;
-                Continuity::Gap
+                crate::scorer::switch_restart(self.heard_before, h.t)
             }
             c @ (Continuity::Gap | Continuity::TimeJump) => {
                 self.restart = false;
@@ -341,14 +353,21 @@ pub(super) fn wall_loop(
         while let Some(h) = ring.pop() {
             let m = cores.model_of(&h);
             if m != cores.current {
-                // The old model's windows first, as far as its samples went.
+                // The old model's windows first, every one its samples completed (a tick
+                // scores two at most).
                 let others = cores.others();
                 let core = cores.core();
-                let out = core.tick(core.last_heard_t().unwrap_or(0.0));
-                book.tick(core, others, &out, t0.elapsed(), late);
+                let at = core.last_heard_t().unwrap_or(0.0);
+                for _ in 0..=crate::scorer::MAX_PENDING_WINDOWS.div_ceil(2) {
+                    let out = core.tick(at);
+                    book.tick(core, others, &out, t0.elapsed(), late);
+                    if core.pending_windows() == 0 {
+                        break;
+                    }
+                }
                 if let Some(state) = cores.switch_to(m) {
                     book.send(Event::Model(m, cores.core().model().sample_rate_hz));
-                    book.send(Event::State(state));
+                    book.state(state);
                 }
                 switched = true;
             }
@@ -415,7 +434,7 @@ pub(super) fn telemetry_loop(
             }
             if let Some(state) = cores.switch_to(m) {
                 book.send(Event::Model(m, cores.core().model().sample_rate_hz));
-                book.send(Event::State(state));
+                book.state(state);
             }
             clock = TelemetryClock::new(cores.period().as_secs_f64());
             book.period = cores.period();
@@ -487,6 +506,12 @@ mod tests {
             cores.continuity(&h(Continuity::Continuous)),
             Continuity::Continuous
         );
+        // A first sample well before what the old core last heard is a new flight: a time
+        // jump, which releases the latch; a few grid periods behind it is the same stream.
+        use crate::scorer::switch_restart;
+        assert_eq!(switch_restart(Some(100.0), 2.0), Continuity::TimeJump);
+        assert_eq!(switch_restart(Some(100.0), 99.6), Continuity::Gap);
+        assert_eq!(switch_restart(None, 2.0), Continuity::Gap);
         // The others' counters: every core but the current one.
         cores.cores[1].windows_scored = 7;
         assert_eq!(cores.others(), [7, 0, 0, 0]);

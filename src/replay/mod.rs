@@ -781,6 +781,7 @@ pub fn score_frames_choosing<'a>(
         report.final_state = Some(o.state);
     };
     let mut restart = false;
+    let mut heard_before: Option<f64> = None;
     for f in frames {
         let core = &mut cores[current];
         choice.datagram(
@@ -797,7 +798,9 @@ pub fn score_frames_choosing<'a>(
                 // or a time jump already does; the restart waits past unusable samples).
                 use crate::ingest::Continuity as C;
                 match c {
-                    C::Continuous if std::mem::take(&mut restart) => c = C::Gap,
+                    C::Continuous if std::mem::take(&mut restart) => {
+                        c = crate::scorer::switch_restart(heard_before, t)
+                    }
                     C::Gap | C::TimeJump => restart = false,
                     _ => {}
                 }
@@ -805,12 +808,14 @@ pub fn score_frames_choosing<'a>(
             },
         );
         if let Some(m) = choice.update() {
-            // The new model's ticks on its own period, its window from the next sample.
-            if let Some(t) = last_t {
+            // The old model's last windows, as far as its samples went, then the new model's
+            // ticks on its own period, its window from the next sample (as the daemon does).
+            if let Some(t) = cores[current].last_sample_t() {
                 clock.finish(&mut cores[current], t, |tt, o, _| {
                     on_tick(&mut report, tt, o)
                 });
             }
+            heard_before = cores[current].last_heard_t();
             (ticks, skipped) = (ticks + clock.ticks, skipped + clock.skipped);
             // The new model's core takes the latched alert (or its absence) with its state.
             let latched = cores[current].latched();
