@@ -731,12 +731,18 @@ impl Pipeline {
     /// (`ingest.max_interpolated_periods` grid periods, with [`RATE_TOLERANCE`]); `None` before
     /// [`CHOICE_MIN_INTERVALS`] intervals are measured.
     pub fn attitude_fits(&self) -> Option<bool> {
-        let slowest_s = self.max_interpolated_periods * self.resampler.period_s * RATE_TOLERANCE;
+        let slowest_s = self.slowest_attitude_interval_s();
         let h = &self.assembler.health;
         if h.n_intervals[0] < CHOICE_MIN_INTERVALS {
             return None;
         }
         h.interval_s(0).map(|dt| dt <= slowest_s)
+    }
+
+    /// The longest median ATTITUDE interval the grid takes, s: `ingest.max_interpolated_periods`
+    /// grid periods, with [`RATE_TOLERANCE`] (infinite when no limit is set).
+    fn slowest_attitude_interval_s(&self) -> f64 {
+        self.max_interpolated_periods * self.resampler.period_s * RATE_TOLERANCE
     }
 
     /// The grid rate, Hz.
@@ -789,6 +795,7 @@ impl Pipeline {
         // one read holds (a TCP reader that fell behind gets dozens). The sample counters are
         // kept apart while the splitter holds the frame counters, and added after.
         let mut values = Counters::default();
+        let slowest_s = self.slowest_attitude_interval_s();
         let asm = &mut self.assembler;
         let rs = &mut self.resampler;
         let signing = self.signing.as_ref();
@@ -796,7 +803,6 @@ impl Pipeline {
         let too_slow = &mut self.too_slow;
         let no_commands = &mut self.no_commands;
         let require_commands = self.require_commands;
-        let slowest_s = self.max_interpolated_periods * rs.period_s * RATE_TOLERANCE;
         let used = split(
             d,
             stream,

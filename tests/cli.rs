@@ -545,6 +545,25 @@ fn train_refuses_a_tick_rate_that_does_not_divide_the_window() {
     assert!(!out.exists());
 }
 
+/// A forest that may split nodes of no sample at all is refused by name, before any flight is
+/// simulated, with exit 64.
+#[test]
+#[cfg(feature = "train")]
+fn train_refuses_a_minimum_node_size_of_zero() {
+    let dir = Dir::new("train-node");
+    let out = dir.join("m.bin");
+    let o = run(&[
+        "train",
+        "--min-node-size",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--min-node-size"), "{}", stderr(&o));
+    assert!(!out.exists());
+}
+
 /// `score` on a .tlog cut off mid-record (issue 16): read up to the cut, with the warning
 /// `replay` gives on stderr and the bytes left over in its JSON.
 #[test]

@@ -409,6 +409,10 @@ pub struct TrainArgs {
     /// Trees.
     #[arg(long, default_value_t = 200)]
     pub trees: usize,
+    /// Do not split a node of at most this many bootstrap samples (1: grow every tree until
+    /// its leaves are pure, as the paper; larger: a smaller forest, smoother probabilities)
+    #[arg(long, default_value_t = 1)]
+    pub min_node_size: usize,
     /// Train on the paper's 0.5 s window grid only (default: also windows 0.1-0.4 s after onset).
     #[arg(long)]
     pub paper_windows: bool,

@@ -40,6 +40,10 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
         dataset::Labeling::Honest
     };
     cfg.n_trees = a.trees;
+    if a.min_node_size == 0 {
+        bail!(UsageError("--min-node-size must be at least 1".into()));
+    }
+    cfg.min_node_size = a.min_node_size;
     if a.paper_windows {
         cfg.early_windows_s.clear();
     }
@@ -155,6 +159,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
         .rule_search
         .as_ref()
         .map(|(found, hours)| report::CardRuleSearch::of(found, *hours));
+    card.min_node_size = cfg.min_node_size;
     write_json(&card_path, &card)?;
     outln!(
         "wrote {} and {} ({} components, {} trees, {} nodes, OOB error {:.4})",

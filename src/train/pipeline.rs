@@ -72,6 +72,9 @@ pub struct TrainConfig {
     pub cpve_threshold: f64,
     /// Trees (paper: 200).
     pub n_trees: usize,
+    /// Nodes with at most this many bootstrap samples are not split (paper: 1, grown until
+    /// pure); a larger value gives a smaller forest with smoother class probabilities.
+    pub min_node_size: usize,
     /// Dryden turbulence in every set (off in the paper's protocol).
     pub turbulence: crate::sim::Intensity,
     /// Sensor noise in every set (off in the paper's protocol).
@@ -155,6 +158,7 @@ impl TrainConfig {
             labeling: Labeling::Honest,
             cpve_threshold: 0.99,
             n_trees: 200,
+            min_node_size: 1,
             turbulence: crate::sim::Intensity::None,
             sensor_noise: false,
             noise_scale: 1.0,
@@ -558,7 +562,7 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     let params = ForestParams {
         n_trees: cfg.n_trees,
         mtry: None,
-        min_node_size: 1,
+        min_node_size: cfg.min_node_size,
         seed: forest_seed,
     };
     let fitres = fit(&scores, w.n, t, &w.y, DamageCase::ALL.len(), &params)?;

@@ -41,6 +41,9 @@ pub struct Card<'a> {
     pub n_trees: usize,
     /// Forest nodes.
     pub n_nodes: usize,
+    /// The forest's minimum node size to split, when larger than 1 (grown until pure).
+    #[serde(skip_serializing_if = "is_one")]
+    pub min_node_size: usize,
     /// The learned rule (shared by every class).
     pub rule: crate::model::rule::Rule,
     /// The classes held to a threshold and persistence of their own, by name.
@@ -58,6 +61,10 @@ pub struct Card<'a> {
     /// The out-of-envelope test's limits and persistence (models with one).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub envelope: Option<CardEnvelope>,
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 /// The rule search within a false-alarm budget, as the card shows it.
@@ -116,6 +123,7 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         basis_precision: model.projection.precision_name(),
         n_trees: model.forest.n_trees(),
         n_nodes: model.forest.n_nodes(),
+        min_node_size: 1,
         rule: model.rule,
         rule_classes: model.rule.named_classes(),
         rule_search: None,
