@@ -65,8 +65,10 @@ pub enum Clock {
 #[derive(Debug, Clone, PartialEq, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
-    /// Model file; empty or absent: the flight model embedded in the binary
-    /// (`models/gtm-bank45-anytime.bin`, trained for damage at any time in the flight).
+    /// Model file; empty or absent: the model embedded in the binary
+    /// (`models/gtm-bank45-anytime.bin`, trained for damage at any time in the paper's
+    /// open-loop turn). Under an autopilot, `models/gtm-flight.bin` (closed loop, with the
+    /// autopilot's commands).
     pub path: Option<PathBuf>,
     /// Further model files for slower streams, in order of preference after `path`: the
     /// daemon scores with the first model whose grid the stream's ATTITUDE rate fits

@@ -1,5 +1,5 @@
 //! `damage-monitor demo`: the main job on embedded defaults. The daemon runs in-process on a
-//! loopback UDP port with the embedded flight model; one simulated 8 s flight per class is
+//! loopback UDP port with the embedded default model; one simulated 8 s flight per class is
 //! streamed to it as an autopilot would (MAVLink 2 at 200 Hz, damage at 5 s); the daemon's
 //! STATUSTEXT alerts are printed as they arrive on the autopilot's socket; the report is the
 //! table of class, alert and detection time after onset on the wall clock.
@@ -108,7 +108,7 @@ pub fn run(
     let daemon = Daemon::start(&cfg, model.clone())?;
     let to = daemon.local_addr();
     say(format!(
-        "daemon listening on udpin:{to} with the embedded flight model gtm-bank45-anytime ({} components, {} trees, alert when {} of {} s)",
+        "daemon listening on udpin:{to} with the embedded default model gtm-bank45-anytime ({} components, {} trees, alert when {} of {} s)",
         model.projection.n_components(),
         model.forest.n_trees(),
         model.rule,

@@ -545,23 +545,55 @@ fn train_refuses_a_tick_rate_that_does_not_divide_the_window() {
     assert!(!out.exists());
 }
 
-/// A forest that may split nodes of no sample at all is refused by name, before any flight is
-/// simulated, with exit 64.
+/// Bad forest and rule-search options are refused by name, before any flight is simulated,
+/// with exit 64: a forest that may split nodes of no sample, a rule grid outside (0, 0.9], a
+/// still-air share without the nominal hours it shares, or of sets with no MIL-F-8785C W20.
 #[test]
 #[cfg(feature = "train")]
-fn train_refuses_a_minimum_node_size_of_zero() {
+fn train_refuses_bad_forest_and_rule_search_options_by_name() {
     let dir = Dir::new("train-node");
     let out = dir.join("m.bin");
-    let o = run(&[
-        "train",
-        "--min-node-size",
-        "0",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
-    assert!(stderr(&o).contains("--min-node-size"), "{}", stderr(&o));
-    assert!(!out.exists());
+    let out_s = out.to_str().unwrap();
+    for (args, named) in [
+        (vec!["--min-node-size", "0"], "--min-node-size"),
+        (vec!["--rule-grid-from", "0.95"], "--rule-grid-from"),
+        (vec!["--rule-grid-from", "0"], "--rule-grid-from"),
+        (
+            vec!["--rule-nominal-still-share", "0.5"],
+            "need --rule-nominal-hours",
+        ),
+        (
+            vec![
+                "--rule-nominal-hours",
+                "1",
+                "--rule-nominal-still-share",
+                "1",
+            ],
+            "--rule-nominal-still-share",
+        ),
+        (
+            vec![
+                "--rule-nominal-hours",
+                "1",
+                "--rule-nominal-still-share",
+                "0.5",
+                "--turbulence",
+                "nasa-light",
+            ],
+            "needs a MIL-F-8785C W20",
+        ),
+        (
+            vec!["--mix-w20-kt", "0:20", "--mix-still-share", "1"],
+            "still-air share",
+        ),
+    ] {
+        let mut all = vec!["train", "--out", out_s];
+        all.extend(&args);
+        let o = run(&all);
+        assert_eq!(o.status.code(), Some(64), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(named), "{args:?}: {}", stderr(&o));
+        assert!(!out.exists());
+    }
 }
 
 /// `score` on a .tlog cut off mid-record (issue 16): read up to the cut, with the warning

@@ -260,6 +260,7 @@ fn a_rule_searched_within_a_false_alarm_budget_keeps_to_it() {
         nominal_hours: 0.2,
         false_alarms: 0,
         per_class: true,
+        still_share: 0.0,
     });
     let out = pipeline::train(&cfg).unwrap();
     let (found, hours) = out.rule_search.clone().unwrap();
@@ -267,7 +268,7 @@ fn a_rule_searched_within_a_false_alarm_budget_keeps_to_it() {
     assert_eq!(out.model.rule, found.rule);
     assert_eq!(found.nominal_false_alarms, 0);
     // The nominal flights: all nominal, 120 s, on a seed none of the sets uses.
-    let spec = cfg.rule_nominal_set(0.2);
+    let spec = cfg.rule_nominal_set(&cfg.rule_budget.unwrap()).unwrap();
     assert!(!cfg.seeds().contains(&spec.seed));
     let nominal = dataset::simulate_set(&spec).unwrap();
     assert_eq!(nominal.len(), 6);

@@ -40,7 +40,7 @@ pub enum Command {
     Validate(ServeArgs),
     /// Train a model with the paper's protocol and write it with its model card (.json beside it).
     #[cfg(feature = "train")]
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Evaluate a model tick by tick on a fresh test set: report.md, metrics.json and figures.
     #[cfg(feature = "train")]
     Evaluate(EvaluateArgs),
@@ -129,6 +129,10 @@ pub struct SetRealismArgs {
     /// --turbulence; below 0.5 kt: still air).
     #[arg(long)]
     pub mix_w20_kt: Option<String>,
+    /// With --mix-w20-kt, fly this share of the flights in still air, e.g. 0.25 (the rest draw
+    /// W20 in the range).
+    #[arg(long, requires = "mix_w20_kt", default_value_t = 0.0)]
+    pub mix_still_share: f64,
     /// Draw each flight's sensor-noise scale uniformly in A:B, e.g. 0:2 (overrides
     /// --sensor-noise and --noise-scale).
     #[arg(long)]
@@ -486,6 +490,14 @@ pub struct TrainArgs {
     /// too (the model file is then format version 7).
     #[arg(long)]
     pub rule_per_class: bool,
+    /// With --rule-nominal-hours, fly this share of those nominal flights in still air (the
+    /// rest in the sets' W20), e.g. 0.5.
+    #[arg(long, default_value_t = 0.0)]
+    pub rule_nominal_still_share: f64,
+    /// The lowest probability threshold the rule search tries, in 0.025 steps up to 0.900
+    /// (the paper's grid starts at 0.400; below it a class may fire without leading).
+    #[arg(long, default_value_t = 0.4)]
+    pub rule_grid_from: f32,
     /// Precision of the stored PCA basis: f32, or f16 (rounded before the forest is grown; the
     /// tick then streams half the bytes, with the same scores on every CPU).
     #[arg(long, default_value = "f32", value_parser = ["f32", "f16"])]

@@ -106,16 +106,33 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
             "--rule gives the rule; --rule-nominal-hours searches it: give one".into()
         ));
     }
-    if hours == 0.0 && (a.rule_per_class || a.rule_false_alarms > 0) {
+    if hours == 0.0
+        && (a.rule_per_class || a.rule_false_alarms > 0 || a.rule_nominal_still_share > 0.0)
+    {
         bail!(UsageError(
-            "--rule-per-class and --rule-false-alarms need --rule-nominal-hours".into()
+            "--rule-per-class, --rule-false-alarms and --rule-nominal-still-share need --rule-nominal-hours".into()
         ));
     }
+    if !(a.rule_nominal_still_share.is_finite() && (0.0..1.0).contains(&a.rule_nominal_still_share))
+    {
+        bail!(UsageError(format!(
+            "--rule-nominal-still-share {} must be at least 0 and below 1",
+            a.rule_nominal_still_share
+        )));
+    }
+    if !(a.rule_grid_from.is_finite() && (0.05..=0.9).contains(&a.rule_grid_from)) {
+        bail!(UsageError(format!(
+            "--rule-grid-from {} must be in [0.05, 0.9]",
+            a.rule_grid_from
+        )));
+    }
+    cfg.rule_grid_from = a.rule_grid_from;
     if hours > 0.0 {
         cfg.rule_budget = Some(pipeline::RuleBudget {
             nominal_hours: hours,
             false_alarms: a.rule_false_alarms,
             per_class: a.rule_per_class,
+            still_share: a.rule_nominal_still_share,
         });
     }
     let ticks = a
@@ -160,6 +177,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
         .as_ref()
         .map(|(found, hours)| report::CardRuleSearch::of(found, *hours));
     card.min_node_size = cfg.min_node_size;
+    card.rule_grid_from = cfg.rule_grid_from;
     write_json(&card_path, &card)?;
     outln!(
         "wrote {} and {} ({} components, {} trees, {} nodes, OOB error {:.4})",
@@ -378,6 +396,7 @@ impl super::args::SetRealismArgs {
             w20_kt: range("--mix-w20-kt", &self.mix_w20_kt, "0:30")?,
             noise_scale: range("--mix-noise", &self.mix_noise, "0:2")?,
             latency_ms: range("--mix-latency-ms", &self.mix_latency_ms, "0:50")?,
+            still_share: self.mix_still_share,
         };
         let p = mix.problems();
         if !p.is_empty() {

@@ -66,6 +66,10 @@ pub struct Mix {
     pub noise_scale: Option<(f64, f64)>,
     /// Companion link latency, ms (with a companion link).
     pub latency_ms: Option<(f64, f64)>,
+    /// With `w20_kt`, the share of flights flown in still air (0: none beyond W20's own draws
+    /// below 0.5 kt); the rest draw W20 uniformly in the range. Still air is where an autopilot
+    /// moves the rudder least, so a set that counts false alarms needs its share of it.
+    pub still_share: f64,
 }
 
 impl Mix {
@@ -84,6 +88,14 @@ impl Mix {
         check("W20 (kt)", self.w20_kt, sim::turbulence::W20_MAX_KT);
         check("noise scale", self.noise_scale, 5.0);
         check("latency (ms)", self.latency_ms, 500.0);
+        if !(self.still_share.is_finite() && (0.0..1.0).contains(&self.still_share)) {
+            out.push(format!(
+                "still-air share {} must be at least 0 and below 1",
+                self.still_share
+            ));
+        } else if self.still_share > 0.0 && self.w20_kt.is_none() {
+            out.push("a still-air share needs a W20 range".into());
+        }
         out
     }
 }
@@ -136,11 +148,22 @@ impl SetSpec {
         (0..n)
             .map(|_| {
                 // Three draws per flight whatever is mixed, so one range does not move the others.
+                // W20's first: a still-air share takes the bottom of it and the rest spreads over
+                // the range (with no share, the plain uniform draw).
+                let share = m.still_share;
+                let x = rng.random::<f64>();
+                let w20 = m.w20_kt.map(|(a, b)| {
+                    if x < share {
+                        0.0
+                    } else {
+                        a + (b - a) * (x - share) / (1.0 - share)
+                    }
+                });
                 let mut u = |r: Option<(f64, f64)>| {
                     let x = rng.random::<f64>();
                     r.map(|(a, b)| a + (b - a) * x)
                 };
-                let (w20, noise, latency) = (u(m.w20_kt), u(m.noise_scale), u(m.latency_ms));
+                let (noise, latency) = (u(m.noise_scale), u(m.latency_ms));
                 let mut r = fixed;
                 if let Some(w) = w20 {
                     r.turbulence = if w < 0.5 {
@@ -557,6 +580,7 @@ mod tests {
             w20_kt: Some((0.0, 30.0)),
             noise_scale: Some((0.0, 2.0)),
             latency_ms: Some((0.0, 50.0)),
+            still_share: 0.0,
         });
         let r = spec.realism(12);
         assert_eq!(r, spec.realism(12));
@@ -599,6 +623,50 @@ mod tests {
             ..Mix::default()
         });
         assert!(simulate_set(&bad).unwrap_err().to_string().contains("W20"));
+    }
+
+    /// A still-air share flies about that share of the flights in still air and spreads the
+    /// rest over the W20 range; the other draws (the noise) stay what they were without it.
+    #[test]
+    fn a_still_air_share_flies_its_share_in_still_air_and_moves_no_other_draw() {
+        let mut spec = SetSpec::paper(13, 100, 50.0);
+        spec.mix = Some(Mix {
+            w20_kt: Some((10.0, 20.0)),
+            noise_scale: Some((0.0, 2.0)),
+            ..Mix::default()
+        });
+        let plain = spec.realism(600);
+        assert!(plain.iter().all(|r| r.turbulence != Intensity::None));
+        spec.mix.as_mut().unwrap().still_share = 0.25;
+        let shared = spec.realism(600);
+        let still = shared
+            .iter()
+            .filter(|r| r.turbulence == Intensity::None)
+            .count();
+        assert!((120..=180).contains(&still), "{still} of 600 in still air");
+        for (a, b) in plain.iter().zip(&shared) {
+            assert_eq!(a.noise_scale, b.noise_scale);
+            if let Intensity::MilSpec(dkt) = b.turbulence {
+                assert!((100..=200).contains(&dkt), "{dkt}");
+            }
+        }
+        spec.mix.as_mut().unwrap().still_share = 1.0;
+        assert!(
+            simulate_set(&spec)
+                .unwrap_err()
+                .to_string()
+                .contains("still-air share")
+        );
+        spec.mix = Some(Mix {
+            still_share: 0.5,
+            ..Mix::default()
+        });
+        assert!(
+            simulate_set(&spec)
+                .unwrap_err()
+                .to_string()
+                .contains("W20 range")
+        );
     }
 
     /// A set received with the servo outputs (for a model that reads the commands) starts each

@@ -626,8 +626,19 @@ pub struct GridPoint {
 
 /// The paper's grid: probability 0.400..0.900 step 0.025, persistence 2..12 ticks.
 pub fn paper_grid() -> (Vec<f32>, Vec<u32>) {
+    rule_grid(PAPER_GRID_FROM)
+}
+
+/// The lowest probability threshold of the paper's grid.
+pub const PAPER_GRID_FROM: f32 = 0.4;
+
+/// The paper's grid widened (or narrowed) to start at probability `from`: `from`, `from +
+/// 0.025`, ... up to 0.900, persistence 2..12 ticks. Below 0.400 a class's probability need not
+/// be the largest to fire; the rule still alerts the class that leads among those firing.
+pub fn rule_grid(from: f32) -> (Vec<f32>, Vec<u32>) {
+    let n = ((0.9 - from) / 0.025 + 1e-3).floor().max(0.0) as usize;
     (
-        (0..=20).map(|k| 0.4 + 0.025 * k as f32).collect(),
+        (0..=n).map(|k| from + 0.025 * k as f32).collect(),
         (2..=12).collect(),
     )
 }
@@ -1068,6 +1079,22 @@ mod tests {
                 .contains("alerts searched up to 4 s after the onset"),
             "{m}"
         );
+    }
+
+    /// The widened grid keeps the paper's step and end, and the paper's grid is itself.
+    #[test]
+    fn the_rule_grid_starts_where_it_is_asked_and_ends_at_the_papers_end() {
+        let (p, s) = paper_grid();
+        assert_eq!(
+            (p.len(), p[0], s),
+            (21, 0.4, (2..=12).collect::<Vec<u32>>())
+        );
+        assert!((p[20] - 0.9).abs() < 1e-6);
+        let (w, _) = rule_grid(0.25);
+        assert_eq!(w.len(), 27);
+        assert_eq!(w[0], 0.25);
+        assert!((w[26] - 0.9).abs() < 1e-6 && (w[6] - 0.4).abs() < 1e-6);
+        assert_eq!(rule_grid(0.9).0.len(), 1);
     }
 
     #[test]

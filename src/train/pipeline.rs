@@ -105,6 +105,9 @@ pub struct TrainConfig {
     /// The rule search's false-alarm budget on long nominal flights of the sets' realism
     /// ([`RuleBudget`]); `None` (the paper's protocol): the validation flights only.
     pub rule_budget: Option<RuleBudget>,
+    /// The lowest probability threshold the rule search tries (paper:
+    /// [`evaluate::PAPER_GRID_FROM`], 0.400), in 0.025 steps up to 0.900.
+    pub rule_grid_from: f32,
 }
 
 /// The rule search's false-alarm budget: the rule must give at most `false_alarms` on
@@ -119,6 +122,11 @@ pub struct RuleBudget {
     pub false_alarms: usize,
     /// Search each damage class's own threshold and persistence too.
     pub per_class: bool,
+    /// Fly this share of the nominal flights in still air (0: the sets' realism as it is),
+    /// the rest in the sets' W20 (their mixed range, or their fixed MIL-F-8785C level). A W20
+    /// drawn uniformly from 0 kt is still air in a few flights only, and still air is where an
+    /// autopilot moves the rudder least.
+    pub still_share: f64,
 }
 
 /// Length of each nominal flight of the rule's false-alarm budget, s (the soak's).
@@ -171,19 +179,37 @@ impl TrainConfig {
             pca: PcaRoute::Auto,
             envelope: None,
             rule_budget: None,
+            rule_grid_from: evaluate::PAPER_GRID_FROM,
         }
     }
 
     /// The nominal flights of the rule's false-alarm budget: [`NOMINAL_FLIGHT_S`] each, enough
     /// for the hours asked (a whole number per class slot of the set), never damaged, on a seed
     /// of their own (the master seed's fifth stream).
-    pub fn rule_nominal_set(&self, nominal_hours: f64) -> SetSpec {
-        let flights = (nominal_hours * 3600.0 / NOMINAL_FLIGHT_S).ceil().max(1.0) as usize;
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] for a still-air share of sets with no MIL-F-8785C W20.
+    pub fn rule_nominal_set(&self, b: &RuleBudget) -> Result<SetSpec, TrainError> {
+        let flights = (b.nominal_hours * 3600.0 / NOMINAL_FLIGHT_S)
+            .ceil()
+            .max(1.0) as usize;
         let mut s = self.set(0, flights.div_ceil(DamageCase::ALL.len()));
         s.seed = self.seed.wrapping_mul(1_000_003).wrapping_add(5);
         s.onset = dataset::Onset::Never;
         s.duration_s = NOMINAL_FLIGHT_S;
-        s
+        if b.still_share > 0.0 {
+            let mut m = s.mix.unwrap_or_default();
+            m.w20_kt = m.w20_kt.or(self.turbulence.w20_kt().map(|w| (w, w)));
+            if m.w20_kt.is_none() {
+                return Err(TrainError::Config(format!(
+                    "a still-air share of the rule's nominal flights needs a MIL-F-8785C W20 (a mixed range or a fixed level), not {}",
+                    self.turbulence.name()
+                )));
+            }
+            m.still_share = b.still_share;
+            s.mix = Some(m);
+        }
+        Ok(s)
     }
 
     /// Seeds of the training, validation and test sets and of the forest: distinct streams
@@ -223,6 +249,9 @@ impl TrainConfig {
             parts.push("closed loop".to_string());
         }
         parts.push(match m.w20_kt {
+            Some((a, b)) if m.still_share > 0.0 => {
+                format!("W20 {a}:{b} kt, {} % still", m.still_share * 100.0)
+            }
             Some((a, b)) => format!("W20 {a}:{b} kt"),
             None => self.turbulence.name(),
         });
@@ -396,6 +425,10 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
         return Err(TrainError::Config(
             "at least one flight per class is needed".into(),
         ));
+    }
+    // The rule's nominal set is flown last: a problem with it is found first.
+    if let Some(b) = &cfg.rule_budget {
+        cfg.rule_nominal_set(b)?;
     }
     if !(cfg.pre_onset_step_s.is_finite() && cfg.pre_onset_step_s >= 0.1) {
         return Err(TrainError::Config(format!(
@@ -643,12 +676,12 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     let validation =
         dataset::simulate_set_with_progress(&cfg.set(1, cfg.validation_flights_per_class), &pb)?;
     let traces = evaluate::traces(&model, &validation, false);
-    let (probs, steps) = evaluate::paper_grid();
+    let (probs, steps) = evaluate::rule_grid(cfg.rule_grid_from);
     let (mut rule, grid) =
         evaluate::search_thresholds(&validation, &traces, model.n_classes(), &probs, &steps);
     let mut rule_search = None;
     if let Some(b) = cfg.rule_budget {
-        let spec = cfg.rule_nominal_set(b.nominal_hours);
+        let spec = cfg.rule_nominal_set(&b)?;
         let n = spec.flights_per_class * DamageCase::ALL.len();
         let pb = bar(
             cfg.progress,

@@ -49,6 +49,9 @@ pub struct Card<'a> {
     /// The classes held to a threshold and persistence of their own, by name.
     #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub rule_classes: std::collections::BTreeMap<String, crate::model::rule::ClassRule>,
+    /// The lowest probability threshold the rule search tried, when not the paper's 0.400.
+    #[serde(skip_serializing_if = "is_paper_grid")]
+    pub rule_grid_from: f32,
     /// How the rule was searched within a false-alarm budget on nominal flights, when it was.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rule_search: Option<CardRuleSearch>,
@@ -61,6 +64,10 @@ pub struct Card<'a> {
     /// The out-of-envelope test's limits and persistence (models with one).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub envelope: Option<CardEnvelope>,
+}
+
+fn is_paper_grid(p: &f32) -> bool {
+    *p == crate::train::evaluate::PAPER_GRID_FROM
 }
 
 fn is_one(n: &usize) -> bool {
@@ -126,6 +133,7 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         min_node_size: 1,
         rule: model.rule,
         rule_classes: model.rule.named_classes(),
+        rule_grid_from: crate::train::evaluate::PAPER_GRID_FROM,
         rule_search: None,
         classes: &model.classes,
         provenance: &model.provenance,
