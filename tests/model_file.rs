@@ -123,6 +123,84 @@ fn evaluating_the_anytime_model_on_its_test_seed_reproduces_the_card() {
     reproduce_card("gtm-bank45-anytime");
 }
 
+/// The flight model's card, reproduced as a user would: `evaluate` on the card's test seed
+/// with the test set of its training command (closed loop, W20 drawn in 0-20 kt, 1x sensor
+/// noise, every message at 50 Hz through the daemon's ingest, the autopilot's commands).
+/// Every figure of the card's evaluation but the tick's compute time must come back.
+#[test]
+#[cfg(feature = "train")]
+fn evaluating_the_flight_model_on_its_test_seed_reproduces_the_card() {
+    use crate::util::{Dir, run, stderr};
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shipped("gtm-flight.json")).unwrap())
+            .unwrap();
+    let p = &card["provenance"];
+    assert_eq!(
+        p["turbulence"].as_str().unwrap(),
+        "closed loop, W20 0:20 kt, noise 1x, with commands, ATTITUDE 50 Hz"
+    );
+    let dir = Dir::new("flight-card");
+    let (seed, flights) = (
+        p["test_seed"].as_u64().unwrap().to_string(),
+        p["test_flights_per_class"].as_u64().unwrap().to_string(),
+    );
+    let onsets = format!(
+        "{}:{}",
+        p["onset_min_s"].as_f64().unwrap(),
+        p["onset_max_s"].as_f64().unwrap()
+    );
+    let duration = p["duration_s"].as_f64().unwrap().to_string();
+    let model = shipped("gtm-flight.bin");
+    let o = run(&[
+        "evaluate",
+        "--model",
+        model.to_str().unwrap(),
+        "--scenario",
+        "closed-loop",
+        "--seed",
+        &seed,
+        "--flights-per-class",
+        &flights,
+        "--duration-s",
+        &duration,
+        "--onset-range-s",
+        &onsets,
+        "--mix-w20-kt",
+        "0:20",
+        "--sensor-noise",
+        "--attitude-hz",
+        "50",
+        "--out",
+        dir.join("ev").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("ev").join("metrics.json")).unwrap(),
+    )
+    .unwrap();
+    let ev = &card["evaluation"];
+    for key in [
+        "flights",
+        "classes",
+        "confusion",
+        "accuracy",
+        "false_negatives",
+        "false_alarms",
+        "detection_time_s",
+        "thresholds",
+        "out_of_envelope",
+        "by_segment",
+    ] {
+        assert_eq!(m[key], ev[key], "{key}");
+    }
+    // The summary stored inside the model says the same.
+    let model = Model::load(&model).unwrap();
+    assert_eq!(
+        model.evaluation.as_ref().unwrap().accuracy,
+        ev["accuracy"].as_f64().unwrap()
+    );
+}
+
 #[test]
 fn bad_model_files_are_refused_with_the_reason() {
     let (bytes, _) = load_shipped();

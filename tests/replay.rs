@@ -770,3 +770,90 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     assert_eq!(r.alerts[0].class.name(), "wing");
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 0.2, "{r:?}");
 }
+
+/// Issue 16's end: the shipped flight model (`models/gtm-flight.bin`) monitors a closed-loop
+/// flight in MIL light turbulence with sensor noise sent the PX4 way (no AOA_SSA: air data
+/// derived with WIND_COV) and the ArduPilot way with AOA_SSA left out (derived with WIND), at
+/// 50 Hz. The wing, stabilizer and tail losses of seed 5 are alerted with their class within
+/// 2 s of the onset; the elevator and rudder losses, which it detects in 39 and 0 of 100 such
+/// flights (docs/validation.md), raise no wrong class; the nominal flight raises nothing; `serve` on the
+/// telemetry clock makes `score`'s decision.
+#[test]
+#[cfg(feature = "sim")]
+fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
+    let dir = Dir::new("flight-px4");
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-flight.bin");
+    for class in [
+        "wing",
+        "stabilizer",
+        "tail",
+        "elevator",
+        "rudder",
+        "nominal",
+    ] {
+        for (autopilot, extra) in [("px4", None), ("ardupilot", Some("--air-data-hz"))] {
+            let tl = dir.join(&format!("{class}-{autopilot}.tlog"));
+            let mut args = vec![
+                "sim",
+                "--scenario",
+                "closed-loop",
+                "--damage",
+                class,
+                "--seed",
+                "5",
+                "--duration-s",
+                "40",
+                "--onset-s",
+                "20",
+                "--attitude-hz",
+                "50",
+                "--turbulence",
+                "light",
+                "--sensor-noise",
+                "--autopilot",
+                autopilot,
+                "--tlog",
+                tl.to_str().unwrap(),
+            ];
+            if let Some(flag) = extra {
+                args.extend([flag, "0"]);
+            }
+            let o = run(&args);
+            assert!(o.status.success(), "{}", stderr(&o));
+            let o = run(&["score", tl.to_str().unwrap(), "--model", model, "--json"]);
+            assert!(o.status.success(), "{}", stderr(&o));
+            let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+            let what = format!("{class} {autopilot}: {v}");
+            assert_eq!(v["air_data"]["source"], "derived", "{what}");
+            assert_eq!(v["diagnosis"], serde_json::json!([]), "{what}");
+            assert_eq!(v["no_commands_samples"], 0, "{what}");
+            let alerts = v["alerts"].as_array().unwrap();
+            match class {
+                "wing" | "stabilizer" | "tail" => {
+                    assert_eq!(alerts.len(), 1, "{what}");
+                    assert_eq!(alerts[0]["class"], class, "{what}");
+                    let at = alerts[0]["telemetry_t_s"].as_f64().unwrap();
+                    assert!(at > 20.0 && at <= 22.0, "{what}");
+                }
+                "nominal" => assert!(alerts.is_empty(), "{what}"),
+                _ => assert!(alerts.iter().all(|a| a["class"] == class), "{what}"),
+            }
+            if (class, autopilot) == ("wing", "px4") {
+                let mut cfg = Config::default();
+                cfg.model.path = Some(model.into());
+                cfg.ingest.listen = "udpin:127.0.0.1:0".into();
+                cfg.alerts.file = dir.join("alerts.jsonl");
+                cfg.scorer.clock = Clock::Telemetry;
+                let m = damage_monitor::model::Model::load(model.as_ref()).unwrap();
+                let d = Daemon::start(&cfg, Arc::new(m)).unwrap();
+                replay_into(&tl, &d, "10");
+                let r = settle_and_stop(d);
+                assert_eq!(r.ring_drops, 0);
+                assert_eq!(r.alerts.len(), 1, "{r:?}");
+                assert_eq!(r.alerts[0].class.name(), "wing");
+                let at = alerts[0]["telemetry_t_s"].as_f64().unwrap();
+                assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9);
+            }
+        }
+    }
+}

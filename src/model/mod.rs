@@ -105,7 +105,7 @@ mod tests {
 
     /// Every shipped model file decodes and encodes back to the same bytes (the in-memory
     /// layout, such as the aligned basis blocks, never leaks into the file), and the anytime
-    /// model's basis is the half-precision one it was trained with.
+    /// and flight models' bases are the half-precision ones they were trained with.
     #[test]
     fn shipped_model_files_write_back_byte_for_byte() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
@@ -113,6 +113,7 @@ mod tests {
             "gtm-bank45.bin",
             "gtm-bank45-anytime.bin",
             "gtm-bank45-50hz.bin",
+            "gtm-flight.bin",
         ] {
             let bytes = std::fs::read(dir.join(name)).unwrap();
             let model = Model::from_bytes(&bytes).unwrap();
@@ -120,7 +121,7 @@ mod tests {
                 model.to_bytes() == bytes,
                 "{name} does not write back the same"
             );
-            let half = name == "gtm-bank45-anytime.bin";
+            let half = name == "gtm-bank45-anytime.bin" || name == "gtm-flight.bin";
             assert_eq!(model.projection.is_half_precision(), half, "{name}");
         }
     }
