@@ -546,7 +546,7 @@ fn train_refuses_a_tick_rate_that_does_not_divide_the_window() {
 }
 
 /// Bad forest and rule-search options are refused by name, before any flight is simulated,
-/// with exit 64: a forest that may split nodes of no sample, a rule grid outside (0, 0.9], a
+/// with exit 64: a forest that may split nodes of no sample, a rule grid outside [0.05, 0.9], a
 /// still-air share without the nominal hours it shares, or of sets with no MIL-F-8785C W20.
 #[test]
 #[cfg(feature = "train")]
@@ -560,7 +560,7 @@ fn train_refuses_bad_forest_and_rule_search_options_by_name() {
         (vec!["--rule-grid-from", "0"], "--rule-grid-from"),
         (
             vec!["--rule-nominal-still-share", "0.5"],
-            "need --rule-nominal-hours",
+            "--rule-nominal-still-share need --rule-nominal-hours",
         ),
         (
             vec![
@@ -584,7 +584,7 @@ fn train_refuses_bad_forest_and_rule_search_options_by_name() {
         ),
         (
             vec!["--mix-w20-kt", "0:20", "--mix-still-share", "1"],
-            "still-air share",
+            "--mix-still-share 1 must be",
         ),
     ] {
         let mut all = vec!["train", "--out", out_s];

@@ -126,7 +126,8 @@ fn evaluating_the_anytime_model_on_its_test_seed_reproduces_the_card() {
 /// The flight model's card, reproduced as a user would: `evaluate` on the card's test seed
 /// with the test set of its training command (closed loop, W20 drawn in 0-20 kt, 1x sensor
 /// noise, every message at 50 Hz through the daemon's ingest, the autopilot's commands).
-/// Every figure of the card's evaluation but the tick's compute time must come back.
+/// Every figure of the card's evaluation but the tick's compute time must come back (the
+/// horizon too: `evaluate`'s default is the one training scores with).
 #[test]
 #[cfg(feature = "train")]
 fn evaluating_the_flight_model_on_its_test_seed_reproduces_the_card() {
@@ -180,6 +181,7 @@ fn evaluating_the_flight_model_on_its_test_seed_reproduces_the_card() {
     .unwrap();
     let ev = &card["evaluation"];
     for key in [
+        "horizon_s",
         "flights",
         "classes",
         "confusion",

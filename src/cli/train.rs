@@ -172,10 +172,10 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     write_atomically(&a.out, |w| w.write_all(&model.to_bytes()))?;
     let card_path = a.out.with_extension("json");
     let mut card = report::card(&model, &metrics);
-    card.rule_search = out
-        .rule_search
-        .as_ref()
-        .map(|(found, hours)| report::CardRuleSearch::of(found, *hours));
+    card.rule_search = out.rule_search.as_ref().map(|(found, hours)| {
+        let share = cfg.rule_budget.map_or(0.0, |b| b.still_share);
+        report::CardRuleSearch::of(found, *hours, share)
+    });
     card.min_node_size = cfg.min_node_size;
     card.rule_grid_from = cfg.rule_grid_from;
     write_json(&card_path, &card)?;
@@ -392,6 +392,12 @@ impl super::args::SetRealismArgs {
                 .map(|s| parse_range_of(flag, s, ex))
                 .transpose()
         };
+        let share = self.mix_still_share;
+        if !(share.is_finite() && (0.0..1.0).contains(&share)) {
+            bail!(UsageError(format!(
+                "--mix-still-share {share} must be at least 0 and below 1"
+            )));
+        }
         let mix = damage_monitor::train::dataset::Mix {
             w20_kt: range("--mix-w20-kt", &self.mix_w20_kt, "0:30")?,
             noise_scale: range("--mix-noise", &self.mix_noise, "0:2")?,

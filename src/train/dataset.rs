@@ -644,12 +644,19 @@ mod tests {
             .filter(|r| r.turbulence == Intensity::None)
             .count();
         assert!((120..=180).contains(&still), "{still} of 600 in still air");
+        let mut tenths = Vec::new();
         for (a, b) in plain.iter().zip(&shared) {
             assert_eq!(a.noise_scale, b.noise_scale);
             if let Intensity::MilSpec(dkt) = b.turbulence {
-                assert!((100..=200).contains(&dkt), "{dkt}");
+                tenths.push(dkt);
             }
         }
+        // The rest spread over the whole range, its bottom included.
+        let (lo, hi) = (tenths.iter().min().unwrap(), tenths.iter().max().unwrap());
+        assert!(
+            (100..=102).contains(lo) && (198..=200).contains(hi),
+            "{lo} {hi}"
+        );
         spec.mix.as_mut().unwrap().still_share = 1.0;
         assert!(
             simulate_set(&spec)

@@ -1084,12 +1084,10 @@ mod tests {
     /// The widened grid keeps the paper's step and end, and the paper's grid is itself.
     #[test]
     fn the_rule_grid_starts_where_it_is_asked_and_ends_at_the_papers_end() {
+        // The paper's grid: the very values it had before it could start elsewhere.
         let (p, s) = paper_grid();
-        assert_eq!(
-            (p.len(), p[0], s),
-            (21, 0.4, (2..=12).collect::<Vec<u32>>())
-        );
-        assert!((p[20] - 0.9).abs() < 1e-6);
+        let paper: Vec<f32> = (0..=20).map(|k| 0.4 + 0.025 * k as f32).collect();
+        assert_eq!((p, s), (paper, (2..=12).collect::<Vec<u32>>()));
         let (w, _) = rule_grid(0.25);
         assert_eq!(w.len(), 27);
         assert_eq!(w[0], 0.25);

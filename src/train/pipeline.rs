@@ -250,7 +250,8 @@ impl TrainConfig {
         }
         parts.push(match m.w20_kt {
             Some((a, b)) if m.still_share > 0.0 => {
-                format!("W20 {a}:{b} kt, {} % still", m.still_share * 100.0)
+                let pct = (m.still_share * 1000.0).round() / 10.0;
+                format!("W20 {a}:{b} kt, {pct} % still")
             }
             Some((a, b)) => format!("W20 {a}:{b} kt"),
             None => self.turbulence.name(),
@@ -427,8 +428,15 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
         ));
     }
     // The rule's nominal set is flown last: a problem with it is found first.
-    if let Some(b) = &cfg.rule_budget {
-        cfg.rule_nominal_set(b)?;
+    if let Some(b) = &cfg.rule_budget
+        && let Some(m) = cfg.rule_nominal_set(b)?.mix
+        && let problems = m.problems()
+        && !problems.is_empty()
+    {
+        return Err(TrainError::Config(format!(
+            "the rule's nominal flights: {}",
+            problems.join("; ")
+        )));
     }
     if !(cfg.pre_onset_step_s.is_finite() && cfg.pre_onset_step_s >= 0.1) {
         return Err(TrainError::Config(format!(

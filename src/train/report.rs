@@ -70,6 +70,10 @@ fn is_paper_grid(p: &f32) -> bool {
     *p == crate::train::evaluate::PAPER_GRID_FROM
 }
 
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
 fn is_one(n: &usize) -> bool {
     *n == 1
 }
@@ -79,6 +83,9 @@ fn is_one(n: &usize) -> bool {
 pub struct CardRuleSearch {
     /// Hours of nominal flight searched on.
     pub nominal_hours: f64,
+    /// The share of those hours flown in still air, when one was asked for.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub still_share: f64,
     /// False alarms the rule gives there.
     pub nominal_false_alarms: usize,
     /// Its validation error.
@@ -90,9 +97,14 @@ pub struct CardRuleSearch {
 
 impl CardRuleSearch {
     /// The card's view of a search over `hours` of nominal flight.
-    pub fn of(found: &crate::train::evaluate::BudgetedRule, hours: f64) -> CardRuleSearch {
+    pub fn of(
+        found: &crate::train::evaluate::BudgetedRule,
+        hours: f64,
+        still_share: f64,
+    ) -> CardRuleSearch {
         CardRuleSearch {
             nominal_hours: hours,
+            still_share,
             nominal_false_alarms: found.nominal_false_alarms,
             validation_error: found.validation_error,
             shared: found.shared.map(|(r, e, a)| (r.spec(), e, a)),
