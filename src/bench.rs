@@ -116,6 +116,8 @@ pub struct Alone {
     pub ticks: usize,
     /// Windows scored by the timed ticks.
     pub windows_scored: u64,
+    /// Of them, scored by a gated model's rough-air member.
+    pub rough_windows: u64,
     /// Tick compute median, us.
     pub median_us: f64,
     /// 99th percentile, us.
@@ -181,8 +183,13 @@ pub struct BenchReport {
     pub model: ModelShape,
     /// The tick period, us.
     pub tick_budget_us: f64,
-    /// The scorer alone.
+    /// The scorer alone (a gated model: its calm-air member, which the benchmark flight's still
+    /// air chooses).
     pub scorer_alone: Alone,
+    /// A gated model's scorer alone with its rough-air member scoring: the same flight with the
+    /// gate's command channel stepping by twice the gate's rise every sample.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scorer_alone_rough: Option<Alone>,
     /// The live daemon, if run.
     pub daemon_live: Option<Live>,
     /// The CPU's gaps, if counted.
@@ -201,7 +208,11 @@ pub fn run(model: Arc<Model>, o: &BenchOptions) -> Result<BenchReport, BenchErro
         ));
     }
     let budget_us = model.tick_period_s * 1e6;
-    let scorer_alone = alone(&model, o.ticks, budget_us)?;
+    let scorer_alone = alone(&model, o.ticks, budget_us, None)?;
+    let scorer_alone_rough = match &model.gated {
+        Some(g) => Some(alone(&model, o.ticks, budget_us, Some(g.gate))?),
+        None => None,
+    };
     let daemon_live = if o.seconds > 0.0 {
         Some(live(&model, o)?)
     } else {
@@ -228,6 +239,7 @@ pub fn run(model: Arc<Model>, o: &BenchOptions) -> Result<BenchReport, BenchErro
         },
         tick_budget_us: budget_us,
         scorer_alone,
+        scorer_alone_rough,
         daemon_live,
         cpu_gaps,
     })
@@ -236,12 +248,31 @@ pub fn run(model: Arc<Model>, o: &BenchOptions) -> Result<BenchReport, BenchErro
 /// The scorer alone: a full window, then per tick the tick's worth of new samples (10 at
 /// 200 Hz and 20 Hz) and one tick, as in flight: each tick scores a new window, so the branch
 /// predictors cannot learn one window's forest paths. The flight (60 s past the window) is
-/// replayed from its start, time running on, when the ticks outlast it.
-fn alone(model: &Arc<Model>, ticks: usize, budget_us: f64) -> Result<Alone, BenchError> {
+/// replayed from its start, time running on, when the ticks outlast it. With `rough`, the
+/// gate's command channel steps by twice its rise from each sample to the next, so that a gated
+/// model's rough-air member scores every window.
+fn alone(
+    model: &Arc<Model>,
+    ticks: usize,
+    budget_us: f64,
+    rough: Option<crate::model::gate::Gate>,
+) -> Result<Alone, BenchError> {
     let mut spec = FlightSpec::paper(DesignPoint::from_seed(1), DamageCase::Nominal);
     spec.rate_hz = model.sample_rate_hz;
     spec.duration_s = model.window_s + 60.0;
-    let f = sim::simulate(&spec)?.flight;
+    let mut f = sim::simulate(&spec)?.flight;
+    if let Some(g) = rough {
+        let c = usize::from(g.channel);
+        for (i, s) in f.samples.iter_mut().enumerate() {
+            if let Some(v) = s.get_mut(c) {
+                *v += if i % 2 == 0 {
+                    g.rise as f64
+                } else {
+                    -(g.rise as f64)
+                };
+            }
+        }
+    }
     let mut core = ScorerCore::new(model.clone(), f64::INFINITY);
     let w = model.window_samples();
     for i in 0..w {
@@ -249,6 +280,7 @@ fn alone(model: &Arc<Model>, ticks: usize, budget_us: f64) -> Result<Alone, Benc
     }
     // The first window, not timed: each timed tick then scores the one window its samples end.
     core.tick(f.time_s(w - 1));
+    let rough_before = core.rough_windows;
     // Samples pushed (grid index) and the next flight sample to replay.
     let (mut pushed, mut next) = (w as u64, w);
     let mut us = Vec::with_capacity(ticks);
@@ -277,6 +309,7 @@ fn alone(model: &Arc<Model>, ticks: usize, budget_us: f64) -> Result<Alone, Benc
     Ok(Alone {
         ticks,
         windows_scored: core.windows_scored - 1,
+        rough_windows: core.rough_windows - rough_before,
         median_us: s.median,
         p99_us: s.p99,
         max_us: s.max,
@@ -352,6 +385,13 @@ impl fmt::Display for BenchReport {
             self.tick_budget_us,
             a.allocations_per_tick
         )?;
+        if let Some(r) = &self.scorer_alone_rough {
+            writeln!(
+                f,
+                "  (a gated model: that is its calm-air member) rough-air member alone, {} ticks: median {:.1} us, p99 {:.1} us, max {:.1} us, {} allocations per tick",
+                r.ticks, r.median_us, r.p99_us, r.max_us, r.allocations_per_tick
+            )?;
+        }
         if let Some(l) = &self.daemon_live {
             writeln!(
                 f,

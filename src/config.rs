@@ -68,7 +68,7 @@ pub struct ModelConfig {
     /// Model file; empty or absent: the model embedded in the binary
     /// (`models/gtm-bank45-anytime.bin`, trained for damage at any time in the paper's
     /// open-loop turn). Under an autopilot, `models/gtm-flight.bin` (closed loop, with the
-    /// autopilot's commands).
+    /// autopilot's commands; gated between a calm-air and a rough-air member).
     pub path: Option<PathBuf>,
     /// Further model files for slower streams, in order of preference after `path`: the
     /// daemon scores with the first model whose grid the stream's ATTITUDE rate fits

@@ -27,7 +27,7 @@
 //! | | [`shutdown`], [`stats`], [`tlog`] | the shutdown token every entry point takes; the one quantile every report uses; the .tlog format and the rotating recorder |
 //! | pure core | [`ingest`] | bytes -> samples on the model grid (`Pipeline`; a `Choice` of one per model, by the stream's rate): MAVLink and native decoding, assembly, resampling, counters |
 //! | | [`features`], [`ring`] | one window -> one feature vector, the same function for training and the daemon; the bounded lock-free handoff, its `WhenFull` policy and drop counter |
-//! | | [`model`], [`link`] | inference only: the model file, PCA projection, forest walk, the alert rule; the transports (udpin, udpout, tcpin, tcpout, serial), the I/O shell around [`ingest`] |
+//! | | [`model`], [`link`] | inference only: the model file, PCA projection, forest walk, the alert rule, the air gate between a gated model's members; the transports (udpin, udpout, tcpin, tcpout, serial), the I/O shell around [`ingest`] |
 //! | | [`scorer`], [`config`] | the monitor's state machine, its allocation-free tick, the telemetry clock; the TOML configuration, its validation and the pipeline it asks for |
 //! | | [`alert`] | the alert record and log, STATUSTEXT, HEARTBEAT, NAMED_VALUE_FLOAT and SET_MESSAGE_INTERVAL frames |
 //! | service | [`daemon`], [`replay`] | the threads by stage around the pure core; recorded flights: flights as an autopilot sends them, paced sending, offline scoring |

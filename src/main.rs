@@ -38,6 +38,8 @@ fn dispatch(command: &Command) -> Result<u8> {
         #[cfg(feature = "train")]
         Command::Evaluate(a) => cli::train::run_evaluate(a),
         #[cfg(feature = "train")]
+        Command::Gate(a) => cli::train::run_gate(a),
+        #[cfg(feature = "train")]
         Command::ExportWindows(a) => cli::train::run_export(a),
     }
 }

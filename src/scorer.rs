@@ -113,6 +113,9 @@ pub struct ScoredWindow {
     /// Whether, after this window, the scorer holds the flight out of its envelope (the
     /// envelope's windows in a row outside, not yet as many back inside).
     pub flagged: bool,
+    /// The member that scored it ([`crate::model::gate::CALM`] but for a gated model's
+    /// rough-air windows).
+    pub member: u8,
 }
 
 /// How the first grid sample at `t` after a change of model restarts the window: a time jump
@@ -180,6 +183,10 @@ pub struct ScorerCore {
     len: usize,
     window: Box<[Sample]>,
     scratch: Scratch,
+    /// The rough-air member's buffers (a gated model).
+    rough_scratch: Option<Scratch>,
+    /// The member scoring (None: no window of this flight scored yet).
+    member: Option<u8>,
     rule: RuleState,
     state: MonitorState,
     latched: Option<Detection>,
@@ -215,6 +222,10 @@ pub struct ScorerCore {
     /// Completed windows dropped unscored: the scorer fell more than [`MAX_PENDING_WINDOWS`]
     /// behind, or the telemetry went stale while they waited.
     pub lagged_windows: u64,
+    /// Windows scored by a gated model's rough-air member.
+    pub rough_windows: u64,
+    /// Times a gated model's member changed (each restarts the rule's streaks).
+    pub member_switches: u64,
 }
 
 impl ScorerCore {
@@ -232,6 +243,8 @@ impl ScorerCore {
             len: 0,
             window: vec![[0.0; crate::telemetry::N_CHANNELS]; w].into_boxed_slice(),
             scratch: Scratch::new(&model),
+            rough_scratch: model.gated.as_ref().map(|g| Scratch::new(&g.rough)),
+            member: None,
             rule: RuleState::default(),
             state: MonitorState::WarmingUp,
             latched: None,
@@ -250,8 +263,15 @@ impl ScorerCore {
             envelope_streak: 0,
             envelope_flag: false,
             lagged_windows: 0,
+            rough_windows: 0,
+            member_switches: 0,
             model,
         }
+    }
+
+    /// The member scoring a gated model's windows, once one has been scored in this flight.
+    pub fn member(&self) -> Option<u8> {
+        self.member
     }
 
     /// The model.
@@ -320,6 +340,8 @@ impl ScorerCore {
                 self.envelope_flag = false;
                 if continuity == Continuity::TimeJump {
                     self.latched = None;
+                    // A new flight chooses its member afresh; a gap keeps the air's.
+                    self.member = None;
                 }
             }
             Continuity::Continuous => {}
@@ -358,7 +380,13 @@ impl ScorerCore {
     pub fn prewarm(&mut self) {
         if self.pushed > 0 && self.len >= self.window.len() {
             self.copy_window(self.pushed - 1);
-            self.model.score(&self.window, &mut self.scratch);
+            let k = self.member.unwrap_or(crate::model::gate::CALM);
+            let m = self.model.member(k);
+            let scratch = match &mut self.rough_scratch {
+                Some(s) if k == crate::model::gate::ROUGH => s,
+                _ => &mut self.scratch,
+            };
+            m.score(&self.window, scratch);
         }
     }
 
@@ -383,21 +411,39 @@ impl ScorerCore {
     fn score(&mut self, end: u64) -> (ScoredWindow, Option<Detection>) {
         let end_t_s = self.ring_t[(end % self.ring.len() as u64) as usize];
         self.copy_window(end);
-        self.model.score(&self.window, &mut self.scratch);
+        let k = match &self.model.gated {
+            Some(g) => g.gate.choose(self.member, g.gate.activity(&self.window)),
+            None => crate::model::gate::CALM,
+        };
+        if self.member.is_some_and(|m| m != k) {
+            // The two members' rules count different things: their streaks do not add.
+            self.member_switches += 1;
+            self.rule.reset();
+        }
+        self.member = Some(k);
+        if k != crate::model::gate::CALM {
+            self.rough_windows += 1;
+        }
+        let m = self.model.member(k);
+        let scratch = match &mut self.rough_scratch {
+            Some(s) if k == crate::model::gate::ROUGH => s,
+            _ => &mut self.scratch,
+        };
+        m.score(&self.window, scratch);
         self.windows_scored += 1;
         self.scored_since_break = true;
         let mut p = [0.0f32; MAX_CLASSES];
-        let n = self.scratch.proba.len().min(MAX_CLASSES);
-        p[..n].copy_from_slice(&self.scratch.proba[..n]);
-        let envelope = self.scratch.envelope;
-        let outside = match (&self.model.envelope, &envelope) {
+        let n = scratch.proba.len().min(MAX_CLASSES);
+        p[..n].copy_from_slice(&scratch.proba[..n]);
+        let envelope = scratch.envelope;
+        let outside = match (&m.envelope, &envelope) {
             (Some(e), Some(st)) => e.exceeded(st),
             _ => false,
         };
         if outside {
             self.outside_windows += 1;
         }
-        if let Some(e) = &self.model.envelope {
+        if let Some(e) = &m.envelope {
             // Count the windows that would change the flag; flip it after `ticks` in a row.
             if outside != self.envelope_flag {
                 self.envelope_streak = self.envelope_streak.saturating_add(1);
@@ -409,7 +455,7 @@ impl ScorerCore {
                 self.envelope_streak = 0;
             }
         }
-        let fired = self.rule.update(&self.model.rule, &self.scratch.proba);
+        let fired = self.rule.update(&m.rule, &scratch.proba);
         let mut detection = None;
         if let (Some(k), None) = (fired, self.latched) {
             let d = Detection {
@@ -417,7 +463,7 @@ impl ScorerCore {
                     .get(k)
                     .copied()
                     .unwrap_or(DamageCase::Nominal),
-                probability: self.scratch.proba[k],
+                probability: scratch.proba[k],
                 telemetry_t_s: end_t_s,
             };
             self.latched = Some(d);
@@ -430,6 +476,7 @@ impl ScorerCore {
                 envelope,
                 outside,
                 flagged: self.envelope_flag,
+                member: k,
             },
             detection,
         )
@@ -826,6 +873,85 @@ mod tests {
         assert_eq!(out[fired - 1].state, MonitorState::OutOfEnvelope);
         assert!(out[fired..].iter().all(|o| o.state == MonitorState::Alert));
         assert_eq!(core.out_of_envelope_entries, 1);
+    }
+
+    /// The shipped model gated with a copy of itself whose rule never fires, on the elevator
+    /// command's activity (rise 1, fall 0.5).
+    fn gated_with_a_mute_copy() -> Model {
+        use crate::model::file::Gated;
+        use crate::model::gate::Gate;
+        let m = shipped_model().unwrap();
+        let mut mute = m.clone();
+        mute.rule.steps = u32::MAX;
+        let mut g = m;
+        g.gated = Some(Gated {
+            gate: Gate {
+                channel: crate::telemetry::Channel::ElevatorCommand.index() as u8,
+                rise: 1.0,
+                fall: 0.5,
+            },
+            rough: Box::new(mute),
+        });
+        g
+    }
+
+    #[test]
+    fn a_gated_model_scores_each_window_with_the_member_its_air_chooses() {
+        use crate::model::gate::{CALM, ROUGH};
+        let c = crate::telemetry::Channel::ElevatorCommand.index();
+        let model = Arc::new(gated_with_a_mute_copy());
+        let mut f = paper_flight(11, DamageCase::Wing);
+        // A quiet command: the calm member, which detects the wing as the model alone does.
+        let (core, out) = ticks_of(model.clone(), &f);
+        let (alone, _) = run(DamageCase::Wing);
+        let fired = |o: &[TickOutcome]| o.iter().position(|o| o.detection.is_some());
+        assert_eq!(fired(&out), fired(&alone));
+        assert!(fired(&out).is_some());
+        assert_eq!(
+            (core.member(), core.rough_windows, core.member_switches),
+            (Some(CALM), 0, 0)
+        );
+        // A command working hard throughout (each change 4 %): the mute rough member, no alert.
+        for (i, s) in f.samples.iter_mut().enumerate() {
+            s[c] = if i % 2 == 0 { 2.0 } else { -2.0 };
+        }
+        let (core, out) = ticks_of(model.clone(), &f);
+        assert!(fired(&out).is_none());
+        assert_eq!(core.member(), Some(ROUGH));
+        assert_eq!(core.rough_windows, core.windows_scored);
+        assert!(
+            out.iter()
+                .flat_map(|o| o.scored.iter().flatten())
+                .all(|w| w.member == ROUGH)
+        );
+        // Working hard for the first 2 s only: rough until the window holds none of it (the
+        // activity falls through the fall threshold on the way), then calm, whose streak starts
+        // afresh at the change: the wing's alert comes at the second calm window.
+        for (i, s) in f.samples.iter_mut().enumerate() {
+            if f.t0_s + i as f64 / f.rate_hz >= 2.0 {
+                s[c] = 0.0;
+            }
+        }
+        let (core, out) = ticks_of(model, &f);
+        assert_eq!((core.member(), core.member_switches), (Some(CALM), 1));
+        let members: Vec<u8> = out
+            .iter()
+            .flat_map(|o| o.scored.iter().flatten())
+            .map(|w| w.member)
+            .collect();
+        let first_calm = members.iter().position(|&m| m == CALM).unwrap();
+        assert!(members[..first_calm].iter().all(|&m| m == ROUGH) && first_calm > 0);
+        assert!(members[first_calm..].iter().all(|&m| m == CALM));
+        let k = fired(&out).unwrap();
+        let scored_before: usize = out[..k]
+            .iter()
+            .map(|o| o.scored.iter().flatten().count())
+            .sum();
+        assert_eq!(
+            scored_before,
+            first_calm + 1,
+            "the alert at the second calm window"
+        );
     }
 
     #[test]

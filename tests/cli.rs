@@ -894,3 +894,93 @@ fn nominal_false_alarm_reproduces(name: &str, base: damage_monitor::soak::SoakCo
         "{f}"
     );
 }
+
+/// `gate` refuses what cannot be joined, naming the problem, before it flies a test set; the
+/// shipped flight model is gated already, so it may be neither a member nor given a `--rule`.
+#[test]
+#[cfg(feature = "train")]
+fn gate_refuses_members_that_cannot_be_joined_and_a_gated_model_refuses_a_rule() {
+    let dir = Dir::new("gate-refusals");
+    let root = env!("CARGO_MANIFEST_DIR");
+    let flight = format!("{root}/models/gtm-flight.bin");
+    let paper = format!("{root}/models/gtm-bank45.bin");
+    let out = dir.join("g.bin");
+    let o = out.to_str().unwrap();
+    let set = [
+        "--scenario",
+        "closed-loop",
+        "--seed",
+        "1",
+        "--flights-per-class",
+        "1",
+        "--duration-s",
+        "30",
+    ];
+    // (the two members, what follows `--rise 3`, the reason named)
+    let cases: [(&str, &[&str], &str); 5] = [
+        (&flight, &[], "gated already"),
+        (&paper, &[], "must read the autopilot's commands"),
+        (
+            &flight,
+            &["--gate-channel", "q_dps"],
+            "not one of the autopilot's commands",
+        ),
+        (&flight, &["--gate-channel", "flaps"], "is not a channel"),
+        (&flight, &["--fall", "4"], "fall <= rise"),
+    ];
+    for (member, extra, needle) in cases {
+        let mut all = vec!["gate", "--calm", member, "--rough", member, "--rise", "3"];
+        all.extend(extra);
+        all.extend(set);
+        all.extend(["--out", o]);
+        let r = run(&all);
+        let e = stderr(&r);
+        assert_eq!(r.status.code(), Some(64), "{all:?}: {e}");
+        assert!(e.contains(needle), "{all:?}: {e}");
+        assert!(!out.exists(), "{all:?} wrote a model");
+    }
+    let tl = dir.join("n.tlog");
+    let r = run(&[
+        "sim",
+        "--scenario",
+        "closed-loop",
+        "--duration-s",
+        "10",
+        "--attitude-hz",
+        "50",
+        "--tlog",
+        tl.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", stderr(&r));
+    let r = run(&[
+        "score",
+        tl.to_str().unwrap(),
+        "--model",
+        &flight,
+        "--rule",
+        "0.5:2",
+    ]);
+    assert_eq!(r.status.code(), Some(64), "{}", stderr(&r));
+    assert!(stderr(&r).contains("gated"), "{}", stderr(&r));
+    // `bench` times both members: the still-air flight gives the calm one every window.
+    let r = run(&[
+        "bench",
+        "--model",
+        &flight,
+        "--ticks",
+        "40",
+        "--seconds",
+        "0",
+        "--gap-seconds",
+        "0",
+        "--json",
+    ]);
+    assert!(r.status.success(), "{}", stderr(&r));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&r)).unwrap();
+    let (calm, rough) = (&v["scorer_alone"], &v["scorer_alone_rough"]);
+    let counts =
+        |a: &serde_json::Value| (a["windows_scored"].as_u64(), a["rough_windows"].as_u64());
+    assert_eq!(counts(calm), (Some(40), Some(0)), "{v}");
+    assert_eq!(counts(rough), (Some(40), Some(40)), "{v}");
+    assert_eq!(rough["allocations_per_tick"], 0.0);
+}

@@ -123,11 +123,11 @@ fn evaluating_the_anytime_model_on_its_test_seed_reproduces_the_card() {
     reproduce_card("gtm-bank45-anytime");
 }
 
-/// The flight model's card, reproduced as a user would: `evaluate` on the card's test seed
-/// with the test set of its training command (closed loop, W20 drawn in 0-20 kt, 1x sensor
-/// noise, every message at 50 Hz through the daemon's ingest, the autopilot's commands).
-/// Every figure of the card's evaluation but the tick's compute time must come back (the
-/// horizon too: `evaluate`'s default is the one training scores with).
+/// The flight model's card, reproduced as a user would: the `evaluate` command the card names
+/// (`gate.evaluated_with`: the card's test seed, closed loop, W20 drawn in 0-30 kt across both
+/// members' air, 1x sensor noise, every message at 50 Hz through the daemon's ingest, the
+/// autopilot's commands). Every figure of the card's evaluation but the tick's compute time
+/// must come back (the horizon too, and how the two members shared the flights).
 #[test]
 #[cfg(feature = "train")]
 fn evaluating_the_flight_model_on_its_test_seed_reproduces_the_card() {
@@ -135,50 +135,46 @@ fn evaluating_the_flight_model_on_its_test_seed_reproduces_the_card() {
     let card: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(shipped("gtm-flight.json")).unwrap())
             .unwrap();
-    let p = &card["provenance"];
+    let gate = &card["gate"];
     assert_eq!(
-        p["turbulence"].as_str().unwrap(),
+        card["provenance"]["turbulence"].as_str().unwrap(),
         "closed loop, W20 0:20 kt, noise 1x, with commands, ATTITUDE 50 Hz"
     );
+    assert_eq!(
+        gate["rough_provenance"]["turbulence"].as_str().unwrap(),
+        "closed loop, W20 8:30 kt, noise 1x, with commands, ATTITUDE 50 Hz"
+    );
+    assert_eq!(gate["channel"], "elevator_cmd_pct");
     let dir = Dir::new("flight-card");
-    let (seed, flights) = (
-        p["test_seed"].as_u64().unwrap().to_string(),
-        p["test_flights_per_class"].as_u64().unwrap().to_string(),
-    );
-    let onsets = format!(
-        "{}:{}",
-        p["onset_min_s"].as_f64().unwrap(),
-        p["onset_max_s"].as_f64().unwrap()
-    );
-    let duration = p["duration_s"].as_f64().unwrap().to_string();
     let model = shipped("gtm-flight.bin");
-    let o = run(&[
-        "evaluate",
-        "--model",
-        model.to_str().unwrap(),
-        "--scenario",
-        "closed-loop",
-        "--seed",
-        &seed,
-        "--flights-per-class",
-        &flights,
-        "--duration-s",
-        &duration,
-        "--onset-range-s",
-        &onsets,
-        "--mix-w20-kt",
-        "0:20",
-        "--sensor-noise",
-        "--attitude-hz",
-        "50",
-        "--out",
-        dir.join("ev").to_str().unwrap(),
-    ]);
+    let out = dir.join("ev");
+    let cmd = gate["evaluated_with"].as_str().unwrap();
+    let mut words = cmd.split(' ');
+    assert_eq!(
+        (words.next(), words.next()),
+        (Some("damage-monitor"), Some("evaluate"))
+    );
+    let mut args: Vec<String> = vec!["evaluate".into()];
+    while let Some(w) = words.next() {
+        args.push(w.into());
+        match w {
+            "--model" => {
+                words.next();
+                args.push(model.to_str().unwrap().into());
+            }
+            "--out" => {
+                words.next();
+                args.push(out.to_str().unwrap().into());
+            }
+            _ => {}
+        }
+    }
+    assert!(args.iter().any(|a| a == "--seed") && args.iter().any(|a| a == "--out"));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let o = run(&args);
     assert!(o.status.success(), "{}", stderr(&o));
-    let m: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("ev").join("metrics.json")).unwrap(),
-    )
-    .unwrap();
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     let ev = &card["evaluation"];
     for key in [
         "horizon_s",
@@ -192,15 +188,21 @@ fn evaluating_the_flight_model_on_its_test_seed_reproduces_the_card() {
         "thresholds",
         "out_of_envelope",
         "by_segment",
+        "gate",
     ] {
+        assert!(!ev[key].is_null(), "{key} missing from the card");
         assert_eq!(m[key], ev[key], "{key}");
     }
-    // The summary stored inside the model says the same.
+    // Both members scored part of the flights.
+    let share = ev["gate"]["rough_ticks"].as_f64().unwrap();
+    assert!(share > 0.2 && share < 0.9, "{share}");
+    // The summary stored inside the model says the same, and the model is gated.
     let model = Model::load(&model).unwrap();
     assert_eq!(
         model.evaluation.as_ref().unwrap().accuracy,
         ev["accuracy"].as_f64().unwrap()
     );
+    assert!(model.gated.is_some());
 }
 
 #[test]

@@ -774,10 +774,10 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
 /// Issue 16's end: the shipped flight model (`models/gtm-flight.bin`) monitors a closed-loop
 /// flight in MIL light turbulence with sensor noise sent the PX4 way (no AOA_SSA: air data
 /// derived with WIND_COV) and the ArduPilot way with AOA_SSA left out (derived with WIND), at
-/// 50 Hz. The wing, stabilizer and tail losses of seed 5 are alerted with their class within
-/// 2 s of the onset; the elevator and rudder losses, which it detects in 39 and 0 of 100 such
-/// flights (docs/validation.md), raise no wrong class; the nominal flight raises nothing; `serve` on the
-/// telemetry clock makes `score`'s decision.
+/// 50 Hz, its rough-air member scoring. The wing, stabilizer and tail losses of seed 5 are
+/// alerted with their class within 2 s of the onset; the elevator and rudder losses, which it
+/// detects in 69 and 24 of 100 such flights (docs/validation.md), raise no wrong class; the
+/// nominal flight raises nothing; `serve` on the telemetry clock makes `score`'s decision.
 #[test]
 #[cfg(feature = "sim")]
 fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
@@ -827,6 +827,18 @@ fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
             assert_eq!(v["air_data"]["source"], "derived", "{what}");
             assert_eq!(v["diagnosis"], serde_json::json!([]), "{what}");
             assert_eq!(v["no_commands_samples"], 0, "{what}");
+            // Light air: the gated model's rough-air member scores nearly every window of the
+            // nominal flight, and most of a damaged one's (a damage that saturates the
+            // elevator can quiet its activity and hand a stretch back to the calm member).
+            let (rough, scored) = (
+                v["rough_windows"].as_u64().unwrap(),
+                v["windows_scored"].as_u64().unwrap(),
+            );
+            if class == "nominal" {
+                assert!(rough * 10 > scored * 9, "{what}");
+            } else {
+                assert!(rough * 2 > scored, "{what}");
+            }
             let alerts = v["alerts"].as_array().unwrap();
             match class {
                 "wing" | "stabilizer" | "tail" => {

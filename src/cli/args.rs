@@ -44,6 +44,10 @@ pub enum Command {
     /// Evaluate a model tick by tick on a fresh test set: report.md, metrics.json and figures.
     #[cfg(feature = "train")]
     Evaluate(EvaluateArgs),
+    /// Join a calm-air and a rough-air model into one that chooses between them by the
+    /// autopilot's command activity, evaluate it and write it with its card.
+    #[cfg(feature = "train")]
+    Gate(GateArgs),
     /// Fly a Latin hypercube of design points in every class and summarise the trims and the
     /// damage signatures.
     #[cfg(feature = "sim")]
@@ -535,6 +539,51 @@ pub struct EvaluateArgs {
     /// The model file.
     #[arg(long)]
     pub model: PathBuf,
+    #[command(flatten)]
+    pub test: TestSetArgs,
+    /// Score with this alert rule, PROBABILITY:STEPS[,CLASS=PROBABILITY:STEPS...] (a class
+    /// held to its own), instead of the model's; again for each further rule to compare on
+    /// the same traces (one line each; the report is the first's). Not for a gated model,
+    /// whose members each keep their own.
+    #[arg(long)]
+    pub rule: Vec<String>,
+    /// Output directory.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Join a calm-air model and a rough-air model into one gated model, evaluate it on a test set
+/// and write it with its card.
+#[cfg(feature = "train")]
+#[derive(clap::Args)]
+pub struct GateArgs {
+    /// The calm-air member (its card's fields are the gated model's).
+    #[arg(long)]
+    pub calm: PathBuf,
+    /// The rough-air member: the same grid, window, tick, channels and classes.
+    #[arg(long)]
+    pub rough: PathBuf,
+    /// The command channel whose activity (the RMS of its sample-to-sample change over the
+    /// window) chooses the member.
+    #[arg(long, default_value = "elevator_cmd_pct")]
+    pub gate_channel: String,
+    /// The rough-air member takes over above this activity, the channel's unit per sample.
+    #[arg(long)]
+    pub rise: f32,
+    /// And hands back below this one (default: the same as --rise).
+    #[arg(long)]
+    pub fall: Option<f32>,
+    #[command(flatten)]
+    pub test: TestSetArgs,
+    /// The gated model file (its card, .json, beside it).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// The test flights of `evaluate` and `gate`.
+#[cfg(feature = "train")]
+#[derive(clap::Args)]
+pub struct TestSetArgs {
     /// The test flights: `paper` (the open-loop turn) or `closed-loop` (each flight's
     /// autopilot flies its own seeded mission).
     #[arg(long, value_enum, default_value_t = Scenario::Paper)]
@@ -566,14 +615,6 @@ pub struct EvaluateArgs {
     /// inertia scaled with it: an aircraft outside the training envelope.
     #[arg(long)]
     pub weight_lb: Option<f64>,
-    /// Score with this alert rule, PROBABILITY:STEPS[,CLASS=PROBABILITY:STEPS...] (a class
-    /// held to its own), instead of the model's; again for each further rule to compare on
-    /// the same traces (one line each; the report is the first's).
-    #[arg(long)]
-    pub rule: Vec<String>,
-    /// Output directory.
-    #[arg(long)]
-    pub out: PathBuf,
 }
 
 #[cfg(feature = "sim")]

@@ -253,6 +253,18 @@ pub fn parse_rule(flag: &str, r: &str) -> Result<damage_monitor::model::rule::Ru
         .map_err(|e| UsageError(format!("{flag} {r}: {e}")).into())
 }
 
+/// Hold `model` to the alert rule given to `--rule`; refused for a gated model, whose members
+/// each keep their own.
+pub fn set_rule(model: &mut damage_monitor::model::Model, r: &str) -> Result<()> {
+    if model.gated.is_some() {
+        bail!(UsageError(format!(
+            "--rule {r}: the model is gated, and each of its members keeps its own rule"
+        )));
+    }
+    model.rule = parse_rule("--rule", r)?;
+    Ok(())
+}
+
 /// Refuse a replay speed outside (0, 10000].
 pub fn check_speed(speed: f64) -> Result<()> {
     if !(speed.is_finite() && speed > 0.0 && speed <= 10_000.0) {

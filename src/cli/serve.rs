@@ -81,6 +81,17 @@ fn validate_model(model: &Model) -> Result<()> {
         ),
         None => outln!("envelope: none (the model has no out-of-envelope test)"),
     }
+    if let Some(g) = &model.gated {
+        outln!(
+            "gated: the rough-air member ({} components, {} trees, rule {}) scores windows whose {} changes by more than {} per sample (RMS), until below {}",
+            g.rough.projection.n_components(),
+            g.rough.forest.n_trees(),
+            g.rough.rule,
+            g.gate.channel().map_or("?", |c| c.name()),
+            g.gate.rise,
+            g.gate.fall
+        );
+    }
     Ok(())
 }
 
@@ -175,7 +186,7 @@ pub fn run_score(a: &ScoreArgs) -> Result<u8> {
         models[0] = model::load(Some(p))?.0;
     }
     if let Some(r) = &a.rule {
-        models[0].rule = super::parse_rule("--rule", r)?;
+        super::set_rule(&mut models[0], r)?;
     }
     let rec = replay::read_recording(&a.file, config.ingest.autopilot_system_id, &a.rates.rates())?;
     warn_if_cut(&a.file, &rec);

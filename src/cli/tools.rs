@@ -249,14 +249,10 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         ),
     };
     let mut model = model;
-    let rule = a
-        .rule
-        .as_deref()
-        .map(|r| super::parse_rule("--rule", r))
-        .transpose()?;
-    if let Some(r) = rule {
-        model.rule = r;
+    if let Some(r) = a.rule.as_deref() {
+        super::set_rule(&mut model, r)?;
     }
+    let rule = a.rule.is_some().then_some(model.rule);
     let card = damage_monitor::model::card_detection_rate(&model);
     let base = match a.scenario {
         super::args::Scenario::Paper => {

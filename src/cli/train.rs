@@ -4,7 +4,7 @@ use std::fs;
 
 use anyhow::{Context, Result, bail};
 
-use super::args::{EvaluateArgs, ExportArgs, TrainArgs};
+use super::args::{EvaluateArgs, ExportArgs, GateArgs, TestSetArgs, TrainArgs};
 use super::{UsageError, write_atomically, write_json};
 
 pub fn run_train(a: &TrainArgs) -> Result<u8> {
@@ -232,20 +232,14 @@ fn parse_range_of(flag: &str, s: &str, example: &str) -> Result<(f64, f64)> {
     Ok((a, b))
 }
 
-pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
-    use damage_monitor::train::{dataset, evaluate, report};
-    // The report folder first: one that cannot be made fails now, not after the scoring.
-    fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let mut model = damage_monitor::model::load(Some(&a.model))?.0;
-    let rules = a
-        .rule
-        .iter()
-        .map(|r| super::parse_rule("--rule", r))
-        .collect::<Result<Vec<_>>>()?;
-    if let Some(r) = rules.first() {
-        model.rule = *r;
-    }
-    let onset = match (&a.onset_range_s, a.onset_s) {
+/// The test flights `t` asks for, for `model` (its rate, and its commands on a companion
+/// stream), and the horizon its alerts are searched over.
+fn test_set(
+    model: &damage_monitor::model::Model,
+    t: &TestSetArgs,
+) -> Result<Vec<damage_monitor::train::dataset::LabeledFlight>> {
+    use damage_monitor::train::dataset;
+    let onset = match (&t.onset_range_s, t.onset_s) {
         (Some(r), _) => {
             let (x, y) = parse_range(r)?;
             dataset::Onset::Range(x, y)
@@ -258,51 +252,74 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
         dataset::Onset::Range(_, b) => b,
         dataset::Onset::Never => 0.0,
     };
-    if !(a.duration_s.is_finite() && a.duration_s > model.window_s) {
+    if !(t.duration_s.is_finite() && t.duration_s > model.window_s) {
         bail!(UsageError(format!(
             "--duration-s {} must exceed the model's {} s window",
-            a.duration_s, model.window_s
+            t.duration_s, model.window_s
         )));
     }
-    if !latest.is_finite() || latest < 0.0 || latest > a.duration_s {
+    if !latest.is_finite() || latest < 0.0 || latest > t.duration_s {
         bail!(UsageError(format!(
             "onset {latest} s must lie within the {} s flight",
-            a.duration_s
+            t.duration_s
         )));
     }
-    if a.flights_per_class == 0 {
+    if t.flights_per_class == 0 {
         bail!(UsageError("--flights-per-class must be at least 1".into()));
     }
-    if !(a.horizon_s.is_finite() && a.horizon_s > 0.0 && a.horizon_s <= a.duration_s) {
+    if !(t.horizon_s.is_finite() && t.horizon_s > 0.0 && t.horizon_s <= t.duration_s) {
         bail!(UsageError(format!(
             "--horizon-s {} must be positive and at most the {} s flight",
-            a.horizon_s, a.duration_s
+            t.horizon_s, t.duration_s
         )));
     }
-    let (mix, mut companion) = a.set.parse()?;
+    let (mix, mut companion) = t.set.parse()?;
     if let Some(l) = &mut companion {
         l.servo_outputs = model.features.channels.commands();
     }
     let spec = dataset::SetSpec {
-        seed: a.seed,
-        flights_per_class: a.flights_per_class,
+        seed: t.seed,
+        flights_per_class: t.flights_per_class,
         onset,
-        duration_s: a.duration_s,
+        duration_s: t.duration_s,
         rate_hz: model.sample_rate_hz,
-        turbulence: a.realism.turbulence,
-        sensor_noise: a.realism.noise().0,
-        noise_scale: a.realism.noise().1,
-        closed_loop: a.scenario == super::args::Scenario::ClosedLoop,
+        turbulence: t.realism.turbulence,
+        sensor_noise: t.realism.noise().0,
+        noise_scale: t.realism.noise().1,
+        closed_loop: t.scenario == super::args::Scenario::ClosedLoop,
         mix,
         companion,
-        weight_lb: a.weight_lb,
+        weight_lb: t.weight_lb,
     };
-    let flights = dataset::simulate_set(&spec)?;
+    Ok(dataset::simulate_set(&spec)?)
+}
+
+pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
+    use damage_monitor::train::{evaluate, report};
+    // The report folder first: one that cannot be made fails now, not after the scoring.
+    fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let mut model = damage_monitor::model::load(Some(&a.model))?.0;
+    let rules = a
+        .rule
+        .iter()
+        .map(|r| super::parse_rule("--rule", r))
+        .collect::<Result<Vec<_>>>()?;
+    if !rules.is_empty() && model.gated.is_some() {
+        bail!(UsageError(format!(
+            "--rule: {} is gated, and each of its members keeps its own rule",
+            a.model.display()
+        )));
+    }
+    if let Some(r) = rules.first() {
+        model.rule = *r;
+    }
+    let horizon_s = a.test.horizon_s;
+    let flights = test_set(&model, &a.test)?;
     let traces = evaluate::traces(&model, &flights, true);
     let nc = model.n_classes();
-    let metrics = evaluate::metrics_within(&model.rule, &flights, &traces, nc, a.horizon_s);
+    let metrics = evaluate::metrics_with(&model.rules(), &flights, &traces, nc, horizon_s);
     write_json(&a.out.join("metrics.json"), &metrics)?;
-    report::evaluation_figures(&a.out, &model, &flights, &traces, a.horizon_s)?;
+    report::evaluation_figures(&a.out, &model, &flights, &traces, horizon_s)?;
     let cmd: Vec<String> = std::env::args().skip(1).collect();
     let md = report::report_md(
         &model,
@@ -311,11 +328,11 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
         &format!("damage-monitor {}", cmd.join(" ")),
     );
     write_atomically(&a.out.join("report.md"), |w| w.write_all(md.as_bytes()))?;
-    outln!("{} flights (seed {}):", flights.len(), a.seed);
+    outln!("{} flights (seed {}):", flights.len(), a.test.seed);
     outln!("{metrics}");
     // Every further rule on the same traces, one line each.
     for rule in rules.iter().skip(1) {
-        let m = evaluate::metrics_within(rule, &flights, &traces, nc, a.horizon_s);
+        let m = evaluate::metrics_within(rule, &flights, &traces, nc, horizon_s);
         let det: Vec<String> = m
             .detection_time_s
             .iter()
@@ -330,6 +347,89 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
         );
     }
     outln!("wrote {}", a.out.display());
+    Ok(0)
+}
+
+pub fn run_gate(a: &GateArgs) -> Result<u8> {
+    use damage_monitor::model::file::Gated;
+    use damage_monitor::model::gate::Gate;
+    use damage_monitor::telemetry::Channel;
+    use damage_monitor::train::{evaluate, report};
+    let channel = Channel::from_name(&a.gate_channel).ok_or_else(|| {
+        UsageError(format!(
+            "--gate-channel `{}` is not a channel (one of {})",
+            a.gate_channel,
+            Channel::COMMANDS.map(|c| c.name()).join(", ")
+        ))
+    })?;
+    let gate = Gate {
+        channel: channel.index() as u8,
+        rise: a.rise,
+        fall: a.fall.unwrap_or(a.rise),
+    };
+    if let Some(p) = gate.problem() {
+        bail!(UsageError(format!("--gate-channel, --rise, --fall: {p}")));
+    }
+    let mut model = damage_monitor::model::load(Some(&a.calm))?.0;
+    let rough = damage_monitor::model::load(Some(&a.rough))?.0;
+    if model.gated.is_some() {
+        bail!(UsageError(format!(
+            "--calm {} is gated already; give its calm member's own file",
+            a.calm.display()
+        )));
+    }
+    model.gated = Some(Gated {
+        gate,
+        rough: Box::new(rough),
+    });
+    model.evaluation = None;
+    if let Err(e) = model.validate() {
+        bail!(UsageError(format!(
+            "{} and {} cannot be joined: {e}",
+            a.calm.display(),
+            a.rough.display()
+        )));
+    }
+    let flights = test_set(&model, &a.test)?;
+    let traces = evaluate::traces(&model, &flights, true);
+    let nc = model.n_classes();
+    let metrics = evaluate::metrics_with(&model.rules(), &flights, &traces, nc, a.test.horizon_s);
+    model.evaluation = Some(metrics.summary());
+    write_atomically(&a.out, |w| w.write_all(&model.to_bytes()))?;
+    let card_path = a.out.with_extension("json");
+    let mut card = report::card(&model, &metrics);
+    if let Some(g) = &mut card.gate {
+        // The same test set through `evaluate`: the card's figures again.
+        let mut cmd: Vec<String> = vec!["damage-monitor".into(), "evaluate".into()];
+        let mut args = std::env::args().skip(2);
+        while let Some(x) = args.next() {
+            match x.as_str() {
+                "--calm" | "--rough" | "--gate-channel" | "--rise" | "--fall" => {
+                    args.next();
+                }
+                "--out" => {
+                    args.next();
+                    cmd.extend(["--model".into(), a.out.display().to_string()]);
+                    cmd.extend(["--out".into(), "DIR".into()]);
+                }
+                _ => cmd.push(x),
+            }
+        }
+        g.evaluated_with = cmd.join(" ");
+    }
+    write_json(&card_path, &card)?;
+    outln!(
+        "wrote {} and {} (gate on {} above {} / below {}; rough-air member {} components, {} nodes)",
+        a.out.display(),
+        card_path.display(),
+        channel.name(),
+        gate.rise,
+        gate.fall,
+        model.member(1).projection.n_components(),
+        model.member(1).forest.n_nodes()
+    );
+    outln!("{} flights (seed {}):", flights.len(), a.test.seed);
+    outln!("{metrics}");
     Ok(0)
 }
 

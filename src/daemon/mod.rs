@@ -126,6 +126,10 @@ pub struct Report {
     pub outside_windows: u64,
     /// Times the monitor went OUT_OF_ENVELOPE.
     pub out_of_envelope_entries: u64,
+    /// Windows a gated model scored with its rough-air member.
+    pub rough_windows: u64,
+    /// Times a gated model changed member (each restarts the rule's streaks).
+    pub member_switches: u64,
     /// Ticks that scored two windows, catching up after the telemetry arrived late.
     pub catch_up_ticks: u64,
     /// Ticks skipped because the scorer woke too late for them (wall clock) or inside a long
@@ -380,6 +384,8 @@ impl Daemon {
             lagged_windows: s.lagged_windows,
             outside_windows: s.outside_windows,
             out_of_envelope_entries: s.out_of_envelope_entries,
+            rough_windows: s.rough_windows,
+            member_switches: s.member_switches,
             catch_up_ticks: s.catch_up_ticks,
             skipped_ticks: s.skipped,
             late_ticks: s.late,

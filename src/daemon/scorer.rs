@@ -21,6 +21,8 @@ pub(super) struct ScorerStats {
     pub(super) lagged_windows: u64,
     pub(super) outside_windows: u64,
     pub(super) out_of_envelope_entries: u64,
+    pub(super) rough_windows: u64,
+    pub(super) member_switches: u64,
     pub(super) catch_up_ticks: u64,
     pub(super) overruns: u64,
     pub(super) skipped: u64,
@@ -100,7 +102,7 @@ impl<'a> Book<'a> {
     fn tick(
         &mut self,
         core: &ScorerCore,
-        others: [u64; 4],
+        others: [u64; 6],
         out: &TickOutcome,
         compute: Duration,
         late: Duration,
@@ -112,12 +114,16 @@ impl<'a> Book<'a> {
             core.lagged_windows,
             core.outside_windows,
             core.out_of_envelope_entries,
+            core.rough_windows,
+            core.member_switches,
         ];
         let total = |k: usize| others[k] + now[k];
         st.windows_scored = total(0);
         st.lagged_windows = total(1);
         st.outside_windows = total(2);
         st.out_of_envelope_entries = total(3);
+        st.rough_windows = total(4);
+        st.member_switches = total(5);
         st.catch_up_ticks += u64::from(out.scored[1].is_some());
         let cu = compute.as_secs_f64() * 1e6;
         let lu = late.as_secs_f64() * 1e6;
@@ -184,6 +190,8 @@ impl<'a> Book<'a> {
                 windows_scored = core.windows_scored,
                 lagged_windows = core.lagged_windows,
                 outside_windows = core.outside_windows,
+                rough_windows = core.rough_windows,
+                member_switches = core.member_switches,
                 breaks = core.breaks,
                 state = %out.state,
                 "Scorer summary"
@@ -268,10 +276,11 @@ impl Cores {
         self.cores[self.current].push(h.t, &h.sample, c);
     }
 
-    /// Windows scored, lagged and outside the envelope, and out-of-envelope entries, over
-    /// every model's core but the current one.
-    fn others(&self) -> [u64; 4] {
-        let mut t = [0; 4];
+    /// Windows scored, lagged and outside the envelope, out-of-envelope entries, windows of a
+    /// gated model's rough-air member and its changes of member, over every model's core but
+    /// the current one.
+    fn others(&self) -> [u64; 6] {
+        let mut t = [0; 6];
         for (_, c) in self
             .cores
             .iter()
@@ -282,6 +291,8 @@ impl Cores {
             t[1] += c.lagged_windows;
             t[2] += c.outside_windows;
             t[3] += c.out_of_envelope_entries;
+            t[4] += c.rough_windows;
+            t[5] += c.member_switches;
         }
         t
     }
@@ -514,6 +525,6 @@ mod tests {
         assert_eq!(switch_restart(None, 2.0), Continuity::Gap);
         // The others' counters: every core but the current one.
         cores.cores[1].windows_scored = 7;
-        assert_eq!(cores.others(), [7, 0, 0, 0]);
+        assert_eq!(cores.others(), [7, 0, 0, 0, 0, 0]);
     }
 }

@@ -15,7 +15,9 @@
 //!               and the recent block's reference; in versions 6 and 7, then by the
 //!               response block's span in samples (postcard `u32`); in version 7, then by
 //!               each class's own alert rule ([`Rule::classes`], postcard
-//!               `Vec<Option<ClassRule>>`, one per class)
+//!               `Vec<Option<ClassRule>>`, one per class); in version 8, then by the air
+//!               gate and its rough-air member ([`Gated`]: the [`Gate`], postcard, then the
+//!               member's own whole model file, postcard bytes)
 //! ```
 //!
 //! A model without an envelope and with a feature kind version 3 knew is written as version 3,
@@ -23,7 +25,8 @@
 //! that reads the autopilot's commands ([`ChannelSet::WithCommands`], named in its channel
 //! list) or measures its recent block from the mean before it as version 5, or as version 6
 //! when its response block is fitted over a span of its own, or as version 7 when a class is
-//! held to an alert rule of its own; any other as version 4. All five are read.
+//! held to an alert rule of its own, or as version 8 when it is gated ([`Gated`]); any other as
+//! version 4. All six are read.
 //!
 //! # Warning: do not reorder fields
 //!
@@ -41,6 +44,7 @@ use serde::{Deserialize, Serialize};
 
 use super::envelope::{Envelope, EnvelopeStats};
 use super::forest::Forest;
+use super::gate::{Gate, ROUGH};
 use super::pca::Projection;
 use super::rule::{ClassRule, MAX_CLASSES, Rule};
 use crate::features::{ChannelSet, FeatureSpec, N_RESPONSE, RecentReference};
@@ -49,9 +53,11 @@ use crate::telemetry::{N_COMMANDS, N_KINEMATIC};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"DMGMODEL";
-/// Version of the layout and of the payload's field order: models with a class held to an
-/// alert rule of its own ([`Rule::classes`]).
-pub const FORMAT_VERSION: u16 = 7;
+/// Version of the layout and of the payload's field order: gated models ([`Gated`]).
+pub const FORMAT_VERSION: u16 = 8;
+/// The version of models with a class held to an alert rule of its own ([`Rule::classes`])
+/// (still written and read).
+pub const FORMAT_VERSION_CLASS_RULES: u16 = 7;
 /// The version of models whose response block is fitted over a span of its own
 /// ([`FeatureSpec::response_samples`]) and whose rule is one for every class (still written
 /// and read).
@@ -170,6 +176,20 @@ pub struct Model {
     /// The nominal envelope (format version 4; encoded after the rest, see the module docs).
     #[serde(skip)]
     pub envelope: Option<Envelope>,
+    /// The air gate and the rough-air member (format version 8; encoded after the rest): the
+    /// model itself is then the calm-air member.
+    #[serde(skip)]
+    pub gated: Option<Gated>,
+}
+
+/// A gated model's rough-air member and the gate that chooses it ([`super::gate`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gated {
+    /// How a window's member is chosen.
+    pub gate: Gate,
+    /// The member for rough air: a whole model of the same grid, window, tick, channels and
+    /// classes, itself not gated.
+    pub rough: Box<Model>,
 }
 
 /// What a version 5 or 6 file adds after the envelope.
@@ -436,7 +456,59 @@ impl Model {
         {
             return bad(p);
         }
+        if let Some(g) = &self.gated {
+            if let Some(p) = g.gate.problem() {
+                return bad(p);
+            }
+            if !self.features.channels.commands() {
+                return bad("a gated model must read the autopilot's commands".into());
+            }
+            let r = &g.rough;
+            if r.gated.is_some() {
+                return bad("the rough-air member is itself gated".into());
+            }
+            if r.channels != self.channels
+                || r.classes != self.classes
+                || r.sample_rate_hz != self.sample_rate_hz
+                || r.window_s != self.window_s
+                || r.tick_period_s != self.tick_period_s
+            {
+                return bad(format!(
+                    "the rough-air member ({} Hz, {} s window, {} s tick, {} channels) does not match the calm one ({} Hz, {} s, {} s, {})",
+                    r.sample_rate_hz,
+                    r.window_s,
+                    r.tick_period_s,
+                    r.channels.len(),
+                    self.sample_rate_hz,
+                    self.window_s,
+                    self.tick_period_s,
+                    self.channels.len()
+                ));
+            }
+            r.validate()?;
+        }
         Ok(())
+    }
+
+    /// The member that scores windows chosen `k` ([`super::gate::CALM`] or
+    /// [`super::gate::ROUGH`]): the rough-air member of a gated model, else the model itself.
+    pub fn member(&self, k: u8) -> &Model {
+        match &self.gated {
+            Some(g) if k == ROUGH => &g.rough,
+            _ => self,
+        }
+    }
+
+    /// Members: 2 for a gated model, else 1.
+    pub fn n_members(&self) -> usize {
+        if self.gated.is_some() { 2 } else { 1 }
+    }
+
+    /// Each member's alert rule, in member order.
+    pub fn rules(&self) -> Vec<Rule> {
+        (0..self.n_members() as u8)
+            .map(|k| self.member(k).rule)
+            .collect()
     }
 
     /// Encode as a model file.
@@ -466,11 +538,17 @@ impl Model {
             let span = u32::try_from(self.features.response_samples).unwrap_or(u32::MAX);
             payload.extend(postcard::to_allocvec(&span).expect("postcard encodes a u32"));
         }
-        if version == FORMAT_VERSION {
+        if version >= FORMAT_VERSION_CLASS_RULES {
             let own: Vec<Option<ClassRule>> = (0..self.n_classes().min(MAX_CLASSES))
                 .map(|k| self.rule.classes[k])
                 .collect();
             payload.extend(postcard::to_allocvec(&own).expect("postcard encodes the rules"));
+        }
+        if let Some(g) = &self.gated {
+            payload.extend(postcard::to_allocvec(&g.gate).expect("postcard encodes the gate"));
+            payload.extend(
+                postcard::to_allocvec(&g.rough.to_bytes()).expect("postcard encodes bytes"),
+            );
         }
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
         out.extend_from_slice(&MAGIC);
@@ -485,10 +563,12 @@ impl Model {
     /// The format version [`Model::to_bytes`] writes: the oldest whose reader understands the
     /// model (3: no envelope, no feature kind newer than it; 5: reads the commands or measures
     /// its recent block from the mean before it; 6: a response span of its own; 7: a class
-    /// held to a rule of its own; else 4).
+    /// held to a rule of its own; 8: gated; else 4).
     pub fn format_version(&self) -> u16 {
-        if self.rule.is_per_class() {
+        if self.gated.is_some() {
             FORMAT_VERSION
+        } else if self.rule.is_per_class() {
+            FORMAT_VERSION_CLASS_RULES
         } else if self.features.response_samples != 0 {
             FORMAT_VERSION_SPAN
         } else if self.features.channels.commands()
@@ -585,7 +665,7 @@ impl Model {
         } else {
             rest
         };
-        let rest = if version == FORMAT_VERSION {
+        let rest = if version >= FORMAT_VERSION_CLASS_RULES {
             let (own, rest): (Vec<Option<ClassRule>>, &[u8]) = postcard::take_from_bytes(rest)
                 .map_err(|e| LoadError::Decode(format!("class rules: {e}")))?;
             if own.len() != model.classes.len() || own.len() > MAX_CLASSES {
@@ -596,6 +676,24 @@ impl Model {
                 )));
             }
             model.rule.classes[..own.len()].copy_from_slice(&own);
+            rest
+        } else {
+            rest
+        };
+        let rest = if version == FORMAT_VERSION {
+            let (gate, rest): (Gate, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("gate: {e}")))?;
+            let (bytes, rest): (Vec<u8>, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("rough-air member: {e}")))?;
+            let rough = Model::from_bytes(&bytes).map_err(|e| match e {
+                LoadError::Invalid(m) => LoadError::Invalid(format!("rough-air member: {m}")),
+                LoadError::Decode(m) => LoadError::Decode(format!("rough-air member: {m}")),
+                other => LoadError::Decode(format!("rough-air member: {other}")),
+            })?;
+            model.gated = Some(Gated {
+                gate,
+                rough: Box::new(rough),
+            });
             rest
         } else {
             rest
@@ -794,7 +892,10 @@ mod tests {
             let mut s7 = base.clone();
             s7.rule = s7.rule.with_class(1, 0.6, 3).with_class(4, 0.45, 5);
             let b7 = s7.to_bytes();
-            assert_eq!(u16::from_le_bytes([b7[8], b7[9]]), FORMAT_VERSION);
+            assert_eq!(
+                u16::from_le_bytes([b7[8], b7[9]]),
+                FORMAT_VERSION_CLASS_RULES
+            );
             let back = Model::from_bytes(&b7).unwrap();
             assert_eq!(back, s7);
             assert_eq!(back.rule.for_class(4).steps, 5);
@@ -805,6 +906,54 @@ mod tests {
             let err = Model::from_bytes(&v6).unwrap_err().to_string();
             assert!(err.contains("bytes after the model"), "{err}");
         }
+        // Gated: version 8, the gate and the rough member's own file last.
+        let mut rough = c.clone();
+        rough.rule = rough.rule.with_class(3, 0.3, 2);
+        let gate = super::super::gate::Gate {
+            channel: crate::telemetry::Channel::ElevatorCommand.index() as u8,
+            rise: 3.0,
+            fall: 2.5,
+        };
+        let mut g = c.clone();
+        g.gated = Some(Gated {
+            gate,
+            rough: Box::new(rough.clone()),
+        });
+        let b8 = g.to_bytes();
+        assert_eq!(u16::from_le_bytes([b8[8], b8[9]]), FORMAT_VERSION);
+        let back = Model::from_bytes(&b8).unwrap();
+        assert_eq!(back, g);
+        assert_eq!(back.member(super::super::gate::ROUGH).rule, rough.rule);
+        assert_eq!(back.member(super::super::gate::CALM).rule, c.rule);
+        assert_eq!(back.rules(), vec![c.rule, rough.rule]);
+        assert_eq!(back.to_bytes(), b8);
+        // Under a version-7 header the gate is left over.
+        let mut v7 = b8.clone();
+        v7[8..10].copy_from_slice(&FORMAT_VERSION_CLASS_RULES.to_le_bytes());
+        assert!(Model::from_bytes(&v7).is_err());
+        // Members that do not match, a kinematic calm member, a gated member: refused.
+        let mut bad = g.clone();
+        if let Some(x) = &mut bad.gated {
+            x.rough.tick_period_s = 0.1;
+        }
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("does not match the calm one"), "{err}");
+        let mut bad = g.clone();
+        if let Some(x) = &mut bad.gated {
+            x.rough.gated = Some(Gated {
+                gate,
+                rough: Box::new(c.clone()),
+            });
+        }
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("itself gated"), "{err}");
+        let mut bad = m.clone();
+        bad.gated = Some(Gated {
+            gate,
+            rough: Box::new(m.clone()),
+        });
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("must read the autopilot's commands"), "{err}");
         // A rule for a class the model does not have is refused.
         let mut extra = m.clone();
         extra.rule = extra.rule.with_class(7, 0.6, 3);

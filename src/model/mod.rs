@@ -6,6 +6,7 @@
 pub mod envelope;
 pub mod file;
 pub mod forest;
+pub mod gate;
 pub mod pca;
 pub mod rule;
 

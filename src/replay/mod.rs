@@ -670,6 +670,12 @@ pub struct OfflineReport {
     pub outside_windows: u64,
     /// Times the monitor went OUT_OF_ENVELOPE.
     pub out_of_envelope_entries: u64,
+    /// Windows scored.
+    pub windows_scored: u64,
+    /// Windows a gated model scored with its rough-air member.
+    pub rough_windows: u64,
+    /// Times a gated model changed member.
+    pub member_switches: u64,
     /// Every damage alert: class, probability, telemetry time of the window's last sample.
     pub alerts: Vec<OfflineAlert>,
     /// Every state change: telemetry time of the tick, new state.
@@ -852,6 +858,9 @@ pub fn score_frames_choosing<'a>(
     report.skipped_ticks = skipped + clock.skipped;
     report.outside_windows = cores.iter().map(|c| c.outside_windows).sum();
     report.out_of_envelope_entries = cores.iter().map(|c| c.out_of_envelope_entries).sum();
+    report.windows_scored = cores.iter().map(|c| c.windows_scored).sum();
+    report.rough_windows = cores.iter().map(|c| c.rough_windows).sum();
+    report.member_switches = cores.iter().map(|c| c.member_switches).sum();
     Ok(report)
 }
 

@@ -46,6 +46,9 @@ pub struct Trace {
     /// ([`crate::scorer::ScoredWindow::flagged`]: what makes it say OUT_OF_ENVELOPE, alert or
     /// not); empty for a model without an envelope.
     pub flagged: Vec<bool>,
+    /// Per tick, the member that scored the window ([`crate::scorer::ScoredWindow::member`]);
+    /// empty for a model that is not gated.
+    pub member: Vec<u8>,
 }
 
 /// Score `lf` at every tick from the first full window to the end, through the daemon's own
@@ -70,7 +73,9 @@ pub fn trace(model: &Arc<Model>, lf: &LabeledFlight, timed: bool) -> Trace {
         alert: None,
         envelope: Vec::new(),
         flagged: Vec::new(),
+        member: Vec::new(),
     };
+    let gated = model.gated.is_some();
 
     // The first tick is the first period boundary with a full window behind it: `window_s`
     // for a record from 0 s, later for one that starts later (a companion stream's first
@@ -93,6 +98,9 @@ pub fn trace(model: &Arc<Model>, lf: &LabeledFlight, timed: bool) -> Trace {
             if let Some(st) = &w.envelope {
                 tr.envelope.push([st.spe, st.t2]);
                 tr.flagged.push(w.flagged);
+            }
+            if gated {
+                tr.member.push(w.member);
             }
         }
         if let Some(d) = out.detection
@@ -168,6 +176,27 @@ pub fn outcome_within(
     n_classes: usize,
     horizon_s: f64,
 ) -> Outcome {
+    outcome_with(std::slice::from_ref(rule), lf, tr, n_classes, horizon_s)
+}
+
+/// [`outcome_within`] under each member's rule (`rules[k]` for the ticks member `k` scored,
+/// [`Trace::member`]; the last rule for a member beyond them), the streaks restarting where
+/// the member changes, as the scorer decides.
+pub fn outcome_with(
+    rules: &[Rule],
+    lf: &LabeledFlight,
+    tr: &Trace,
+    n_classes: usize,
+    horizon_s: f64,
+) -> Outcome {
+    let Some(last_rule) = rules.len().checked_sub(1) else {
+        return Outcome {
+            predicted: DamageCase::Nominal,
+            alert_s: None,
+            false_alarm: false,
+        };
+    };
+    let mut member = None;
     let limit_s = if lf.class == DamageCase::Nominal {
         f64::INFINITY
     } else {
@@ -179,7 +208,16 @@ pub fn outcome_within(
         if t > limit_s + 1e-9 {
             break;
         }
-        if let Some(c) = st.update(rule, row) {
+        let m = tr
+            .member
+            .get(k)
+            .map_or(0, |&m| usize::from(m))
+            .min(last_rule);
+        if member.is_some_and(|was| was != m) {
+            st.reset();
+        }
+        member = Some(m);
+        if let Some(c) = st.update(&rules[m], row) {
             let predicted = DamageCase::ALL
                 .get(c)
                 .copied()
@@ -304,6 +342,24 @@ pub struct Metrics {
     /// `climb`, `descent`).
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub by_segment: BTreeMap<String, SegmentRates>,
+    /// A gated model: the rough-air member's rule and how much it scored.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gate: Option<GateRates>,
+}
+
+/// How a gated model's members shared the flights ([`metrics_with`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GateRates {
+    /// The rough-air member's rule (`thresholds` is the calm one's).
+    pub rough_thresholds: Thresholds,
+    /// Share of every tick scored by the rough-air member.
+    pub rough_ticks: f64,
+    /// Share of the nominal flights with any tick scored by it.
+    pub nominal_flights_rough: f64,
+    /// Share of the damaged flights with any tick scored by it.
+    pub damaged_flights_rough: f64,
+    /// Changes of member within a flight, over all flights.
+    pub switches: usize,
 }
 
 /// Accuracy and detection of the flights whose onset fell in one kind of mission segment.
@@ -414,6 +470,17 @@ impl std::fmt::Display for Metrics {
                 e.false_alarm_flights
             )?;
         }
+        if let Some(g) = &self.gate {
+            writeln!(
+                f,
+                "  gated: rough-air rule {}; rough-air member on {:.1} % of ticks, {:.0} % of nominal and {:.0} % of damaged flights; {} member changes",
+                g.rough_thresholds.rule(),
+                100.0 * g.rough_ticks,
+                100.0 * g.nominal_flights_rough,
+                100.0 * g.damaged_flights_rough,
+                g.switches
+            )?;
+        }
         for (k, r) in &self.by_segment {
             writeln!(
                 f,
@@ -454,6 +521,29 @@ pub fn metrics_within(
     n_classes: usize,
     horizon_s: f64,
 ) -> Metrics {
+    metrics_with(
+        std::slice::from_ref(rule),
+        flights,
+        traces,
+        n_classes,
+        horizon_s,
+    )
+}
+
+/// [`metrics_within`] under each member's rule ([`outcome_with`]): a gated model's
+/// ([`Model::rules`]). The first rule is the `thresholds`; with two, `gate` gives the second
+/// and how much of the flights the rough-air member scored.
+///
+/// # Panics
+/// If `rules` is empty.
+pub fn metrics_with(
+    rules: &[Rule],
+    flights: &[LabeledFlight],
+    traces: &[Trace],
+    n_classes: usize,
+    horizon_s: f64,
+) -> Metrics {
+    let rule = &rules[0];
     let names: Vec<String> = DamageCase::ALL
         .iter()
         .map(|d| d.name().to_string())
@@ -474,7 +564,7 @@ pub fn metrics_within(
     let mut segments: BTreeMap<&str, (usize, usize, usize, Vec<f64>)> = BTreeMap::new();
     for (lf, tr) in flights.iter().zip(traces) {
         compute.extend_from_slice(&tr.compute_us);
-        let o = outcome_within(rule, lf, tr, n_classes, horizon_s);
+        let o = outcome_with(rules, lf, tr, n_classes, horizon_s);
         if let Some(seg) = lf.segment {
             let e = segments.entry(seg).or_default();
             e.0 += 1;
@@ -530,7 +620,39 @@ pub fn metrics_within(
             (k.to_string(), r)
         })
         .collect();
+    let gate = rules.get(1).map(|r| {
+        let ticks: usize = traces.iter().map(|t| t.member.len()).sum();
+        let rough: usize = traces
+            .iter()
+            .map(|t| t.member.iter().filter(|&&m| m != 0).count())
+            .sum();
+        let rough_share = |class: bool| {
+            let (mut n, mut k) = (0usize, 0usize);
+            for (lf, t) in flights.iter().zip(traces) {
+                if (lf.class == DamageCase::Nominal) == class {
+                    n += 1;
+                    k += usize::from(t.member.iter().any(|&m| m != 0));
+                }
+            }
+            k as f64 / n.max(1) as f64
+        };
+        GateRates {
+            rough_thresholds: Thresholds {
+                probability: r.probability as f64,
+                steps: r.steps,
+                classes: r.named_classes(),
+            },
+            rough_ticks: rough as f64 / ticks.max(1) as f64,
+            nominal_flights_rough: rough_share(true),
+            damaged_flights_rough: rough_share(false),
+            switches: traces
+                .iter()
+                .map(|t| t.member.windows(2).filter(|w| w[0] != w[1]).count())
+                .sum(),
+        }
+    });
     Metrics {
+        gate,
         by_segment,
         horizon_s,
         flights: flights.len(),
@@ -1040,6 +1162,7 @@ mod tests {
             alert: None,
             envelope: vec![],
             flagged: vec![],
+            member: vec![],
         }
     }
 
@@ -1052,7 +1175,37 @@ mod tests {
             alert: None,
             envelope: vec![],
             flagged: vec![],
+            member: vec![],
         }
+    }
+
+    #[test]
+    fn a_gated_trace_is_decided_by_each_ticks_members_rule_and_a_change_restarts_the_streak() {
+        let lf = flight(DamageCase::Rudder);
+        let row = [0.55f32, 0.0, 0.0, 0.0, 0.45, 0.0];
+        let mut tr = rows(5.05, &[row; 10]);
+        let calm = Rule::parse("0.5:2").unwrap();
+        let rough = Rule::parse("0.4:2").unwrap();
+        // Rough for one tick, calm, then rough for good: the streak of two starts at tick 5.
+        tr.member = vec![0, 0, 0, 1, 0, 1, 1, 1, 1, 1];
+        let o = outcome_with(&[calm, rough], &lf, &tr, 6, 2.0);
+        assert_eq!(o.predicted, DamageCase::Rudder);
+        assert!(
+            (o.alert_s.unwrap() - (5.05 + 0.05 * 6.0)).abs() < 1e-9,
+            "{o:?}"
+        );
+        // The calm rule alone never fires; the rough alone at the second tick.
+        assert_eq!(outcome_within(&calm, &lf, &tr, 6, 2.0).alert_s, None);
+        tr.member.clear();
+        let o = outcome_with(&[rough], &lf, &tr, 6, 2.0);
+        assert!((o.alert_s.unwrap() - 5.10).abs() < 1e-9, "{o:?}");
+        // The metrics give the rough member's rule and its share.
+        tr.member = vec![0, 0, 0, 1, 0, 1, 1, 1, 1, 1];
+        let m = metrics_with(&[calm, rough], &[lf], &[tr], 6, 2.0);
+        let g = m.gate.unwrap();
+        assert_eq!(g.rough_thresholds.probability as f32, 0.4);
+        assert!((g.rough_ticks - 0.6).abs() < 1e-12);
+        assert_eq!((g.switches, g.damaged_flights_rough), (3, 1.0));
     }
 
     #[test]

@@ -675,6 +675,7 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         },
         evaluation: None,
         envelope,
+        gated: None,
     };
 
     let pb = bar(

@@ -7,7 +7,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::dataset::LabeledFlight;
-use super::evaluate::{FALSE_ALARM, Metrics, Trace, outcome_within};
+use super::evaluate::{FALSE_ALARM, Metrics, Trace, outcome_with};
 use super::pipeline::TrainOutput;
 use crate::model::Model;
 use crate::plot::{self, PlotError, Series, class_color};
@@ -64,6 +64,39 @@ pub struct Card<'a> {
     /// The out-of-envelope test's limits and persistence (models with one).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub envelope: Option<CardEnvelope>,
+    /// A gated model: the gate and the rough-air member (the fields above are the calm-air
+    /// member's, but `evaluation`, which is the gated model's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gate: Option<CardGate>,
+}
+
+/// A gated model's gate and rough-air member, as the card shows them.
+#[derive(Debug, Clone, Serialize)]
+pub struct CardGate {
+    /// The command channel whose activity chooses the member.
+    pub channel: String,
+    /// The rough-air member takes over above this activity (channel unit per sample).
+    pub rise: f32,
+    /// And hands back below this one.
+    pub fall: f32,
+    /// The command that reproduces `evaluation`.
+    pub evaluated_with: String,
+    /// Principal components of the rough-air member.
+    pub rough_n_components: usize,
+    /// Its trees.
+    pub rough_n_trees: usize,
+    /// Its forest nodes.
+    pub rough_n_nodes: usize,
+    /// Its rule.
+    pub rough_rule: crate::model::rule::Rule,
+    /// Its classes held to a rule of their own.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub rough_rule_classes: std::collections::BTreeMap<String, crate::model::rule::ClassRule>,
+    /// Its envelope.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rough_envelope: Option<CardEnvelope>,
+    /// Its training provenance.
+    pub rough_provenance: crate::model::file::Provenance,
 }
 
 fn is_paper_grid(p: &f32) -> bool {
@@ -150,11 +183,31 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         classes: &model.classes,
         provenance: &model.provenance,
         evaluation: metrics,
-        envelope: model.envelope.as_ref().map(|e| CardEnvelope {
-            spe_limit: e.spe_limit,
-            t2_limit: e.t2_limit,
-            ticks: e.ticks,
+        envelope: model.envelope.as_ref().map(card_envelope),
+        gate: model.gated.as_ref().map(|g| CardGate {
+            channel: g
+                .gate
+                .channel()
+                .map_or_else(|| g.gate.channel.to_string(), |c| c.name().to_string()),
+            rise: g.gate.rise,
+            fall: g.gate.fall,
+            evaluated_with: String::new(),
+            rough_n_components: g.rough.projection.n_components(),
+            rough_n_trees: g.rough.forest.n_trees(),
+            rough_n_nodes: g.rough.forest.n_nodes(),
+            rough_rule: g.rough.rule,
+            rough_rule_classes: g.rough.rule.named_classes(),
+            rough_envelope: g.rough.envelope.as_ref().map(card_envelope),
+            rough_provenance: g.rough.provenance.clone(),
         }),
+    }
+}
+
+fn card_envelope(e: &crate::model::envelope::Envelope) -> CardEnvelope {
+    CardEnvelope {
+        spe_limit: e.spe_limit,
+        t2_limit: e.t2_limit,
+        ticks: e.ticks,
     }
 }
 
@@ -239,13 +292,14 @@ pub fn evaluation_figures(
             &series,
         )?;
     }
+    let rules = model.rules();
     for class in DamageCase::DAMAGED {
         let times: Vec<f64> = flights
             .iter()
             .zip(traces)
             .filter(|(f, _)| f.class == class)
             .filter_map(|(f, t)| {
-                let o = outcome_within(&model.rule, f, t, nc, horizon_s);
+                let o = outcome_with(&rules, f, t, nc, horizon_s);
                 (o.predicted == class && !o.false_alarm)
                     .then(|| o.alert_s.map(|a| a - f.onset_s))
                     .flatten()
