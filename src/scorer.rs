@@ -340,9 +340,9 @@ impl ScorerCore {
                 self.envelope_flag = false;
                 if continuity == Continuity::TimeJump {
                     self.latched = None;
-                    // A new flight chooses its member afresh; a gap keeps the air's.
-                    self.member = None;
                 }
+                // The first window after a break chooses its member afresh.
+                self.member = None;
             }
             Continuity::Continuous => {}
         }
@@ -416,9 +416,11 @@ impl ScorerCore {
             None => crate::model::gate::CALM,
         };
         if self.member.is_some_and(|m| m != k) {
-            // The two members' rules count different things: their streaks do not add.
+            // The two members' rules and envelopes count different things: their streaks do
+            // not add. The envelope's flag stays until the new member's windows in a row say
+            // otherwise.
             self.member_switches += 1;
-            self.rule.reset();
+            self.reset_streaks();
         }
         self.member = Some(k);
         if k != crate::model::gate::CALM {
@@ -932,8 +934,15 @@ mod tests {
                 s[c] = 0.0;
             }
         }
-        let (core, out) = ticks_of(model, &f);
+        let (mut core, out) = ticks_of(model, &f);
         assert_eq!((core.member(), core.member_switches), (Some(CALM), 1));
+        // A break forgets the member: the next flight's first window chooses afresh.
+        core.push(
+            f.time_s(f.samples.len() - 1) + 1.0,
+            &f.samples[0],
+            Continuity::Gap,
+        );
+        assert_eq!(core.member(), None);
         let members: Vec<u8> = out
             .iter()
             .flat_map(|o| o.scored.iter().flatten())

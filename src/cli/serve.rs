@@ -215,6 +215,14 @@ pub fn run_score(a: &ScoreArgs) -> Result<u8> {
             r.model_switches
         );
     }
+    if models[r.model_in_use].gated.is_some() {
+        outln!(
+            "  gated: the rough-air member scored {} of {} windows, {} change(s) of member",
+            r.rough_windows,
+            r.windows_scored,
+            r.member_switches
+        );
+    }
     for c in &r.states {
         outln!("  t={:9.3} s  {}", c.tick_t_s, c.state);
     }

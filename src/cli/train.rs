@@ -401,7 +401,13 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
     if let Some(g) = &mut card.gate {
         // The same test set through `evaluate`: the card's figures again.
         let mut cmd: Vec<String> = vec!["damage-monitor".into(), "evaluate".into()];
-        let mut args = std::env::args().skip(2);
+        // `--flag=value` as two words, so that each flag is matched.
+        let mut args = std::env::args()
+            .skip(2)
+            .flat_map(|x| match x.split_once('=') {
+                Some((f, v)) if f.starts_with("--") => vec![f.to_string(), v.to_string()],
+                _ => vec![x],
+            });
         while let Some(x) = args.next() {
             match x.as_str() {
                 "--calm" | "--rough" | "--gate-channel" | "--rise" | "--fall" => {
@@ -415,7 +421,17 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
                 _ => cmd.push(x),
             }
         }
-        g.evaluated_with = cmd.join(" ");
+        let quoted: Vec<String> = cmd
+            .into_iter()
+            .map(|w| {
+                if w.is_empty() || w.contains(|c: char| c.is_whitespace() || c == '\'') {
+                    format!("'{}'", w.replace('\'', "'\\''"))
+                } else {
+                    w
+                }
+            })
+            .collect();
+        g.evaluated_with = quoted.join(" ");
     }
     write_json(&card_path, &card)?;
     outln!(

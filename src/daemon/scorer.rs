@@ -166,6 +166,7 @@ impl<'a> Book<'a> {
             for w in out.scored.iter().flatten() {
                 let ratio = core
                     .model()
+                    .member(w.member)
                     .envelope
                     .as_ref()
                     .zip(w.envelope.as_ref())

@@ -467,6 +467,11 @@ impl Model {
             if r.gated.is_some() {
                 return bad("the rough-air member is itself gated".into());
             }
+            if r.envelope.is_some() != self.envelope.is_some() {
+                return bad(
+                    "one member has an envelope and the other none: both or neither".into(),
+                );
+            }
             if r.channels != self.channels
                 || r.classes != self.classes
                 || r.sample_rate_hz != self.sample_rate_hz
@@ -685,6 +690,12 @@ impl Model {
                 .map_err(|e| LoadError::Decode(format!("gate: {e}")))?;
             let (bytes, rest): (Vec<u8>, &[u8]) = postcard::take_from_bytes(rest)
                 .map_err(|e| LoadError::Decode(format!("rough-air member: {e}")))?;
+            // One level only: a member that says it is gated is refused before it is read.
+            if bytes.len() >= 10 && u16::from_le_bytes([bytes[8], bytes[9]]) >= FORMAT_VERSION {
+                return Err(LoadError::Invalid(
+                    "the rough-air member is itself gated".into(),
+                ));
+            }
             let rough = Model::from_bytes(&bytes).map_err(|e| match e {
                 LoadError::Invalid(m) => LoadError::Invalid(format!("rough-air member: {m}")),
                 LoadError::Decode(m) => LoadError::Decode(format!("rough-air member: {m}")),
@@ -947,6 +958,22 @@ mod tests {
         }
         let err = bad.validate().unwrap_err().to_string();
         assert!(err.contains("itself gated"), "{err}");
+        // Read from a file, a gated member is refused before it is decoded.
+        let err = Model::from_bytes(&bad.to_bytes()).unwrap_err().to_string();
+        assert!(err.contains("itself gated"), "{err}");
+        // Both members have an envelope, or neither.
+        let mut bad = g.clone();
+        if let Some(x) = &mut bad.gated {
+            x.rough.envelope = Some(Envelope {
+                mean: vec![0.0; x.rough.projection.n_components()],
+                inv_sd: vec![1.0; x.rough.projection.n_components()],
+                spe_limit: 1.0,
+                t2_limit: 1.0,
+                ticks: 3,
+            });
+        }
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("both or neither"), "{err}");
         let mut bad = m.clone();
         bad.gated = Some(Gated {
             gate,

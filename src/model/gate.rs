@@ -16,9 +16,9 @@
 //! it far less than the air does, and only after the damage is already visible. The choice has
 //! hysteresis: the rough member takes over when the measure rises above [`Gate::rise`] and
 //! hands back when it falls below [`Gate::fall`], so that air near the boundary does not flap
-//! between the two. The first window after a break chooses by [`Gate::rise`]. The scorer
-//! restarts the rule's streaks when the member changes, since the two rules' counts do not
-//! add.
+//! between the two. The first window after a break (a gap, a time jump) chooses by
+//! [`Gate::rise`]. The scorer restarts the rule's and the envelope's streaks when the member
+//! changes, since the two members' counts do not add.
 
 use serde::{Deserialize, Serialize};
 
