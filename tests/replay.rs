@@ -776,7 +776,7 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
 /// derived with WIND_COV) and the ArduPilot way with AOA_SSA left out (derived with WIND), at
 /// 50 Hz, its rough-air member scoring. The wing, stabilizer and tail losses of seed 5 are
 /// alerted with their class within 2 s of the onset; the elevator and rudder losses, which it
-/// detects in 69 and 24 of 100 such flights (docs/validation.md), raise no wrong class; the
+/// detects in 57 and 24 of 100 such flights (docs/validation.md), raise no wrong class; the
 /// nominal flight raises nothing; `serve` on the telemetry clock makes `score`'s decision.
 #[test]
 #[cfg(feature = "sim")]
