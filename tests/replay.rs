@@ -33,13 +33,19 @@ fn daemon(dir: &Dir, clock: Clock, record: bool) -> Daemon {
 /// `out`: a .tlog with ATTITUDE at 50 Hz, or a 50 Hz .csv; with `extra` options.
 #[cfg(feature = "sim")]
 fn closed_loop_wing_loss(out: &std::path::Path, extra: &[&str]) {
+    closed_loop_loss("wing", out, extra);
+}
+
+/// [`closed_loop_wing_loss`] for any class (`nominal`: no damage).
+#[cfg(feature = "sim")]
+fn closed_loop_loss(class: &str, out: &std::path::Path, extra: &[&str]) {
     let csv = out.extension().is_some_and(|e| e == "csv");
     let mut args = vec![
         "sim",
         "--scenario",
         "closed-loop",
         "--damage",
-        "wing",
+        class,
         "--seed",
         "5",
         "--duration-s",
@@ -794,32 +800,16 @@ fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
         for (autopilot, extra) in [("px4", None), ("ardupilot", Some("--air-data-hz"))] {
             let tl = dir.join(&format!("{class}-{autopilot}.tlog"));
             let mut args = vec![
-                "sim",
-                "--scenario",
-                "closed-loop",
-                "--damage",
-                class,
-                "--seed",
-                "5",
-                "--duration-s",
-                "40",
-                "--onset-s",
-                "20",
-                "--attitude-hz",
-                "50",
                 "--turbulence",
                 "light",
                 "--sensor-noise",
                 "--autopilot",
                 autopilot,
-                "--tlog",
-                tl.to_str().unwrap(),
             ];
             if let Some(flag) = extra {
                 args.extend([flag, "0"]);
             }
-            let o = run(&args);
-            assert!(o.status.success(), "{}", stderr(&o));
+            closed_loop_loss(class, &tl, &args);
             let o = run(&["score", tl.to_str().unwrap(), "--model", model, "--json"]);
             assert!(o.status.success(), "{}", stderr(&o));
             let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
