@@ -46,6 +46,17 @@
 //! gone no longer moves the aircraft however hard the autopilot commands it, and gusts, which
 //! shake the commands about, are what excites the fit.
 //!
+//! With [`FeatureSpec::response_airflow`] each axis's fit also takes the airflow angle that
+//! drives its aerodynamic moment, sideslip for roll and yaw (dihedral and weathercock
+//! stability) and angle of attack for pitch: `p' = a (command) + b (rate) + d (angle) + c`.
+//! A gust turns the aircraft through that angle, and the autopilot answers the gust with the
+//! command, so without the angle the gust's own moment is read as part of the command's
+//! effectiveness; with it, `a` is the surface's alone (`survey --responses
+//! --response-airflow`). The block then holds each axis's `a` fitted without the angle and
+//! with it, in place of `a` and `b`: the two answer different losses (a 100-per-class model
+//! in MIL-F-8785C light turbulence detects 74 rudder losses with both, 74 with the angle's
+//! alone and 46 without it, and 72, 63 and 77 elevator losses).
+//!
 //! [`extract`] writes into a caller's buffer and allocates nothing.
 
 use serde::{Deserialize, Serialize};
@@ -145,7 +156,8 @@ impl std::str::FromStr for ChannelSet {
     }
 }
 
-/// Values in the response block: effectiveness and damping of each of the three axes.
+/// Values in the response block: effectiveness and damping of each of the three axes (with
+/// [`FeatureSpec::response_airflow`], effectiveness fitted without the airflow angle and with it).
 pub const N_RESPONSE: usize = 6;
 
 /// The axes of the response block: (command, angular rate).
@@ -155,11 +167,30 @@ pub const RESPONSE_AXES: [(Channel, Channel); 3] = [
     (Channel::RudderCommand, Channel::R),
 ];
 
+/// The airflow angle of each axis of [`RESPONSE_AXES`] in the fit with
+/// [`FeatureSpec::response_airflow`]: sideslip for roll and yaw, angle of attack for pitch.
+pub const RESPONSE_AIRFLOW: [Channel; 3] = [Channel::Beta, Channel::Alpha, Channel::Beta];
+
 /// The response block's values of recent rows `row(j)` (`n` rows, oldest first, transformed and
 /// unscaled): per axis of [`RESPONSE_AXES`], the least-squares `a` and `b` of
 /// `rate'(j) = a command(j - 1) + b rate(j) + c` over the rows that have both neighbours, with
-/// the rate's derivative as the central difference per sample; 0 where the fit has no
-/// excitation.
+/// the rate's derivative as the central difference per sample; with `airflow`, that `a` and
+/// then the `a` of `rate'(j) = a command(j - 1) + b rate(j) + d angle(j) + c` (the angle of
+/// [`RESPONSE_AIRFLOW`]) in place of `b`. 0 where a fit has no excitation.
+pub fn response_fit(
+    n: usize,
+    airflow: bool,
+    row: impl Fn(usize) -> [f64; N_CHANNELS],
+) -> [f64; N_RESPONSE] {
+    if airflow {
+        let (plain, with) = (response_of(n, &row), response_with_airflow(n, &row));
+        [plain[0], with[0], plain[2], with[2], plain[4], with[4]]
+    } else {
+        response_of(n, row)
+    }
+}
+
+/// [`response_fit`] without the airflow angles.
 pub fn response_of(n: usize, row: impl Fn(usize) -> [f64; N_CHANNELS]) -> [f64; N_RESPONSE] {
     let mut out = [0.0; N_RESPONSE];
     if n < 4 {
@@ -195,6 +226,74 @@ pub fn response_of(n: usize, row: impl Fn(usize) -> [f64; N_CHANNELS]) -> [f64; 
         if det > 1e-9 * (c11 * c22).max(1e-30) && c11 > 1e-12 && c22 > 1e-12 {
             out[2 * k] = (c1y * c22 - c2y * c12) / det;
             out[2 * k + 1] = (c2y * c11 - c1y * c12) / det;
+        }
+    }
+    out
+}
+
+/// The determinant of a 3 x 3 matrix.
+fn det3(m: &[[f64; 3]; 3]) -> f64 {
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+}
+
+/// The least-squares `a` and `b` of each axis's fit with its airflow angle: three regressors
+/// and a constant per axis, solved from the centred normal equations by Cramer's rule (a 3 x 3
+/// system per axis, no allocation).
+fn response_with_airflow(n: usize, row: impl Fn(usize) -> [f64; N_CHANNELS]) -> [f64; N_RESPONSE] {
+    let mut out = [0.0; N_RESPONSE];
+    if n < 5 {
+        return out;
+    }
+    // Per axis, sums over j = 1..n-1 of x = (command(j-1), rate(j), angle(j)) and
+    // y = (rate(j+1) - rate(j-1))/2: sx, sy, sxx, sxy.
+    let mut sx = [[0.0f64; 3]; 3];
+    let mut sy = [0.0f64; 3];
+    let mut sxx = [[[0.0f64; 3]; 3]; 3];
+    let mut sxy = [[0.0f64; 3]; 3];
+    let (mut prev, mut here) = (row(0), row(1));
+    for j in 1..n - 1 {
+        let next = row(j + 1);
+        for (k, (&(cmd, rate), angle)) in RESPONSE_AXES.iter().zip(RESPONSE_AIRFLOW).enumerate() {
+            let (w, x) = (
+                rate.index(),
+                [prev[cmd.index()], here[rate.index()], here[angle.index()]],
+            );
+            let y = 0.5 * (next[w] - prev[w]);
+            for a in 0..3 {
+                sx[k][a] += x[a];
+                sxy[k][a] += x[a] * y;
+                for b in 0..3 {
+                    sxx[k][a][b] += x[a] * x[b];
+                }
+            }
+            sy[k] += y;
+        }
+        (prev, here) = (here, next);
+    }
+    let m = (n - 2) as f64;
+    for k in 0..3 {
+        let mut c = [[0.0f64; 3]; 3];
+        let mut v = [0.0f64; 3];
+        for a in 0..3 {
+            v[a] = sxy[k][a] - sx[k][a] * sy[k] / m;
+            for b in 0..3 {
+                c[a][b] = sxx[k][a][b] - sx[k][a] * sx[k][b] / m;
+            }
+        }
+        let det = det3(&c);
+        let diag = c[0][0] * c[1][1] * c[2][2];
+        // A regressor that did not move, or two that moved together: no fit.
+        if !(det > 1e-9 * diag.max(1e-30) && (0..3).all(|a| c[a][a] > 1e-12)) {
+            continue;
+        }
+        for (slot, col) in [(2 * k, 0), (2 * k + 1, 1)] {
+            let mut mc = c;
+            for a in 0..3 {
+                mc[a][col] = v[a];
+            }
+            out[slot] = det3(&mc) / det;
         }
     }
     out
@@ -263,6 +362,9 @@ pub struct FeatureSpec {
     /// Samples the response block is fitted over, counted back from the newest (0: the recent
     /// block's); see [`FeatureSpec::response_span`].
     pub response_samples: usize,
+    /// The response fit also takes each axis's airflow angle ([`RESPONSE_AIRFLOW`]), so that a
+    /// gust's own moment is not read as the surface's effectiveness.
+    pub response_airflow: bool,
 }
 
 impl FeatureSpec {
@@ -281,6 +383,7 @@ impl FeatureSpec {
             response_weight: 0.0,
             response_scales: [1.0; N_RESPONSE],
             response_samples: 0,
+            response_airflow: false,
         }
     }
 
@@ -379,6 +482,12 @@ impl FeatureSpec {
                     self.window_samples
                 ));
             }
+            if self.response_airflow && self.response_span() < 5 {
+                return Err(format!(
+                    "a response fit with the airflow angles needs 5 samples or more, not {}",
+                    self.response_span()
+                ));
+            }
             if let Some(s) = self
                 .response_scales
                 .iter()
@@ -386,6 +495,9 @@ impl FeatureSpec {
             {
                 return Err(format!("response scale {s} must be finite and positive"));
             }
+        }
+        if self.response_airflow && self.response_weight == 0.0 {
+            return Err("the response fit's airflow angles need a response block".into());
         }
         if !(self.recent_weight.is_finite() && self.recent_weight > 0.0) {
             return Err(format!(
@@ -615,7 +727,7 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
         // rates and commands are the samples' own, untransformed).
         let q = spec.response_span();
         let from = w - q;
-        let values = response_of(q, |j| {
+        let values = response_fit(q, spec.response_airflow, |j| {
             let mut v = [0.0f64; N_CHANNELS];
             for (x, y) in v[..nc].iter_mut().zip(&window[from + j][..nc]) {
                 *x = f64::from(*y as f32);
@@ -734,13 +846,19 @@ impl ScaleFit {
     /// The response block's values of one window's last `recent` samples, as [`extract`] computes
     /// them (for fitting their scales: pass them to a [`ScaleFit`] of their own with
     /// [`ScaleFit::add_response`]).
-    pub fn add_response(&mut self, kind: FeatureKind, window: &[Sample], recent: usize) {
+    pub fn add_response(
+        &mut self,
+        kind: FeatureKind,
+        window: &[Sample],
+        recent: usize,
+        airflow: bool,
+    ) {
         if recent < 4 || recent > window.len() {
             return;
         }
         let t = transformed_window(kind, &window[window.len() - recent..]);
         // As extract sees them: f32 rows.
-        let v = response_of(recent, |j| t[j].map(|x| f64::from(x as f32)));
+        let v = response_fit(recent, airflow, |j| t[j].map(|x| f64::from(x as f32)));
         let mut padded = [0.0; N_CHANNELS];
         padded[..N_RESPONSE].copy_from_slice(&v);
         self.add_values(&padded);
@@ -1032,11 +1150,12 @@ mod tests {
         assert_eq!(tail[0], 0.0);
         // The scale fit sees the same values.
         let mut fit = ScaleFit::default();
-        fit.add_response(FeatureKind::Flight, &w, n);
+        fit.add_response(FeatureKind::Flight, &w, n, false);
         fit.add_response(
             FeatureKind::Flight,
             &w[..100].iter().chain(&w[..1]).copied().collect::<Vec<_>>(),
             n,
+            false,
         );
         assert!(fit.scales()[2] > 0.0);
         // Its own span: the same fit from a short recent block, and a span given as the recent
@@ -1062,6 +1181,80 @@ mod tests {
         // Only with the commands and a recent block.
         spec.channels = ChannelSet::Kinematic;
         assert!(spec.validate().unwrap_err().contains("needs the commands"));
+    }
+
+    /// With the airflow angle, the fit finds the rudder's own effectiveness when the autopilot
+    /// answers each gust's sideslip with the rudder, where the fit without it reads the gust's
+    /// weathercock moment as part of the rudder's.
+    #[test]
+    fn the_airflow_angle_keeps_a_gusts_moment_out_of_the_surfaces_effectiveness() {
+        let n = 61;
+        let (r, rud, beta) = (
+            Channel::R.index(),
+            Channel::RudderCommand.index(),
+            Channel::Beta.index(),
+        );
+        let gust = |j: usize| 2.0 * (j as f64 * 0.31).sin() + 0.5 * (j as f64 * 1.1).cos();
+        let mut rows = vec![[0.0f64; N_CHANNELS]; n];
+        for (j, row) in rows.iter_mut().enumerate() {
+            row[beta] = gust(j);
+            // The yaw damper answers the gust, with a little of its own.
+            row[rud] = 0.8 * gust(j) + 0.3 * (j as f64 * 0.9 + 0.4).sin();
+        }
+        rows[0][r] = 0.2;
+        rows[1][r] = -0.1;
+        // r' = -0.5 rudder(j-1) - 0.1 r(j) + 0.6 beta(j), per sample.
+        for j in 1..n - 1 {
+            let d = -0.5 * rows[j - 1][rud] - 0.1 * rows[j][r] + 0.6 * rows[j][beta];
+            rows[j + 1][r] = rows[j - 1][r] + 2.0 * d;
+        }
+        let full = response_with_airflow(n, |j| rows[j]);
+        assert!(
+            (full[4] + 0.5).abs() < 1e-8 && (full[5] + 0.1).abs() < 1e-8,
+            "{full:?}"
+        );
+        let without = response_fit(n, false, |j| rows[j]);
+        assert_eq!(without, response_of(n, |j| rows[j]));
+        assert!((without[4] + 0.5).abs() > 0.1, "{without:?}");
+        // With the angle, the block holds each axis's effectiveness without it and with it.
+        let with = response_fit(n, true, |j| rows[j]);
+        assert_eq!(with[4], without[4]);
+        assert_eq!(with[5], full[4]);
+        // Axes whose regressors did not move: no fit.
+        assert_eq!([with[0], with[1], with[2], with[3]], [0.0; 4]);
+        // A window's features carry it, and the scale fit sees the same values.
+        let mut w = vec![[0.0; N_CHANNELS]; 101];
+        for (i, s) in w.iter_mut().enumerate() {
+            s[Channel::Latitude.index()] = 37.0;
+            if i >= 101 - n {
+                s[..].copy_from_slice(&rows[i + n - 101]);
+                s[Channel::Latitude.index()] = 37.0;
+            }
+        }
+        let mut spec = FeatureSpec::unscaled(FeatureKind::Flight, 101);
+        spec.channels = ChannelSet::WithCommands;
+        spec.recent_samples = n;
+        spec.response_weight = 2.0;
+        spec.response_airflow = true;
+        assert!(spec.validate().is_ok());
+        let mut f = vec![0.0; spec.n_features()];
+        extract(&spec, &w, &mut f);
+        let tail = &f[f.len() - N_RESPONSE..];
+        assert!((tail[5] - compress(-0.5) * 2.0).abs() < 1e-4, "{tail:?}");
+        let mut fit = ScaleFit::default();
+        fit.add_response(FeatureKind::Flight, &w, n, true);
+        fit.add_response(FeatureKind::Flight, &w, n, false);
+        assert!(fit.scales()[5] > 0.0 && fit.scales()[5] != 1.0);
+        // Refused without a response block, or over fewer than 5 samples.
+        let mut bare = spec.clone();
+        bare.response_weight = 0.0;
+        assert!(
+            bare.validate()
+                .unwrap_err()
+                .contains("need a response block")
+        );
+        spec.response_samples = 4;
+        assert!(spec.validate().unwrap_err().contains("5 samples or more"));
     }
 
     /// A model that reads the commands has them after each sample's kinematic channels, and

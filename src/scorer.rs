@@ -380,14 +380,18 @@ impl ScorerCore {
     pub fn prewarm(&mut self) {
         if self.pushed > 0 && self.len >= self.window.len() {
             self.copy_window(self.pushed - 1);
-            let k = self.member.unwrap_or(crate::model::gate::CALM);
-            let m = self.model.member(k);
-            let scratch = match &mut self.rough_scratch {
-                Some(s) if k == crate::model::gate::ROUGH => s,
-                _ => &mut self.scratch,
-            };
-            m.score(&self.window, scratch);
+            self.score_copied(self.member.unwrap_or(crate::model::gate::CALM));
         }
+    }
+
+    /// Score the copied window with member `k`, into that member's scratch buffers.
+    fn score_copied(&mut self, k: u8) -> &Scratch {
+        let scratch = match &mut self.rough_scratch {
+            Some(s) if k == crate::model::gate::ROUGH => s,
+            _ => &mut self.scratch,
+        };
+        self.model.member(k).score(&self.window, scratch);
+        scratch
     }
 
     /// Windows are no longer consecutive (a break, or windows dropped unscored): the rule's
@@ -426,18 +430,14 @@ impl ScorerCore {
         if k != crate::model::gate::CALM {
             self.rough_windows += 1;
         }
-        let m = self.model.member(k);
-        let scratch = match &mut self.rough_scratch {
-            Some(s) if k == crate::model::gate::ROUGH => s,
-            _ => &mut self.scratch,
-        };
-        m.score(&self.window, scratch);
-        self.windows_scored += 1;
-        self.scored_since_break = true;
+        let scratch = self.score_copied(k);
         let mut p = [0.0f32; MAX_CLASSES];
         let n = scratch.proba.len().min(MAX_CLASSES);
         p[..n].copy_from_slice(&scratch.proba[..n]);
         let envelope = scratch.envelope;
+        self.windows_scored += 1;
+        self.scored_since_break = true;
+        let m = self.model.member(k);
         let outside = match (&m.envelope, &envelope) {
             (Some(e), Some(st)) => e.exceeded(st),
             _ => false,
@@ -457,7 +457,7 @@ impl ScorerCore {
                 self.envelope_streak = 0;
             }
         }
-        let fired = self.rule.update(&m.rule, &scratch.proba);
+        let fired = self.rule.update(&m.rule, &p[..n]);
         let mut detection = None;
         if let (Some(k), None) = (fired, self.latched) {
             let d = Detection {
@@ -465,7 +465,7 @@ impl ScorerCore {
                     .get(k)
                     .copied()
                     .unwrap_or(DamageCase::Nominal),
-                probability: scratch.proba[k],
+                probability: p[k],
                 telemetry_t_s: end_t_s,
             };
             self.latched = Some(d);

@@ -586,6 +586,10 @@ fn train_refuses_bad_forest_and_rule_search_options_by_name() {
             vec!["--mix-w20-kt", "0:20", "--mix-still-share", "1"],
             "--mix-still-share 1 must be",
         ),
+        (
+            vec!["--response-airflow"],
+            "--response-airflow needs a response block",
+        ),
     ] {
         let mut all = vec!["train", "--out", out_s];
         all.extend(&args);

@@ -580,12 +580,14 @@ fn under_the_autopilot_light_turbulence_buries_all_but_the_wing_within_half_a_se
 /// (the response block's `a`, `survey --responses`) barely leaves its nominal range within half
 /// a second of the rudder's or the elevator's loss, while the vertical tail's loss moves it in
 /// most flights within two seconds, and the elevator's in more as the fit grows: the physical
-/// limit behind those classes' detection times (docs/validation.md).
+/// limit behind those classes' detection times (docs/validation.md). With the airflow angles in
+/// the fit (`--response-airflow`) the gust's own moment leaves `a`, and the rudder's loss shows
+/// within two seconds too, though still not within half a second.
 #[test]
 #[cfg(feature = "train")]
-fn the_response_fit_finds_the_fin_within_two_seconds_but_not_the_rudder_within_half_a_second() {
+fn the_response_fit_finds_the_fin_within_two_seconds_and_with_the_airflow_the_rudder_too() {
     use damage_monitor::train::separability::measure;
-    let s = measure(8, 1).unwrap();
+    let s = measure(8, 1, false).unwrap();
     let (level, light) = &s.separated[1];
     assert_eq!(*level, "MIL light");
     let any = |c: DamageCase, j: usize| light.iter().find(|(d, _)| *d == c).unwrap().1[j][3];
@@ -595,5 +597,14 @@ fn the_response_fit_finds_the_fin_within_two_seconds_but_not_the_rudder_within_h
     assert!(
         any(DamageCase::Elevator, 3) > any(DamageCase::Elevator, 0) + 0.3,
         "{s}"
+    );
+    let a = measure(8, 1, true).unwrap();
+    let (_, air) = &a.separated[1];
+    let with = |c: DamageCase, j: usize| air.iter().find(|(d, _)| *d == c).unwrap().1[j][3];
+    assert!(with(DamageCase::Rudder, 0) < 0.3, "{a}");
+    assert!(with(DamageCase::Rudder, 2) > 0.7, "{a}");
+    assert!(
+        with(DamageCase::Rudder, 2) > any(DamageCase::Rudder, 2) + 0.4,
+        "{a}\n{s}"
     );
 }

@@ -467,6 +467,11 @@ pub struct TrainArgs {
     /// (its surfaces' effectiveness needs one to four seconds of gusts; `survey --responses`).
     #[arg(long)]
     pub response_s: Option<f64>,
+    /// Fit each axis's response with its airflow angle too (sideslip for roll and yaw, angle
+    /// of attack for pitch), so that a gust's own moment is not read as the surface's
+    /// effectiveness; needs --response-weight.
+    #[arg(long)]
+    pub response_airflow: bool,
     /// Spacing of the samples kept in the 5 s window, s (0: every sample, as the paper).
     #[arg(long, default_value_t = 0.02)]
     pub long_period_s: f64,
@@ -645,6 +650,10 @@ pub struct SurveyArgs {
     /// and the standard's light and moderate turbulence (default 20 points).
     #[arg(long, conflicts_with_all = ["signatures", "air_data"])]
     pub responses: bool,
+    /// With --responses: fit each axis with its airflow angle too (`train
+    /// --response-airflow`).
+    #[arg(long, requires = "responses")]
+    pub response_airflow: bool,
 }
 
 /// Which flight `sim` and `survey` fly.

@@ -397,7 +397,7 @@ pub fn run_survey(a: &SurveyArgs) -> Result<u8> {
         {
             out!(
                 "{}",
-                damage_monitor::train::separability::measure(points, a.seed)?
+                damage_monitor::train::separability::measure(points, a.seed, a.response_airflow)?
             );
             return Ok(0);
         }

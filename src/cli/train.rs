@@ -80,6 +80,12 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.recent_reference = a.recent_reference;
     cfg.response_weight = a.response_weight;
     cfg.response_s = a.response_s.unwrap_or(0.0);
+    cfg.response_airflow = a.response_airflow;
+    if a.response_airflow && a.response_weight <= 0.0 {
+        bail!(UsageError(
+            "--response-airflow needs a response block (--response-weight above 0)".into()
+        ));
+    }
     cfg.pre_onset_step_s = a.pre_onset_step_s;
     cfg.half_precision_basis = a.basis_precision == "f16";
     if !(a.cpve > 0.0 && a.cpve <= 1.0) {

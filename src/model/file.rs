@@ -17,7 +17,11 @@
 //!               each class's own alert rule ([`Rule::classes`], postcard
 //!               `Vec<Option<ClassRule>>`, one per class); in version 8, then by the air
 //!               gate and its rough-air member ([`Gated`]: the [`Gate`], postcard, then the
-//!               member's own whole model file, postcard bytes)
+//!               member's own whole model file, postcard bytes); in version 9, instead,
+//!               by whether the response fit takes the airflow angles
+//!               ([`FeatureSpec::response_airflow`], postcard `bool`), whether the model
+//!               is gated (postcard `bool`) and, if it is, the gate and the member as in
+//!               version 8
 //! ```
 //!
 //! A model without an envelope and with a feature kind version 3 knew is written as version 3,
@@ -25,8 +29,8 @@
 //! that reads the autopilot's commands ([`ChannelSet::WithCommands`], named in its channel
 //! list) or measures its recent block from the mean before it as version 5, or as version 6
 //! when its response block is fitted over a span of its own, or as version 7 when a class is
-//! held to an alert rule of its own, or as version 8 when it is gated ([`Gated`]); any other as
-//! version 4. All six are read.
+//! held to an alert rule of its own, or as version 8 when it is gated ([`Gated`]), or as version
+//! 9 when its response fit takes the airflow angles; any other as version 4. All seven are read.
 //!
 //! # Warning: do not reorder fields
 //!
@@ -53,8 +57,12 @@ use crate::telemetry::{N_COMMANDS, N_KINEMATIC};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"DMGMODEL";
-/// Version of the layout and of the payload's field order: gated models ([`Gated`]).
-pub const FORMAT_VERSION: u16 = 8;
+/// Version of the layout and of the payload's field order: models whose response fit takes the
+/// airflow angles ([`FeatureSpec::response_airflow`]), gated or not.
+pub const FORMAT_VERSION: u16 = 9;
+/// The version of gated models ([`Gated`]) whose fit does not take the airflow angles (still
+/// written and read).
+pub const FORMAT_VERSION_GATED: u16 = 8;
 /// The version of models with a class held to an alert rule of its own ([`Rule::classes`])
 /// (still written and read).
 pub const FORMAT_VERSION_CLASS_RULES: u16 = 7;
@@ -262,6 +270,7 @@ mod wire_features {
             response_weight: 0.0,
             response_scales: [1.0; crate::features::N_RESPONSE],
             response_samples: 0,
+            response_airflow: false,
         })
     }
 }
@@ -549,6 +558,10 @@ impl Model {
                 .collect();
             payload.extend(postcard::to_allocvec(&own).expect("postcard encodes the rules"));
         }
+        if version >= FORMAT_VERSION {
+            let flags = (self.features.response_airflow, self.gated.is_some());
+            payload.extend(postcard::to_allocvec(&flags).expect("postcard encodes two bools"));
+        }
         if let Some(g) = &self.gated {
             payload.extend(postcard::to_allocvec(&g.gate).expect("postcard encodes the gate"));
             payload.extend(
@@ -568,10 +581,12 @@ impl Model {
     /// The format version [`Model::to_bytes`] writes: the oldest whose reader understands the
     /// model (3: no envelope, no feature kind newer than it; 5: reads the commands or measures
     /// its recent block from the mean before it; 6: a response span of its own; 7: a class
-    /// held to a rule of its own; 8: gated; else 4).
+    /// held to a rule of its own; 8: gated; 9: a response fit with the airflow angles; else 4).
     pub fn format_version(&self) -> u16 {
-        if self.gated.is_some() {
+        if self.features.response_airflow {
             FORMAT_VERSION
+        } else if self.gated.is_some() {
+            FORMAT_VERSION_GATED
         } else if self.rule.is_per_class() {
             FORMAT_VERSION_CLASS_RULES
         } else if self.features.response_samples != 0 {
@@ -595,6 +610,12 @@ impl Model {
     /// # Errors
     /// A [`LoadError`] saying what is wrong.
     pub fn from_bytes(bytes: &[u8]) -> Result<Model, LoadError> {
+        Model::decode(bytes, false)
+    }
+
+    /// [`Model::from_bytes`]; a `member` (a gated model's rough-air member) that is itself
+    /// gated is refused before its own member is read, so a crafted file cannot nest.
+    fn decode(bytes: &[u8], member: bool) -> Result<Model, LoadError> {
         if bytes.len() < HEADER_LEN {
             if bytes.len() >= 8 && bytes[..8] != MAGIC {
                 return Err(LoadError::BadMagic {
@@ -685,18 +706,27 @@ impl Model {
         } else {
             rest
         };
-        let rest = if version == FORMAT_VERSION {
-            let (gate, rest): (Gate, &[u8]) = postcard::take_from_bytes(rest)
-                .map_err(|e| LoadError::Decode(format!("gate: {e}")))?;
-            let (bytes, rest): (Vec<u8>, &[u8]) = postcard::take_from_bytes(rest)
-                .map_err(|e| LoadError::Decode(format!("rough-air member: {e}")))?;
+        let (rest, gated) = if version >= FORMAT_VERSION {
+            let ((airflow, gated), rest): ((bool, bool), &[u8]) =
+                postcard::take_from_bytes(rest)
+                    .map_err(|e| LoadError::Decode(format!("response fit and gate flags: {e}")))?;
+            model.features.response_airflow = airflow;
+            (rest, gated)
+        } else {
+            (rest, version == FORMAT_VERSION_GATED)
+        };
+        let rest = if gated {
             // One level only: a member that says it is gated is refused before it is read.
-            if bytes.len() >= 10 && u16::from_le_bytes([bytes[8], bytes[9]]) >= FORMAT_VERSION {
+            if member {
                 return Err(LoadError::Invalid(
                     "the rough-air member is itself gated".into(),
                 ));
             }
-            let rough = Model::from_bytes(&bytes).map_err(|e| match e {
+            let (gate, rest): (Gate, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("gate: {e}")))?;
+            let (bytes, rest): (Vec<u8>, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("rough-air member: {e}")))?;
+            let rough = Model::decode(&bytes, true).map_err(|e| match e {
                 LoadError::Invalid(m) => LoadError::Invalid(format!("rough-air member: {m}")),
                 LoadError::Decode(m) => LoadError::Decode(format!("rough-air member: {m}")),
                 other => LoadError::Decode(format!("rough-air member: {other}")),
@@ -931,13 +961,63 @@ mod tests {
             rough: Box::new(rough.clone()),
         });
         let b8 = g.to_bytes();
-        assert_eq!(u16::from_le_bytes([b8[8], b8[9]]), FORMAT_VERSION);
+        assert_eq!(u16::from_le_bytes([b8[8], b8[9]]), FORMAT_VERSION_GATED);
         let back = Model::from_bytes(&b8).unwrap();
         assert_eq!(back, g);
         assert_eq!(back.member(super::super::gate::ROUGH).rule, rough.rule);
         assert_eq!(back.member(super::super::gate::CALM).rule, c.rule);
         assert_eq!(back.rules(), vec![c.rule, rough.rule]);
         assert_eq!(back.to_bytes(), b8);
+        // The response fit with the airflow angles: version 9, alone, as the calm member,
+        // as the rough one, or both; under a version-8 header the flags are misread.
+        let mut airflow = c.clone();
+        airflow.features.response_weight = 5.0;
+        airflow.features.response_airflow = true;
+        let (n9, k9) = (
+            airflow.features.n_features(),
+            airflow.projection.n_components(),
+        );
+        let mut basis = vec![0.0f32; k9 * n9];
+        for i in 0..k9 {
+            basis[i * n9 + i] = 1.0;
+        }
+        airflow.projection =
+            crate::model::pca::Projection::new(vec![0.0; n9], basis, k9, n9).unwrap();
+        assert_eq!(airflow.format_version(), FORMAT_VERSION);
+        let b9 = airflow.to_bytes();
+        let back = Model::from_bytes(&b9).unwrap();
+        assert_eq!(back, airflow);
+        assert_eq!(back.to_bytes(), b9);
+        let mut plain = airflow.clone();
+        plain.features.response_airflow = false;
+        assert_ne!(plain.to_bytes()[8..10], b9[8..10]);
+        for (calm, member) in [(&airflow, &rough), (&c, &airflow), (&airflow, &airflow)] {
+            let mut g9 = calm.clone();
+            g9.gated = Some(Gated {
+                gate,
+                rough: Box::new(member.clone()),
+            });
+            let b = g9.to_bytes();
+            let want = if calm.features.response_airflow {
+                FORMAT_VERSION
+            } else {
+                FORMAT_VERSION_GATED
+            };
+            assert_eq!(u16::from_le_bytes([b[8], b[9]]), want);
+            let back = Model::from_bytes(&b).unwrap();
+            assert_eq!(back, g9);
+            assert_eq!(
+                back.member(super::super::gate::ROUGH)
+                    .features
+                    .response_airflow,
+                member.features.response_airflow
+            );
+            if want == FORMAT_VERSION {
+                let mut v8 = b.clone();
+                v8[8..10].copy_from_slice(&FORMAT_VERSION_GATED.to_le_bytes());
+                assert!(Model::from_bytes(&v8).is_err());
+            }
+        }
         // Under a version-7 header the gate is left over.
         let mut v7 = b8.clone();
         v7[8..10].copy_from_slice(&FORMAT_VERSION_CLASS_RULES.to_le_bytes());
@@ -960,6 +1040,15 @@ mod tests {
         assert!(err.contains("itself gated"), "{err}");
         // Read from a file, a gated member is refused before it is decoded.
         let err = Model::from_bytes(&bad.to_bytes()).unwrap_err().to_string();
+        assert!(err.contains("itself gated"), "{err}");
+        // So is a version-9 member that says it is gated.
+        let mut bad9 = bad.clone();
+        if let Some(x) = &mut bad9.gated {
+            x.rough.features.response_weight = 5.0;
+            x.rough.features.response_airflow = true;
+            assert_eq!(x.rough.format_version(), FORMAT_VERSION);
+        }
+        let err = Model::from_bytes(&bad9.to_bytes()).unwrap_err().to_string();
         assert!(err.contains("itself gated"), "{err}");
         // Both members have an envelope, or neither.
         let mut bad = g.clone();

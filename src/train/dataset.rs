@@ -462,7 +462,12 @@ pub fn fit_scales(
                 if undamaged {
                     recent.add_recent(spec.kind, win, spec.recent_samples, spec.recent_reference);
                     if spec.n_response() > 0 {
-                        response.add_response(spec.kind, win, spec.response_span());
+                        response.add_response(
+                            spec.kind,
+                            win,
+                            spec.response_span(),
+                            spec.response_airflow,
+                        );
                     }
                 }
             }

@@ -66,6 +66,9 @@ pub struct TrainConfig {
     pub response_weight: f32,
     /// How far back the response block is fitted, s (0: over the recent block).
     pub response_s: f64,
+    /// The response fit takes each axis's airflow angle too
+    /// ([`crate::features::FeatureSpec::response_airflow`]).
+    pub response_airflow: bool,
     /// Window labelling.
     pub labeling: Labeling,
     /// CPVE threshold (paper: 0.99).
@@ -163,6 +166,7 @@ impl TrainConfig {
             recent_reference: RecentReference::First,
             response_weight: 0.0,
             response_s: 0.0,
+            response_airflow: false,
             labeling: Labeling::Honest,
             cpve_threshold: 0.99,
             n_trees: 200,
@@ -499,6 +503,7 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
         spec.recent_weight = cfg.recent_weight;
         spec.recent_reference = cfg.recent_reference;
         spec.response_weight = cfg.response_weight;
+        spec.response_airflow = cfg.response_airflow;
         if cfg.response_s > 0.0 {
             spec.response_samples = (cfg.response_s * cfg.rate_hz).round() as usize + 1;
         }

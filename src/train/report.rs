@@ -32,6 +32,10 @@ pub struct Card<'a> {
     pub features: &'static str,
     /// Per-channel feature scales.
     pub feature_scales: Vec<f32>,
+    /// The response fit takes the airflow angles
+    /// ([`crate::features::FeatureSpec::response_airflow`]).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub response_airflow: bool,
     /// Principal components kept.
     pub n_components: usize,
     /// Precision of the stored basis values: `"f16"` when every one is exactly a
@@ -171,6 +175,7 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         tick_period_s: model.tick_period_s,
         features: model.features.kind.name(),
         feature_scales: model.features.scales[..model.features.n_channels()].to_vec(),
+        response_airflow: model.features.response_airflow,
         n_components: model.projection.n_components(),
         basis_precision: model.projection.precision_name(),
         n_trees: model.forest.n_trees(),

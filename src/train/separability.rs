@@ -6,8 +6,10 @@
 //! the aircraft's answer to a gust. A surface's loss often changes little but that: on a mission
 //! that needs no rudder, the rudder's loss shows only in how the yaw rate answers the yaw
 //! damper's commands. This measures that answer directly, with the response block's own fit
-//! ([`crate::features::response_of`]): per axis of [`RESPONSE_AXES`], the least-squares
-//! effectiveness `a` of `rate' = a command + b rate + c` over the last `T` seconds at 50 Hz.
+//! ([`crate::features::response_fit`]): per axis of [`RESPONSE_AXES`], the least-squares
+//! effectiveness `a` of `rate' = a command + b rate + c` over the last `T` seconds at 50 Hz, or
+//! with `airflow` of `rate' = a command + b rate + d angle + c`, the axis's airflow angle
+//! ([`crate::features::RESPONSE_AIRFLOW`]) taking the gust's own moment out of `a`.
 //!
 //! At each design point the autopilot flies the point's own mission, with turbulence and 1x
 //! sensor noise; damage strikes at a drawn time in 20-40 s. A damaged flight's fit over
@@ -20,7 +22,7 @@
 
 use std::fmt;
 
-use crate::features::{N_RESPONSE, RESPONSE_AXES, response_of};
+use crate::features::{N_RESPONSE, RESPONSE_AXES, response_fit};
 use crate::sim::mission::Mission;
 use crate::sim::{
     DamageCase, FlightSpec, Intensity, SimError, latin_hypercube, min_level_tas_kt, simulate,
@@ -56,26 +58,30 @@ pub struct Separability {
     pub nominal_median: Vec<[[f64; 3]; FIT_S.len()]>,
     /// Nominal fits per level and length.
     pub nominal_fits: usize,
+    /// Whether the fits take the airflow angles.
+    pub airflow: bool,
 }
 
 /// The effectiveness of each axis fitted over `[t0, t0 + len]` of `f` (on its own grid).
-fn fit(f: &Flight, t0: f64, len: f64) -> Option<[f64; 3]> {
+fn fit(f: &Flight, t0: f64, len: f64, airflow: bool) -> Option<[f64; 3]> {
     let i0 = ((t0 - f.t0_s) * f.rate_hz).round();
     let n = (len * f.rate_hz).round() as usize + 1;
     if i0 < 0.0 || i0 as usize + n > f.samples.len() {
         return None;
     }
     let i0 = i0 as usize;
-    let r = response_of(n, |j| f.samples[i0 + j]);
-    let a: [f64; N_RESPONSE / 2] = std::array::from_fn(|k| r[2 * k]);
+    let r = response_fit(n, airflow, |j| f.samples[i0 + j]);
+    // With the angles the block holds each axis's `a` without them, then with them.
+    let a: [f64; N_RESPONSE / 2] = std::array::from_fn(|k| r[2 * k + usize::from(airflow)]);
     Some(a)
 }
 
-/// Fly `points` design points of the Latin hypercube `seed` and measure the separability.
+/// Fly `points` design points of the Latin hypercube `seed` and measure the separability, the
+/// fits taking the airflow angles if `airflow`.
 ///
 /// # Errors
 /// [`SimError`] if a design point does not trim.
-pub fn measure(points: usize, seed: u64) -> Result<Separability, SimError> {
+pub fn measure(points: usize, seed: u64, airflow: bool) -> Result<Separability, SimError> {
     use rayon::prelude::*;
     let design = latin_hypercube(points, seed);
     let damaged = &DamageCase::ALL[1..];
@@ -119,7 +125,7 @@ pub fn measure(points: usize, seed: u64) -> Result<Separability, SimError> {
                             let mut out = Vec::new();
                             let mut t = 5.0;
                             while t + len <= duration - 0.05 {
-                                out.extend(fit(&twin, t, len));
+                                out.extend(fit(&twin, t, len, airflow));
                                 t += 0.5;
                             }
                             out
@@ -129,7 +135,10 @@ pub fn measure(points: usize, seed: u64) -> Result<Separability, SimError> {
                         .iter()
                         .map(|case| {
                             let f = simulate(&spec(*case))?.flight;
-                            Ok(FIT_S.iter().map(|&len| fit(&f, onset, len)).collect())
+                            Ok(FIT_S
+                                .iter()
+                                .map(|&len| fit(&f, onset, len, airflow))
+                                .collect())
                         })
                         .collect::<Result<_, SimError>>()?;
                     Ok((nominal, hit))
@@ -184,6 +193,7 @@ pub fn measure(points: usize, seed: u64) -> Result<Separability, SimError> {
         separated,
         nominal_median,
         nominal_fits,
+        airflow,
     })
 }
 
@@ -191,8 +201,14 @@ impl fmt::Display for Separability {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "response separability under the autopilot, {} design points: share of damaged fits (over [onset, onset + T] at {RATE_HZ} Hz) whose surface effectiveness lies outside the central 99 % of {} nominal fits of the same length, by axis and on any",
-            self.points, self.nominal_fits
+            "response separability under the autopilot, {} design points: share of damaged fits (over [onset, onset + T] at {RATE_HZ} Hz{}) whose surface effectiveness lies outside the central 99 % of {} nominal fits of the same length, by axis and on any",
+            self.points,
+            if self.airflow {
+                ", with the airflow angles"
+            } else {
+                ""
+            },
+            self.nominal_fits
         )?;
         let axes: Vec<&str> = RESPONSE_AXES.iter().map(|(c, _)| c.name()).collect();
         for (l, (level, classes)) in self.separated.iter().enumerate() {
