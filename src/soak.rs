@@ -49,6 +49,10 @@ pub enum SoakScenario {
     ClosedLoop {
         /// ATTITUDE's rate (and every other message's), Hz.
         attitude_hz: f64,
+        /// AOA_SSA's rate, Hz (0: not sent, so that the daemon derives the air data).
+        air_data_hz: f64,
+        /// Whose message set the stream is (PX4's has no AOA_SSA).
+        autopilot: crate::replay::Autopilot,
     },
 }
 
@@ -111,8 +115,30 @@ impl SoakConfig {
     /// more into the mission and 5 s or more before its end, nominal flights of 120 s (the
     /// lengths of the closed-loop test sets).
     pub fn closed_loop(attitude_hz: f64) -> SoakConfig {
+        SoakConfig::closed_loop_from(
+            attitude_hz,
+            attitude_hz,
+            crate::replay::Autopilot::ArduPilot,
+        )
+    }
+
+    /// [`SoakConfig::closed_loop`] with AOA_SSA at `air_data_hz` (0: not sent) and
+    /// `autopilot`'s message set (PX4's sends no AOA_SSA).
+    pub fn closed_loop_from(
+        attitude_hz: f64,
+        air_data_hz: f64,
+        autopilot: crate::replay::Autopilot,
+    ) -> SoakConfig {
+        let air_data_hz = match autopilot {
+            crate::replay::Autopilot::ArduPilot => air_data_hz,
+            crate::replay::Autopilot::Px4 => 0.0,
+        };
         SoakConfig {
-            scenario: SoakScenario::ClosedLoop { attitude_hz },
+            scenario: SoakScenario::ClosedLoop {
+                attitude_hz,
+                air_data_hz,
+                autopilot,
+            },
             flight_s: (30.0, 120.0),
             nominal_flight_s: 120.0,
             ..SoakConfig::default()
@@ -124,9 +150,14 @@ impl SoakConfig {
         let run = sim::simulate(spec).map_err(|e| e.to_string())?;
         match self.scenario {
             SoakScenario::Paper => autopilot_frames(&run.flight, &Rates::default(), 1, 0.0),
-            SoakScenario::ClosedLoop { attitude_hz } => {
-                companion::frames_with_servos(&run, &Link::uniform(attitude_hz), seed)
-                    .map_err(|e| e.to_string())
+            SoakScenario::ClosedLoop {
+                attitude_hz,
+                air_data_hz,
+                autopilot,
+            } => {
+                let mut link = Link::with_rates(attitude_hz, None, None, Some(air_data_hz));
+                link.autopilot = autopilot;
+                companion::frames_with_servos(&run, &link, seed).map_err(|e| e.to_string())
             }
         }
     }
@@ -160,10 +191,21 @@ impl SoakConfig {
             SoakScenario::Paper => {
                 format!("--damage nominal --seed {design_seed} --duration-s {d} --onset-s {d}")
             }
-            SoakScenario::ClosedLoop { attitude_hz } => {
+            SoakScenario::ClosedLoop {
+                attitude_hz,
+                air_data_hz,
+                autopilot,
+            } => {
                 let mut f = format!(
                     "--scenario closed-loop --damage nominal --seed {design_seed} --duration-s {d} --onset-s {d} --attitude-hz {attitude_hz}"
                 );
+                match autopilot {
+                    crate::replay::Autopilot::Px4 => f += " --autopilot px4",
+                    crate::replay::Autopilot::ArduPilot if air_data_hz != attitude_hz => {
+                        f += &format!(" --air-data-hz {air_data_hz}");
+                    }
+                    crate::replay::Autopilot::ArduPilot => {}
+                }
                 if self.turbulence != sim::Intensity::None {
                     f += &format!(" --turbulence {}", self.turbulence.name());
                 }
@@ -811,5 +853,33 @@ mod tests {
             )),
             "{again}"
         );
+        // Without AOA_SSA (the daemon derives the air data): none of its frames for the same
+        // flight, and the commands that fly it again say so.
+        use crate::replay::Autopilot;
+        let aoa_ssa = |frames: &[(f64, Vec<u8>)]| {
+            frames
+                .iter()
+                .filter(|(_, f)| f[0] == 0xfd && f[7..10] == [0x0c, 0x2b, 0x00])
+                .count()
+        };
+        assert!(aoa_ssa(&cfg.frames(&n, seed).unwrap()) > 1000);
+        for (air, autopilot, flag) in [
+            (0.0, Autopilot::ArduPilot, " --air-data-hz 0 "),
+            (50.0, Autopilot::Px4, " --autopilot px4 "),
+        ] {
+            let d = SoakConfig {
+                turbulence: sim::Intensity::LIGHT,
+                sensor_noise: true,
+                ..SoakConfig::closed_loop_from(50.0, air, autopilot)
+            };
+            assert!(
+                matches!(d.scenario, SoakScenario::ClosedLoop { air_data_hz, .. } if air_data_hz == 0.0)
+            );
+            let again = d.reproduce(seed);
+            assert!(again.contains(flag), "{again}");
+            let (m, _) = d.nominal_flight(3).unwrap();
+            assert_eq!(m, n);
+            assert_eq!(aoa_ssa(&d.frames(&m, seed).unwrap()), 0);
+        }
     }
 }

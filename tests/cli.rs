@@ -760,6 +760,42 @@ fn soak_refuses_a_report_path_it_cannot_write_before_it_starts() {
     assert!(dir.files().is_empty(), "{:?}", dir.files());
 }
 
+/// `soak`'s link options are for the closed-loop soak, and PX4's set has no AOA_SSA rate to set:
+/// each refused at once with exit 64, naming the option.
+#[test]
+#[cfg(feature = "sim")]
+fn soak_refuses_link_options_that_do_not_apply() {
+    let dir = Dir::new("soak-link");
+    let report = dir.join("r.json");
+    let report = report.to_str().unwrap();
+    for (args, named) in [
+        (vec!["--autopilot", "px4"], "are for --scenario closed-loop"),
+        (vec!["--air-data-hz", "0"], "are for --scenario closed-loop"),
+        (
+            vec![
+                "--scenario",
+                "closed-loop",
+                "--autopilot",
+                "px4",
+                "--air-data-hz",
+                "0",
+            ],
+            "PX4 sends no AOA_SSA",
+        ),
+        (
+            vec!["--scenario", "closed-loop", "--air-data-hz", "0.1"],
+            "--air-data-hz 0.1 must be 0",
+        ),
+    ] {
+        let mut all = vec!["soak", "--report", report, "--duration-s", "600"];
+        all.extend(&args);
+        let o = run(&all);
+        assert_eq!(o.status.code(), Some(64), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(named), "{args:?}: {}", stderr(&o));
+        assert!(!stdout(&o).contains("soak:"), "{args:?}: it started");
+    }
+}
+
 /// `train` and `evaluate` refuse an output they cannot write before they simulate anything,
 /// naming it: the model file's folder must exist, and the report folder must be creatable.
 #[test]

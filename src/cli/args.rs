@@ -240,6 +240,14 @@ pub struct SoakArgs {
     /// grid rate).
     #[arg(long)]
     pub attitude_hz: Option<f64>,
+    /// Closed loop: AOA_SSA's rate, Hz (default: --attitude-hz); 0: not sent, so that the
+    /// daemon derives alpha and sideslip from ground velocity, attitude and wind, as it must
+    /// from a stream whose AOA_SSA is not measured.
+    #[arg(long)]
+    pub air_data_hz: Option<f64>,
+    /// Closed loop: whose message set the stream is: ardupilot, or px4 (no AOA_SSA).
+    #[arg(long)]
+    pub autopilot: Option<damage_monitor::replay::Autopilot>,
     /// Wall-clock seconds of live flights.
     #[arg(long, default_value_t = 600.0)]
     pub duration_s: f64,

@@ -256,9 +256,9 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
     let card = damage_monitor::model::card_detection_rate(&model);
     let base = match a.scenario {
         super::args::Scenario::Paper => {
-            if a.attitude_hz.is_some() {
+            if a.attitude_hz.is_some() || a.air_data_hz.is_some() || a.autopilot.is_some() {
                 bail!(UsageError(
-                    "--attitude-hz is for --scenario closed-loop (the paper's soak sends every message at 200 Hz)".into()
+                    "--attitude-hz, --air-data-hz and --autopilot are for --scenario closed-loop (the paper's soak sends every message at 200 Hz)".into()
                 ));
             }
             SoakConfig::default()
@@ -271,7 +271,20 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
                     sim::SIM_RATE_HZ
                 )));
             }
-            SoakConfig::closed_loop(hz)
+            let autopilot = a.autopilot.unwrap_or_default();
+            let air = a.air_data_hz.unwrap_or(hz);
+            if autopilot == damage_monitor::replay::Autopilot::Px4 && a.air_data_hz.is_some() {
+                bail!(UsageError(
+                    "--air-data-hz is for the ArduPilot set (PX4 sends no AOA_SSA)".into()
+                ));
+            }
+            if !(air == 0.0 || (air.is_finite() && (0.5..=sim::SIM_RATE_HZ).contains(&air))) {
+                bail!(UsageError(format!(
+                    "--air-data-hz {air} must be 0 (not sent) or 0.5 to {} Hz",
+                    sim::SIM_RATE_HZ
+                )));
+            }
+            SoakConfig::closed_loop_from(hz, air, autopilot)
         }
     };
     let cfg = SoakConfig {
@@ -292,8 +305,19 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         a.duration_s,
         match cfg.scenario {
             soak::SoakScenario::Paper => "open-loop".to_string(),
-            soak::SoakScenario::ClosedLoop { attitude_hz } =>
-                format!("closed-loop ({attitude_hz} Hz)"),
+            soak::SoakScenario::ClosedLoop {
+                attitude_hz,
+                air_data_hz,
+                autopilot,
+            } => format!(
+                "closed-loop ({attitude_hz} Hz, {}{})",
+                autopilot.name(),
+                if air_data_hz == 0.0 {
+                    ", derived air data"
+                } else {
+                    ""
+                }
+            ),
         },
         if cfg.burn_cpu {
             " with a core burning"

@@ -26,7 +26,8 @@ use crate::telemetry::{Channel, DamageCase, Flight, N_KINEMATIC, Sample, ServoOu
 use crate::tlog;
 
 /// Which autopilot's messages a stream is made of.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Autopilot {
     /// ArduPilot (ArduPlane): ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD, AOA_SSA, WIND.
     #[default]
