@@ -590,6 +590,26 @@ fn train_refuses_bad_forest_and_rule_search_options_by_name() {
             vec!["--response-airflow"],
             "--response-airflow needs a response block",
         ),
+        (
+            vec![
+                "--response-airflow",
+                "--response-weight",
+                "5",
+                "--recent-s",
+                "0",
+            ],
+            "--response-airflow needs a response block",
+        ),
+        (
+            vec![
+                "--response-airflow",
+                "--response-weight",
+                "5",
+                "--response-s",
+                "0.01",
+            ],
+            "5 samples or more at 200 Hz",
+        ),
     ] {
         let mut all = vec!["train", "--out", out_s];
         all.extend(&args);

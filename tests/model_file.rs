@@ -125,7 +125,8 @@ fn evaluating_the_anytime_model_on_its_test_seed_reproduces_the_card() {
 
 /// The flight model's card, reproduced as a user would: the `evaluate` command the card names
 /// (`gate.evaluated_with`: the card's test seed, closed loop, W20 drawn in 0-30 kt across both
-/// members' air, 1x sensor noise, every message at 50 Hz through the daemon's ingest, the
+/// members' air, 1x sensor noise, every message at 50 Hz through the daemon's ingest with the
+/// air data derived from ground velocity, attitude and wind, as both members were trained, the
 /// autopilot's commands). Every figure of the card's evaluation but the tick's compute time
 /// must come back (the horizon too, and how the two members shared the flights).
 #[test]
@@ -138,17 +139,18 @@ fn evaluating_the_flight_model_on_its_test_seed_reproduces_the_card() {
     let gate = &card["gate"];
     assert_eq!(
         card["provenance"]["turbulence"].as_str().unwrap(),
-        "closed loop, W20 0:20 kt, noise 1x, with commands, ATTITUDE 50 Hz"
+        "closed loop, W20 0:20 kt, noise 1x, with commands, ATTITUDE 50 Hz, derived air data"
     );
     assert_eq!(
         gate["rough_provenance"]["turbulence"].as_str().unwrap(),
-        "closed loop, W20 8:30 kt, noise 1x, with commands, ATTITUDE 50 Hz"
+        "closed loop, W20 8:30 kt, noise 1x, with commands, ATTITUDE 50 Hz, derived air data"
     );
     assert_eq!(gate["channel"], "elevator_cmd_pct");
     let dir = Dir::new("flight-card");
     let model = shipped("gtm-flight.bin");
     let out = dir.join("ev");
     let cmd = gate["evaluated_with"].as_str().unwrap();
+    assert!(cmd.contains(" --air-data-hz 0 "), "{cmd}");
     let mut words = cmd.split(' ');
     assert_eq!(
         (words.next(), words.next()),

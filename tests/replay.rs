@@ -777,12 +777,13 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 0.2, "{r:?}");
 }
 
-/// Issue 16's end: the shipped flight model (`models/gtm-flight.bin`) monitors a closed-loop
-/// flight in MIL light turbulence with sensor noise sent the PX4 way (no AOA_SSA: air data
-/// derived with WIND_COV) and the ArduPilot way with AOA_SSA left out (derived with WIND), at
-/// 50 Hz, its rough-air member scoring. The wing, stabilizer and tail losses of seed 5 are
-/// alerted with their class within 2 s of the onset; the elevator and rudder losses, which it
-/// detects in 57 and 24 of 100 such flights (docs/validation.md), raise no wrong class; the
+/// Issue 16's end: the shipped flight model (`models/gtm-flight.bin`, trained on derived air
+/// data) monitors a closed-loop flight in MIL light turbulence with sensor noise sent the PX4
+/// way (no AOA_SSA: air data derived with WIND_COV) and the ArduPilot way with AOA_SSA left out
+/// (derived with WIND), at 50 Hz, its rough-air member scoring. The wing, stabilizer and tail
+/// losses of seed 5 are alerted with their class within 2 s of the onset; the elevator and
+/// rudder losses, which it detects in 59 and 5 of 100 such flights sent the PX4 way
+/// (docs/validation.md), raise no wrong class; the
 /// nominal flight raises nothing; `serve` on the telemetry clock makes `score`'s decision.
 #[test]
 #[cfg(feature = "sim")]

@@ -81,10 +81,16 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.response_weight = a.response_weight;
     cfg.response_s = a.response_s.unwrap_or(0.0);
     cfg.response_airflow = a.response_airflow;
-    if a.response_airflow && a.response_weight <= 0.0 {
+    if a.response_airflow && (a.response_weight <= 0.0 || a.recent_s <= 0.0) {
         bail!(UsageError(
-            "--response-airflow needs a response block (--response-weight above 0)".into()
+            "--response-airflow needs a response block (--response-weight above 0, with --recent-s above 0)".into()
         ));
+    }
+    if a.response_airflow && a.response_s.unwrap_or(a.recent_s) * a.rate_hz < 4.0 - 1e-9 {
+        bail!(UsageError(format!(
+            "--response-airflow needs a response fit of 5 samples or more at {} Hz",
+            a.rate_hz
+        )));
     }
     cfg.pre_onset_step_s = a.pre_onset_step_s;
     cfg.half_precision_basis = a.basis_precision == "f16";

@@ -581,9 +581,11 @@ impl Model {
     /// The format version [`Model::to_bytes`] writes: the oldest whose reader understands the
     /// model (3: no envelope, no feature kind newer than it; 5: reads the commands or measures
     /// its recent block from the mean before it; 6: a response span of its own; 7: a class
-    /// held to a rule of its own; 8: gated; 9: a response fit with the airflow angles; else 4).
+    /// held to a rule of its own; 8: gated; 9: a response fit with the airflow angles, in
+    /// either member; else 4).
     pub fn format_version(&self) -> u16 {
-        if self.features.response_airflow {
+        let airflow = |m: &Model| m.features.response_airflow;
+        if airflow(self) || self.gated.as_ref().is_some_and(|g| airflow(&g.rough)) {
             FORMAT_VERSION
         } else if self.gated.is_some() {
             FORMAT_VERSION_GATED
@@ -719,7 +721,8 @@ impl Model {
             // One level only: a member that says it is gated is refused before it is read.
             if member {
                 return Err(LoadError::Invalid(
-                    "the rough-air member is itself gated".into(),
+                    "the rough-air member is itself gated (refused before its own member is read)"
+                        .into(),
                 ));
             }
             let (gate, rest): (Gate, &[u8]) = postcard::take_from_bytes(rest)
@@ -998,7 +1001,7 @@ mod tests {
                 rough: Box::new(member.clone()),
             });
             let b = g9.to_bytes();
-            let want = if calm.features.response_airflow {
+            let want = if calm.features.response_airflow || member.features.response_airflow {
                 FORMAT_VERSION
             } else {
                 FORMAT_VERSION_GATED
@@ -1038,9 +1041,12 @@ mod tests {
         }
         let err = bad.validate().unwrap_err().to_string();
         assert!(err.contains("itself gated"), "{err}");
-        // Read from a file, a gated member is refused before it is decoded.
+        // Read from a file, a gated member is refused before its own member is read.
         let err = Model::from_bytes(&bad.to_bytes()).unwrap_err().to_string();
-        assert!(err.contains("itself gated"), "{err}");
+        assert!(
+            err.contains("refused before its own member is read"),
+            "{err}"
+        );
         // So is a version-9 member that says it is gated.
         let mut bad9 = bad.clone();
         if let Some(x) = &mut bad9.gated {
@@ -1049,7 +1055,10 @@ mod tests {
             assert_eq!(x.rough.format_version(), FORMAT_VERSION);
         }
         let err = Model::from_bytes(&bad9.to_bytes()).unwrap_err().to_string();
-        assert!(err.contains("itself gated"), "{err}");
+        assert!(
+            err.contains("refused before its own member is read"),
+            "{err}"
+        );
         // Both members have an envelope, or neither.
         let mut bad = g.clone();
         if let Some(x) = &mut bad.gated {
