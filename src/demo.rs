@@ -1,5 +1,6 @@
 //! `damage-monitor demo`: the main job on embedded defaults. The daemon runs in-process on a
-//! loopback UDP port with the embedded default model; one simulated 8 s flight per class is
+//! loopback UDP port with its embedded models (it chooses the anytime model for these
+//! open-loop flights, flown as in MANUAL); one simulated 8 s flight per class is
 //! streamed to it as an autopilot would (MAVLink 2 at 200 Hz, damage at 5 s); the daemon's
 //! STATUSTEXT alerts are printed as they arrive on the autopilot's socket; the report is the
 //! table of class, alert and detection time after onset on the wall clock.
@@ -71,6 +72,9 @@ pub struct DemoRow {
 pub struct DemoReport {
     /// One row per class.
     pub rows: Vec<DemoRow>,
+    /// The model the daemon chose for the stream (the paper's open-loop flights, their
+    /// surfaces held as in MANUAL: the anytime model).
+    pub model: String,
     /// The daemon's own report.
     pub daemon: Report,
     /// Where the alert log is.
@@ -83,7 +87,7 @@ pub struct DemoReport {
 /// # Errors
 /// [`DemoError::Options`] for a speed out of range; otherwise what stopped it.
 pub fn run(
-    model: Arc<Model>,
+    models: Vec<(Arc<Model>, String)>,
     o: &DemoOptions,
     out: &Mutex<dyn Write + Send>,
 ) -> Result<DemoReport, DemoError> {
@@ -105,14 +109,27 @@ pub fn run(
     let mut cfg = Config::default();
     cfg.ingest.listen = "udpin:127.0.0.1:0".into();
     cfg.alerts.file = dir.join("alerts.jsonl");
-    let daemon = Daemon::start(&cfg, model.clone())?;
+    let (models, names): (Vec<Arc<Model>>, Vec<String>) = models.into_iter().unzip();
+    let daemon = Daemon::start_choosing(&cfg, models.clone())?;
     let to = daemon.local_addr();
     say(format!(
-        "daemon listening on udpin:{to} with the embedded default model gtm-bank45-anytime ({} components, {} trees, alert when {} of {} s)",
-        model.projection.n_components(),
-        model.forest.n_trees(),
-        model.rule,
-        model.tick_period_s
+        "daemon listening on udpin:{to} with its models, the first the stream fits scoring: {}",
+        names
+            .iter()
+            .zip(&models)
+            .map(|(n, m)| format!(
+                "{n} ({} Hz, {} components, {} trees{})",
+                m.sample_rate_hz,
+                m.projection.n_components(),
+                m.forest.n_trees(),
+                if m.features.channels.commands() {
+                    ", for a stream under the autopilot with its commands"
+                } else {
+                    ""
+                }
+            ))
+            .collect::<Vec<_>>()
+            .join(", ")
     ));
     say(format!(
         "streaming one 8 s flight per class as MAVLink at {}x real time; damage at {ONSET_S} s:",
@@ -135,6 +152,7 @@ pub fn run(
     let report = daemon.stop();
     Ok(DemoReport {
         rows: flown?,
+        model: names.get(report.model_in_use).cloned().unwrap_or_default(),
         daemon: report,
         alert_log: cfg.alerts.file,
     })
@@ -253,7 +271,12 @@ impl fmt::Display for DemoReport {
         let d = &self.daemon;
         writeln!(
             f,
-            "\nticks {}, overruns {}, skipped {}, tick compute median/p99/max {:.0}/{:.0}/{:.0} us, samples {}, ring drops {}",
+            "\nscored by {} ({} change(s) of model)",
+            self.model, d.model_switches
+        )?;
+        writeln!(
+            f,
+            "ticks {}, overruns {}, skipped {}, tick compute median/p99/max {:.0}/{:.0}/{:.0} us, samples {}, ring drops {}",
             d.ticks,
             d.overruns,
             d.skipped_ticks,

@@ -259,6 +259,12 @@ pub enum Update {
         /// Sideslip, deg.
         beta_deg: f64,
     },
+    /// HEARTBEAT from the autopilot (not from a ground station, or a companion or other
+    /// component without an autopilot): whether it flies the aircraft ([`flown_by_autopilot`]).
+    Mode {
+        /// The autopilot's loops are closed.
+        stabilized: bool,
+    },
     /// SERVO_OUTPUT_RAW: eight of the autopilot's outputs, microseconds.
     Servo {
         /// The number of the first (1 on port 0, 9 on port 1), in the autopilot's numbering.
@@ -321,6 +327,20 @@ pub fn air_data_of(angles_deg: [f64; 3], v_air_ned_mps: [f64; 3]) -> Option<[f64
         w.atan2(u).to_degrees(),
         (v / speed).clamp(-1.0, 1.0).asin().to_degrees(),
     ])
+}
+
+/// Whether a HEARTBEAT says the autopilot flies the aircraft (its loops closed on the
+/// surfaces) rather than the pilot directly. ArduPlane sets STABILIZE_ENABLED even in MANUAL
+/// (with stick mixing, its default; `GCS_MAVLINK_Plane::base_mode`), so for ArduPlane
+/// (`arduplane`: an ArduPilot fixed-wing) its mode number decides: MANUAL (0) and TRAINING (3)
+/// are the pilot's. For PX4 and any other autopilot or vehicle, STABILIZE_ENABLED (clear in a
+/// fixed-wing PX4's MANUAL and ACRO).
+pub fn flown_by_autopilot(arduplane: bool, custom_mode: u32, stabilize_enabled: bool) -> bool {
+    if arduplane {
+        !matches!(custom_mode, 0 | 3)
+    } else {
+        stabilize_enabled
+    }
 }
 
 /// Map a decoded message onto channel updates (`None` for messages that carry none, or for
@@ -404,6 +424,23 @@ pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
             alpha_deg: a.AOA as f64,
             beta_deg: a.SSA as f64,
         },
+        MavMessage::HEARTBEAT(h) => {
+            use mavlink::dialects::ardupilotmega::{MavAutopilot, MavModeFlag, MavType};
+            if h.autopilot == MavAutopilot::MAV_AUTOPILOT_INVALID
+                || h.mavtype == MavType::MAV_TYPE_GCS
+            {
+                return None;
+            }
+            Update::Mode {
+                stabilized: flown_by_autopilot(
+                    h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
+                        && h.mavtype == MavType::MAV_TYPE_FIXED_WING,
+                    h.custom_mode,
+                    h.base_mode
+                        .contains(MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED),
+                ),
+            }
+        }
         MavMessage::SERVO_OUTPUT_RAW(o) => {
             let raw = [
                 o.servo1_raw,
@@ -454,7 +491,7 @@ pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
             alpha_deg,
             beta_deg,
         } => alpha_deg.is_finite() && beta_deg.is_finite(),
-        Update::Servo { .. } => true,
+        Update::Servo { .. } | Update::Mode { .. } => true,
     };
     if ok {
         Some(u)
@@ -739,10 +776,67 @@ impl Pipeline {
         h.interval_s(0).map(|dt| dt <= slowest_s)
     }
 
+    /// Whether the stream fits this pipeline's model: ATTITUDE's rate fits its grid
+    /// ([`Pipeline::attitude_fits`]) and, for a model that reads the commands, SERVO_OUTPUT_RAW
+    /// arrives at that rate too and the autopilot flies (its HEARTBEAT's STABILIZE_ENABLED; a
+    /// stream without HEARTBEAT for [`HEARTBEAT_WAIT_S`] is taken to be flown by it). `None`
+    /// while it cannot be told yet: before [`CHOICE_MIN_INTERVALS`] ATTITUDE intervals, while
+    /// SERVO_OUTPUT_RAW is still within the stream's first `ingest.stale_s` or has fewer
+    /// intervals measured, or while the HEARTBEAT is awaited.
+    pub fn stream_fits(&self) -> Option<bool> {
+        if !self.attitude_fits()? {
+            return Some(false);
+        }
+        if !self.require_commands {
+            return Some(true);
+        }
+        let h = &self.assembler.health;
+        let now = h.last_t_s[0]?;
+        match h.last_t_s[SERVO_GROUP] {
+            None if self.assembler.is_starting(now) => return None,
+            None => return Some(false),
+            Some(l) if now - l > self.assembler.stale_s => return Some(false),
+            Some(_) => {}
+        }
+        if h.n_intervals[SERVO_GROUP] < CHOICE_MIN_INTERVALS {
+            return None;
+        }
+        if h.interval_s(SERVO_GROUP)
+            .is_none_or(|dt| dt > self.slowest_attitude_interval_s())
+        {
+            return Some(false);
+        }
+        // A model that reads the commands learnt them under the autopilot's loops: in MANUAL
+        // the pilot's commands answer nothing it knows.
+        match self.assembler.stabilized {
+            Some(s) => Some(s),
+            None if now - self.assembler.first_t.unwrap_or(now) < HEARTBEAT_WAIT_S => None,
+            None => Some(true),
+        }
+    }
+
     /// The longest median ATTITUDE interval the grid takes, s: `ingest.max_interpolated_periods`
     /// grid periods, with [`RATE_TOLERANCE`] (infinite when no limit is set).
     fn slowest_attitude_interval_s(&self) -> f64 {
         self.max_interpolated_periods * self.resampler.period_s * RATE_TOLERANCE
+    }
+
+    /// What a stream must be for this pipeline's model, in words: ATTITUDE's rate and, for a
+    /// model that reads the commands, SERVO_OUTPUT_RAW and the autopilot flying.
+    pub fn requirement(&self) -> String {
+        let hz = self.needed_hz();
+        if self.require_commands {
+            format!(
+                "ATTITUDE and SERVO_OUTPUT_RAW at {hz:.0} Hz or more, the autopilot flying (not MANUAL)"
+            )
+        } else {
+            format!("ATTITUDE at {hz:.0} Hz or more")
+        }
+    }
+
+    /// Whether samples without the commands are refused ([`Pipeline::require_commands`]).
+    pub fn requires_commands(&self) -> bool {
+        self.require_commands
     }
 
     /// The grid rate, Hz.
@@ -1068,38 +1162,63 @@ pub const CHOICE_MIN_INTERVALS: usize = 8;
 
 /// Several pipelines over the same link, one per model in order of preference, each onto its
 /// own model's grid: every one reads every frame (so each knows the stream's rates), and the
-/// samples of the chosen one go on. [`Choice::update`] chooses the first whose ATTITUDE rate
-/// fits its grid ([`Pipeline::attitude_fits`]); while none is known to fit the choice stays,
-/// and the first is the one chosen at the start. The first pipeline alone sees `on_frame`
-/// (a frame is recorded once).
+/// samples of the chosen one go on. The choice is the first pipeline the stream fits
+/// ([`Pipeline::stream_fits`]: ATTITUDE's rate within its grid and, for a model that reads the
+/// commands, SERVO_OUTPUT_RAW at that rate too). Until the stream's rates tell which, no
+/// sample goes on (they are counted in [`Choice::held`]); if it fits none, the first is chosen,
+/// and its diagnosis names what it needs. Afterwards [`Choice::update`] changes the choice when
+/// the rates do. The first pipeline alone sees `on_frame` (a frame is recorded once).
 #[derive(Debug)]
 pub struct Choice {
     pipelines: Vec<Pipeline>,
     chosen: usize,
+    /// Whether the first choice is made (from the start with a single pipeline).
+    decided: bool,
     /// Another pipeline found to fit better, and the ATTITUDE count when it was first found.
     candidate: Option<(usize, u64)>,
-    /// Times the choice changed.
+    /// Times the choice changed after the first.
     pub switches: u64,
+    /// Grid samples held back (not passed on) while the first choice was not yet made.
+    pub held: u64,
+    /// The first choice, made but not yet reported by [`Choice::update`].
+    first: Option<usize>,
+}
+
+/// A choice [`Choice::update`] reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ChoiceChange {
+    /// The first choice (this pipeline's samples go on from now).
+    First(usize),
+    /// A change of choice after the first (the samples go on from this pipeline instead).
+    Switch(usize),
 }
 
 impl Choice {
-    /// A choice among `pipelines` (at least one), the first chosen.
+    /// A choice among `pipelines` (at least one); a single one is chosen from the start.
     ///
     /// # Panics
     /// If `pipelines` is empty.
     pub fn new(pipelines: Vec<Pipeline>) -> Choice {
         assert!(!pipelines.is_empty(), "a choice needs a pipeline");
         Choice {
+            decided: pipelines.len() == 1,
             pipelines,
             chosen: 0,
             candidate: None,
             switches: 0,
+            held: 0,
+            first: None,
         }
     }
 
-    /// The chosen pipeline's index.
+    /// The chosen pipeline's index (the first while [`Choice::is_decided`] is false).
     pub fn chosen(&self) -> usize {
         self.chosen
+    }
+
+    /// Whether the first choice is made, so that samples go on.
+    pub fn is_decided(&self) -> bool {
+        self.decided
     }
 
     /// The chosen pipeline (its counters and diagnosis are the stream's as its model gets it).
@@ -1112,14 +1231,66 @@ impl Choice {
         &self.pipelines
     }
 
-    /// Choose again from the rates measured so far; returns the new choice when it changed.
-    /// A better fit is taken once it has stayed the best for [`CHOICE_MIN_INTERVALS`] more
-    /// ATTITUDE messages, so a rate at a model's limit does not change models at every message.
-    pub fn update(&mut self) -> Option<usize> {
-        let best = self
-            .pipelines
-            .iter()
-            .position(|p| p.attitude_fits() == Some(true));
+    /// The chosen pipeline's [`Pipeline::diagnosis`], and, when there are several and the
+    /// stream is known to fit none, what each needs.
+    pub fn diagnosis(&self) -> Vec<String> {
+        let mut out = self.pipeline().diagnosis();
+        if self.pipelines.len() > 1 && self.best() == Some(None) {
+            let needs: Vec<String> = self
+                .pipelines
+                .iter()
+                .enumerate()
+                .map(|(k, p)| format!("model {k} needs {}", p.requirement()))
+                .collect();
+            out.push(format!(
+                "the stream fits none of the {} models ({}); model {} scores, as the diagnosis above says",
+                self.pipelines.len(),
+                needs.join("; "),
+                self.chosen
+            ));
+        }
+        out
+    }
+
+    /// The first pipeline the stream fits, `Some(None)` if it fits none, `None` while a
+    /// pipeline before the first that fits cannot be told yet.
+    fn best(&self) -> Option<Option<usize>> {
+        for (i, p) in self.pipelines.iter().enumerate() {
+            match p.stream_fits() {
+                Some(true) => return Some(Some(i)),
+                Some(false) => {}
+                None => return None,
+            }
+        }
+        Some(None)
+    }
+
+    /// Make the first choice once the rates tell it: at the end of a datagram or stream read
+    /// that brought an ATTITUDE (`attitude_before`: pipeline 0's ATTITUDE count before it), so
+    /// that it falls on the same ATTITUDE however the frames of an instant are grouped.
+    fn decide_first(&mut self, attitude_before: u64) {
+        if self.decided || self.pipelines[0].assembler.health.count[0] == attitude_before {
+            return;
+        }
+        if let Some(best) = self.best() {
+            self.decided = true;
+            self.chosen = best.unwrap_or(0);
+            self.first = Some(self.chosen);
+        }
+    }
+
+    /// Report the first choice once it is made, and choose again from the rates measured so
+    /// far. After the first choice a better fit is taken once it has stayed the best for
+    /// [`CHOICE_MIN_INTERVALS`] more ATTITUDE messages, so a rate at a model's limit does not
+    /// change models at every message, and a stream that fits none keeps the choice.
+    pub fn update(&mut self) -> Option<ChoiceChange> {
+        if let Some(k) = self.first.take() {
+            return Some(ChoiceChange::First(k));
+        }
+        if !self.decided {
+            return None;
+        }
+        let best = self.best().flatten();
         let Some(best) = best.filter(|&b| b != self.chosen) else {
             self.candidate = None;
             return None;
@@ -1139,7 +1310,7 @@ impl Choice {
         self.candidate = None;
         self.chosen = best;
         self.switches += 1;
-        Some(best)
+        Some(ChoiceChange::Switch(best))
     }
 }
 
@@ -1150,11 +1321,32 @@ impl FrameSink for Choice {
         mut on_frame: impl FnMut(&[u8]),
         mut emit: impl FnMut(f64, &Sample, Continuity),
     ) {
-        let chosen = self.chosen;
+        // A native frame is a whole sample with no HEARTBEAT or message rates to tell by:
+        // the first model that takes it is chosen at once.
+        if !self.decided
+            && d.starts_with(&NATIVE_MAGIC)
+            && let Some((_, s)) = decode_native(d, &mut Counters::default())
+        {
+            let commands = has_commands(&s);
+            self.chosen = self
+                .pipelines
+                .iter()
+                .position(|p| commands || !p.require_commands)
+                .unwrap_or(0);
+            self.decided = true;
+            self.first = Some(self.chosen);
+        }
+        let (chosen, decided) = (self.chosen, self.decided);
+        let attitude_before = self.pipelines[0].assembler.health.count[0];
+        let mut held = 0;
         for (i, p) in self.pipelines.iter_mut().enumerate() {
             let pass = |t: f64, s: &Sample, c: Continuity| {
                 if i == chosen {
-                    emit(t, s, c)
+                    if decided {
+                        emit(t, s, c)
+                    } else {
+                        held += 1;
+                    }
                 }
             };
             if i == 0 {
@@ -1163,6 +1355,8 @@ impl FrameSink for Choice {
                 p.datagram(d, |_| {}, pass);
             }
         }
+        self.held += held;
+        self.decide_first(attitude_before);
     }
 
     fn stream(
@@ -1171,12 +1365,18 @@ impl FrameSink for Choice {
         mut on_frame: impl FnMut(&[u8]),
         mut emit: impl FnMut(f64, &Sample, Continuity),
     ) -> usize {
-        let chosen = self.chosen;
+        let (chosen, decided) = (self.chosen, self.decided);
+        let attitude_before = self.pipelines[0].assembler.health.count[0];
+        let mut held = 0;
         let mut used = 0;
         for (i, p) in self.pipelines.iter_mut().enumerate() {
             let pass = |t: f64, s: &Sample, c: Continuity| {
                 if i == chosen {
-                    emit(t, s, c)
+                    if decided {
+                        emit(t, s, c)
+                    } else {
+                        held += 1;
+                    }
                 }
             };
             // The same bytes split the same way in every pipeline.
@@ -1186,6 +1386,8 @@ impl FrameSink for Choice {
                 p.stream(d, |_| {}, pass);
             }
         }
+        self.held += held;
+        self.decide_first(attitude_before);
         used
     }
 }
@@ -1402,7 +1604,17 @@ pub struct Assembler {
     pub starting: u64,
     /// What arrived, per message group, for [`Pipeline::diagnosis`].
     pub health: Health,
+    /// Whether the autopilot's latest HEARTBEAT said one of its loops is closed
+    /// (STABILIZE_ENABLED); none before its first.
+    pub stabilized: Option<bool>,
+    /// HEARTBEATs accepted from the autopilot.
+    pub heartbeats: u64,
 }
+
+/// How long into a stream (telemetry time since its first ATTITUDE) a choice that needs the
+/// autopilot's flight mode waits for its HEARTBEAT, s: ArduPilot and PX4 send it at 1 Hz. A
+/// stream without one is taken to be flown by the autopilot.
+pub const HEARTBEAT_WAIT_S: f64 = 2.0;
 
 /// Message groups in the order [`Health`] counts them.
 pub const GROUPS: [(&str, &str); N_GROUPS] = [
@@ -1497,6 +1709,8 @@ impl Assembler {
             since_attitude: [false; 6],
             first_t: None,
             source: None,
+            stabilized: None,
+            heartbeats: 0,
             v_ned_mps: None,
             wind: None,
             wind_in_use: false,
@@ -1592,6 +1806,11 @@ impl Assembler {
                 }
                 self.heard_now(2);
                 self.health.heard(3, self.last_t);
+                None
+            }
+            Update::Mode { stabilized } => {
+                self.stabilized = Some(stabilized);
+                self.heartbeats += 1;
                 None
             }
             Update::Servo {
@@ -2601,21 +2820,29 @@ mod tests {
             FrameSink::datagram(choice, &b, |_| {}, |t, _, c| got.push((t, c)));
             (got, choice.update())
         };
-        // A 10 Hz stream: the first model until the rate is measured, then the second, whose
-        // samples fall on its 10 Hz grid.
+        // A 10 Hz stream: no sample goes on until the rate is measured, then the second
+        // model is chosen at once, and its samples fall on its 10 Hz grid.
         let mut changes = Vec::new();
         let mut after = Vec::new();
         for k in 0..40 {
             let (got, change) = send(&mut choice, 10.0 + 0.1 * k as f64);
+            if !choice.is_decided() || change.is_some() {
+                assert!(got.is_empty(), "message {k}: {got:?}");
+            }
             changes.extend(change.map(|c| (k, c)));
             if choice.chosen() == 1 && changes.len() == 1 && changes[0].0 < k {
                 after.extend(got);
             }
         }
-        // Measured over 8 intervals, then held for 8 more messages.
-        assert_eq!(changes, vec![(2 * CHOICE_MIN_INTERVALS, 1)]);
+        // Measured over 8 intervals (the 9th message); the first choice is not a switch.
+        assert_eq!(
+            changes,
+            vec![(CHOICE_MIN_INTERVALS, ChoiceChange::First(1))]
+        );
+        assert_eq!(choice.switches, 0);
+        assert!(choice.held > 0 && choice.held <= CHOICE_MIN_INTERVALS as u64 + 1);
         assert_eq!(choice.pipeline().grid_hz(), 10.0);
-        assert!(after.len() >= 20, "{after:?}");
+        assert!(after.len() >= 28, "{after:?}");
         assert!(
             after
                 .iter()
@@ -2630,23 +2857,29 @@ mod tests {
                 back = Some((k, c));
             }
         }
-        assert_eq!(back.map(|b| b.1), Some(0));
-        assert_eq!(choice.switches, 2);
+        assert_eq!(back.map(|b| b.1), Some(ChoiceChange::Switch(0)));
+        assert_eq!(choice.switches, 1);
         // At the first model's limit (ATTITUDE 0.049 s and 0.051 s apart in turn, the median
-        // across it at every other message) the choice does not change.
+        // across it at every other message) the choice, once made, does not change.
         let mut edge = Choice::new(pipelines());
         let mut t = 60.0;
         for k in 0..60 {
             t += if k % 2 == 1 { 0.049 } else { 0.051 };
             let (_, change) = send(&mut edge, t);
-            assert_eq!(change, None, "message {k}");
+            assert!(
+                !matches!(change, Some(ChoiceChange::Switch(_))),
+                "message {k}"
+            );
         }
-        // Too slow for both (3 Hz): the choice stays, and the chosen pipeline refuses it.
+        assert!(edge.is_decided());
+        assert_eq!(edge.switches, 0);
+        // Too slow for both (3 Hz): the first is chosen, and it refuses the stream.
         let mut slow = Choice::new(pipelines());
         for k in 0..30 {
             let (got, change) = send(&mut slow, 30.0 + 0.34 * k as f64);
-            assert_eq!(change, None);
+            assert!(!matches!(change, Some(ChoiceChange::Switch(_))));
             if k > CHOICE_MIN_INTERVALS {
+                assert!(slow.is_decided());
                 assert!(got.iter().all(|g| g.1 == Continuity::Unusable), "{got:?}");
             }
         }
@@ -2668,6 +2901,130 @@ mod tests {
             4 * 20 - 1,
             "the cut frame waits for the next read"
         );
+    }
+
+    #[test]
+    fn a_model_that_reads_the_commands_is_chosen_only_while_the_autopilot_flies_and_sends_them() {
+        use crate::replay::{Autopilot, AutopilotEncoder, FlightMode};
+        // The daemon's defaults: a 50 Hz model that reads the commands, then a 200 Hz one
+        // that does not (ATTITUDE at 25 and 50 Hz or more).
+        let pipelines = || {
+            vec![
+                Pipeline::new(1, 50.0, 0.5, 0.25)
+                    .max_interpolated_periods(2.0)
+                    .require_commands(true),
+                Pipeline::new(1, 200.0, 0.5, 0.25).max_interpolated_periods(4.0),
+            ]
+        };
+        let mut s = [0.0; N_CHANNELS];
+        s[Channel::Eas.index()] = 80.0;
+        // `beat`: the HEARTBEAT's mode, or none sent; `servos`: SERVO_OUTPUT_RAW beside each
+        // ATTITUDE. 50 Hz from t = 10 s for `n` messages, the mode changing at `change`.
+        let fly = |ap: Autopilot,
+                   beat: Option<FlightMode>,
+                   servos: bool,
+                   n: usize,
+                   change: Option<(usize, FlightMode)>| {
+            let mut enc = AutopilotEncoder::of(1, ap);
+            let mut c = Choice::new(pipelines());
+            let (mut first, mut changes, mut samples) = (None, Vec::new(), 0);
+            for k in 0..n {
+                let t = 10.0 + 0.02 * k as f64;
+                let mut b = Vec::new();
+                if let Some((at, m)) = change
+                    && k == at
+                {
+                    enc.mode = m;
+                }
+                if let Some(m) = beat
+                    && k % 50 == 0
+                {
+                    if change.is_none_or(|(at, _)| k < at) {
+                        enc.mode = m;
+                    }
+                    enc.heartbeat(&mut b);
+                }
+                if servos {
+                    enc.servo_outputs(t, [1500, 1500, 1300, 1500], &mut b);
+                }
+                enc.encode(t, &s, &mut b);
+                FrameSink::datagram(&mut c, &b, |_| {}, |_, _, _| samples += 1);
+                match c.update() {
+                    Some(ChoiceChange::First(m)) => first = Some((k, m)),
+                    Some(ChoiceChange::Switch(m)) => changes.push((k, m)),
+                    None => {}
+                }
+            }
+            (first, changes, c.held, samples)
+        };
+        for ap in Autopilot::ALL {
+            // Under the autopilot, with its commands: the commands model, once 8 intervals
+            // of each are measured, and not a sample before.
+            let (first, changes, held, samples) = fly(ap, Some(FlightMode::Auto), true, 200, None);
+            // (SERVO_OUTPUT_RAW's first interval ends one ATTITUDE after ATTITUDE's.)
+            assert_eq!(first, Some((CHOICE_MIN_INTERVALS + 1, 0)), "{ap:?}");
+            assert!(changes.is_empty() && held > 0, "{ap:?}");
+            assert!(samples > 180, "{ap:?}: {samples}");
+            // No commands: the other model.
+            let (first, ..) = fly(ap, Some(FlightMode::Auto), false, 200, None);
+            assert_eq!(first.map(|f| f.1), Some(1), "{ap:?}");
+            // MANUAL (ArduPlane still sets STABILIZE_ENABLED there; its mode number tells):
+            // the pilot's commands are not the autopilot's, so the other model.
+            let (first, ..) = fly(ap, Some(FlightMode::Manual), true, 200, None);
+            assert_eq!(first.map(|f| f.1), Some(1), "{ap:?}");
+            // AUTO, then MANUAL from message 300 (a HEARTBEAT goes with it): the other
+            // model once 8 more ATTITUDE messages have agreed.
+            let (first, changes, ..) = fly(
+                ap,
+                Some(FlightMode::Auto),
+                true,
+                500,
+                Some((300, FlightMode::Manual)),
+            );
+            assert_eq!(first.map(|f| f.1), Some(0), "{ap:?}");
+            assert_eq!(changes, vec![(300 + CHOICE_MIN_INTERVALS, 1)], "{ap:?}");
+        }
+        // No HEARTBEAT at all: the choice waits HEARTBEAT_WAIT_S, then takes the stream for
+        // the autopilot's.
+        let (first, _, held, _) = fly(Autopilot::ArduPilot, None, true, 200, None);
+        let wait = (HEARTBEAT_WAIT_S / 0.02).round() as usize;
+        assert_eq!(first, Some((wait, 0)));
+        assert!(held as usize >= wait - 1, "{held}");
+        // A ground station's HEARTBEAT, or a companion's (no autopilot), on the same system
+        // says nothing of the mode.
+        let mut enc = AutopilotEncoder::new(1);
+        let mut c = Choice::new(pipelines());
+        let mut b = Vec::new();
+        for (mavtype, autopilot) in [
+            (
+                mavlink::dialects::ardupilotmega::MavType::MAV_TYPE_GCS,
+                mavlink::dialects::ardupilotmega::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            ),
+            (
+                mavlink::dialects::ardupilotmega::MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink::dialects::ardupilotmega::MavAutopilot::MAV_AUTOPILOT_INVALID,
+            ),
+        ] {
+            b.extend(frame(
+                MavlinkVersion::V2,
+                1,
+                &MavMessage::HEARTBEAT(mavlink::dialects::ardupilotmega::HEARTBEAT_DATA {
+                    mavtype,
+                    autopilot,
+                    ..Default::default()
+                }),
+            ));
+        }
+        enc.encode(10.0, &s, &mut b);
+        FrameSink::datagram(&mut c, &b, |_| {}, |_, _, _| {});
+        assert_eq!(c.pipelines()[0].assembler.heartbeats, 0);
+        assert_eq!(c.pipelines()[0].assembler.stabilized, None);
+        // The rule itself, on both autopilots' flags.
+        assert!(!flown_by_autopilot(true, 0, true));
+        assert!(!flown_by_autopilot(true, 3, true));
+        assert!(flown_by_autopilot(true, 10, true) && flown_by_autopilot(true, 5, true));
+        assert!(!flown_by_autopilot(false, 1 << 16, false));
+        assert!(flown_by_autopilot(false, (4 << 16) | (4 << 24), true));
     }
 
     #[test]

@@ -301,8 +301,13 @@ pub struct SoakReport {
     pub date_utc: String,
     /// What was flown.
     pub scenario: SoakScenario,
-    /// Model file or "embedded".
+    /// The models the daemon chose among, in order (files, or `embedded ...`): the one it
+    /// scored with is `model_in_use`.
     pub model: String,
+    /// The model the daemon scored with at the end, by its index in `model`.
+    pub model_in_use: usize,
+    /// Times the daemon changed models (the live flights are one stream: 0 expected).
+    pub model_switches: u64,
     /// Wall-clock seconds of live flights.
     pub duration_s: f64,
     /// Flights flown live.
@@ -459,23 +464,29 @@ pub fn live_flight(cfg: &SoakConfig, i: u64) -> Result<FlightSpec, sim::SimError
 
 /// Run the soak: live flights through the daemon (on `config`, whose link is replaced by an
 /// ephemeral loopback port and whose alert log by `cfg.alert_file`), then the nominal hours.
-/// `progress` is called after each live flight with (flights, elapsed s).
+/// The daemon chooses among `models` as it does in flight ([`Daemon::start_choosing`]; one
+/// model: that one); the card's detection rate and the nominal hours are the chosen model's
+/// ([`SoakReport::model_in_use`]). `progress` is called after each live flight with (flights,
+/// elapsed s).
 ///
 /// # Errors
 /// [`SoakError`] if the daemon or the sockets cannot be set up.
+///
+/// # Panics
+/// If `models` is empty.
 pub fn run(
     cfg: &SoakConfig,
     config: &Config,
-    model: Arc<Model>,
-    card_detection_rate: f64,
+    models: Vec<Arc<Model>>,
     shutdown: &Shutdown,
     mut progress: impl FnMut(usize, f64),
 ) -> Result<SoakReport, SoakError> {
+    assert!(!models.is_empty(), "a soak needs a model");
     let mut config = config.clone();
     config.ingest.listen = "udpin:127.0.0.1:0".into();
     config.alerts.file = cfg.alert_file.clone();
     let _ = std::fs::remove_file(&cfg.alert_file);
-    let daemon = Daemon::start(&config, model.clone())?;
+    let daemon = Daemon::start_choosing(&config, models.clone())?;
     let to: SocketAddr = daemon.local_addr();
     let socket = UdpSocket::bind("127.0.0.1:0").map_err(io("generator socket"))?;
     socket
@@ -588,12 +599,15 @@ pub fn run(
             None => unmatched += 1,
         }
     }
+    let model = models[report.model_in_use.min(models.len() - 1)].clone();
     let mut r = SoakReport {
         date_utc: utc_date(),
         scenario: cfg.scenario,
         duration_s,
         flights: outcomes.len(),
-        card_detection_rate,
+        model_in_use: report.model_in_use,
+        model_switches: report.model_switches,
+        card_detection_rate: crate::model::card_detection_rate(&model),
         false_alarms: unmatched,
         ..SoakReport::default()
     };
@@ -760,6 +774,12 @@ impl SoakReport {
         }
         if self.damage_events == 0 {
             f.push("no damage event was flown (soak too short)".into());
+        }
+        if self.model_switches > 0 {
+            f.push(format!(
+                "the daemon changed models {} times on one kind of stream",
+                self.model_switches
+            ));
         }
         for a in &self.nominal.alarms {
             f.push(format!(

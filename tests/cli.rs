@@ -358,7 +358,10 @@ fn a_closed_loop_sim_plots_its_bank_demand_and_records_the_servo_outputs() {
     assert!(o.status.success(), "{}", stderr(&o));
     let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(r["diagnosis"], serde_json::json!([]), "{r}");
-    assert!(r["ingest"]["samples"].as_u64().unwrap() > 3000, "{r}");
+    // Under the autopilot with its commands, the default configuration scores with the
+    // embedded flight model, on its 50 Hz grid.
+    assert_eq!(r["model_in_use"], 0, "{r}");
+    assert!(r["ingest"]["samples"].as_u64().unwrap() > 990, "{r}");
 }
 
 /// `evaluate --scenario closed-loop` scores the shipped default model on closed-loop test

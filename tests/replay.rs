@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use damage_monitor::config::{Clock, Config};
 use damage_monitor::daemon::{Daemon, Report};
+use damage_monitor::model::Model;
 use damage_monitor::model::anytime_model as default_model;
 use damage_monitor::replay::{self, OfflineAlert, Rates};
 use damage_monitor::tlog;
@@ -26,7 +27,16 @@ fn daemon(dir: &Dir, clock: Clock, record: bool) -> Daemon {
     if record {
         cfg.record.path = Some(dir.join("ingest.tlog"));
     }
-    Daemon::start(&cfg, Arc::new(default_model().unwrap())).unwrap()
+    Daemon::start_choosing(&cfg, default_models()).unwrap()
+}
+
+/// The daemon's embedded defaults, in its order (the flight model, then the anytime model).
+fn default_models() -> Vec<Arc<Model>> {
+    damage_monitor::model::load_set(None, &[])
+        .unwrap()
+        .into_iter()
+        .map(|(m, _)| Arc::new(m))
+        .collect()
 }
 
 /// `sim` a closed-loop flight of 40 s losing its left wingtip at 20 s (design seed 5) into
@@ -80,9 +90,9 @@ fn replay_into(file: &std::path::Path, d: &Daemon, speed: &str) -> String {
 #[cfg(feature = "sim")]
 fn offline(file: &std::path::Path) -> Vec<OfflineAlert> {
     let rec = replay::read_recording(file, 1, &Rates::default()).unwrap();
-    replay::score_frames(
+    replay::score_frames_choosing(
         rec.frames.iter().map(|f| f.1.as_slice()),
-        Arc::new(default_model().unwrap()),
+        &default_models(),
         &Config::default(),
     )
     .unwrap()
@@ -393,13 +403,22 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
     // Every ATTITUDE that made a sample was refused as too slow (36 arrived, 3 stale or
     // starting, the first passes with no interval measured yet).
     assert_eq!(v["too_slow_samples"], 32, "{v}");
+    // It fits neither embedded model: the first (the flight model, which needs the lower
+    // rate) is chosen and says what it needs, and each model's need is named.
+    assert_eq!(v["model_in_use"], 0, "{v}");
     let diag = v["diagnosis"].to_string();
     assert!(!diag.contains("AOA_SSA"), "{diag}");
     assert!(
         diag.contains("ATTITUDE at 4.0 Hz")
-            && diag.contains("needs it at 50 Hz or more")
+            && diag.contains("needs it at 25 Hz or more")
             && diag.contains("samples refused")
             && diag.contains("SRn_EXTRA1"),
+        "{diag}"
+    );
+    assert!(
+        diag.contains("fits none of the 2 models")
+            && diag.contains("model 0 needs ATTITUDE and SERVO_OUTPUT_RAW at 25 Hz or more")
+            && diag.contains("model 1 needs ATTITUDE at 50 Hz or more"),
         "{diag}"
     );
     assert!(
@@ -410,7 +429,7 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
     let o = run(&["score", log]);
     let out = stdout(&o);
     assert!(
-        out.contains("air data: derived") && out.contains("needs it at 50 Hz"),
+        out.contains("air data: derived") && out.contains("needs it at 25 Hz"),
         "{out}"
     );
 
@@ -448,7 +467,10 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
         Some(damage_monitor::ingest::AirDataSource::Derived)
     );
     assert!(
-        r.diagnosis.iter().any(|d| d.contains("needs it at 50 Hz")),
+        r.diagnosis.iter().any(|d| d.contains("needs it at 25 Hz"))
+            && r.diagnosis
+                .iter()
+                .any(|d| d.contains("fits none of the 2 models")),
         "{:?}",
         r.diagnosis
     );
@@ -691,11 +713,12 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let alt = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-bank45-50hz.bin");
+    let first = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-bank45-anytime.bin");
     let cfg_path = dir.join("two.toml");
     std::fs::write(
         &cfg_path,
         format!(
-            "[model]\nalternatives = [{alt:?}]\n[alerts]\nfile = {:?}\n",
+            "[model]\npath = {first:?}\nalternatives = [{alt:?}]\n[alerts]\nfile = {:?}\n",
             dir.join("a.jsonl")
         ),
     )
@@ -705,7 +728,7 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     assert!(o.status.success(), "{}", stderr(&o));
     let so = stdout(&o);
     assert!(
-        so.contains("model 0 (embedded): for ATTITUDE at 50 Hz or more (preferred)")
+        so.contains("gtm-bank45-anytime.bin): for ATTITUDE at 50 Hz or more (preferred)")
             && so.contains("gtm-bank45-50hz.bin): for ATTITUDE at 13 Hz or more"),
         "{so}"
     );
@@ -716,10 +739,11 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
         assert!(o.status.success(), "{}", stderr(&o));
         serde_json::from_str(&stdout(&o)).unwrap()
     };
+    // Chosen as soon as the rate is measured: no change of model.
     let v = score(&["--config", cfg_s]);
     assert_eq!(
         (v["model_in_use"].as_u64(), v["model_switches"].as_u64()),
-        (Some(1), Some(1)),
+        (Some(1), Some(0)),
         "{v}"
     );
     assert_eq!(v["final_state"], "Alert", "{v}");
@@ -728,7 +752,7 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     assert_eq!(v["diagnosis"], serde_json::json!([]), "{v}");
     let at = v["alerts"][0]["telemetry_t_s"].as_f64().unwrap();
     // The preferred model alone refuses the stream, naming the rate.
-    let alone = score(&[]);
+    let alone = score(&["--model", first]);
     assert_eq!(alone["final_state"], "Degraded", "{alone}");
     assert!(
         alone["diagnosis"].to_string().contains("needs it at 50 Hz"),
@@ -747,9 +771,10 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     let r = settle_and_stop(d);
     assert_eq!(
         (r.model_in_use, r.model_switches, r.ring_drops),
-        (1, 1, 0),
+        (1, 0, 0),
         "{r:?}"
     );
+    assert!(r.held_samples > 0 && r.held_samples < 20, "{r:?}");
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].class.name(), "wing");
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9, "{r:?}");
@@ -771,14 +796,14 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     let d = Daemon::start_choosing(&cfg, models).unwrap();
     replay_into(&tl, &d, "1");
     let r = settle_and_stop(d);
-    assert_eq!((r.model_in_use, r.model_switches), (1, 1), "{r:?}");
+    assert_eq!((r.model_in_use, r.model_switches), (1, 0), "{r:?}");
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].class.name(), "wing");
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 0.2, "{r:?}");
 }
 
-/// Issue 16's end: the shipped flight model (`models/gtm-flight.bin`, trained on derived air
-/// data) monitors a closed-loop flight in MIL light turbulence with sensor noise sent the PX4
+/// Issue 16's end: with the default configuration the daemon's embedded flight model
+/// (`models/gtm-flight.bin`, trained on derived air data) monitors a closed-loop flight in MIL light turbulence with sensor noise sent the PX4
 /// way (no AOA_SSA: air data derived with WIND_COV) and the ArduPilot way with AOA_SSA left out
 /// (derived with WIND), at 50 Hz, its rough-air member scoring. The wing, stabilizer and tail
 /// losses of seed 5 are alerted with their class within 2 s of the onset; the elevator and
@@ -811,10 +836,18 @@ fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
                 args.extend([flag, "0"]);
             }
             closed_loop_loss(class, &tl, &args);
-            let o = run(&["score", tl.to_str().unwrap(), "--model", model, "--json"]);
+            // The default configuration: the daemon's embedded models, of which the stream
+            // (under the autopilot, with its commands at 50 Hz) gets the flight model, the
+            // same decisions as the flight model named alone.
+            let o = run(&["score", tl.to_str().unwrap(), "--json"]);
             assert!(o.status.success(), "{}", stderr(&o));
             let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
             let what = format!("{class} {autopilot}: {v}");
+            assert_eq!(v["model_in_use"], 0, "{what}");
+            let o = run(&["score", tl.to_str().unwrap(), "--model", model, "--json"]);
+            assert!(o.status.success(), "{}", stderr(&o));
+            let named: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+            assert_eq!(v["alerts"], named["alerts"], "{what}");
             assert_eq!(v["air_data"]["source"], "derived", "{what}");
             assert_eq!(v["diagnosis"], serde_json::json!([]), "{what}");
             assert_eq!(v["no_commands_samples"], 0, "{what}");
@@ -842,15 +875,11 @@ fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
                 _ => assert!(alerts.iter().all(|a| a["class"] == class), "{what}"),
             }
             if (class, autopilot) == ("wing", "px4") {
-                let mut cfg = Config::default();
-                cfg.model.path = Some(model.into());
-                cfg.ingest.listen = "udpin:127.0.0.1:0".into();
-                cfg.alerts.file = dir.join("alerts.jsonl");
-                cfg.scorer.clock = Clock::Telemetry;
-                let m = damage_monitor::model::Model::load(model.as_ref()).unwrap();
-                let d = Daemon::start(&cfg, Arc::new(m)).unwrap();
+                // `serve` with the default configuration, on the telemetry clock.
+                let d = daemon(&dir, Clock::Telemetry, false);
                 replay_into(&tl, &d, "10");
                 let r = settle_and_stop(d);
+                assert_eq!((r.model_in_use, r.model_switches), (0, 0), "{r:?}");
                 assert_eq!(r.ring_drops, 0);
                 assert_eq!(r.alerts.len(), 1, "{r:?}");
                 assert_eq!(r.alerts[0].class.name(), "wing");

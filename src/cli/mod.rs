@@ -258,7 +258,7 @@ pub fn parse_rule(flag: &str, r: &str) -> Result<damage_monitor::model::rule::Ru
 pub fn set_rule(model: &mut damage_monitor::model::Model, r: &str) -> Result<()> {
     if model.gated.is_some() {
         bail!(UsageError(format!(
-            "--rule {r}: the model is gated, and each of its members keeps its own rule"
+            "--rule {r}: the model is gated, and each of its members keeps its own rule (without --model the embedded flight model is among the models; give --model for another)"
         )));
     }
     model.rule = parse_rule("--rule", r)?;

@@ -12,47 +12,41 @@ use damage_monitor::replay;
 use super::args::{ClockArg, ReplayArgs, ScoreArgs, ServeArgs};
 use super::{check_speed, interrupt_token, stream_frames, udpout};
 
-/// The configuration (or the defaults), the model it names (or the embedded default) and its
-/// alternatives for slower streams, in its order.
-fn load_config_and_models(config: Option<&std::path::Path>) -> Result<(Config, Vec<Model>)> {
+/// The configuration (or the defaults) and the models it chooses among, in its order: the
+/// model it names (or `model_override`, or the embedded defaults) and its alternatives for
+/// other streams, each with where it came from.
+fn load_config_and_models(
+    config: Option<&std::path::Path>,
+    model_override: Option<&std::path::Path>,
+) -> Result<(Config, Vec<(Model, String)>)> {
     let config = match config {
         Some(p) => Config::load(p)?,
         None => Config::default(),
     };
-    let (first, _) = model::load_configured(&config.model.path)?;
-    let mut models = vec![first];
-    for p in &config.model.alternatives {
-        let m = model::load(Some(p))
-            .map_err(|e| {
-                anyhow::anyhow!(e).context(format!("model.alternatives: {}", p.display()))
-            })?
-            .0;
-        models.push(m);
-    }
+    let path = model_override.or(config.model.path.as_deref());
+    let models = model::load_set(path, &config.model.alternatives)?;
     Ok((config, models))
 }
 
 pub fn run_validate(a: &ServeArgs) -> Result<u8> {
-    let (config, models) = load_config_and_models(a.config.as_deref())?;
+    let (config, models) = load_config_and_models(a.config.as_deref(), None)?;
     outln!(
         "config OK: listen {}, autopilot system {}, alert log {}",
         config.ingest.listen,
         config.ingest.autopilot_system_id,
         config.alerts.file.display()
     );
-    for (k, model) in models.iter().enumerate() {
+    for (k, (model, origin)) in models.iter().enumerate() {
         if models.len() > 1 {
-            let need = config.pipeline(model)?.needed_hz();
+            let p = config.pipeline(model)?;
             outln!(
-                "model {k} ({}): for ATTITUDE at {need:.0} Hz or more{}",
-                match k {
-                    0 => config
-                        .model
-                        .path
-                        .as_ref()
-                        .map_or("embedded".to_string(), |p| p.display().to_string()),
-                    _ => config.model.alternatives[k - 1].display().to_string(),
+                "model {k} ({origin}): for ATTITUDE{} at {:.0} Hz or more{}",
+                if p.requires_commands() {
+                    " and SERVO_OUTPUT_RAW"
+                } else {
+                    ""
                 },
+                p.needed_hz(),
                 if k == 0 { " (preferred)" } else { "" }
             );
         }
@@ -96,7 +90,7 @@ fn validate_model(model: &Model) -> Result<()> {
 }
 
 pub fn run_serve(a: &ServeArgs) -> Result<u8> {
-    let (mut config, models) = load_config_and_models(a.config.as_deref())?;
+    let (mut config, models) = load_config_and_models(a.config.as_deref(), None)?;
     match a.clock {
         Some(ClockArg::Wall) => config.scorer.clock = Clock::Wall,
         Some(ClockArg::Telemetry) => config.scorer.clock = Clock::Telemetry,
@@ -112,12 +106,22 @@ pub fn run_serve(a: &ServeArgs) -> Result<u8> {
         .with_max_level(level)
         .with_ansi(false)
         .try_init();
+    for (k, (m, origin)) in models.iter().enumerate() {
+        tracing::info!(
+            model = k,
+            origin = %origin,
+            grid_hz = m.sample_rate_hz,
+            reads_commands = m.features.channels.commands(),
+            "Model loaded (the first the stream's rates fit scores)"
+        );
+    }
+    let models: Vec<Arc<Model>> = models.into_iter().map(|(m, _)| Arc::new(m)).collect();
     let shutdown = interrupt_token()?;
     let watchdog = sd_notify::watchdog_enabled();
     let mut last_ping = std::time::Instant::now();
     let report = daemon::run(
         &config,
-        models.into_iter().map(Arc::new).collect(),
+        models,
         shutdown,
         |addr| {
             use damage_monitor::link::Endpoint;
@@ -181,12 +185,12 @@ pub fn run_replay(a: &ReplayArgs) -> Result<u8> {
 }
 
 pub fn run_score(a: &ScoreArgs) -> Result<u8> {
-    let (config, mut models) = load_config_and_models(a.config.as_deref())?;
-    if let Some(p) = &a.model {
-        models[0] = model::load(Some(p))?.0;
-    }
+    let (config, models) = load_config_and_models(a.config.as_deref(), a.model.as_deref())?;
+    let (mut models, origins): (Vec<Model>, Vec<String>) = models.into_iter().unzip();
     if let Some(r) = &a.rule {
-        super::set_rule(&mut models[0], r)?;
+        for m in &mut models {
+            super::set_rule(m, r)?;
+        }
     }
     let rec = replay::read_recording(&a.file, config.ingest.autopilot_system_id, &a.rates.rates())?;
     warn_if_cut(&a.file, &rec);
@@ -209,9 +213,15 @@ pub fn run_score(a: &ScoreArgs) -> Result<u8> {
     if models.len() > 1 {
         let m = &models[r.model_in_use];
         outln!(
-            "  scored with model {} ({} Hz grid) after {} change(s) of model",
+            "  scored with model {} ({}, {} Hz grid{}) after {} change(s) of model",
             r.model_in_use,
+            origins[r.model_in_use],
             m.sample_rate_hz,
+            if m.features.channels.commands() {
+                ", the autopilot's commands"
+            } else {
+                ""
+            },
             r.model_switches
         );
     }

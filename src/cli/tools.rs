@@ -3,7 +3,7 @@
 use std::fs;
 use std::sync::Arc;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 
 use damage_monitor::sim::{self, DesignPoint};
 use damage_monitor::telemetry::{Channel, DamageCase};
@@ -237,23 +237,34 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
     }
     // The report is written at the end: a path it cannot take fails now, not after the soak.
     check_output_path("--report", &a.report)?;
-    let (model, name) = match &a.model {
-        Some(p) => (
+    // The daemon's models: the file given, or the embedded defaults it chooses among.
+    let set = match &a.model {
+        Some(p) => vec![(
             damage_monitor::model::Model::load(p)
                 .map_err(|e| UsageError(format!("model {}: {e}", p.display())))?,
             p.display().to_string(),
-        ),
-        None => (
-            damage_monitor::model::anytime_model().context("the embedded anytime model")?,
-            "embedded gtm-bank45-anytime".to_string(),
-        ),
+        )],
+        None => damage_monitor::model::load_set(None, &[])?,
     };
-    let mut model = model;
+    let name = set
+        .iter()
+        .map(|(_, n)| n.as_str())
+        .collect::<Vec<_>>()
+        .join(", ");
+    let mut models: Vec<damage_monitor::model::Model> = set.into_iter().map(|(m, _)| m).collect();
+    // The model a closed-loop soak's default rate is taken from: the first that reads the
+    // commands the closed-loop stream carries, else the first.
+    let pick = models
+        .iter()
+        .position(|m| m.features.channels.commands())
+        .unwrap_or(0);
     if let Some(r) = a.rule.as_deref() {
-        super::set_rule(&mut model, r)?;
+        for m in &mut models {
+            super::set_rule(m, r)?;
+        }
     }
+    let model = &models[pick];
     let rule = a.rule.is_some().then_some(model.rule);
-    let card = damage_monitor::model::card_detection_rate(&model);
     let base = match a.scenario {
         super::args::Scenario::Paper => {
             if a.attitude_hz.is_some() || a.air_data_hz.is_some() || a.autopilot.is_some() {
@@ -329,8 +340,7 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
     let mut r = soak::run(
         &cfg,
         &damage_monitor::config::Config::default(),
-        std::sync::Arc::new(model),
-        card,
+        models.into_iter().map(std::sync::Arc::new).collect(),
         &shutdown,
         |n, t| {
             if n % 5 == 0 {
@@ -471,11 +481,14 @@ pub fn run_bench(a: &BenchArgs) -> Result<u8> {
 
 pub fn run_demo(a: &DemoArgs) -> Result<u8> {
     use damage_monitor::demo::{self, DemoOptions};
-    // The daemon's default: the flight model, trained for damage at any time.
-    let (model, _) = damage_monitor::model::load(None)?;
+    // The daemon's defaults, which it chooses among by the stream.
+    let models = damage_monitor::model::load_set(None, &[])?
+        .into_iter()
+        .map(|(m, n)| (Arc::new(m), n))
+        .collect();
     let out = std::sync::Mutex::new(std::io::stdout());
     let report = demo::run(
-        Arc::new(model),
+        models,
         &DemoOptions {
             speed: a.speed,
             seed: a.seed,

@@ -4,7 +4,7 @@
 use std::time::{Duration, Instant};
 
 use super::Handoff;
-use crate::ingest::{AirDataUse, Choice, Continuity, Counters, Reject};
+use crate::ingest::{AirDataUse, Choice, ChoiceChange, Continuity, Counters, Reject};
 use crate::link::LinkRx;
 use crate::ring::Ring;
 use crate::shutdown::Shutdown;
@@ -24,6 +24,7 @@ pub(super) struct IngestStats {
     pub(super) record_errors: u64,
     pub(super) model_in_use: usize,
     pub(super) model_switches: u64,
+    pub(super) held_samples: u64,
 }
 
 pub(super) fn ingest_loop(
@@ -68,14 +69,25 @@ pub(super) fn ingest_loop(
                 }
             },
         );
-        if let Some(m) = choice.update() {
-            let p = choice.pipeline();
-            tracing::warn!(
+        let change = choice.update();
+        if let Some(ChoiceChange::First(m)) = change {
+            tracing::info!(
                 model = m,
-                grid_hz = p.grid_hz(),
-                switches = choice.switches,
-                "The telemetry's ATTITUDE rate fits another model: scoring with it (its window fills again)"
+                grid_hz = choice.pipeline().grid_hz(),
+                reads_commands = choice.pipeline().requires_commands(),
+                "The telemetry's rates chose the model"
             );
+        }
+        if let Some(ChoiceChange::First(m) | ChoiceChange::Switch(m)) = change {
+            let p = choice.pipeline();
+            if matches!(change, Some(ChoiceChange::Switch(_))) {
+                tracing::warn!(
+                    model = m,
+                    grid_hz = p.grid_hz(),
+                    switches = choice.switches,
+                    "The telemetry's rates fit another model: scoring with it (its window fills again)"
+                );
+            }
             // The logs count on from the new pipeline's counters (the scorer restarts the
             // window on the new grid).
             let c = &p.counters;
@@ -116,7 +128,7 @@ pub(super) fn ingest_loop(
             tracing::warn!(
                 total = stale,
                 since_last_report = since,
-                diagnosis = %pipeline.diagnosis().join("; "),
+                diagnosis = %choice.diagnosis().join("; "),
                 "Telemetry arrives but makes no sample"
             );
         }
@@ -125,11 +137,12 @@ pub(super) fn ingest_loop(
     let mut stats = IngestStats {
         model_in_use: choice.chosen(),
         model_switches: choice.switches,
+        held_samples: choice.held,
         counters: pipeline.counters,
         stale: pipeline.assembler.stale,
         too_slow: pipeline.too_slow,
         no_commands: pipeline.no_commands,
-        diagnosis: pipeline.diagnosis(),
+        diagnosis: choice.diagnosis(),
         air_data: pipeline.assembler.air_data_use(),
         read_errors: rx.read_errors,
         connections: rx.connections,

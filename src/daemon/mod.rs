@@ -106,8 +106,11 @@ pub struct Report {
     /// The model scoring at the end, by its index in the configuration's order (`model.path`,
     /// then `model.alternatives`).
     pub model_in_use: usize,
-    /// Times the stream's rate made the daemon change models.
+    /// Times the stream's rates made the daemon change models.
     pub model_switches: u64,
+    /// Grid samples held back while the stream's rates did not yet tell which model fits it
+    /// (several models; [`crate::ingest::Choice`]).
+    pub held_samples: u64,
     /// Samples dropped because the ring was full.
     pub ring_drops: u64,
     /// Times ingest waited for the scorer (telemetry clock only).
@@ -376,6 +379,7 @@ impl Daemon {
             diagnosis: i.diagnosis,
             model_in_use: i.model_in_use,
             model_switches: i.model_switches,
+            held_samples: i.held_samples,
             ring_drops: self.ring.drops(),
             ring_waits: self.ring.waits(),
             ticks: s.ticks,

@@ -25,12 +25,12 @@ pub struct ModelError {
     pub source: LoadError,
 }
 
-/// Name of the daemon's embedded default model.
+/// Name of the embedded anytime model.
 pub const DEFAULT_MODEL_NAME: &str = "embedded gtm-bank45-anytime";
 
-/// The model file at `path`, or the daemon's embedded default (the anytime model) when there
-/// is none or it is empty: the one loader of `serve`, `validate`, `score`, `bench`, `demo` and
-/// `soak`. Returns the model and where it came from.
+/// The model file at `path`, or the embedded anytime model when there is none or it is empty:
+/// the one loader of a single model (`bench`, `demo`; [`load_set`] for the daemon's choice).
+/// Returns the model and where it came from.
 ///
 /// # Errors
 /// [`ModelError`] naming the file (or the embedded model) and the reason.
@@ -57,6 +57,54 @@ pub fn load(path: Option<&Path>) -> Result<(Model, String), ModelError> {
 /// As [`load`].
 pub fn load_configured(path: &Option<PathBuf>) -> Result<(Model, String), ModelError> {
     load(path.as_deref())
+}
+
+/// Name of the embedded flight model.
+pub const FLIGHT_MODEL_NAME: &str = "embedded gtm-flight";
+
+/// The models the daemon chooses among, in order of preference, each with where it came from:
+/// the file at `path` when there is one (not empty), else the embedded defaults (the flight
+/// model, for a stream that carries the autopilot's commands at its rate, then the anytime
+/// model), then each of `alternatives`.
+///
+/// # Errors
+/// [`ModelError`] naming the first file (or embedded model) that does not load.
+pub fn load_set(
+    path: Option<&Path>,
+    alternatives: &[PathBuf],
+) -> Result<Vec<(Model, String)>, ModelError> {
+    let mut set = match path.filter(|p| !p.as_os_str().is_empty()) {
+        Some(p) => vec![load(Some(p))?],
+        None => vec![
+            flight_model()
+                .map(|m| (m, FLIGHT_MODEL_NAME.to_string()))
+                .map_err(|source| ModelError {
+                    origin: FLIGHT_MODEL_NAME.into(),
+                    source,
+                })?,
+            load(None)?,
+        ],
+    };
+    for p in alternatives {
+        let origin = format!("{} (model.alternatives)", p.display());
+        let m = Model::load(p).map_err(|source| ModelError { origin, source })?;
+        set.push((m, p.display().to_string()));
+    }
+    Ok(set)
+}
+
+/// The flight model (`models/gtm-flight.bin`: closed-loop flight under an autopilot, with its
+/// commands, gusts, sensor noise and derived air data; a calm-air and a rough-air member),
+/// embedded in the build: the daemon's first choice for a stream that carries SERVO_OUTPUT_RAW
+/// at its rate ([`load_set`]).
+pub const FLIGHT_MODEL: &[u8] = include_bytes!("../../models/gtm-flight.bin");
+
+/// Load the embedded flight model.
+///
+/// # Errors
+/// As [`shipped_model`].
+pub fn flight_model() -> Result<Model, LoadError> {
+    Model::from_bytes(FLIGHT_MODEL)
 }
 
 /// The shipped 200 Hz model (`models/gtm-bank45.bin`), embedded in the build.

@@ -60,6 +60,36 @@ impl std::str::FromStr for Autopilot {
     }
 }
 
+/// Who flies the aircraft, as the autopilot's HEARTBEAT says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FlightMode {
+    /// The autopilot flies a mission (ArduPlane AUTO, PX4 AUTO.MISSION): its loops are closed.
+    #[default]
+    Auto,
+    /// The surfaces are the pilot's, no loop closed (ArduPlane and PX4 MANUAL): the paper's
+    /// open-loop flight, its surfaces held at trim.
+    Manual,
+}
+
+impl FlightMode {
+    /// The mode a recorded flight was flown in: manual when its commands never move (the
+    /// paper's open-loop flight, or one without commands), else under the autopilot.
+    pub fn of(flight: &Flight) -> FlightMode {
+        let first = flight.samples.first().map(|s| &s[N_KINEMATIC..]);
+        let moving = flight.has_commands()
+            && flight
+                .samples
+                .iter()
+                .any(|s| Some(&s[N_KINEMATIC..]) != first);
+        if moving {
+            FlightMode::Auto
+        } else {
+            FlightMode::Manual
+        }
+    }
+}
+
 /// Encodes samples as an autopilot's MAVLink 2 stream.
 #[derive(Debug, Clone)]
 pub struct AutopilotEncoder {
@@ -67,6 +97,8 @@ pub struct AutopilotEncoder {
     pub system_id: u8,
     /// Whose HEARTBEAT the frames carry.
     pub autopilot: Autopilot,
+    /// The flight mode the HEARTBEAT carries.
+    pub mode: FlightMode,
     seq: u8,
 }
 
@@ -80,6 +112,7 @@ impl AutopilotEncoder {
         AutopilotEncoder {
             system_id,
             autopilot: Autopilot::ArduPilot,
+            mode: FlightMode::Auto,
             seq: 0,
         }
     }
@@ -255,17 +288,48 @@ impl AutopilotEncoder {
         self.encode_some(t_s, s, [true; 4], out);
     }
 
-    /// A HEARTBEAT as a fixed-wing ArduPilot (or PX4) sends it.
+    /// A HEARTBEAT as a fixed-wing ArduPlane (or PX4) sends it, armed, in
+    /// [`AutopilotEncoder::mode`], with the flags each sets (read in their sources:
+    /// ArduPlane's `GCS_MAVLINK_Plane::base_mode`, PX4's `HEARTBEAT.hpp`). ArduPlane's custom
+    /// mode is its mode number (MANUAL 0, AUTO 10), and with stick mixing on (its default) its
+    /// base mode sets STABILIZE_ENABLED even in MANUAL; PX4's custom mode holds its main mode
+    /// in bits 16-23 and sub-mode in bits 24-31 (MANUAL 1; AUTO 4, MISSION 4), and a
+    /// fixed-wing's MANUAL leaves STABILIZE_ENABLED clear.
     pub fn heartbeat(&mut self, out: &mut Vec<u8>) {
+        use MavModeFlag as F;
+        let armed = F::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | F::MAV_MODE_FLAG_SAFETY_ARMED;
+        let (custom_mode, base_mode) = match (self.autopilot, self.mode) {
+            (Autopilot::ArduPilot, FlightMode::Manual) => (
+                0,
+                armed | F::MAV_MODE_FLAG_STABILIZE_ENABLED | F::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+            ),
+            (Autopilot::ArduPilot, FlightMode::Auto) => (
+                10,
+                armed
+                    | F::MAV_MODE_FLAG_GUIDED_ENABLED
+                    | F::MAV_MODE_FLAG_STABILIZE_ENABLED
+                    | F::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+            ),
+            (Autopilot::Px4, FlightMode::Manual) => {
+                (1 << 16, armed | F::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+            }
+            (Autopilot::Px4, FlightMode::Auto) => (
+                (4 << 16) | (4 << 24),
+                armed
+                    | F::MAV_MODE_FLAG_AUTO_ENABLED
+                    | F::MAV_MODE_FLAG_GUIDED_ENABLED
+                    | F::MAV_MODE_FLAG_STABILIZE_ENABLED,
+            ),
+        };
         self.frame(
             &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                custom_mode: 0,
+                custom_mode,
                 mavtype: MavType::MAV_TYPE_FIXED_WING,
                 autopilot: match self.autopilot {
                     Autopilot::ArduPilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
                     Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
                 },
-                base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                base_mode,
                 system_status: MavState::MAV_STATE_ACTIVE,
                 mavlink_version: 3,
             }),
@@ -383,8 +447,9 @@ impl Default for Pacing {
 }
 
 /// Send `flight` to `to` paced by its timestamps on an absolute schedule (no drift), each
-/// sample one datagram (as MAVLink, with SERVO_OUTPUT_RAW when it carries the commands). Returns
-/// the datagrams sent.
+/// sample one datagram (as MAVLink, with SERVO_OUTPUT_RAW when it carries the commands, and a
+/// HEARTBEAT every second in the flight's mode, [`FlightMode::of`], which `encoder` takes).
+/// Returns the datagrams sent.
 ///
 /// # Errors
 /// The first socket error.
@@ -404,6 +469,8 @@ pub fn send_flight(
     let start = Instant::now();
     let mut sent = 0;
     let mut buf = Vec::with_capacity(256);
+    encoder.mode = FlightMode::of(flight);
+    let per_second = (flight.rate_hz.round() as usize).max(1);
     for (i, s) in flight.samples.iter().enumerate().step_by(every.max(1)) {
         let t = flight.time_s(i);
         let due = start + Duration::from_secs_f64(((t - flight.t0_s) / speed).max(0.0));
@@ -414,6 +481,10 @@ pub fn send_flight(
         buf.clear();
         match format {
             WireFormat::Mavlink => {
+                // A HEARTBEAT every second, as the autopilot sends it.
+                if i % per_second < every.max(1) {
+                    encoder.heartbeat(&mut buf);
+                }
                 // The commands, when the flight has them, ahead of the ATTITUDE they go with.
                 if crate::telemetry::has_commands(s) {
                     encoder.servo_outputs(t + t_offset_s, servo_pwm(s), &mut buf);
@@ -477,7 +548,10 @@ pub fn autopilot_frames(
         stride(flight.rate_hz, rates.attitude_hz, "ATTITUDE")?,
     ];
     let per_second = (flight.rate_hz.round() as usize).max(1);
-    let mut enc = AutopilotEncoder::new(system_id);
+    let mut enc = AutopilotEncoder {
+        mode: FlightMode::of(flight),
+        ..AutopilotEncoder::new(system_id)
+    };
     let mut out = Vec::new();
     // A flight that carries the autopilot's commands sends them as SERVO_OUTPUT_RAW beside
     // each ATTITUDE (before it, so that the sample it completes has them), on ArduPlane's
@@ -652,8 +726,11 @@ pub struct OfflineReport {
     /// The model that scored at the end, by its index in the order given
     /// ([`score_frames_choosing`]; 0 for [`score_frames`]).
     pub model_in_use: usize,
-    /// Times the stream's rate made the scoring change models.
+    /// Times the stream's rates made the scoring change models.
     pub model_switches: u64,
+    /// Grid samples held back while the stream's rates did not yet tell which model fits it
+    /// (several models; [`crate::ingest::Choice`]).
+    pub held_samples: u64,
     /// Ingest counters (the chosen model's pipeline's).
     pub ingest: Counters,
     /// Samples not made because a message group was stale.
@@ -814,7 +891,17 @@ pub fn score_frames_choosing<'a>(
                 clock.push(core, t, s, c, |tt, o, _| on_tick(&mut report, tt, o));
             },
         );
-        if let Some(m) = choice.update() {
+        let m = match choice.update() {
+            None => continue,
+            Some(crate::ingest::ChoiceChange::First(m)) => {
+                // The first choice: nothing was scored yet.
+                current = m;
+                clock = TelemetryClock::new(models[m].tick_period_s);
+                continue;
+            }
+            Some(crate::ingest::ChoiceChange::Switch(m)) => m,
+        };
+        {
             // The old model's last windows, as far as its samples went, then the new model's
             // ticks on its own period, its window from the next sample (as the daemon does).
             if let Some(t) = cores[current].last_sample_t() {
@@ -848,11 +935,12 @@ pub fn score_frames_choosing<'a>(
     let pipeline = choice.pipeline();
     report.model_in_use = current;
     report.model_switches = choice.switches;
+    report.held_samples = choice.held;
     report.ingest = pipeline.counters;
     report.stale_samples = pipeline.assembler.stale;
     report.too_slow_samples = pipeline.too_slow;
     report.no_commands_samples = pipeline.no_commands;
-    report.diagnosis = pipeline.diagnosis();
+    report.diagnosis = choice.diagnosis();
     report.health = pipeline.assembler.health;
     report.air_data = pipeline.assembler.air_data_use();
     report.ticks = ticks + clock.ticks;
