@@ -51,8 +51,9 @@ pub enum AlertRecord {
         /// The STATUSTEXT text sent.
         text: String,
     },
-    /// The stream's rate made the daemon score with another of its models
-    /// (`model.alternatives`); its window fills again.
+    /// The model the daemon scores with: its first choice, when that is not the first model
+    /// (an INFO STATUSTEXT), or a change of model when the stream changed (a WARNING; the
+    /// window fills again).
     Model {
         /// Wall-clock time, seconds since the Unix epoch.
         time_unix_s: f64,

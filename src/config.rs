@@ -65,14 +65,16 @@ pub enum Clock {
 #[derive(Debug, Clone, PartialEq, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
-    /// Model file; empty or absent: the model embedded in the binary
-    /// (`models/gtm-bank45-anytime.bin`, trained for damage at any time in the paper's
-    /// open-loop turn). Under an autopilot, `models/gtm-flight.bin` (closed loop, with the
-    /// autopilot's commands; gated between a calm-air and a rough-air member).
+    /// Model file; empty or absent: the two models embedded in the binary
+    /// ([`crate::model::load_set`]): `models/gtm-flight.bin` (closed loop under an autopilot,
+    /// with its commands; gated between a calm-air and a rough-air member), then
+    /// `models/gtm-bank45-anytime.bin` (the paper's open-loop turn, damage at any time).
     pub path: Option<PathBuf>,
-    /// Further model files for slower streams, in order of preference after `path`: the
-    /// daemon scores with the first model whose grid the stream's ATTITUDE rate fits
-    /// (`ingest.max_interpolated_periods`), and changes when the rate does.
+    /// Further model files, in order of preference after `path` (or the embedded two): the
+    /// daemon scores with the first the stream fits ([`crate::ingest::Pipeline::stream_fits`]:
+    /// its ATTITUDE rate within `ingest.max_interpolated_periods` and, for a model that reads
+    /// the commands, SERVO_OUTPUT_RAW at that rate and the autopilot flying), and changes when
+    /// the stream does.
     pub alternatives: Vec<PathBuf>,
 }
 

@@ -192,7 +192,8 @@ fn fly(
                 speed,
                 t_offset_s: 0.0,
             },
-            &mut AutopilotEncoder::new(1),
+            // The paper's open-loop flight, its surfaces held: MANUAL.
+            &mut AutopilotEncoder::new(1).in_mode(crate::replay::FlightMode::of(&f)),
         )
         .map_err(|source| DemoError::Io {
             what: "cannot send a flight",

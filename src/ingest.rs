@@ -332,7 +332,7 @@ pub fn air_data_of(angles_deg: [f64; 3], v_air_ned_mps: [f64; 3]) -> Option<[f64
 /// Whether a HEARTBEAT says the autopilot flies the aircraft (its loops closed on the
 /// surfaces) rather than the pilot directly. ArduPlane sets STABILIZE_ENABLED even in MANUAL
 /// (with stick mixing, its default; `GCS_MAVLINK_Plane::base_mode`), so for ArduPlane
-/// (`arduplane`: an ArduPilot fixed-wing) its mode number decides: MANUAL (0) and TRAINING (3)
+/// (`arduplane`: an ArduPilot fixed-wing or VTOL) its mode number decides: MANUAL (0) and TRAINING (3)
 /// are the pilot's. For PX4 and any other autopilot or vehicle, STABILIZE_ENABLED (clear in a
 /// fixed-wing PX4's MANUAL and ACRO).
 pub fn flown_by_autopilot(arduplane: bool, custom_mode: u32, stabilize_enabled: bool) -> bool {
@@ -434,7 +434,16 @@ pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
             Update::Mode {
                 stabilized: flown_by_autopilot(
                     h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
-                        && h.mavtype == MavType::MAV_TYPE_FIXED_WING,
+                        && matches!(
+                            h.mavtype,
+                            MavType::MAV_TYPE_FIXED_WING
+                                | MavType::MAV_TYPE_VTOL_TAILSITTER_DUOROTOR
+                                | MavType::MAV_TYPE_VTOL_TAILSITTER_QUADROTOR
+                                | MavType::MAV_TYPE_VTOL_TILTROTOR
+                                | MavType::MAV_TYPE_VTOL_FIXEDROTOR
+                                | MavType::MAV_TYPE_VTOL_TAILSITTER
+                                | MavType::MAV_TYPE_VTOL_TILTWING
+                        ),
                     h.custom_mode,
                     h.base_mode
                         .contains(MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED),
@@ -682,6 +691,9 @@ pub struct Pipeline {
     require_commands: bool,
     /// Samples refused because their commands were not known.
     pub no_commands: u64,
+    /// Samples refused, for a model that reads the commands, because the autopilot's
+    /// HEARTBEAT said the pilot flies ([`flown_by_autopilot`]).
+    pub manual: u64,
     /// Attitude from other systems.
     others: OtherSystems,
 }
@@ -713,6 +725,7 @@ impl Pipeline {
             too_slow: 0,
             require_commands: false,
             no_commands: 0,
+            manual: 0,
             others: OtherSystems::default(),
         }
     }
@@ -792,7 +805,8 @@ impl Pipeline {
         }
         let h = &self.assembler.health;
         let now = h.last_t_s[0]?;
-        match h.last_t_s[SERVO_GROUP] {
+        // When SERVO_OUTPUT_RAW last came in this stream (since its last restart).
+        match self.assembler.heard[5] {
             None if self.assembler.is_starting(now) => return None,
             None => return Some(false),
             Some(l) if now - l > self.assembler.stale_s => return Some(false),
@@ -896,6 +910,7 @@ impl Pipeline {
         let own = &mut self.own_frames;
         let too_slow = &mut self.too_slow;
         let no_commands = &mut self.no_commands;
+        let manual = &mut self.manual;
         let require_commands = self.require_commands;
         let used = split(
             d,
@@ -904,9 +919,16 @@ impl Pipeline {
             signing,
             &mut self.counters,
             Some(&mut self.others),
-            |raw, _, m| {
+            |raw, header, m| {
                 *own += 1;
                 on_frame(raw);
+                // The flight mode is the autopilot component's (a camera or gimbal of the same
+                // system sends its own HEARTBEAT).
+                if matches!(m, MavMessage::HEARTBEAT(_))
+                    && header.component_id != AUTOPILOT_COMPONENT
+                {
+                    return;
+                }
                 let Some(u) = update_of(&m, &mut values) else {
                     return;
                 };
@@ -935,6 +957,10 @@ impl Pipeline {
                             *no_commands += 1;
                             emit(t, &s, Continuity::Unusable)
                         }
+                    }
+                    (Some((t, s)), _) if require_commands && asm.stabilized == Some(false) => {
+                        *manual += 1;
+                        emit(t, &s, Continuity::Unusable)
                     }
                     (Some((t, s)), _) => resample(rs, &mut values, t, &s, &mut emit),
                     (None, Some(t)) => emit(t, &asm.latest, Continuity::Unusable),
@@ -1059,6 +1085,17 @@ impl Pipeline {
                 rate_hint(0, need_hz)
             ));
         }
+        if self.manual > 0 {
+            out.push(format!(
+                "{} samples refused because the autopilot's HEARTBEAT said the pilot flies (MANUAL or TRAINING{}): this model reads the commands, and learnt them under the autopilot's loops",
+                self.manual,
+                if self.assembler.stabilized == Some(false) {
+                    ", as it still says"
+                } else {
+                    "; it flies again now"
+                }
+            ));
+        }
         if self.no_commands > 0 {
             out.push(format!(
                 "{} samples refused because SERVO_OUTPUT_RAW had not arrived within ingest.stale_s = {} s (outputs {} for the aileron, elevator, rudder and throttle, ingest.commands)",
@@ -1178,8 +1215,9 @@ pub struct Choice {
     candidate: Option<(usize, u64)>,
     /// Times the choice changed after the first.
     pub switches: u64,
-    /// Grid samples held back (not passed on) while the first choice was not yet made.
-    pub held: u64,
+    /// Per pipeline, grid samples (or unusable ones) dropped while the first choice was not
+    /// yet made.
+    held: Vec<u64>,
     /// The first choice, made but not yet reported by [`Choice::update`].
     first: Option<usize>,
 }
@@ -1200,13 +1238,14 @@ impl Choice {
     /// If `pipelines` is empty.
     pub fn new(pipelines: Vec<Pipeline>) -> Choice {
         assert!(!pipelines.is_empty(), "a choice needs a pipeline");
+        let n = pipelines.len();
         Choice {
             decided: pipelines.len() == 1,
             pipelines,
             chosen: 0,
             candidate: None,
             switches: 0,
-            held: 0,
+            held: vec![0; n],
             first: None,
         }
     }
@@ -1219,6 +1258,12 @@ impl Choice {
     /// Whether the first choice is made, so that samples go on.
     pub fn is_decided(&self) -> bool {
         self.decided
+    }
+
+    /// The chosen pipeline's grid samples (unusable ones included) dropped while the first
+    /// choice was not yet made.
+    pub fn held(&self) -> u64 {
+        self.held[self.chosen]
     }
 
     /// The chosen pipeline (its counters and diagnosis are the stream's as its model gets it).
@@ -1321,8 +1366,11 @@ impl FrameSink for Choice {
         mut on_frame: impl FnMut(&[u8]),
         mut emit: impl FnMut(f64, &Sample, Continuity),
     ) {
+        let (chosen, decided) = (self.chosen, self.decided);
+        let attitude_before = self.pipelines[0].assembler.health.count[0];
         // A native frame is a whole sample with no HEARTBEAT or message rates to tell by:
-        // the first model that takes it is chosen at once.
+        // the first model that takes its samples is chosen at once (this one is dropped, as
+        // the samples before a choice are).
         if !self.decided
             && d.starts_with(&NATIVE_MAGIC)
             && let Some((_, s)) = decode_native(d, &mut Counters::default())
@@ -1336,17 +1384,13 @@ impl FrameSink for Choice {
             self.decided = true;
             self.first = Some(self.chosen);
         }
-        let (chosen, decided) = (self.chosen, self.decided);
-        let attitude_before = self.pipelines[0].assembler.health.count[0];
-        let mut held = 0;
         for (i, p) in self.pipelines.iter_mut().enumerate() {
+            let held = &mut self.held[i];
             let pass = |t: f64, s: &Sample, c: Continuity| {
-                if i == chosen {
-                    if decided {
-                        emit(t, s, c)
-                    } else {
-                        held += 1;
-                    }
+                if !decided {
+                    *held += 1;
+                } else if i == chosen {
+                    emit(t, s, c)
                 }
             };
             if i == 0 {
@@ -1355,7 +1399,6 @@ impl FrameSink for Choice {
                 p.datagram(d, |_| {}, pass);
             }
         }
-        self.held += held;
         self.decide_first(attitude_before);
     }
 
@@ -1367,16 +1410,14 @@ impl FrameSink for Choice {
     ) -> usize {
         let (chosen, decided) = (self.chosen, self.decided);
         let attitude_before = self.pipelines[0].assembler.health.count[0];
-        let mut held = 0;
         let mut used = 0;
         for (i, p) in self.pipelines.iter_mut().enumerate() {
+            let held = &mut self.held[i];
             let pass = |t: f64, s: &Sample, c: Continuity| {
-                if i == chosen {
-                    if decided {
-                        emit(t, s, c)
-                    } else {
-                        held += 1;
-                    }
+                if !decided {
+                    *held += 1;
+                } else if i == chosen {
+                    emit(t, s, c)
                 }
             };
             // The same bytes split the same way in every pipeline.
@@ -1386,7 +1427,6 @@ impl FrameSink for Choice {
                 p.stream(d, |_| {}, pass);
             }
         }
-        self.held += held;
         self.decide_first(attitude_before);
         used
     }
@@ -1610,6 +1650,10 @@ pub struct Assembler {
     /// HEARTBEATs accepted from the autopilot.
     pub heartbeats: u64,
 }
+
+/// The component id of an autopilot (MAV_COMP_ID_AUTOPILOT1): the HEARTBEAT that carries the
+/// flight mode.
+pub const AUTOPILOT_COMPONENT: u8 = 1;
 
 /// How long into a stream (telemetry time since its first ATTITUDE) a choice that needs the
 /// autopilot's flight mode waits for its HEARTBEAT, s: ArduPilot and PX4 send it at 1 Hz. A
@@ -2840,7 +2884,7 @@ mod tests {
             vec![(CHOICE_MIN_INTERVALS, ChoiceChange::First(1))]
         );
         assert_eq!(choice.switches, 0);
-        assert!(choice.held > 0 && choice.held <= CHOICE_MIN_INTERVALS as u64 + 1);
+        assert!(choice.held() > 0 && choice.held() <= CHOICE_MIN_INTERVALS as u64 + 1);
         assert_eq!(choice.pipeline().grid_hz(), 10.0);
         assert!(after.len() >= 28, "{after:?}");
         assert!(
@@ -2903,21 +2947,28 @@ mod tests {
         );
     }
 
+    /// Pipelines as for the daemon's defaults: a 50 Hz model that reads the commands, then a
+    /// 200 Hz one that does not (ATTITUDE at 25 and 50 Hz or more).
+    fn default_pipelines() -> Vec<Pipeline> {
+        vec![
+            Pipeline::new(1, 50.0, 0.5, 0.25)
+                .max_interpolated_periods(2.0)
+                .require_commands(true),
+            Pipeline::new(1, 200.0, 0.5, 0.25).max_interpolated_periods(4.0),
+        ]
+    }
+
+    /// A sample of level flight at 80 kt.
+    fn level_sample() -> Sample {
+        let mut s = [0.0; N_CHANNELS];
+        s[Channel::Eas.index()] = 80.0;
+        s
+    }
+
     #[test]
     fn a_model_that_reads_the_commands_is_chosen_only_while_the_autopilot_flies_and_sends_them() {
         use crate::replay::{Autopilot, AutopilotEncoder, FlightMode};
-        // The daemon's defaults: a 50 Hz model that reads the commands, then a 200 Hz one
-        // that does not (ATTITUDE at 25 and 50 Hz or more).
-        let pipelines = || {
-            vec![
-                Pipeline::new(1, 50.0, 0.5, 0.25)
-                    .max_interpolated_periods(2.0)
-                    .require_commands(true),
-                Pipeline::new(1, 200.0, 0.5, 0.25).max_interpolated_periods(4.0),
-            ]
-        };
-        let mut s = [0.0; N_CHANNELS];
-        s[Channel::Eas.index()] = 80.0;
+        let (pipelines, s) = (default_pipelines, level_sample());
         // `beat`: the HEARTBEAT's mode, or none sent; `servos`: SERVO_OUTPUT_RAW beside each
         // ATTITUDE. 50 Hz from t = 10 s for `n` messages, the mode changing at `change`.
         let fly = |ap: Autopilot,
@@ -2955,7 +3006,7 @@ mod tests {
                     None => {}
                 }
             }
-            (first, changes, c.held, samples)
+            (first, changes, c.held(), samples)
         };
         for ap in Autopilot::ALL {
             // Under the autopilot, with its commands: the commands model, once 8 intervals
@@ -3025,6 +3076,107 @@ mod tests {
         assert!(flown_by_autopilot(true, 10, true) && flown_by_autopilot(true, 5, true));
         assert!(!flown_by_autopilot(false, 1 << 16, false));
         assert!(flown_by_autopilot(false, (4 << 16) | (4 << 24), true));
+    }
+
+    #[test]
+    fn a_commands_model_refuses_manual_flight_and_the_choice_follows_the_mode_and_a_new_flight() {
+        use crate::replay::{AutopilotEncoder, FlightMode};
+        let (pipelines, s) = (default_pipelines, level_sample());
+        // One message of a stream at `t`: a HEARTBEAT in `mode` when `beat`, the commands
+        // when `servos`, then the sample. Returns what was emitted and the change.
+        let send = |c: &mut Choice,
+                    enc: &mut AutopilotEncoder,
+                    t: f64,
+                    beat: Option<FlightMode>,
+                    servos: bool| {
+            let mut b = Vec::new();
+            if let Some(m) = beat {
+                enc.mode = m;
+                enc.heartbeat(&mut b);
+            }
+            if servos {
+                enc.servo_outputs(t, [1500, 1500, 1300, 1500], &mut b);
+            }
+            enc.encode(t, &s, &mut b);
+            let mut got = Vec::new();
+            FrameSink::datagram(c, &b, |_| {}, |_, _, k| got.push(k));
+            (got, c.update())
+        };
+        // MANUAL at 25 Hz with the commands: too slow for the 200 Hz model, and the pilot's
+        // for the commands model; the first scores and refuses every sample, saying why.
+        let (mut c, mut enc) = (Choice::new(pipelines()), AutopilotEncoder::new(1));
+        let mut refused = 0;
+        for k in 0..100 {
+            let beat = (k % 25 == 0).then_some(FlightMode::Manual);
+            let (got, _) = send(&mut c, &mut enc, 10.0 + 0.04 * k as f64, beat, true);
+            refused += got.iter().filter(|g| **g == Continuity::Unusable).count();
+            assert!(
+                got.iter().all(|g| *g == Continuity::Unusable),
+                "{k}: {got:?}"
+            );
+        }
+        assert_eq!(c.chosen(), 0);
+        assert!(refused > 80 && c.pipeline().manual > 80, "{refused}");
+        let d = c.diagnosis().join(" | ");
+        assert!(
+            d.contains("the pilot flies (MANUAL or TRAINING, as it still says)")
+                && d.contains("fits none of the 2 models"),
+            "{d}"
+        );
+        // MANUAL at 50 Hz: the 200 Hz model; then AUTO: the commands model, 8 ATTITUDE
+        // messages after the HEARTBEAT that says so.
+        let (mut c, mut enc) = (Choice::new(pipelines()), AutopilotEncoder::new(1));
+        let mut changes = Vec::new();
+        for k in 0..400 {
+            let mode = if k < 200 {
+                FlightMode::Manual
+            } else {
+                FlightMode::Auto
+            };
+            let beat = (k % 50 == 0).then_some(mode);
+            let (_, ch) = send(&mut c, &mut enc, 10.0 + 0.02 * k as f64, beat, true);
+            changes.extend(ch.map(|ch| (k, ch)));
+        }
+        assert_eq!(
+            changes,
+            vec![
+                (CHOICE_MIN_INTERVALS + 1, ChoiceChange::First(1)),
+                (200 + CHOICE_MIN_INTERVALS, ChoiceChange::Switch(0))
+            ]
+        );
+        // The commands model's pipeline refused every MANUAL sample; the 200 Hz model scored
+        // them.
+        assert_eq!(c.pipelines()[0].manual, 200);
+        // A new flight (time back to 2 s: a reboot) that sends no commands: the commands
+        // model no longer fits once the new stream's first stale_s has passed, though the old
+        // flight's SERVO_OUTPUT_RAW came later in telemetry time.
+        let mut after = Vec::new();
+        for k in 0..200 {
+            let beat = (k % 50 == 0).then_some(FlightMode::Auto);
+            let (_, ch) = send(&mut c, &mut enc, 2.0 + 0.02 * k as f64, beat, false);
+            after.extend(ch.map(|ch| (k, ch)));
+        }
+        assert_eq!(after.len(), 1, "{after:?}");
+        assert_eq!(after[0].1, ChoiceChange::Switch(1));
+        assert!(
+            after[0].0 >= 25 && after[0].0 <= 25 + 2 * CHOICE_MIN_INTERVALS,
+            "{after:?}"
+        );
+        // A native stream: its first frame chooses at once (a frame without commands: the
+        // model that does not read them), and is itself dropped, as samples before a choice.
+        let mut c = Choice::new(pipelines());
+        let mut got = Vec::new();
+        for k in 0..3 {
+            let mut f = encode_native(10.0 + 0.005 * k as f64, &s).to_vec();
+            f.truncate(NATIVE_V1_LEN);
+            f[2] = 1;
+            FrameSink::datagram(&mut c, &f, |_| {}, |t, _, _| got.push(t));
+            if k == 0 {
+                assert_eq!(c.update(), Some(ChoiceChange::First(1)));
+            }
+        }
+        assert_eq!(c.chosen(), 1);
+        assert!(!got.is_empty() && got.iter().all(|t| *t > 10.0), "{got:?}");
     }
 
     #[test]

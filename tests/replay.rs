@@ -774,7 +774,9 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
         (1, 0, 0),
         "{r:?}"
     );
-    assert!(r.held_samples > 0 && r.held_samples < 20, "{r:?}");
+    // The samples before the choice, as many as `score` dropped.
+    assert!(r.held_samples > 0, "{r:?}");
+    assert_eq!(Some(r.held_samples), v["held_samples"].as_u64(), "{r:?}");
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].class.name(), "wing");
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9, "{r:?}");

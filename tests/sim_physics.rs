@@ -582,12 +582,13 @@ fn under_the_autopilot_light_turbulence_buries_all_but_the_wing_within_half_a_se
 /// most flights within two seconds, and the elevator's in more as the fit grows: the physical
 /// limit behind those classes' detection times (docs/validation.md). With the airflow angles in
 /// the fit (`--response-airflow`) the gust's own moment leaves `a`, and the rudder's loss shows
-/// within two seconds too, though still not within half a second.
+/// within two seconds too, though still not within half a second; not with sideslip derived
+/// from ground velocity and wind (`--derived-air-data`), which does not carry the gusts.
 #[test]
 #[cfg(feature = "train")]
 fn the_response_fit_finds_the_fin_within_two_seconds_and_with_the_airflow_the_rudder_too() {
-    use damage_monitor::train::separability::measure;
-    let s = measure(8, 1, false).unwrap();
+    use damage_monitor::train::separability::{FitInputs, measure};
+    let s = measure(8, 1, FitInputs::default()).unwrap();
     let (level, light) = &s.separated[1];
     assert_eq!(*level, "MIL light");
     let any = |c: DamageCase, j: usize| light.iter().find(|(d, _)| *d == c).unwrap().1[j][3];
@@ -598,7 +599,11 @@ fn the_response_fit_finds_the_fin_within_two_seconds_and_with_the_airflow_the_ru
         any(DamageCase::Elevator, 3) > any(DamageCase::Elevator, 0) + 0.3,
         "{s}"
     );
-    let a = measure(8, 1, true).unwrap();
+    let airflow = FitInputs {
+        airflow: true,
+        ..FitInputs::default()
+    };
+    let a = measure(8, 1, airflow).unwrap();
     let (_, air) = &a.separated[1];
     let with = |c: DamageCase, j: usize| air.iter().find(|(d, _)| *d == c).unwrap().1[j][3];
     assert!(with(DamageCase::Rudder, 0) < 0.3, "{a}");
@@ -606,5 +611,28 @@ fn the_response_fit_finds_the_fin_within_two_seconds_and_with_the_airflow_the_ru
     assert!(
         with(DamageCase::Rudder, 2) > any(DamageCase::Rudder, 2) + 0.4,
         "{a}\n{s}"
+    );
+    // With sideslip derived from ground velocity and the steady wind, as every stock autopilot
+    // gives it, the gusts are not in the angle and the rudder's loss stays hidden at 2 s, while
+    // the elevator's still shows with derived angle of attack.
+    let d = measure(
+        8,
+        1,
+        FitInputs {
+            airflow: true,
+            derived: true,
+        },
+    )
+    .unwrap();
+    let (_, der) = &d.separated[1];
+    let derived = |c: DamageCase, j: usize| der.iter().find(|(x, _)| *x == c).unwrap().1[j][3];
+    assert!(derived(DamageCase::Rudder, 2) < 0.4, "{d}");
+    assert!(
+        derived(DamageCase::Rudder, 2) + 0.4 < with(DamageCase::Rudder, 2),
+        "{d}\n{a}"
+    );
+    assert!(
+        derived(DamageCase::Elevator, 2) > any(DamageCase::Elevator, 2),
+        "{d}\n{s}"
     );
 }

@@ -257,7 +257,8 @@ pub struct SoakArgs {
     /// Master seed of the flights.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Model file (default: the embedded anytime model, trained for damage at any time).
+    /// Model file (default: the daemon's embedded models, of which it chooses by the stream:
+    /// the anytime model for the paper's flights, the flight model for closed-loop missions).
     #[arg(long)]
     pub model: Option<PathBuf>,
     #[command(flatten)]
@@ -351,7 +352,8 @@ pub struct DemoArgs {
 #[cfg(feature = "sim")]
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// Model file (default: the embedded anytime model, which `serve` runs).
+    /// Model file (default: the embedded anytime model, which `serve` runs for a stream without
+    /// the autopilot's commands).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Ticks of the scorer alone.
@@ -662,6 +664,11 @@ pub struct SurveyArgs {
     /// --response-airflow`).
     #[arg(long, requires = "responses")]
     pub response_airflow: bool,
+    /// With --response-airflow: the angles derived from ground velocity, attitude and the
+    /// steady wind (as the daemon derives them without AOA_SSA, and ArduPlane its own AOA_SSA),
+    /// not the true ones that vanes would measure, gusts and all.
+    #[arg(long, requires = "response_airflow")]
+    pub derived_air_data: bool,
 }
 
 /// Which flight `sim` and `survey` fly.

@@ -258,10 +258,29 @@ pub fn parse_rule(flag: &str, r: &str) -> Result<damage_monitor::model::rule::Ru
 pub fn set_rule(model: &mut damage_monitor::model::Model, r: &str) -> Result<()> {
     if model.gated.is_some() {
         bail!(UsageError(format!(
-            "--rule {r}: the model is gated, and each of its members keeps its own rule (without --model the embedded flight model is among the models; give --model for another)"
+            "--rule {r}: the model is gated, and each of its members keeps its own rule"
         )));
     }
     model.rule = parse_rule("--rule", r)?;
+    Ok(())
+}
+
+/// [`set_rule`] on each of `models` that takes one: a gated model keeps its members' rules
+/// (said on stderr); refused only when none takes it.
+pub fn set_rule_all(models: &mut [damage_monitor::model::Model], r: &str) -> Result<()> {
+    let gated = models.iter().filter(|m| m.gated.is_some()).count();
+    if gated == models.len() {
+        return set_rule(&mut models[0], r);
+    }
+    for m in models.iter_mut().filter(|m| m.gated.is_none()) {
+        set_rule(m, r)?;
+    }
+    if gated > 0 {
+        errln!(
+            "--rule {r}: applied to the {} model(s) that are not gated; the gated one(s) keep their members' rules",
+            models.len() - gated
+        );
+    }
     Ok(())
 }
 

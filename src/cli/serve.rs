@@ -188,9 +188,7 @@ pub fn run_score(a: &ScoreArgs) -> Result<u8> {
     let (config, models) = load_config_and_models(a.config.as_deref(), a.model.as_deref())?;
     let (mut models, origins): (Vec<Model>, Vec<String>) = models.into_iter().unzip();
     if let Some(r) = &a.rule {
-        for m in &mut models {
-            super::set_rule(m, r)?;
-        }
+        super::set_rule_all(&mut models, r)?;
     }
     let rec = replay::read_recording(&a.file, config.ingest.autopilot_system_id, &a.rates.rates())?;
     warn_if_cut(&a.file, &rec);

@@ -259,12 +259,14 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         .position(|m| m.features.channels.commands())
         .unwrap_or(0);
     if let Some(r) = a.rule.as_deref() {
-        for m in &mut models {
-            super::set_rule(m, r)?;
-        }
+        super::set_rule_all(&mut models, r)?;
     }
     let model = &models[pick];
-    let rule = a.rule.is_some().then_some(model.rule);
+    let rule = a
+        .rule
+        .as_deref()
+        .map(|r| super::parse_rule("--rule", r))
+        .transpose()?;
     let base = match a.scenario {
         super::args::Scenario::Paper => {
             if a.attitude_hz.is_some() || a.air_data_hz.is_some() || a.autopilot.is_some() {
@@ -431,7 +433,14 @@ pub fn run_survey(a: &SurveyArgs) -> Result<u8> {
         {
             out!(
                 "{}",
-                damage_monitor::train::separability::measure(points, a.seed, a.response_airflow)?
+                damage_monitor::train::separability::measure(
+                    points,
+                    a.seed,
+                    damage_monitor::train::separability::FitInputs {
+                        airflow: a.response_airflow,
+                        derived: a.derived_air_data,
+                    },
+                )?
             );
             return Ok(0);
         }

@@ -94,17 +94,27 @@ pub(super) fn alert_loop(
                     latched = None;
                 }
             }
-            Ok(Event::Model(m, grid_hz)) => {
+            Ok(Event::Model(m, grid_hz, first)) => {
                 let rec = AlertRecord::model(m, grid_hz, unix_now());
                 if log.append(&rec).is_err() {
                     stats.log_errors += 1;
                 }
-                tracing::warn!(
-                    model = m,
-                    grid_hz,
-                    "Scoring with another model: the stream's rate fits it"
-                );
-                link.send(&framer.statustext(MavSeverity::MAV_SEVERITY_WARNING, rec.text()));
+                let severity = if first {
+                    tracing::info!(
+                        model = m,
+                        grid_hz,
+                        "Scoring with this model: the first the stream fits"
+                    );
+                    MavSeverity::MAV_SEVERITY_INFO
+                } else {
+                    tracing::warn!(
+                        model = m,
+                        grid_hz,
+                        "Scoring with another model: the stream now fits it"
+                    );
+                    MavSeverity::MAV_SEVERITY_WARNING
+                };
+                link.send(&framer.statustext(severity, rec.text()));
                 stats.statustext_sent += 1;
             }
             Ok(Event::Proba(t, p, ratio)) => {

@@ -16,6 +16,7 @@ pub(super) struct IngestStats {
     pub(super) stale: u64,
     pub(super) too_slow: u64,
     pub(super) no_commands: u64,
+    pub(super) manual: u64,
     pub(super) diagnosis: Vec<String>,
     pub(super) air_data: AirDataUse,
     pub(super) read_errors: u64,
@@ -93,7 +94,7 @@ pub(super) fn ingest_loop(
             let c = &p.counters;
             restarts = (c.gaps, c.time_jumps);
             rejects = RejectLog::from(c);
-            unusable.0 = p.assembler.stale + p.too_slow + p.no_commands;
+            unusable.0 = p.assembler.stale + p.too_slow + p.no_commands + p.manual;
         }
         let pipeline = choice.pipeline();
         let c = &pipeline.counters;
@@ -117,7 +118,8 @@ pub(super) fn ingest_loop(
         }
         // Samples refused: a message group stale or missing, ATTITUDE too slow for the grid, or
         // the commands a model reads not known.
-        let stale = pipeline.assembler.stale + pipeline.too_slow + pipeline.no_commands;
+        let stale =
+            pipeline.assembler.stale + pipeline.too_slow + pipeline.no_commands + pipeline.manual;
         if stale != unusable.0
             && unusable
                 .1
@@ -137,11 +139,12 @@ pub(super) fn ingest_loop(
     let mut stats = IngestStats {
         model_in_use: choice.chosen(),
         model_switches: choice.switches,
-        held_samples: choice.held,
+        held_samples: choice.held(),
         counters: pipeline.counters,
         stale: pipeline.assembler.stale,
         too_slow: pipeline.too_slow,
         no_commands: pipeline.no_commands,
+        manual: pipeline.manual,
         diagnosis: choice.diagnosis(),
         air_data: pipeline.assembler.air_data_use(),
         read_errors: rx.read_errors,

@@ -83,8 +83,9 @@ enum Event {
     /// Class probabilities of one scored window (telemetry time of its last sample) and its
     /// envelope ratio.
     Proba(f64, [f32; MAX_CLASSES], Option<f32>),
-    /// The scorer went over to this model (index, grid rate in Hz).
-    Model(usize, f64),
+    /// The scorer went over to this model (index, grid rate in Hz; whether it is the first
+    /// choice, made before any sample was scored).
+    Model(usize, f64, bool),
 }
 
 /// What the daemon did, returned when it stops.
@@ -101,10 +102,13 @@ pub struct Report {
     /// Samples refused because their commands were not known, for a model that reads them
     /// (no SERVO_OUTPUT_RAW within `ingest.stale_s`).
     pub no_commands_samples: u64,
+    /// Samples refused, for a model that reads the commands, because the autopilot's
+    /// HEARTBEAT said the pilot flies (MANUAL).
+    pub manual_samples: u64,
     /// Where alpha and sideslip came from (`ingest.air_data`).
     pub air_data: crate::ingest::AirDataUse,
-    /// The model scoring at the end, by its index in the configuration's order (`model.path`,
-    /// then `model.alternatives`).
+    /// The model scoring at the end, by its index in the order the daemon was given (`model.path`
+    /// or the embedded two, then `model.alternatives`; [`crate::model::load_set`]).
     pub model_in_use: usize,
     /// Times the stream's rates made the daemon change models.
     pub model_switches: u64,
@@ -206,10 +210,11 @@ impl Daemon {
         Daemon::start_choosing(config, vec![model])
     }
 
-    /// [`Daemon::start`] with several models in order of preference (`model.path`, then
-    /// `model.alternatives`): the daemon scores with the first whose grid the stream's
-    /// ATTITUDE rate fits ([`crate::ingest::Choice`]), the first until the rate is known, and
-    /// changes when the rate does (the window then fills again on the new grid).
+    /// [`Daemon::start`] with several models in order of preference
+    /// ([`crate::model::load_set`]): the daemon scores with the first the stream fits
+    /// ([`crate::ingest::Choice`]: ATTITUDE's rate, and for a model that reads the commands
+    /// SERVO_OUTPUT_RAW and the autopilot's mode), nothing until the stream tells which, and
+    /// changes when the stream does (the window then fills again on the new grid).
     ///
     /// # Errors
     /// As [`Daemon::start`]; no model, or more than 255, is a configuration error.
@@ -375,6 +380,7 @@ impl Daemon {
             stale_samples: i.stale,
             too_slow_samples: i.too_slow,
             no_commands_samples: i.no_commands,
+            manual_samples: i.manual,
             air_data: i.air_data,
             diagnosis: i.diagnosis,
             model_in_use: i.model_in_use,

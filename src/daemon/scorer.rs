@@ -212,6 +212,8 @@ struct Cores {
     restart: bool,
     /// Telemetry time last heard by the core scoring before the change.
     heard_before: Option<f64>,
+    /// Whether a sample has been pushed: a change of model before one is the first choice.
+    pushed_any: bool,
 }
 
 impl Cores {
@@ -224,6 +226,7 @@ impl Cores {
             current: 0,
             restart: false,
             heard_before: None,
+            pushed_any: false,
         }
     }
 
@@ -273,6 +276,7 @@ impl Cores {
 
     /// Push a sample into the current core.
     fn push(&mut self, h: &Handoff) {
+        self.pushed_any = true;
         let c = self.continuity(h);
         self.cores[self.current].push(h.t, &h.sample, c);
     }
@@ -377,8 +381,9 @@ pub(super) fn wall_loop(
                         break;
                     }
                 }
+                let first = !cores.pushed_any;
                 if let Some(state) = cores.switch_to(m) {
-                    book.send(Event::Model(m, cores.core().model().sample_rate_hz));
+                    book.send(Event::Model(m, cores.core().model().sample_rate_hz, first));
                     book.state(state);
                 }
                 switched = true;
@@ -444,8 +449,9 @@ pub(super) fn telemetry_loop(
                 });
                 book.stats.skipped += clock.skipped - before;
             }
+            let first = !cores.pushed_any;
             if let Some(state) = cores.switch_to(m) {
-                book.send(Event::Model(m, cores.core().model().sample_rate_hz));
+                book.send(Event::Model(m, cores.core().model().sample_rate_hz, first));
                 book.state(state);
             }
             clock = TelemetryClock::new(cores.period().as_secs_f64());

@@ -117,6 +117,12 @@ impl AutopilotEncoder {
         }
     }
 
+    /// The same encoder, its HEARTBEAT in `mode`.
+    pub fn in_mode(mut self, mode: FlightMode) -> AutopilotEncoder {
+        self.mode = mode;
+        self
+    }
+
     /// An encoder for `autopilot`'s messages.
     pub fn of(system_id: u8, autopilot: Autopilot) -> AutopilotEncoder {
         AutopilotEncoder {
@@ -448,7 +454,7 @@ impl Default for Pacing {
 
 /// Send `flight` to `to` paced by its timestamps on an absolute schedule (no drift), each
 /// sample one datagram (as MAVLink, with SERVO_OUTPUT_RAW when it carries the commands, and a
-/// HEARTBEAT every second in the flight's mode, [`FlightMode::of`], which `encoder` takes).
+/// HEARTBEAT every second in `encoder`'s mode; [`FlightMode::of`] tells a flight's).
 /// Returns the datagrams sent.
 ///
 /// # Errors
@@ -469,7 +475,6 @@ pub fn send_flight(
     let start = Instant::now();
     let mut sent = 0;
     let mut buf = Vec::with_capacity(256);
-    encoder.mode = FlightMode::of(flight);
     let per_second = (flight.rate_hz.round() as usize).max(1);
     for (i, s) in flight.samples.iter().enumerate().step_by(every.max(1)) {
         let t = flight.time_s(i);
@@ -548,10 +553,7 @@ pub fn autopilot_frames(
         stride(flight.rate_hz, rates.attitude_hz, "ATTITUDE")?,
     ];
     let per_second = (flight.rate_hz.round() as usize).max(1);
-    let mut enc = AutopilotEncoder {
-        mode: FlightMode::of(flight),
-        ..AutopilotEncoder::new(system_id)
-    };
+    let mut enc = AutopilotEncoder::new(system_id).in_mode(FlightMode::of(flight));
     let mut out = Vec::new();
     // A flight that carries the autopilot's commands sends them as SERVO_OUTPUT_RAW beside
     // each ATTITUDE (before it, so that the sample it completes has them), on ArduPlane's
@@ -740,6 +742,9 @@ pub struct OfflineReport {
     pub too_slow_samples: u64,
     /// Samples refused because their commands were not known, for a model that reads them.
     pub no_commands_samples: u64,
+    /// Samples refused, for a model that reads the commands, because the autopilot's
+    /// HEARTBEAT said the pilot flies (MANUAL).
+    pub manual_samples: u64,
     /// Ticks run.
     pub ticks: u64,
     /// Ticks skipped inside long silences.
@@ -824,8 +829,8 @@ pub fn score_frames<'a>(
     score_frames_choosing(frames, &[model], config)
 }
 
-/// [`score_frames`] with several models in order of preference, chosen by the stream's
-/// ATTITUDE rate as the daemon chooses them ([`crate::daemon::Daemon::start_choosing`],
+/// [`score_frames`] with several models in order of preference, chosen by the stream (its
+/// rates, SERVO_OUTPUT_RAW and the autopilot's mode) as the daemon chooses them ([`crate::daemon::Daemon::start_choosing`],
 /// [`crate::ingest::Choice`]): the report's counters and diagnosis are the chosen model's.
 ///
 /// # Errors
@@ -935,11 +940,12 @@ pub fn score_frames_choosing<'a>(
     let pipeline = choice.pipeline();
     report.model_in_use = current;
     report.model_switches = choice.switches;
-    report.held_samples = choice.held;
+    report.held_samples = choice.held();
     report.ingest = pipeline.counters;
     report.stale_samples = pipeline.assembler.stale;
     report.too_slow_samples = pipeline.too_slow;
     report.no_commands_samples = pipeline.no_commands;
+    report.manual_samples = pipeline.manual;
     report.diagnosis = choice.diagnosis();
     report.health = pipeline.assembler.health;
     report.air_data = pipeline.assembler.air_data_use();

@@ -60,6 +60,37 @@ pub struct Separability {
     pub nominal_fits: usize,
     /// Whether the fits take the airflow angles.
     pub airflow: bool,
+    /// Whether the angles are derived from ground velocity, attitude and the steady wind, as
+    /// the daemon derives them without AOA_SSA (and ArduPlane computes its own AOA_SSA), instead
+    /// of the true air-relative ones, gusts and all, that vanes would measure.
+    pub derived: bool,
+}
+
+/// What the fits are made of: the airflow angles in them, and where those come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FitInputs {
+    /// Fit each axis with its airflow angle too.
+    pub airflow: bool,
+    /// Angle of attack and sideslip derived from ground velocity, attitude and the steady wind
+    /// ([`crate::ingest::air_data_of`]; the gusts are not in them), not the true ones.
+    pub derived: bool,
+}
+
+/// The flight of `run` with its angle of attack and sideslip replaced by those derived from
+/// its ground velocity, its (noisy) attitude channels and the steady wind, as a companion
+/// computer derives them with a perfect wind estimate.
+fn with_derived_air_data(run: crate::sim::SimRun) -> Flight {
+    use crate::telemetry::Channel;
+    let mut f = run.flight;
+    for (s, k) in f.samples.iter_mut().zip(&run.kinematics) {
+        let angles = [Channel::Roll, Channel::Pitch, Channel::Yaw].map(|c| s[c.index()]);
+        let air = std::array::from_fn(|i| (k.v_ned_fps[i] - k.wind_ned_fps[i]) * 0.3048);
+        if let Some([alpha, beta]) = crate::ingest::air_data_of(angles, air) {
+            s[Channel::Alpha.index()] = alpha;
+            s[Channel::Beta.index()] = beta;
+        }
+    }
+    f
 }
 
 /// The effectiveness of each axis fitted over `[t0, t0 + len]` of `f` (on its own grid).
@@ -76,12 +107,21 @@ fn fit(f: &Flight, t0: f64, len: f64, airflow: bool) -> Option<[f64; 3]> {
     Some(a)
 }
 
-/// Fly `points` design points of the Latin hypercube `seed` and measure the separability, the
-/// fits taking the airflow angles if `airflow`.
+/// Fly `points` design points of the Latin hypercube `seed` and measure the separability of
+/// fits made of `inputs`.
 ///
 /// # Errors
 /// [`SimError`] if a design point does not trim.
-pub fn measure(points: usize, seed: u64, airflow: bool) -> Result<Separability, SimError> {
+pub fn measure(points: usize, seed: u64, inputs: FitInputs) -> Result<Separability, SimError> {
+    let FitInputs { airflow, derived } = inputs;
+    let fly = |spec: &FlightSpec| -> Result<Flight, SimError> {
+        let run = simulate(spec)?;
+        Ok(if derived {
+            with_derived_air_data(run)
+        } else {
+            run.flight
+        })
+    };
     use rayon::prelude::*;
     let design = latin_hypercube(points, seed);
     let damaged = &DamageCase::ALL[1..];
@@ -118,7 +158,7 @@ pub fn measure(points: usize, seed: u64, airflow: bool) -> Result<Separability, 
                         f.noise_seed = s;
                         f
                     };
-                    let twin = simulate(&spec(DamageCase::Nominal))?.flight;
+                    let twin = fly(&spec(DamageCase::Nominal))?;
                     let nominal = FIT_S
                         .iter()
                         .map(|&len| {
@@ -134,7 +174,7 @@ pub fn measure(points: usize, seed: u64, airflow: bool) -> Result<Separability, 
                     let hit = damaged
                         .iter()
                         .map(|case| {
-                            let f = simulate(&spec(*case))?.flight;
+                            let f = fly(&spec(*case))?;
                             Ok(FIT_S
                                 .iter()
                                 .map(|&len| fit(&f, onset, len, airflow))
@@ -194,6 +234,7 @@ pub fn measure(points: usize, seed: u64, airflow: bool) -> Result<Separability, 
         nominal_median,
         nominal_fits,
         airflow,
+        derived,
     })
 }
 
@@ -203,10 +244,12 @@ impl fmt::Display for Separability {
             f,
             "response separability under the autopilot, {} design points: share of damaged fits (over [onset, onset + T] at {RATE_HZ} Hz{}) whose surface effectiveness lies outside the central 99 % of {} nominal fits of the same length, by axis and on any",
             self.points,
-            if self.airflow {
-                ", with the airflow angles"
-            } else {
-                ""
+            match (self.airflow, self.derived) {
+                (false, _) => "",
+                (true, false) => ", with the true airflow angles",
+                (true, true) => {
+                    ", with the airflow angles derived from ground velocity, attitude and the steady wind"
+                }
             },
             self.nominal_fits
         )?;
