@@ -329,15 +329,17 @@ pub fn air_data_of(angles_deg: [f64; 3], v_air_ned_mps: [f64; 3]) -> Option<[f64
     ])
 }
 
-/// Whether a HEARTBEAT says the autopilot flies the aircraft (its loops closed on the
-/// surfaces) rather than the pilot directly. ArduPlane sets STABILIZE_ENABLED even in MANUAL
-/// (with stick mixing, its default; `GCS_MAVLINK_Plane::base_mode`), so for ArduPlane
-/// (`arduplane`: an ArduPilot fixed-wing or VTOL) its mode number decides: MANUAL (0) and TRAINING (3)
-/// are the pilot's. For PX4 and any other autopilot or vehicle, STABILIZE_ENABLED (clear in a
-/// fixed-wing PX4's MANUAL and ACRO).
+/// Whether a HEARTBEAT says the autopilot flies the aircraft on its wings (its loops closed on
+/// the surfaces), as the flight model learnt it, rather than the pilot directly. ArduPlane sets
+/// STABILIZE_ENABLED even in MANUAL (with stick mixing, its default;
+/// `GCS_MAVLINK_Plane::base_mode`), so for ArduPlane (`arduplane`: an ArduPilot fixed-wing or
+/// VTOL) its mode number decides: MANUAL (0) and TRAINING (3) are the pilot's, and a VTOL's Q
+/// modes (17-23 and 25: QSTABILIZE to QACRO, LOITER_ALT_QLAND) hover on its lift motors. For
+/// PX4 and any other autopilot or vehicle, STABILIZE_ENABLED (clear in a fixed-wing PX4's MANUAL
+/// and ACRO).
 pub fn flown_by_autopilot(arduplane: bool, custom_mode: u32, stabilize_enabled: bool) -> bool {
     if arduplane {
-        !matches!(custom_mode, 0 | 3)
+        !matches!(custom_mode, 0 | 3 | 17..=23 | 25)
     } else {
         stabilize_enabled
     }
@@ -791,8 +793,9 @@ impl Pipeline {
 
     /// Whether the stream fits this pipeline's model: ATTITUDE's rate fits its grid
     /// ([`Pipeline::attitude_fits`]) and, for a model that reads the commands, SERVO_OUTPUT_RAW
-    /// arrives at that rate too and the autopilot flies (its HEARTBEAT's STABILIZE_ENABLED; a
-    /// stream without HEARTBEAT for [`HEARTBEAT_WAIT_S`] is taken to be flown by it). `None`
+    /// arrives at that rate too and the autopilot flies the aircraft on its wings (its
+    /// HEARTBEAT, [`flown_by_autopilot`]; a stream without HEARTBEAT for [`HEARTBEAT_WAIT_S`] is
+    /// taken to be flown by it). `None`
     /// while it cannot be told yet: before [`CHOICE_MIN_INTERVALS`] ATTITUDE intervals, while
     /// SERVO_OUTPUT_RAW is still within the stream's first `ingest.stale_s` or has fewer
     /// intervals measured, or while the HEARTBEAT is awaited.
@@ -1220,6 +1223,8 @@ pub struct Choice {
     held: Vec<u64>,
     /// The first choice, made but not yet reported by [`Choice::update`].
     first: Option<usize>,
+    /// The first choice once made (whose dropped samples [`Choice::held`] reports).
+    first_chosen: usize,
 }
 
 /// A choice [`Choice::update`] reports.
@@ -1247,6 +1252,7 @@ impl Choice {
             switches: 0,
             held: vec![0; n],
             first: None,
+            first_chosen: 0,
         }
     }
 
@@ -1260,10 +1266,10 @@ impl Choice {
         self.decided
     }
 
-    /// The chosen pipeline's grid samples (unusable ones included) dropped while the first
+    /// The first chosen pipeline's grid samples (unusable ones included) dropped while the
     /// choice was not yet made.
     pub fn held(&self) -> u64 {
-        self.held[self.chosen]
+        self.held[self.first_chosen]
     }
 
     /// The chosen pipeline (its counters and diagnosis are the stream's as its model gets it).
@@ -1321,6 +1327,7 @@ impl Choice {
             self.decided = true;
             self.chosen = best.unwrap_or(0);
             self.first = Some(self.chosen);
+            self.first_chosen = self.chosen;
         }
     }
 
@@ -1383,6 +1390,7 @@ impl FrameSink for Choice {
                 .unwrap_or(0);
             self.decided = true;
             self.first = Some(self.chosen);
+            self.first_chosen = self.chosen;
         }
         for (i, p) in self.pipelines.iter_mut().enumerate() {
             let held = &mut self.held[i];
@@ -1644,8 +1652,8 @@ pub struct Assembler {
     pub starting: u64,
     /// What arrived, per message group, for [`Pipeline::diagnosis`].
     pub health: Health,
-    /// Whether the autopilot's latest HEARTBEAT said one of its loops is closed
-    /// (STABILIZE_ENABLED); none before its first.
+    /// Whether the autopilot's latest HEARTBEAT said it flies the aircraft
+    /// ([`flown_by_autopilot`]); none before its first.
     pub stabilized: Option<bool>,
     /// HEARTBEATs accepted from the autopilot.
     pub heartbeats: u64,
@@ -3076,6 +3084,38 @@ mod tests {
         assert!(flown_by_autopilot(true, 10, true) && flown_by_autopilot(true, 5, true));
         assert!(!flown_by_autopilot(false, 1 << 16, false));
         assert!(flown_by_autopilot(false, (4 << 16) | (4 << 24), true));
+        assert!(!flown_by_autopilot(true, 17, true) && flown_by_autopilot(true, 24, true));
+        // The mode is the autopilot component's: a MANUAL HEARTBEAT from another component
+        // (a camera, 100) of the same system is not it, and an ArduPlane VTOL's MANUAL is.
+        use mavlink::dialects::ardupilotmega::{
+            HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavType,
+        };
+        let beat = |mavtype, component: u8| {
+            let mut f = Vec::new();
+            let h = MavHeader {
+                system_id: 1,
+                component_id: component,
+                sequence: 0,
+            };
+            let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                mavtype,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                custom_mode: 0,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED,
+                ..Default::default()
+            });
+            mavlink::write_versioned_msg(&mut f, MavlinkVersion::V2, h, &msg).unwrap();
+            f
+        };
+        for (mavtype, component, expect) in [
+            (MavType::MAV_TYPE_FIXED_WING, 100, None),
+            (MavType::MAV_TYPE_FIXED_WING, 1, Some(false)),
+            (MavType::MAV_TYPE_VTOL_TILTROTOR, 1, Some(false)),
+        ] {
+            let mut p = Pipeline::new(1, 50.0, 0.5, 0.25);
+            p.datagram(&beat(mavtype, component), |_| {}, |_, _, _| {});
+            assert_eq!(p.assembler.stabilized, expect, "{mavtype:?} {component}");
+        }
     }
 
     #[test]

@@ -809,6 +809,11 @@ fn soak_refuses_link_options_that_do_not_apply() {
             vec!["--scenario", "closed-loop", "--air-data-hz", "0.1"],
             "--air-data-hz 0.1 must be 0",
         ),
+        // The daemon's defaults give closed-loop flights to the gated flight model.
+        (
+            vec!["--scenario", "closed-loop", "--rule", "0.5:2"],
+            "whose members keep their own rules",
+        ),
     ] {
         let mut all = vec!["soak", "--report", report, "--duration-s", "600"];
         all.extend(&args);
@@ -817,6 +822,35 @@ fn soak_refuses_link_options_that_do_not_apply() {
         assert!(stderr(&o).contains(named), "{args:?}: {}", stderr(&o));
         assert!(!stdout(&o).contains("soak:"), "{args:?}: it started");
     }
+}
+
+/// `score --rule` without `--model`: the rule replaces the embedded anytime model's (the one
+/// the paper's flight gets), says that the gated flight model keeps its members' rules, and
+/// changes the decision.
+#[test]
+fn score_rule_applies_to_the_models_that_take_one() {
+    let tl = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/sim-wing-seed3.tlog"
+    );
+    let alerts = |extra: &[&str]| {
+        let mut a = vec!["score", tl, "--json"];
+        a.extend_from_slice(extra);
+        let o = run(&a);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+        assert_eq!(v["model_in_use"], 1, "{v}");
+        (v["alerts"].as_array().unwrap().len(), stderr(&o))
+    };
+    let (n, err) = alerts(&[]);
+    assert_eq!(n, 1, "{err}");
+    assert!(!err.contains("--rule"), "{err}");
+    let (n, err) = alerts(&["--rule", "0.99:100"]);
+    assert_eq!(n, 0, "{err}");
+    assert!(
+        err.contains("applied to the 1 model(s) that are not gated"),
+        "{err}"
+    );
 }
 
 /// `train` and `evaluate` refuse an output they cannot write before they simulate anything,

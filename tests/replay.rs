@@ -780,7 +780,7 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     assert_eq!(r.alerts.len(), 1, "{r:?}");
     assert_eq!(r.alerts[0].class.name(), "wing");
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9, "{r:?}");
-    // The change is a line of the alert log (and a WARNING STATUSTEXT), before the alert.
+    // The choice is a line of the alert log (and an INFO STATUSTEXT), before the alert.
     let text = std::fs::read_to_string(dir.join("a.jsonl")).unwrap();
     let log: Vec<_> = damage_monitor::alert::read_log(&text)
         .map(Result::unwrap)

@@ -207,7 +207,8 @@ pub struct ScoreArgs {
     #[arg(long)]
     pub json: bool,
     /// Alert with this rule, PROBABILITY:STEPS[,CLASS=PROBABILITY:STEPS...] (a class held
-    /// to its own), instead of the model's.
+    /// to its own), instead of the model's (each model's that is not gated: a gated model's
+    /// members keep their own).
     #[arg(long)]
     pub rule: Option<String>,
     #[command(flatten)]
@@ -270,7 +271,8 @@ pub struct SoakArgs {
     #[arg(long, default_value_t = 10.0)]
     pub nominal_hours: f64,
     /// Alert with this rule, PROBABILITY:STEPS[,CLASS=PROBABILITY:STEPS...] (a class held
-    /// to its own), instead of the model's.
+    /// to its own), instead of the model's (each model's that is not gated: a gated model's
+    /// members keep their own).
     #[arg(long)]
     pub rule: Option<String>,
 }

@@ -262,6 +262,14 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         super::set_rule_all(&mut models, r)?;
     }
     let model = &models[pick];
+    if a.rule.is_some()
+        && model.gated.is_some()
+        && matches!(a.scenario, super::args::Scenario::ClosedLoop)
+    {
+        bail!(UsageError(
+            "--rule: the closed-loop soak's model is the gated flight model, whose members keep their own rules (give --model for another)".into()
+        ));
+    }
     let rule = a
         .rule
         .as_deref()

@@ -212,7 +212,8 @@ struct Cores {
     restart: bool,
     /// Telemetry time last heard by the core scoring before the change.
     heard_before: Option<f64>,
-    /// Whether a sample has been pushed: a change of model before one is the first choice.
+    /// Whether a sample has been taken (both clocks pass each through [`Cores::continuity`]): a
+    /// change of model before one is the first choice.
     pushed_any: bool,
 }
 
@@ -258,6 +259,7 @@ impl Cores {
     /// restarts the window (a break or a time jump already does; an unusable or dropped
     /// sample passes on as it is and the restart waits).
     fn continuity(&mut self, h: &Handoff) -> Continuity {
+        self.pushed_any = true;
         if !self.restart {
             return h.continuity;
         }
@@ -276,7 +278,6 @@ impl Cores {
 
     /// Push a sample into the current core.
     fn push(&mut self, h: &Handoff) {
-        self.pushed_any = true;
         let c = self.continuity(h);
         self.cores[self.current].push(h.t, &h.sample, c);
     }
