@@ -65,12 +65,13 @@ pub enum Clock {
 #[derive(Debug, Clone, PartialEq, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
-    /// Model file; empty or absent: the two models embedded in the binary
+    /// Model file; empty or absent: the three models embedded in the binary
     /// ([`crate::model::load_set`]): `models/gtm-flight.bin` (closed loop under an autopilot,
     /// with its commands; gated between a calm-air and a rough-air member), then
-    /// `models/gtm-bank45-anytime.bin` (the paper's open-loop turn, damage at any time).
+    /// `models/gtm-bank45-anytime.bin` (the paper's open-loop turn, damage at any time), then
+    /// `models/gtm-flight-10hz.bin` (the flight model's recipe at a telemetry radio's 10 Hz).
     pub path: Option<PathBuf>,
-    /// Further model files, in order of preference after `path` (or the embedded two): the
+    /// Further model files, in order of preference after `path` (or the embedded three): the
     /// daemon scores with the first the stream fits ([`crate::ingest::Pipeline::stream_fits`]:
     /// its ATTITUDE rate within `ingest.max_interpolated_periods` and, for a model that reads
     /// the commands, SERVO_OUTPUT_RAW at that rate and the autopilot flying), and changes when
@@ -105,8 +106,8 @@ pub struct IngestConfig {
     pub request_message_rate_hz: f64,
     /// Samples are refused (DEGRADED, the rate needed named) while ATTITUDE arrives more than
     /// this many of the model's grid periods apart (median interval): the 200 Hz models need
-    /// ATTITUDE at 50 Hz or more. 1 to 1000; at most 2 for a model that reads the commands
-    /// ([`crate::ingest::COMMANDS_MAX_INTERPOLATED_PERIODS`]).
+    /// ATTITUDE at 50 Hz or more. 1 to 1000; for a model that reads the commands at most 2,
+    /// and at most 0.1 s ([`crate::ingest::commands_max_interpolated_periods`]: 1 at 10 Hz).
     pub max_interpolated_periods: f64,
     /// Which autopilot output carries each command a model may read (SERVO_OUTPUT_RAW), and
     /// its pulse widths: ArduPlane's defaults unless set.
@@ -376,7 +377,9 @@ impl Config {
         .air_data(i.air_data)
         .max_interpolated_periods(if model.features.channels.commands() {
             i.max_interpolated_periods
-                .min(crate::ingest::COMMANDS_MAX_INTERPOLATED_PERIODS)
+                .min(crate::ingest::commands_max_interpolated_periods(
+                    model.sample_rate_hz,
+                ))
         } else {
             i.max_interpolated_periods
         })

@@ -264,6 +264,9 @@ pub enum Update {
     Mode {
         /// The autopilot's loops are closed.
         stabilized: bool,
+        /// The vehicle's MAV_TYPE, when it is not an aircraft flown on wings
+        /// ([`winged`]): a multicopter's, a submarine's or a rover's.
+        wingless: Option<u8>,
     },
     /// SERVO_OUTPUT_RAW: eight of the autopilot's outputs, microseconds.
     Servo {
@@ -327,6 +330,25 @@ pub fn air_data_of(angles_deg: [f64; 3], v_air_ned_mps: [f64; 3]) -> Option<[f64
         w.atan2(u).to_degrees(),
         (v / speed).clamp(-1.0, 1.0).asin().to_degrees(),
     ])
+}
+
+/// Whether a HEARTBEAT's vehicle type (MAV_TYPE) is an aircraft flown on wings, as the GTM
+/// is: a fixed-wing aircraft, a VTOL (in its wing-borne modes, [`flown_by_autopilot`]), or an
+/// unspecified vehicle (GENERIC, taken at its word). A multicopter's, a helicopter's, a
+/// submarine's or a rover's outputs are not a fixed-wing aircraft's surfaces.
+pub fn winged(mavtype: mavlink::dialects::ardupilotmega::MavType) -> bool {
+    use mavlink::dialects::ardupilotmega::MavType;
+    matches!(
+        mavtype,
+        MavType::MAV_TYPE_GENERIC
+            | MavType::MAV_TYPE_FIXED_WING
+            | MavType::MAV_TYPE_VTOL_TAILSITTER_DUOROTOR
+            | MavType::MAV_TYPE_VTOL_TAILSITTER_QUADROTOR
+            | MavType::MAV_TYPE_VTOL_TILTROTOR
+            | MavType::MAV_TYPE_VTOL_FIXEDROTOR
+            | MavType::MAV_TYPE_VTOL_TAILSITTER
+            | MavType::MAV_TYPE_VTOL_TILTWING
+    )
 }
 
 /// Whether a HEARTBEAT says the autopilot flies the aircraft on its wings (its loops closed on
@@ -433,23 +455,17 @@ pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
             {
                 return None;
             }
+            let wings = winged(h.mavtype);
             Update::Mode {
-                stabilized: flown_by_autopilot(
-                    h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
-                        && matches!(
-                            h.mavtype,
-                            MavType::MAV_TYPE_FIXED_WING
-                                | MavType::MAV_TYPE_VTOL_TAILSITTER_DUOROTOR
-                                | MavType::MAV_TYPE_VTOL_TAILSITTER_QUADROTOR
-                                | MavType::MAV_TYPE_VTOL_TILTROTOR
-                                | MavType::MAV_TYPE_VTOL_FIXEDROTOR
-                                | MavType::MAV_TYPE_VTOL_TAILSITTER
-                                | MavType::MAV_TYPE_VTOL_TILTWING
-                        ),
-                    h.custom_mode,
-                    h.base_mode
-                        .contains(MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED),
-                ),
+                stabilized: wings
+                    && flown_by_autopilot(
+                        h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
+                            && h.mavtype != MavType::MAV_TYPE_GENERIC,
+                        h.custom_mode,
+                        h.base_mode
+                            .contains(MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED),
+                    ),
+                wingless: (!wings).then_some(h.mavtype as u8),
             }
         }
         MavMessage::SERVO_OUTPUT_RAW(o) => {
@@ -844,7 +860,7 @@ impl Pipeline {
         let hz = self.needed_hz();
         if self.require_commands {
             format!(
-                "ATTITUDE and SERVO_OUTPUT_RAW at {hz:.0} Hz or more, the autopilot flying (not MANUAL)"
+                "ATTITUDE and SERVO_OUTPUT_RAW at {hz:.0} Hz or more, the autopilot flying a winged aircraft (not MANUAL)"
             )
         } else {
             format!("ATTITUDE at {hz:.0} Hz or more")
@@ -1070,11 +1086,12 @@ impl Pipeline {
                 dt / self.resampler.period_s,
                 if self.too_slow > 0 {
                     if self.require_commands
-                        && self.max_interpolated_periods >= COMMANDS_MAX_INTERPOLATED_PERIODS
+                        && self.max_interpolated_periods >= commands_max_interpolated_periods(grid_hz)
                     {
                         format!(
                             "; {} samples refused, {} grid periods apart at most for a model that reads the commands, whatever ingest.max_interpolated_periods says",
-                            self.too_slow, COMMANDS_MAX_INTERPOLATED_PERIODS
+                            self.too_slow,
+                            commands_max_interpolated_periods(grid_hz)
                         )
                     } else {
                         format!(
@@ -1088,7 +1105,16 @@ impl Pipeline {
                 rate_hint(0, need_hz)
             ));
         }
-        if self.manual > 0 {
+        if let Some(t) = self.assembler.wingless.filter(|_| self.require_commands) {
+            out.push(format!(
+                "the autopilot's HEARTBEAT says the vehicle is not an aircraft on wings (MAV_TYPE {t}{}): this model reads a fixed-wing aircraft's surface commands",
+                if self.manual > 0 {
+                    format!("; {} samples refused", self.manual)
+                } else {
+                    String::new()
+                }
+            ));
+        } else if self.manual > 0 {
             out.push(format!(
                 "{} samples refused because the autopilot's HEARTBEAT said the pilot flies (MANUAL or TRAINING{}): this model reads the commands, and learnt them under the autopilot's loops",
                 self.manual,
@@ -1451,6 +1477,18 @@ pub const MAX_INTERPOLATED_PERIODS: f64 = 4.0;
 /// alarms in 600 flights, docs/validation.md); such a stream needs a model of its own rate.
 pub const COMMANDS_MAX_INTERPOLATED_PERIODS: f64 = 2.0;
 
+/// The longest the resampler may interpolate across for a model that reads the commands,
+/// s, whatever its grid: the 10 Hz flight model on a 5 Hz stream (2 of its grid periods) raised
+/// 3 false alarms in 600 flights, and none at 10 Hz in 2400 (docs/validation.md).
+pub const COMMANDS_MAX_INTERPOLATED_S: f64 = 0.1;
+
+/// The most grid periods ATTITUDE may come apart for a model that reads the commands on a
+/// grid of `grid_hz`: [`COMMANDS_MAX_INTERPOLATED_PERIODS`], and no longer than
+/// [`COMMANDS_MAX_INTERPOLATED_S`] (2 periods at 50 Hz, 1 at 10 Hz).
+pub fn commands_max_interpolated_periods(grid_hz: f64) -> f64 {
+    COMMANDS_MAX_INTERPOLATED_PERIODS.min((COMMANDS_MAX_INTERPOLATED_S * grid_hz).max(1.0))
+}
+
 /// How far ATTITUDE's median interval may stretch beyond `ingest.max_interpolated_periods`
 /// grid periods before the stream is refused: an autopilot asked for 50 Hz whose scheduler
 /// falls behind, or that slows its streams on a busy link, sends 40-50 Hz.
@@ -1655,6 +1693,9 @@ pub struct Assembler {
     /// Whether the autopilot's latest HEARTBEAT said it flies the aircraft
     /// ([`flown_by_autopilot`]); none before its first.
     pub stabilized: Option<bool>,
+    /// The vehicle type (MAV_TYPE) of the latest HEARTBEAT, when it is not an aircraft on wings
+    /// ([`winged`]).
+    pub wingless: Option<u8>,
     /// HEARTBEATs accepted from the autopilot.
     pub heartbeats: u64,
 }
@@ -1762,6 +1803,7 @@ impl Assembler {
             first_t: None,
             source: None,
             stabilized: None,
+            wingless: None,
             heartbeats: 0,
             v_ned_mps: None,
             wind: None,
@@ -1860,8 +1902,12 @@ impl Assembler {
                 self.health.heard(3, self.last_t);
                 None
             }
-            Update::Mode { stabilized } => {
+            Update::Mode {
+                stabilized,
+                wingless,
+            } => {
                 self.stabilized = Some(stabilized);
+                self.wingless = wingless;
                 self.heartbeats += 1;
                 None
             }
@@ -3107,15 +3153,27 @@ mod tests {
             mavlink::write_versioned_msg(&mut f, MavlinkVersion::V2, h, &msg).unwrap();
             f
         };
-        for (mavtype, component, expect) in [
-            (MavType::MAV_TYPE_FIXED_WING, 100, None),
-            (MavType::MAV_TYPE_FIXED_WING, 1, Some(false)),
-            (MavType::MAV_TYPE_VTOL_TILTROTOR, 1, Some(false)),
+        // A vehicle that is not an aircraft on wings (ArduSub, ArduCopter, with STABILIZE_ENABLED
+        // set) is not flown as the flight model knows, whatever its mode; an unspecified one
+        // (GENERIC) is taken at its flag.
+        for (mavtype, component, expect, wingless) in [
+            (MavType::MAV_TYPE_FIXED_WING, 100, None, None),
+            (MavType::MAV_TYPE_FIXED_WING, 1, Some(false), None),
+            (MavType::MAV_TYPE_VTOL_TILTROTOR, 1, Some(false), None),
+            (MavType::MAV_TYPE_SUBMARINE, 1, Some(false), Some(12)),
+            (MavType::MAV_TYPE_QUADROTOR, 1, Some(false), Some(2)),
+            (MavType::MAV_TYPE_GENERIC, 1, Some(true), None),
         ] {
             let mut p = Pipeline::new(1, 50.0, 0.5, 0.25);
             p.datagram(&beat(mavtype, component), |_| {}, |_, _, _| {});
             assert_eq!(p.assembler.stabilized, expect, "{mavtype:?} {component}");
+            assert_eq!(p.assembler.wingless, wingless, "{mavtype:?} {component}");
         }
+        assert!(winged(MavType::MAV_TYPE_VTOL_TAILSITTER) && !winged(MavType::MAV_TYPE_HELICOPTER));
+        // A commands model interpolates across 2 grid periods, and 0.1 s at most.
+        assert_eq!(commands_max_interpolated_periods(50.0), 2.0);
+        assert_eq!(commands_max_interpolated_periods(200.0), 2.0);
+        assert_eq!(commands_max_interpolated_periods(10.0), 1.0);
     }
 
     #[test]

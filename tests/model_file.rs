@@ -132,22 +132,40 @@ fn evaluating_the_anytime_model_on_its_test_seed_reproduces_the_card() {
 #[test]
 #[cfg(feature = "train")]
 fn evaluating_the_flight_model_on_its_test_seed_reproduces_the_card() {
+    reproduce_gated_card("gtm-flight", 50);
+}
+
+/// The same for the 10 Hz flight model (`models/gtm-flight-10hz.bin`, a telemetry radio's
+/// stream).
+#[test]
+#[cfg(feature = "train")]
+fn evaluating_the_10hz_flight_model_on_its_test_seed_reproduces_the_card() {
+    reproduce_gated_card("gtm-flight-10hz", 10);
+}
+
+#[cfg(feature = "train")]
+fn reproduce_gated_card(name: &str, hz: u32) {
     use crate::util::{Dir, run, stderr};
     let card: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(shipped("gtm-flight.json")).unwrap())
+        serde_json::from_str(&std::fs::read_to_string(shipped(&format!("{name}.json"))).unwrap())
             .unwrap();
     let gate = &card["gate"];
     assert_eq!(
         card["provenance"]["turbulence"].as_str().unwrap(),
-        "closed loop, W20 0:20 kt, noise 1x, with commands, ATTITUDE 50 Hz, derived air data"
+        format!(
+            "closed loop, W20 0:20 kt, noise 1x, with commands, ATTITUDE {hz} Hz, derived air data"
+        )
     );
     assert_eq!(
         gate["rough_provenance"]["turbulence"].as_str().unwrap(),
-        "closed loop, W20 8:30 kt, noise 1x, with commands, ATTITUDE 50 Hz, derived air data"
+        format!(
+            "closed loop, W20 8:30 kt, noise 1x, with commands, ATTITUDE {hz} Hz, derived air data"
+        )
     );
     assert_eq!(gate["channel"], "elevator_cmd_pct");
-    let dir = Dir::new("flight-card");
-    let model = shipped("gtm-flight.bin");
+    assert_eq!(card["sample_rate_hz"].as_f64(), Some(f64::from(hz)));
+    let dir = Dir::new(&format!("{name}-card"));
+    let model = shipped(&format!("{name}.bin"));
     let out = dir.join("ev");
     let cmd = gate["evaluated_with"].as_str().unwrap();
     assert!(cmd.contains(" --air-data-hz 0 "), "{cmd}");

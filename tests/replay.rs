@@ -49,6 +49,31 @@ fn closed_loop_wing_loss(out: &std::path::Path, extra: &[&str]) {
 /// [`closed_loop_wing_loss`] for any class (`nominal`: no damage).
 #[cfg(feature = "sim")]
 fn closed_loop_loss(class: &str, out: &std::path::Path, extra: &[&str]) {
+    closed_loop_loss_at(class, out, "50", extra)
+}
+
+/// Seed 5's `class` loss in MIL light turbulence with sensor noise, every message at `hz`, sent
+/// the `autopilot` way (ArduPilot's with AOA_SSA left out) into a .tlog in `dir`.
+#[cfg(feature = "sim")]
+fn light_air_loss(dir: &Dir, class: &str, autopilot: &str, hz: &str) -> std::path::PathBuf {
+    let tl = dir.join(&format!("{class}-{autopilot}.tlog"));
+    let mut args = vec![
+        "--turbulence",
+        "light",
+        "--sensor-noise",
+        "--autopilot",
+        autopilot,
+    ];
+    if autopilot == "ardupilot" {
+        args.extend(["--air-data-hz", "0"]);
+    }
+    closed_loop_loss_at(class, &tl, hz, &args);
+    tl
+}
+
+/// [`closed_loop_loss`] with every message at `hz` (a .tlog).
+#[cfg(feature = "sim")]
+fn closed_loop_loss_at(class: &str, out: &std::path::Path, hz: &str, extra: &[&str]) {
     let csv = out.extension().is_some_and(|e| e == "csv");
     let mut args = vec![
         "sim",
@@ -66,7 +91,7 @@ fn closed_loop_loss(class: &str, out: &std::path::Path, extra: &[&str]) {
     if csv {
         args.extend(["--rate-hz", "50", "--out", out.to_str().unwrap()]);
     } else {
-        args.extend(["--attitude-hz", "50", "--tlog", out.to_str().unwrap()]);
+        args.extend(["--attitude-hz", hz, "--tlog", out.to_str().unwrap()]);
     }
     args.extend_from_slice(extra);
     let o = run(&args);
@@ -416,9 +441,15 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
         "{diag}"
     );
     assert!(
-        diag.contains("fits none of the 2 models")
+        diag.contains("fits none of the 3 models")
             && diag.contains("model 0 needs ATTITUDE and SERVO_OUTPUT_RAW at 25 Hz or more")
-            && diag.contains("model 1 needs ATTITUDE at 50 Hz or more"),
+            && diag.contains("model 1 needs ATTITUDE at 50 Hz or more")
+            && diag.contains("model 2 needs ATTITUDE and SERVO_OUTPUT_RAW at 10 Hz or more"),
+        "{diag}"
+    );
+    // And it is no aircraft: its HEARTBEAT says a submarine (ArduSub, tests/data/README.md).
+    assert!(
+        diag.contains("the vehicle is not an aircraft on wings (MAV_TYPE 12)"),
         "{diag}"
     );
     assert!(
@@ -470,7 +501,7 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
         r.diagnosis.iter().any(|d| d.contains("needs it at 25 Hz"))
             && r.diagnosis
                 .iter()
-                .any(|d| d.contains("fits none of the 2 models")),
+                .any(|d| d.contains("fits none of the 3 models")),
         "{:?}",
         r.diagnosis
     );
@@ -804,6 +835,50 @@ fn a_slow_stream_is_scored_by_the_alternative_model_its_rate_fits() {
     assert!((r.alerts[0].telemetry_t_s - at).abs() < 0.2, "{r:?}");
 }
 
+/// `score` a recorded flight with the default configuration and with `model` named alone:
+/// the default's JSON, once it is checked that embedded model `expect` scored it with no change
+/// of model, with the named model's alerts, on derived air data, with nothing to diagnose.
+fn score_by_default_as_named(
+    tl: &std::path::Path,
+    model: &str,
+    expect: u64,
+    what: &str,
+) -> serde_json::Value {
+    let o = run(&["score", tl.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let what = format!("{what}: {v}");
+    assert_eq!(v["model_in_use"], expect, "{what}");
+    assert_eq!(v["model_switches"], 0, "{what}");
+    let o = run(&["score", tl.to_str().unwrap(), "--model", model, "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let named: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["alerts"], named["alerts"], "{what}");
+    assert_eq!(v["air_data"]["source"], "derived", "{what}");
+    assert_eq!(v["diagnosis"], serde_json::json!([]), "{what}");
+    assert_eq!(v["no_commands_samples"], 0, "{what}");
+    v
+}
+
+/// `serve` with the default configuration on the telemetry clock, the flight replayed into
+/// it: embedded model `expect` with no change, no ring drop, and the one alert `score` gave.
+fn serve_alerts_as_scored(
+    dir: &Dir,
+    tl: &std::path::Path,
+    expect: usize,
+    scored: &serde_json::Value,
+) {
+    let d = daemon(dir, Clock::Telemetry, false);
+    replay_into(tl, &d, "10");
+    let r = settle_and_stop(d);
+    assert_eq!((r.model_in_use, r.model_switches), (expect, 0), "{r:?}");
+    assert_eq!(r.ring_drops, 0);
+    assert_eq!(r.alerts.len(), 1, "{r:?}");
+    assert_eq!(r.alerts[0].class.name(), scored["class"], "{r:?}");
+    let at = scored["telemetry_t_s"].as_f64().unwrap();
+    assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9, "{r:?}");
+}
+
 /// Issue 16's end: with the default configuration the daemon's embedded flight model
 /// (`models/gtm-flight.bin`, trained on derived air data) monitors a closed-loop flight in MIL light turbulence with sensor noise sent the PX4
 /// way (no AOA_SSA: air data derived with WIND_COV) and the ArduPilot way with AOA_SSA left out
@@ -825,34 +900,13 @@ fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
         "rudder",
         "nominal",
     ] {
-        for (autopilot, extra) in [("px4", None), ("ardupilot", Some("--air-data-hz"))] {
-            let tl = dir.join(&format!("{class}-{autopilot}.tlog"));
-            let mut args = vec![
-                "--turbulence",
-                "light",
-                "--sensor-noise",
-                "--autopilot",
-                autopilot,
-            ];
-            if let Some(flag) = extra {
-                args.extend([flag, "0"]);
-            }
-            closed_loop_loss(class, &tl, &args);
+        for autopilot in ["px4", "ardupilot"] {
+            let tl = light_air_loss(&dir, class, autopilot, "50");
             // The default configuration: the daemon's embedded models, of which the stream
             // (under the autopilot, with its commands at 50 Hz) gets the flight model, the
             // same decisions as the flight model named alone.
-            let o = run(&["score", tl.to_str().unwrap(), "--json"]);
-            assert!(o.status.success(), "{}", stderr(&o));
-            let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+            let v = score_by_default_as_named(&tl, model, 0, &format!("{class} {autopilot}"));
             let what = format!("{class} {autopilot}: {v}");
-            assert_eq!(v["model_in_use"], 0, "{what}");
-            let o = run(&["score", tl.to_str().unwrap(), "--model", model, "--json"]);
-            assert!(o.status.success(), "{}", stderr(&o));
-            let named: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-            assert_eq!(v["alerts"], named["alerts"], "{what}");
-            assert_eq!(v["air_data"]["source"], "derived", "{what}");
-            assert_eq!(v["diagnosis"], serde_json::json!([]), "{what}");
-            assert_eq!(v["no_commands_samples"], 0, "{what}");
             // Light air: the gated model's rough-air member scores nearly every window of the
             // nominal flight, and most of a damaged one's (a damage that saturates the
             // elevator can quiet its activity and hand a stretch back to the calm member).
@@ -877,17 +931,69 @@ fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
                 _ => assert!(alerts.iter().all(|a| a["class"] == class), "{what}"),
             }
             if (class, autopilot) == ("wing", "px4") {
-                // `serve` with the default configuration, on the telemetry clock.
-                let d = daemon(&dir, Clock::Telemetry, false);
-                replay_into(&tl, &d, "10");
-                let r = settle_and_stop(d);
-                assert_eq!((r.model_in_use, r.model_switches), (0, 0), "{r:?}");
-                assert_eq!(r.ring_drops, 0);
-                assert_eq!(r.alerts.len(), 1, "{r:?}");
-                assert_eq!(r.alerts[0].class.name(), "wing");
-                let at = alerts[0]["telemetry_t_s"].as_f64().unwrap();
-                assert!((r.alerts[0].telemetry_t_s - at).abs() < 1e-9);
+                serve_alerts_as_scored(&dir, &tl, 0, &alerts[0]);
             }
         }
     }
+}
+
+/// Issue 16's telemetry radio: a closed-loop flight in MIL light turbulence with sensor noise
+/// sent at 10 Hz (ATTITUDE, SERVO_OUTPUT_RAW and the rest: what a telemetry radio's link
+/// carries), the PX4 way and the ArduPilot way without AOA_SSA. Too slow for the 50 Hz flight
+/// model and the anytime model, it gets the embedded 10 Hz flight model (model 2) with the
+/// default configuration, whose decisions are those of the model named alone. Seed 5's wing
+/// loss is alerted within 2 s of the onset, its tail loss at 2.1 s (after the 2 s horizon the
+/// cards count detection within), both with their class; the elevator, stabilizer and rudder
+/// losses, which it detects in 34, 50 and 7 of 100 such flights (docs/validation.md), raise no
+/// wrong class; the nominal flight raises nothing; `serve` on the telemetry clock makes
+/// `score`'s decision.
+#[test]
+#[cfg(feature = "sim")]
+fn a_telemetry_radio_stream_at_10_hz_gets_the_10_hz_flight_model() {
+    let dir = Dir::new("radio");
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gtm-flight-10hz.bin");
+    for class in [
+        "wing",
+        "tail",
+        "elevator",
+        "stabilizer",
+        "rudder",
+        "nominal",
+    ] {
+        for autopilot in ["px4", "ardupilot"] {
+            let tl = light_air_loss(&dir, class, autopilot, "10");
+            let v = score_by_default_as_named(&tl, model, 2, &format!("{class} {autopilot}"));
+            let what = format!("{class} {autopilot}: {v}");
+            let alerts = v["alerts"].as_array().unwrap();
+            match class {
+                "wing" | "tail" => {
+                    assert_eq!(alerts.len(), 1, "{what}");
+                    assert_eq!(alerts[0]["class"], class, "{what}");
+                    let at = alerts[0]["telemetry_t_s"].as_f64().unwrap();
+                    let by = if class == "wing" { 22.0 } else { 22.1 + 1e-6 };
+                    assert!(at > 20.0 && at <= by, "{what}");
+                }
+                "nominal" => assert!(alerts.is_empty(), "{what}"),
+                _ => assert!(alerts.iter().all(|a| a["class"] == class), "{what}"),
+            }
+            if (class, autopilot) == ("tail", "px4") {
+                serve_alerts_as_scored(&dir, &tl, 2, &alerts[0]);
+            }
+        }
+    }
+    // At 5 Hz the commands are too far apart even for the 10 Hz model (it interpolates across
+    // at most 0.1 s): the stream fits none, and the diagnosis says what each needs.
+    let tl = dir.join("wing-5hz.tlog");
+    closed_loop_loss_at("wing", &tl, "5", &["--autopilot", "px4"]);
+    let o = run(&["score", tl.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!(v["alerts"].as_array().unwrap().is_empty(), "{v}");
+    assert_eq!(v["final_state"], "Degraded", "{v}");
+    let diag = v["diagnosis"].to_string();
+    assert!(
+        diag.contains("fits none of the 3 models")
+            && diag.contains("model 2 needs ATTITUDE and SERVO_OUTPUT_RAW at 10 Hz or more"),
+        "{diag}"
+    );
 }

@@ -108,7 +108,7 @@ pub struct Report {
     /// Where alpha and sideslip came from (`ingest.air_data`).
     pub air_data: crate::ingest::AirDataUse,
     /// The model scoring at the end, by its index in the order the daemon was given (`model.path`
-    /// or the embedded two, then `model.alternatives`; [`crate::model::load_set`]).
+    /// or the embedded three, then `model.alternatives`; [`crate::model::load_set`]).
     pub model_in_use: usize,
     /// Times the stream's rates made the daemon change models.
     pub model_switches: u64,

@@ -62,10 +62,14 @@ pub fn load_configured(path: &Option<PathBuf>) -> Result<(Model, String), ModelE
 /// Name of the embedded flight model.
 pub const FLIGHT_MODEL_NAME: &str = "embedded gtm-flight";
 
+/// Name of the embedded 10 Hz flight model.
+pub const RADIO_MODEL_NAME: &str = "embedded gtm-flight-10hz";
+
 /// The models the daemon chooses among, in order of preference, each with where it came from:
 /// the file at `path` when there is one (not empty), else the embedded defaults (the flight
-/// model, for a stream that carries the autopilot's commands at its rate, then the anytime
-/// model), then each of `alternatives`.
+/// model, for a stream that carries the autopilot's commands at 25 Hz or more, then the
+/// anytime model, for one at 50 Hz or more without them, then the 10 Hz flight model, for the
+/// commands at a telemetry radio's rate), then each of `alternatives`.
 ///
 /// # Errors
 /// [`ModelError`] naming the first file (or embedded model) that does not load.
@@ -75,15 +79,20 @@ pub fn load_set(
 ) -> Result<Vec<(Model, String)>, ModelError> {
     let mut set = match path.filter(|p| !p.as_os_str().is_empty()) {
         Some(p) => vec![load(Some(p))?],
-        None => vec![
-            flight_model()
-                .map(|m| (m, FLIGHT_MODEL_NAME.to_string()))
-                .map_err(|source| ModelError {
-                    origin: FLIGHT_MODEL_NAME.into(),
-                    source,
-                })?,
-            load(None)?,
-        ],
+        None => {
+            let named = |m: Result<Model, LoadError>, name: &str| {
+                m.map(|m| (m, name.to_string()))
+                    .map_err(|source| ModelError {
+                        origin: name.into(),
+                        source,
+                    })
+            };
+            vec![
+                named(flight_model(), FLIGHT_MODEL_NAME)?,
+                load(None)?,
+                named(radio_model(), RADIO_MODEL_NAME)?,
+            ]
+        }
     };
     for p in alternatives {
         let origin = format!("{} (model.alternatives)", p.display());
@@ -105,6 +114,20 @@ pub const FLIGHT_MODEL: &[u8] = include_bytes!("../../models/gtm-flight.bin");
 /// As [`shipped_model`].
 pub fn flight_model() -> Result<Model, LoadError> {
     Model::from_bytes(FLIGHT_MODEL)
+}
+
+/// The 10 Hz flight model (`models/gtm-flight-10hz.bin`: the flight model's recipe on a 10 Hz
+/// grid and tick, for the stream a telemetry radio carries), embedded in the build: the
+/// daemon's choice for a stream with the autopilot's commands too slow for the flight model
+/// ([`load_set`]).
+pub const RADIO_MODEL: &[u8] = include_bytes!("../../models/gtm-flight-10hz.bin");
+
+/// Load the embedded 10 Hz flight model.
+///
+/// # Errors
+/// As [`shipped_model`].
+pub fn radio_model() -> Result<Model, LoadError> {
+    Model::from_bytes(RADIO_MODEL)
 }
 
 /// The shipped 200 Hz model (`models/gtm-bank45.bin`), embedded in the build.

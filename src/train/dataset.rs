@@ -305,6 +305,10 @@ pub fn simulate_set_part(
                 Some(link) => companion::through(&run, link, fs.noise_seed, spec.rate_hz)?,
                 None => run.flight,
             };
+            // Grown sample by sample, its buffer may be half empty: a set of thousands of
+            // flights is held whole, so it keeps only what it holds.
+            let mut flight = flight;
+            flight.samples.shrink_to_fit();
             // What the scorer would be handed: every kinematic value, and the commands unless
             // the stream leaves them out, known. One unknown value in a window would poison
             // the scales fitted over every window (a NaN sum) and teach the forest from a
@@ -501,6 +505,93 @@ pub fn fit_scales(
     }
 }
 
+/// [`windows`] of flights that are not needed afterwards: each chunk of flights' telemetry is
+/// freed as soon as its windows are extracted, so that at scale (thousands of flights, whose
+/// telemetry is as large as the window matrix) the two are never held whole at once. The
+/// matrix is the one [`windows`] stacks, bit for bit. Returns it and the flights without their
+/// samples (class, onset, design and segment kept).
+pub fn windows_freeing(
+    flights: Vec<LabeledFlight>,
+    spec: &FeatureSpec,
+    plan: &WindowPlan,
+    labeling: Labeling,
+) -> (Windows, Vec<LabeledFlight>) {
+    /// Flights whose windows are extracted between frees (a few seconds of work each).
+    const CHUNK: usize = 256;
+    windows_freeing_by(flights, spec, plan, labeling, CHUNK)
+}
+
+fn windows_freeing_by(
+    mut flights: Vec<LabeledFlight>,
+    spec: &FeatureSpec,
+    plan: &WindowPlan,
+    labeling: Labeling,
+    chunk: usize,
+) -> (Windows, Vec<LabeledFlight>) {
+    let w = spec.window_samples;
+    let p = spec.n_features();
+    let rows = planned_rows(&flights, w, plan);
+    let y = rows
+        .iter()
+        .map(|&(k, e)| window_label(&flights[k], e, labeling).index() as u16)
+        .collect();
+    let mut x = vec![0.0f32; rows.len() * p];
+    let mut done = 0usize;
+    for start in (0..flights.len()).step_by(chunk.max(1)) {
+        let end = (start + chunk.max(1)).min(flights.len());
+        let n_rows = rows[done..].partition_point(|&(k, _)| k < end);
+        extract_rows(
+            &flights,
+            spec,
+            &rows[done..done + n_rows],
+            &mut x[done * p..(done + n_rows) * p],
+        );
+        done += n_rows;
+        for lf in &mut flights[start..end] {
+            lf.flight.samples = Vec::new();
+        }
+    }
+    let windows = Windows {
+        n: rows.len(),
+        p,
+        y,
+        flight: rows.iter().map(|&(k, _)| k as u32).collect(),
+        x,
+    };
+    (windows, flights)
+}
+
+/// The planned windows that fit their flight: (flight index, end time), in flight order.
+fn planned_rows(flights: &[LabeledFlight], w: usize, plan: &WindowPlan) -> Vec<(usize, f64)> {
+    let mut rows = Vec::new();
+    for (k, lf) in flights.iter().enumerate() {
+        for e in plan.ends(lf) {
+            let i = sample_index(&lf.flight, e);
+            if i + 1 >= w && i < lf.flight.samples.len() {
+                rows.push((k, e));
+            }
+        }
+    }
+    rows
+}
+
+/// Extract the windows `rows` of `flights` into `x` (one row of `spec.n_features()` each).
+fn extract_rows(
+    flights: &[LabeledFlight],
+    spec: &FeatureSpec,
+    rows: &[(usize, f64)],
+    x: &mut [f32],
+) {
+    let w = spec.window_samples;
+    x.par_chunks_mut(spec.n_features().max(1))
+        .zip(rows.par_iter())
+        .for_each(|(out, &(k, e))| {
+            let f = &flights[k].flight;
+            let i = sample_index(f, e);
+            features::extract(spec, &f.samples[i + 1 - w..=i], out);
+        });
+}
+
 /// Stack the planned windows of every flight.
 pub fn windows(
     flights: &[LabeledFlight],
@@ -510,23 +601,9 @@ pub fn windows(
 ) -> Windows {
     let w = spec.window_samples;
     let p = spec.n_features();
-    let mut rows: Vec<(usize, f64)> = Vec::new();
-    for (k, lf) in flights.iter().enumerate() {
-        for e in plan.ends(lf) {
-            let i = sample_index(&lf.flight, e);
-            if i + 1 >= w && i < lf.flight.samples.len() {
-                rows.push((k, e));
-            }
-        }
-    }
+    let rows = planned_rows(flights, w, plan);
     let mut x = vec![0.0f32; rows.len() * p];
-    x.par_chunks_mut(p.max(1))
-        .zip(rows.par_iter())
-        .for_each(|(out, &(k, e))| {
-            let f = &flights[k].flight;
-            let i = sample_index(f, e);
-            features::extract(spec, &f.samples[i + 1 - w..=i], out);
-        });
+    extract_rows(flights, spec, &rows, &mut x);
     Windows {
         n: rows.len(),
         p,
@@ -558,6 +635,11 @@ mod tests {
         assert_eq!(plan.ends(&set[0]), vec![5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0]);
         let spec = FeatureSpec::unscaled(FeatureKind::Invariant, 1001);
         let w = windows(&set, &spec, &plan, Labeling::Honest);
+        // The freeing variant stacks the same matrix, and frees every flight's telemetry.
+        let (freed, left) = windows_freeing_by(set.clone(), &spec, &plan, Labeling::Honest, 4);
+        assert_eq!((freed.n, freed.p), (w.n, w.p));
+        assert!(freed.x == w.x && freed.y == w.y && freed.flight == w.flight);
+        assert!(left.iter().all(|lf| lf.flight.samples.is_empty()));
         assert_eq!((w.n, w.p), (42, 13013));
         // The window ending at onset holds no post-onset sample: nominal.
         let wing = 1; // flight 1 is the wing flight

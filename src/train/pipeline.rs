@@ -571,7 +571,16 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     } = prepare(cfg)?;
     let [train_seed, val_seed, test_seed, forest_seed] = cfg.seeds();
     let pb = stage(cfg.progress, "building the window matrix");
-    let w = dataset::windows(&flights, &spec, &plan, cfg.labeling);
+    // Where the plan takes a flight's windows, for the card.
+    let window_offsets_s = {
+        let mut probe = flights[0].clone();
+        probe.onset_s = cfg.window_s;
+        probe.flight.t0_s = 0.0;
+        plan.ends(&probe).iter().map(|t| t - cfg.window_s).collect()
+    };
+    // The training flights' telemetry goes as their windows are stacked: at scale it is as
+    // large as the window matrix, and nothing below reads it.
+    let (w, _) = dataset::windows_freeing(flights, &spec, &plan, cfg.labeling);
     pb.finish_with_message(format!("window matrix {} x {}", w.n, w.p));
 
     let pb = stage(cfg.progress, "fitting the PCA");
@@ -653,12 +662,7 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
             onset_min_s,
             onset_max_s,
             duration_s: train_set.duration_s,
-            window_offsets_s: {
-                let mut probe = flights[0].clone();
-                probe.onset_s = cfg.window_s;
-                probe.flight.t0_s = 0.0;
-                plan.ends(&probe).iter().map(|t| t - cfg.window_s).collect()
-            },
+            window_offsets_s,
             pre_onset_step_s: plan.pre_step_s,
             cpve: pca
                 .cpve
