@@ -38,6 +38,13 @@ unsafe impl std::alloc::GlobalAlloc for CountingAlloc {
         // SAFETY: forwarded with the caller's layout.
         unsafe { std::alloc::System.alloc(layout) }
     }
+    unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: forwarded with the caller's layout. The system's own zeroed allocation
+        // leaves a large block's pages to be zeroed as they are touched (the default would
+        // write every byte at once, committing a training window matrix before it is filled).
+        unsafe { std::alloc::System.alloc_zeroed(layout) }
+    }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
         // SAFETY: forwarded with the caller's pointer and layout.
         unsafe { std::alloc::System.dealloc(ptr, layout) }

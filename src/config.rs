@@ -107,7 +107,8 @@ pub struct IngestConfig {
     /// Samples are refused (DEGRADED, the rate needed named) while ATTITUDE arrives more than
     /// this many of the model's grid periods apart (median interval): the 200 Hz models need
     /// ATTITUDE at 50 Hz or more. 1 to 1000; for a model that reads the commands at most 2,
-    /// and at most 0.1 s ([`crate::ingest::commands_max_interpolated_periods`]: 1 at 10 Hz).
+    /// and at most 0.1 s or one grid period
+    /// ([`crate::ingest::commands_max_interpolated_periods`]: 1 at 10 Hz).
     pub max_interpolated_periods: f64,
     /// Which autopilot output carries each command a model may read (SERVO_OUTPUT_RAW), and
     /// its pulse widths: ArduPlane's defaults unless set.

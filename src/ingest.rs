@@ -333,9 +333,12 @@ pub fn air_data_of(angles_deg: [f64; 3], v_air_ned_mps: [f64; 3]) -> Option<[f64
 }
 
 /// Whether a HEARTBEAT's vehicle type (MAV_TYPE) is an aircraft flown on wings, as the GTM
-/// is: a fixed-wing aircraft, a VTOL (in its wing-borne modes, [`flown_by_autopilot`]), or an
-/// unspecified vehicle (GENERIC, taken at its word). A multicopter's, a helicopter's, a
-/// submarine's or a rover's outputs are not a fixed-wing aircraft's surfaces.
+/// is: a fixed-wing aircraft, a VTOL (for ArduPlane, outside its Q modes,
+/// [`flown_by_autopilot`]; a PX4 VTOL's hover is not told apart), or an unspecified vehicle
+/// (GENERIC, taken at its word). A multicopter's, a helicopter's, a submarine's or a rover's
+/// telemetry is not a fixed-wing aircraft's, and its outputs are not surfaces: no model fits
+/// it. (An ArduPlane QuadPlane reports its `Q_MAV_TYPE`, which may be set to a multicopter's
+/// type for a ground station's display; the diagnosis says so.)
 pub fn winged(mavtype: mavlink::dialects::ardupilotmega::MavType) -> bool {
     use mavlink::dialects::ardupilotmega::MavType;
     matches!(
@@ -348,6 +351,7 @@ pub fn winged(mavtype: mavlink::dialects::ardupilotmega::MavType) -> bool {
             | MavType::MAV_TYPE_VTOL_FIXEDROTOR
             | MavType::MAV_TYPE_VTOL_TAILSITTER
             | MavType::MAV_TYPE_VTOL_TILTWING
+            | MavType::MAV_TYPE_VTOL_RESERVED5
     )
 }
 
@@ -712,6 +716,9 @@ pub struct Pipeline {
     /// Samples refused, for a model that reads the commands, because the autopilot's
     /// HEARTBEAT said the pilot flies ([`flown_by_autopilot`]).
     pub manual: u64,
+    /// Samples refused because the autopilot's HEARTBEAT said the vehicle is not an aircraft
+    /// on wings ([`winged`]), for any model.
+    pub wingless: u64,
     /// Attitude from other systems.
     others: OtherSystems,
 }
@@ -744,6 +751,7 @@ impl Pipeline {
             require_commands: false,
             no_commands: 0,
             manual: 0,
+            wingless: 0,
             others: OtherSystems::default(),
         }
     }
@@ -807,7 +815,8 @@ impl Pipeline {
         h.interval_s(0).map(|dt| dt <= slowest_s)
     }
 
-    /// Whether the stream fits this pipeline's model: ATTITUDE's rate fits its grid
+    /// Whether the stream fits this pipeline's model: its vehicle is not said to be other than
+    /// an aircraft on wings ([`winged`]), ATTITUDE's rate fits its grid
     /// ([`Pipeline::attitude_fits`]) and, for a model that reads the commands, SERVO_OUTPUT_RAW
     /// arrives at that rate too and the autopilot flies the aircraft on its wings (its
     /// HEARTBEAT, [`flown_by_autopilot`]; a stream without HEARTBEAT for [`HEARTBEAT_WAIT_S`] is
@@ -816,7 +825,7 @@ impl Pipeline {
     /// SERVO_OUTPUT_RAW is still within the stream's first `ingest.stale_s` or has fewer
     /// intervals measured, or while the HEARTBEAT is awaited.
     pub fn stream_fits(&self) -> Option<bool> {
-        if !self.attitude_fits()? {
+        if !self.attitude_fits()? || self.assembler.wingless.is_some() {
             return Some(false);
         }
         if !self.require_commands {
@@ -930,6 +939,7 @@ impl Pipeline {
         let too_slow = &mut self.too_slow;
         let no_commands = &mut self.no_commands;
         let manual = &mut self.manual;
+        let wingless = &mut self.wingless;
         let require_commands = self.require_commands;
         let used = split(
             d,
@@ -967,6 +977,10 @@ impl Pipeline {
                     {
                         *too_slow += 1;
                         emit(t, &asm.latest, Continuity::Unusable)
+                    }
+                    (Some((t, s)), _) if asm.wingless.is_some() => {
+                        *wingless += 1;
+                        emit(t, &s, Continuity::Unusable)
                     }
                     (Some((t, s)), _) if require_commands && !has_commands(&s) => {
                         // In a stream's first stale_s the commands may not have come yet.
@@ -1105,16 +1119,18 @@ impl Pipeline {
                 rate_hint(0, need_hz)
             ));
         }
-        if let Some(t) = self.assembler.wingless.filter(|_| self.require_commands) {
+        if let Some(t) = self.assembler.wingless {
             out.push(format!(
-                "the autopilot's HEARTBEAT says the vehicle is not an aircraft on wings (MAV_TYPE {t}{}): this model reads a fixed-wing aircraft's surface commands",
-                if self.manual > 0 {
-                    format!("; {} samples refused", self.manual)
-                } else {
-                    String::new()
-                }
+                "the autopilot's HEARTBEAT says the vehicle is not an aircraft on wings (MAV_TYPE {t}; {} samples refused): every model here is a fixed-wing transport's (an ArduPlane QuadPlane reports its Q_MAV_TYPE: 0 or a VTOL type says what it is)",
+                self.wingless
             ));
-        } else if self.manual > 0 {
+        } else if self.wingless > 0 {
+            out.push(format!(
+                "{} samples refused while the autopilot's HEARTBEAT said the vehicle was not an aircraft on wings",
+                self.wingless
+            ));
+        }
+        if self.manual > 0 {
             out.push(format!(
                 "{} samples refused because the autopilot's HEARTBEAT said the pilot flies (MANUAL or TRAINING{}): this model reads the commands, and learnt them under the autopilot's loops",
                 self.manual,
@@ -1484,7 +1500,8 @@ pub const COMMANDS_MAX_INTERPOLATED_S: f64 = 0.1;
 
 /// The most grid periods ATTITUDE may come apart for a model that reads the commands on a
 /// grid of `grid_hz`: [`COMMANDS_MAX_INTERPOLATED_PERIODS`], and no longer than
-/// [`COMMANDS_MAX_INTERPOLATED_S`] (2 periods at 50 Hz, 1 at 10 Hz).
+/// [`COMMANDS_MAX_INTERPOLATED_S`] (2 periods at 50 Hz, 1 at 10 Hz), but never under one grid
+/// period (a grid slower than 10 Hz takes one of its own periods).
 pub fn commands_max_interpolated_periods(grid_hz: f64) -> f64 {
     COMMANDS_MAX_INTERPOLATED_PERIODS.min((COMMANDS_MAX_INTERPOLATED_S * grid_hz).max(1.0))
 }
@@ -3170,6 +3187,25 @@ mod tests {
             assert_eq!(p.assembler.wingless, wingless, "{mavtype:?} {component}");
         }
         assert!(winged(MavType::MAV_TYPE_VTOL_TAILSITTER) && !winged(MavType::MAV_TYPE_HELICOPTER));
+        // No model fits a wingless vehicle, one that reads no commands neither: its samples
+        // are refused and counted, and the diagnosis names the type.
+        let mut p = Pipeline::new(1, 50.0, 0.5, 0.25).max_interpolated_periods(4.0);
+        p.datagram(&beat(MavType::MAV_TYPE_SUBMARINE, 1), |_| {}, |_, _, _| {});
+        let mut enc = crate::replay::AutopilotEncoder::new(1);
+        let mut kinds = Vec::new();
+        for k in 0..100 {
+            let mut b = Vec::new();
+            enc.encode(10.0 + 0.02 * k as f64, &level_sample(), &mut b);
+            p.datagram(&b, |_| {}, |_, _, c| kinds.push(c));
+        }
+        assert!(
+            kinds.iter().all(|c| *c == Continuity::Unusable),
+            "{kinds:?}"
+        );
+        assert!(p.wingless > 90 && p.manual == 0, "{}", p.wingless);
+        assert_eq!(p.stream_fits(), Some(false));
+        let d = p.diagnosis().join(" | ");
+        assert!(d.contains("not an aircraft on wings (MAV_TYPE 12;"), "{d}");
         // A commands model interpolates across 2 grid periods, and 0.1 s at most.
         assert_eq!(commands_max_interpolated_periods(50.0), 2.0);
         assert_eq!(commands_max_interpolated_periods(200.0), 2.0);

@@ -559,6 +559,10 @@ fn train_refuses_bad_forest_and_rule_search_options_by_name() {
     let out_s = out.to_str().unwrap();
     for (args, named) in [
         (vec!["--min-node-size", "0"], "--min-node-size"),
+        (
+            vec!["--validation-flights-per-class", "0"],
+            "--validation-flights-per-class must be at least 1",
+        ),
         (vec!["--rule-grid-from", "0.95"], "--rule-grid-from"),
         (vec!["--rule-grid-from", "0"], "--rule-grid-from"),
         (

@@ -30,7 +30,8 @@ fn daemon(dir: &Dir, clock: Clock, record: bool) -> Daemon {
     Daemon::start_choosing(&cfg, default_models()).unwrap()
 }
 
-/// The daemon's embedded defaults, in its order (the flight model, then the anytime model).
+/// The daemon's embedded defaults, in its order (the flight model, the anytime model, the 10 Hz
+/// flight model).
 fn default_models() -> Vec<Arc<Model>> {
     damage_monitor::model::load_set(None, &[])
         .unwrap()
@@ -428,8 +429,8 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
     // Every ATTITUDE that made a sample was refused as too slow (36 arrived, 3 stale or
     // starting, the first passes with no interval measured yet).
     assert_eq!(v["too_slow_samples"], 32, "{v}");
-    // It fits neither embedded model: the first (the flight model, which needs the lower
-    // rate) is chosen and says what it needs, and each model's need is named.
+    // It fits no embedded model: the first (the flight model) is chosen and says what it
+    // needs, and each model's need is named.
     assert_eq!(v["model_in_use"], 0, "{v}");
     let diag = v["diagnosis"].to_string();
     assert!(!diag.contains("AOA_SSA"), "{diag}");
@@ -449,7 +450,7 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
     );
     // And it is no aircraft: its HEARTBEAT says a submarine (ArduSub, tests/data/README.md).
     assert!(
-        diag.contains("the vehicle is not an aircraft on wings (MAV_TYPE 12)"),
+        diag.contains("the vehicle is not an aircraft on wings (MAV_TYPE 12;"),
         "{diag}"
     );
     assert!(
@@ -942,8 +943,8 @@ fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
 /// carries), the PX4 way and the ArduPilot way without AOA_SSA. Too slow for the 50 Hz flight
 /// model and the anytime model, it gets the embedded 10 Hz flight model (model 2) with the
 /// default configuration, whose decisions are those of the model named alone. Seed 5's wing
-/// loss is alerted within 2 s of the onset, its tail loss at 2.1 s (after the 2 s horizon the
-/// cards count detection within), both with their class; the elevator, stabilizer and rudder
+/// loss is alerted within 2 s of the onset, its tail loss by 2.1 s (at 2.1 s, after the 2 s
+/// horizon the cards count detection within), both with their class; the elevator, stabilizer and rudder
 /// losses, which it detects in 34, 50 and 7 of 100 such flights (docs/validation.md), raise no
 /// wrong class; the nominal flight raises nothing; `serve` on the telemetry clock makes
 /// `score`'s decision.

@@ -534,6 +534,10 @@ pub struct TrainArgs {
     /// Test flights per class scored after training (default: --flights-per-class).
     #[arg(long)]
     pub test_flights_per_class: Option<usize>,
+    /// Validation flights per class, scored tick by tick for the rule's search (default: half
+    /// of --flights-per-class, rounded up): at scale the longest stage.
+    #[arg(long)]
+    pub validation_flights_per_class: Option<usize>,
     /// Fit an out-of-envelope test (PCA residual and Hotelling's T^2 limits) that reports
     /// OUT_OF_ENVELOPE after this many windows in a row beyond a limit; 0: none (default: 10
     /// for --scenario closed-loop, 0 for the paper's protocol).

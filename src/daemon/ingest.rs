@@ -17,6 +17,7 @@ pub(super) struct IngestStats {
     pub(super) too_slow: u64,
     pub(super) no_commands: u64,
     pub(super) manual: u64,
+    pub(super) wingless: u64,
     pub(super) diagnosis: Vec<String>,
     pub(super) air_data: AirDataUse,
     pub(super) read_errors: u64,
@@ -94,7 +95,7 @@ pub(super) fn ingest_loop(
             let c = &p.counters;
             restarts = (c.gaps, c.time_jumps);
             rejects = RejectLog::from(c);
-            unusable.0 = p.assembler.stale + p.too_slow + p.no_commands + p.manual;
+            unusable.0 = p.assembler.stale + p.too_slow + p.no_commands + p.manual + p.wingless;
         }
         let pipeline = choice.pipeline();
         let c = &pipeline.counters;
@@ -118,8 +119,11 @@ pub(super) fn ingest_loop(
         }
         // Samples refused: a message group stale or missing, ATTITUDE too slow for the grid, or
         // the commands a model reads not known.
-        let stale =
-            pipeline.assembler.stale + pipeline.too_slow + pipeline.no_commands + pipeline.manual;
+        let stale = pipeline.assembler.stale
+            + pipeline.too_slow
+            + pipeline.no_commands
+            + pipeline.manual
+            + pipeline.wingless;
         if stale != unusable.0
             && unusable
                 .1
@@ -145,6 +149,7 @@ pub(super) fn ingest_loop(
         too_slow: pipeline.too_slow,
         no_commands: pipeline.no_commands,
         manual: pipeline.manual,
+        wingless: pipeline.wingless,
         diagnosis: choice.diagnosis(),
         air_data: pipeline.assembler.air_data_use(),
         read_errors: rx.read_errors,

@@ -105,6 +105,9 @@ pub struct Report {
     /// Samples refused, for a model that reads the commands, because the autopilot's
     /// HEARTBEAT said the pilot flies (MANUAL).
     pub manual_samples: u64,
+    /// Samples refused because the autopilot's HEARTBEAT said the vehicle is not an aircraft on
+    /// wings ([`crate::ingest::winged`]).
+    pub wingless_samples: u64,
     /// Where alpha and sideslip came from (`ingest.air_data`).
     pub air_data: crate::ingest::AirDataUse,
     /// The model scoring at the end, by its index in the order the daemon was given (`model.path`
@@ -381,6 +384,7 @@ impl Daemon {
             too_slow_samples: i.too_slow,
             no_commands_samples: i.no_commands,
             manual_samples: i.manual,
+            wingless_samples: i.wingless,
             air_data: i.air_data,
             diagnosis: i.diagnosis,
             model_in_use: i.model_in_use,

@@ -745,6 +745,9 @@ pub struct OfflineReport {
     /// Samples refused, for a model that reads the commands, because the autopilot's
     /// HEARTBEAT said the pilot flies (MANUAL).
     pub manual_samples: u64,
+    /// Samples refused because the autopilot's HEARTBEAT said the vehicle is not an aircraft on
+    /// wings ([`crate::ingest::winged`]).
+    pub wingless_samples: u64,
     /// Ticks run.
     pub ticks: u64,
     /// Ticks skipped inside long silences.
@@ -946,6 +949,7 @@ pub fn score_frames_choosing<'a>(
     report.too_slow_samples = pipeline.too_slow;
     report.no_commands_samples = pipeline.no_commands;
     report.manual_samples = pipeline.manual;
+    report.wingless_samples = pipeline.wingless;
     report.diagnosis = choice.diagnosis();
     report.health = pipeline.assembler.health;
     report.air_data = pipeline.assembler.air_data_use();
