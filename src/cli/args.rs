@@ -535,7 +535,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub test_flights_per_class: Option<usize>,
     /// Validation flights per class, scored tick by tick for the rule's search (default: half
-    /// of --flights-per-class, rounded up): at scale the longest stage.
+    /// of --flights-per-class, rounded up, at most 250): at scale the longest stage.
     #[arg(long)]
     pub validation_flights_per_class: Option<usize>,
     /// Fit an out-of-envelope test (PCA residual and Hotelling's T^2 limits) that reports

@@ -18,9 +18,11 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     }
     let mut cfg = pipeline::TrainConfig::paper(a.seed);
     cfg.flights_per_class = a.flights_per_class;
-    cfg.validation_flights_per_class = a
-        .validation_flights_per_class
-        .unwrap_or(a.flights_per_class.div_ceil(2));
+    cfg.validation_flights_per_class =
+        a.validation_flights_per_class
+            .unwrap_or(pipeline::default_validation_flights_per_class(
+                a.flights_per_class,
+            ));
     cfg.test_flights_per_class = a.test_flights_per_class.unwrap_or(a.flights_per_class);
     if cfg.test_flights_per_class == 0 {
         bail!(UsageError(

@@ -550,6 +550,7 @@ fn windows_freeing_by(
         for lf in &mut flights[start..end] {
             lf.flight.samples = Vec::new();
         }
+        release_freed_pages();
     }
     let windows = Windows {
         n: rows.len(),
@@ -559,6 +560,20 @@ fn windows_freeing_by(
         x,
     };
     (windows, flights)
+}
+
+/// Hand the pages of freed blocks back to the system. glibc's allocator keeps a freed block that
+/// sits below live ones (and, once a large block has been freed, serves blocks up to that size
+/// from its arenas rather than by `mmap`), so the flights' buffers freed above would otherwise
+/// stay resident beside the window matrix through the PCA. A no-op elsewhere.
+fn release_freed_pages() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    #[allow(unsafe_code)]
+    // SAFETY: malloc_trim only returns free pages to the kernel; it takes no pointer and
+    // leaves every live allocation in place.
+    unsafe {
+        libc::malloc_trim(0);
+    }
 }
 
 /// The planned windows that fit their flight: (flight index, end time), in flight order.

@@ -323,6 +323,21 @@ pub enum PcaRoute {
     Randomized,
 }
 
+/// The most validation flights per class [`default_validation_flights_per_class`] asks for.
+/// The rule's search needs the validation set's ticks whole, and scoring them is training's
+/// longest stage at scale: with 1000 training flights per class, 250 validation flights per
+/// class (1500 flights, 25 hours) gave the same learned rule and the same test card as 500, in
+/// two and a half minutes less.
+pub const VALIDATION_MAX_FLIGHTS_PER_CLASS: usize = 250;
+
+/// The validation set's size when none is named: half the training flights per class, rounded
+/// up, and at most [`VALIDATION_MAX_FLIGHTS_PER_CLASS`].
+pub fn default_validation_flights_per_class(flights_per_class: usize) -> usize {
+    flights_per_class
+        .div_ceil(2)
+        .min(VALIDATION_MAX_FLIGHTS_PER_CLASS)
+}
+
 /// The most windows [`PcaRoute::Auto`] fits by the exact route (its Gram matrix is 1.2 GB).
 pub const EXACT_PCA_MAX_WINDOWS: usize = 12_000;
 
@@ -774,6 +789,15 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
 mod tests {
     use super::*;
     use crate::companion::{Autopilot, Link};
+
+    #[test]
+    fn the_default_validation_set_is_half_the_training_flights_and_at_most_250() {
+        assert_eq!(default_validation_flights_per_class(1), 1);
+        assert_eq!(default_validation_flights_per_class(100), 50);
+        assert_eq!(default_validation_flights_per_class(201), 101);
+        assert_eq!(default_validation_flights_per_class(500), 250);
+        assert_eq!(default_validation_flights_per_class(1000), 250);
+    }
 
     #[test]
     fn the_realism_name_says_how_the_telemetry_arrived() {
