@@ -22,7 +22,7 @@
 use std::fmt;
 
 use crate::ingest::Continuity;
-use crate::model::envelope::EnvelopeStats;
+use crate::model::envelope::{EnvelopeStats, WeightAverage};
 use crate::model::rule::{MAX_CLASSES, RuleState};
 use crate::model::{Model, Scratch};
 use crate::telemetry::DamageCase;
@@ -108,7 +108,10 @@ pub struct ScoredWindow {
     pub proba: [f32; MAX_CLASSES],
     /// The envelope statistics, with a model that has an envelope.
     pub envelope: Option<EnvelopeStats>,
-    /// Whether they are beyond the envelope's limits.
+    /// With a model that has a weight check, the running average of the weight the flight
+    /// implies, lb, once a whole time constant of windows is in it.
+    pub implied_weight_lb: Option<f64>,
+    /// Whether the statistics, or the implied weight, are beyond the envelope's limits.
     pub outside: bool,
     /// Whether, after this window, the scorer holds the flight out of its envelope (the
     /// envelope's windows in a row outside, not yet as many back inside).
@@ -219,6 +222,10 @@ pub struct ScorerCore {
     envelope_streak: u32,
     /// The flight is held out of the envelope.
     envelope_flag: bool,
+    /// The running average of the implied weight since the last break.
+    weight: WeightAverage,
+    /// Windows whose implied weight was outside the model's weight check.
+    pub weight_outside_windows: u64,
     /// Completed windows dropped unscored: the scorer fell more than [`MAX_PENDING_WINDOWS`]
     /// behind, or the telemetry went stale while they waited.
     pub lagged_windows: u64,
@@ -262,6 +269,8 @@ impl ScorerCore {
             out_of_envelope_entries: 0,
             envelope_streak: 0,
             envelope_flag: false,
+            weight: WeightAverage::default(),
+            weight_outside_windows: 0,
             lagged_windows: 0,
             rough_windows: 0,
             member_switches: 0,
@@ -338,6 +347,7 @@ impl ScorerCore {
                 self.scored_since_break = false;
                 self.reset_streaks();
                 self.envelope_flag = false;
+                self.weight = WeightAverage::default();
                 if continuity == Continuity::TimeJump {
                     self.latched = None;
                 }
@@ -442,14 +452,34 @@ impl ScorerCore {
             (Some(e), Some(st)) => e.exceeded(st),
             _ => false,
         };
+        // The weight the flight implies, averaged whichever member scores.
+        let mut implied_weight_lb = None;
+        let mut heavy = false;
+        if let Some(c) = &self.model.weight_check {
+            if let Some(w) = c.window_weight_lb(&self.window) {
+                self.weight
+                    .update(w, self.model.tick_period_s, c.time_constant_s);
+            }
+            implied_weight_lb = self.weight.ready(c.time_constant_s);
+            heavy = implied_weight_lb.is_some_and(|w| c.exceeded(w));
+            if heavy {
+                self.weight_outside_windows += 1;
+            }
+        }
+        let outside = outside || heavy;
         if outside {
             self.outside_windows += 1;
         }
-        if let Some(e) = &m.envelope {
+        let ticks = m.envelope.as_ref().map(|e| e.ticks).or(self
+            .model
+            .weight_check
+            .as_ref()
+            .map(|_| 1));
+        if let Some(ticks) = ticks {
             // Count the windows that would change the flag; flip it after `ticks` in a row.
             if outside != self.envelope_flag {
                 self.envelope_streak = self.envelope_streak.saturating_add(1);
-                if self.envelope_streak >= e.ticks {
+                if self.envelope_streak >= ticks {
                     self.envelope_flag = outside;
                     self.envelope_streak = 0;
                 }
@@ -476,6 +506,7 @@ impl ScorerCore {
                 end_t_s,
                 proba: p,
                 envelope,
+                implied_weight_lb,
                 outside,
                 flagged: self.envelope_flag,
                 member: k,
@@ -875,6 +906,60 @@ mod tests {
         assert_eq!(out[fired - 1].state, MonitorState::OutOfEnvelope);
         assert!(out[fired..].iter().all(|o| o.state == MonitorState::Alert));
         assert_eq!(core.out_of_envelope_entries, 1);
+    }
+
+    #[test]
+    fn an_implied_weight_outside_the_check_flags_the_flight_once_its_average_is_ready() {
+        use crate::model::envelope::{WeightAverage, WeightCheck};
+        let mut m = shipped_model().unwrap();
+        let t = m.projection.n_components();
+        m.envelope = Some(crate::model::envelope::Envelope {
+            mean: vec![0.0; t],
+            inv_sd: vec![0.0; t],
+            spe_limit: f32::MAX,
+            t2_limit: f32::MAX,
+            ticks: 3,
+        });
+        let check = WeightCheck {
+            coef: [2.8, 0.05, 0.0, 0.0],
+            time_constant_s: 1.0,
+            min_lb: 1.0,
+            max_lb: 1e6,
+        };
+        m.weight_check = Some(check.clone());
+        let f = paper_flight(11, DamageCase::Nominal);
+        let (core, out) = ticks_of(Arc::new(m.clone()), &f);
+        let scored: Vec<ScoredWindow> = out.iter().flat_map(|o| o.scored).flatten().collect();
+        assert!(scored.len() > 40);
+        // The average the scorer reports is the windows' own, ready after one time constant.
+        let mut a = WeightAverage::default();
+        let mut ready = 0;
+        for (k, w) in scored.iter().enumerate() {
+            let end = ((w.end_t_s - f.t0_s) * f.rate_hz).round() as usize;
+            let win = &f.samples[end + 1 - m.window_samples()..=end];
+            a.update(check.window_weight_lb(win).unwrap(), m.tick_period_s, 1.0);
+            assert_eq!(w.implied_weight_lb, a.ready(1.0), "window {k}");
+            ready += usize::from(w.implied_weight_lb.is_some());
+            assert!(!w.outside && !w.flagged);
+        }
+        // 1 s of 0.05 s windows: the 20th (or, rounded, the 21st) is the first ready.
+        let first = scored.len() - ready;
+        assert!((19..=20).contains(&first), "{first}");
+        assert_eq!(core.weight_outside_windows, 0);
+        let lb = scored.last().unwrap().implied_weight_lb.unwrap();
+        assert!(lb > 20.0 && lb < 100.0, "{lb}");
+        // A range the flight is above: outside from the first ready window, flagged three
+        // windows later, counted as the weight's.
+        m.weight_check.as_mut().unwrap().max_lb = 10.0;
+        let (core, out) = ticks_of(Arc::new(m), &f);
+        let scored: Vec<ScoredWindow> = out.iter().flat_map(|o| o.scored).flatten().collect();
+        assert!(scored[..first].iter().all(|w| !w.outside));
+        assert!(scored[first..].iter().all(|w| w.outside));
+        assert!(!scored[first + 1].flagged && scored[first + 2].flagged);
+        assert_eq!(core.weight_outside_windows, ready as u64);
+        assert_eq!(core.outside_windows, core.weight_outside_windows);
+        assert_eq!(core.out_of_envelope_entries, 1);
+        assert_eq!(out.last().unwrap().state, MonitorState::OutOfEnvelope);
     }
 
     /// The shipped model gated with a copy of itself whose rule never fires, on the elevator

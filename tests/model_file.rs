@@ -223,6 +223,85 @@ fn reproduce_gated_card(name: &str, hz: u32) {
         ev["accuracy"].as_f64().unwrap()
     );
     assert!(model.gated.is_some());
+    // Its envelope holds the flight to the weights it was trained on (39-65 lb).
+    let w = model.weight_check.as_ref().expect("a weight check");
+    assert!(
+        w.min_lb > 25.0 && w.min_lb < 39.0 && w.max_lb > 65.0 && w.max_lb < 72.0,
+        "{w:?}"
+    );
+    assert_eq!(card["weight_check"]["max_lb"].as_f64(), Some(w.max_lb));
+}
+
+/// Item 4 of issue 15: an aircraft 20 % heavier than the design's heaviest is outside what the
+/// flight models know. Its nominal flight in MIL light air, sent as ArduPilot sends it without
+/// AOA_SSA, is held OUT_OF_ENVELOPE by the weight check (the windows' SPE and T^2 do not see
+/// it) from one time constant after its first window, and raises no damage alert; the same
+/// design point at its own weight is never flagged.
+#[test]
+#[cfg(feature = "train")]
+fn an_aircraft_heavier_than_the_flight_models_know_is_out_of_their_envelope() {
+    use damage_monitor::companion::Link;
+    use damage_monitor::sim::turbulence::Intensity;
+    use damage_monitor::telemetry::DamageCase;
+    use std::sync::Arc;
+    for (name, hz) in [("gtm-flight", 50.0), ("gtm-flight-10hz", 10.0)] {
+        let model = Arc::new(Model::load(&shipped(&format!("{name}.bin"))).unwrap());
+        let check = model.weight_check.clone().unwrap();
+        for weight_lb in [None, Some(78.0)] {
+            let mut link = Link::with_rates(hz, None, None, Some(0.0));
+            link.servo_outputs = true;
+            let spec = dataset::SetSpec {
+                seed: 3_000_001,
+                flights_per_class: 1,
+                onset: dataset::Onset::Range(15.0, 55.0),
+                duration_s: 60.0,
+                rate_hz: model.sample_rate_hz,
+                turbulence: Intensity::LIGHT,
+                sensor_noise: true,
+                noise_scale: 1.0,
+                closed_loop: true,
+                companion: Some(link),
+                mix: None,
+                weight_lb,
+            };
+            let flights = dataset::simulate_set(&spec).unwrap();
+            let nominal = flights
+                .iter()
+                .find(|f| f.class == DamageCase::Nominal)
+                .unwrap();
+            let tr = evaluate::trace(&model, nominal, false);
+            assert_eq!(tr.alert, None, "{name} {weight_lb:?}");
+            let n = tr.t_s.len();
+            assert_eq!(tr.implied_weight_lb.len(), n);
+            // Ready one time constant after the first window.
+            let first = tr
+                .implied_weight_lb
+                .iter()
+                .position(|v| v.is_finite())
+                .unwrap();
+            let ready_s = tr.t_s[first] - tr.t_s[0];
+            assert!((ready_s - check.time_constant_s).abs() < 0.2, "{ready_s}");
+            let last = tr.implied_weight_lb[n - 1];
+            match weight_lb {
+                None => {
+                    assert!(!check.exceeded(last), "{name}: {last} lb");
+                    assert!(
+                        tr.flagged.iter().all(|f| !f),
+                        "{name}: flagged at its own weight"
+                    );
+                }
+                Some(w) => {
+                    assert!(
+                        last > check.max_lb && (last / w - 1.0).abs() < 0.15,
+                        "{name}: {last}"
+                    );
+                    // Every tick from 2 s after the average is ready.
+                    let settled = first + (2.0 / model.tick_period_s) as usize;
+                    assert!(tr.flagged[settled..].iter().all(|f| *f), "{name}");
+                }
+            }
+        }
+    }
 }
 
 #[test]

@@ -594,6 +594,11 @@ pub struct GateArgs {
     /// And hands back below this one (default: the same as --rise).
     #[arg(long)]
     pub fall: Option<f32>,
+    /// Fit an implied-weight test into the envelope: lift's coefficient on the nominal flights
+    /// of the test set's air and design drawn with this seed, its range on those of the next
+    /// seed (default: none).
+    #[arg(long)]
+    pub weight_check_seed: Option<u64>,
     #[command(flatten)]
     pub test: TestSetArgs,
     /// The gated model file (its card, .json, beside it).

@@ -75,6 +75,14 @@ fn validate_model(model: &Model) -> Result<()> {
         ),
         None => outln!("envelope: none (the model has no out-of-envelope test)"),
     }
+    if let Some(w) = &model.weight_check {
+        outln!(
+            "weight check: OUT_OF_ENVELOPE also when the weight the flight implies, averaged over {} s, leaves {:.1}-{:.1} lb",
+            w.time_constant_s,
+            w.min_lb,
+            w.max_lb
+        );
+    }
     if let Some(g) = &model.gated {
         outln!(
             "gated: the rough-air member ({} components, {} trees, rule {}) scores windows whose {} changes by more than {} per sample (RMS), until below {}",

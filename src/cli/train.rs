@@ -259,6 +259,15 @@ fn test_set(
     model: &damage_monitor::model::Model,
     t: &TestSetArgs,
 ) -> Result<Vec<damage_monitor::train::dataset::LabeledFlight>> {
+    test_set_seeded(model, t, t.seed)
+}
+
+/// [`test_set`] with the design's seed `seed` in place of the set's own.
+fn test_set_seeded(
+    model: &damage_monitor::model::Model,
+    t: &TestSetArgs,
+    seed: u64,
+) -> Result<Vec<damage_monitor::train::dataset::LabeledFlight>> {
     use damage_monitor::train::dataset;
     let onset = match (&t.onset_range_s, t.onset_s) {
         (Some(r), _) => {
@@ -299,7 +308,7 @@ fn test_set(
         l.servo_outputs = model.features.channels.commands();
     }
     let spec = dataset::SetSpec {
-        seed: t.seed,
+        seed,
         flights_per_class: t.flights_per_class,
         onset,
         duration_s: t.duration_s,
@@ -411,6 +420,35 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
             a.rough.display()
         )));
     }
+    if let Some(seed) = a.weight_check_seed {
+        // Fitted on one set's nominal flights and ranged on another's, both the test set's
+        // air and design on seeds of their own.
+        if seed == a.test.seed || seed.wrapping_add(1) == a.test.seed {
+            bail!(UsageError(format!(
+                "--weight-check-seed {seed}: the check's sets (seeds {seed} and {}) must not be the test set ({})",
+                seed.wrapping_add(1),
+                a.test.seed
+            )));
+        }
+        let fit_set = test_set_seeded(&model, &a.test, seed)?;
+        let range_set = test_set_seeded(&model, &a.test, seed.wrapping_add(1))?;
+        let f = damage_monitor::train::weight::fit(&model, &fit_set, &range_set)?;
+        outln!(
+            "weight check: S C_L = {:.4} + {:.5} alpha + {:.5} elevator + {:.5} throttle (ft^2; deg, %), {} windows, RMS error {:.1} %; nominal averages {:.1}-{:.1} lb over {} flights; range {:.1}-{:.1} lb",
+            f.check.coef[0],
+            f.check.coef[1],
+            f.check.coef[2],
+            f.check.coef[3],
+            f.fit_windows,
+            100.0 * f.fit_rms_relative,
+            f.nominal_range_lb.0,
+            f.nominal_range_lb.1,
+            f.range_flights,
+            f.check.min_lb,
+            f.check.max_lb
+        );
+        model.weight_check = Some(f.check);
+    }
     let flights = test_set(&model, &a.test)?;
     let traces = evaluate::traces(&model, &flights, true);
     let nc = model.n_classes();
@@ -431,7 +469,12 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
             });
         while let Some(x) = args.next() {
             match x.as_str() {
-                "--calm" | "--rough" | "--gate-channel" | "--rise" | "--fall" => {
+                "--calm"
+                | "--rough"
+                | "--gate-channel"
+                | "--rise"
+                | "--fall"
+                | "--weight-check-seed" => {
                     args.next();
                 }
                 "--out" => {

@@ -136,6 +136,9 @@ pub struct Report {
     pub outside_windows: u64,
     /// Times the monitor went OUT_OF_ENVELOPE.
     pub out_of_envelope_entries: u64,
+    /// Of the windows outside, those whose implied weight was outside the model's weight check
+    /// (models with one).
+    pub weight_outside_windows: u64,
     /// Windows a gated model scored with its rough-air member.
     pub rough_windows: u64,
     /// Times a gated model changed member (each restarts the rule's streaks).
@@ -398,6 +401,7 @@ impl Daemon {
             lagged_windows: s.lagged_windows,
             outside_windows: s.outside_windows,
             out_of_envelope_entries: s.out_of_envelope_entries,
+            weight_outside_windows: s.weight_outside_windows,
             rough_windows: s.rough_windows,
             member_switches: s.member_switches,
             catch_up_ticks: s.catch_up_ticks,

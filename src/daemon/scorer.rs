@@ -23,6 +23,7 @@ pub(super) struct ScorerStats {
     pub(super) out_of_envelope_entries: u64,
     pub(super) rough_windows: u64,
     pub(super) member_switches: u64,
+    pub(super) weight_outside_windows: u64,
     pub(super) catch_up_ticks: u64,
     pub(super) overruns: u64,
     pub(super) skipped: u64,
@@ -102,7 +103,7 @@ impl<'a> Book<'a> {
     fn tick(
         &mut self,
         core: &ScorerCore,
-        others: [u64; 6],
+        others: [u64; 7],
         out: &TickOutcome,
         compute: Duration,
         late: Duration,
@@ -116,6 +117,7 @@ impl<'a> Book<'a> {
             core.out_of_envelope_entries,
             core.rough_windows,
             core.member_switches,
+            core.weight_outside_windows,
         ];
         let total = |k: usize| others[k] + now[k];
         st.windows_scored = total(0);
@@ -124,6 +126,7 @@ impl<'a> Book<'a> {
         st.out_of_envelope_entries = total(3);
         st.rough_windows = total(4);
         st.member_switches = total(5);
+        st.weight_outside_windows = total(6);
         st.catch_up_ticks += u64::from(out.scored[1].is_some());
         let cu = compute.as_secs_f64() * 1e6;
         let lu = late.as_secs_f64() * 1e6;
@@ -191,6 +194,7 @@ impl<'a> Book<'a> {
                 windows_scored = core.windows_scored,
                 lagged_windows = core.lagged_windows,
                 outside_windows = core.outside_windows,
+                weight_outside_windows = core.weight_outside_windows,
                 rough_windows = core.rough_windows,
                 member_switches = core.member_switches,
                 breaks = core.breaks,
@@ -285,8 +289,8 @@ impl Cores {
     /// Windows scored, lagged and outside the envelope, out-of-envelope entries, windows of a
     /// gated model's rough-air member and its changes of member, over every model's core but
     /// the current one.
-    fn others(&self) -> [u64; 6] {
-        let mut t = [0; 6];
+    fn others(&self) -> [u64; 7] {
+        let mut t = [0; 7];
         for (_, c) in self
             .cores
             .iter()
@@ -299,6 +303,7 @@ impl Cores {
             t[3] += c.out_of_envelope_entries;
             t[4] += c.rough_windows;
             t[5] += c.member_switches;
+            t[6] += c.weight_outside_windows;
         }
         t
     }
@@ -533,6 +538,6 @@ mod tests {
         assert_eq!(switch_restart(None, 2.0), Continuity::Gap);
         // The others' counters: every core but the current one.
         cores.cores[1].windows_scored = 7;
-        assert_eq!(cores.others(), [7, 0, 0, 0, 0, 0]);
+        assert_eq!(cores.others(), [7, 0, 0, 0, 0, 0, 0]);
     }
 }

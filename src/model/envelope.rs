@@ -16,8 +16,190 @@
 //! scorer reports OUT_OF_ENVELOPE after [`Envelope::ticks`] such windows in a row, and
 //! MONITORING again after as many inside. Both are computed from the buffers the tick already
 //! holds, in `f64`, and allocate nothing.
+//!
+//! A model may also carry a [`WeightCheck`]: the gross weight the flight implies, from the
+//! balance of lift and load in quasi-steady flight, averaged over seconds and held to the
+//! range the model was trained on. The windows' features are changes and compressed
+//! deviations, in which a heavier trim shows little, so an aircraft heavier than any the model
+//! has seen passes SPE and T^2 while the forest reads its slower answers to the commands as
+//! damage; its weight is what tells it.
 
 use serde::{Deserialize, Serialize};
+
+use crate::telemetry::{Channel, Sample};
+
+/// Sea-level air density, slug/ft^3 (the dynamic pressure of an equivalent airspeed; the
+/// simulator's `sim::atmosphere::RHO_SL`, which this layer does not import).
+const RHO0_SLUG_FT3: f64 = 0.002_376_9;
+/// Feet per second in a knot.
+const FT_S_PER_KT: f64 = 1.687_81;
+
+/// The implied-weight test: in quasi-steady flight lift balances the load, `W n = q S C_L`, so
+/// a window's mean dynamic pressure `q`, load factor `n = cos(gamma) / cos(roll)` and the
+/// trim that sets `C_L` give its weight:
+///
+/// ```text
+/// W = q (c0 + c1 alpha + c2 elevator + c3 throttle) / n        (lb)
+/// ```
+///
+/// `S C_L` is fitted by least squares on nominal flights of known weight (`train::weight`):
+/// the elevator's trim tracks the lift coefficient as much as the angle of attack does, and
+/// less noisily when the air data is derived. The window estimates are averaged with a time
+/// constant of [`WeightCheck::time_constant_s`], and once that long has been averaged a value
+/// outside `min_lb..=max_lb` (the range the nominal flights' averages reached) puts the window
+/// outside the envelope.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WeightCheck {
+    /// `c0` (ft^2), `c1` (ft^2 / deg), `c2` and `c3` (ft^2 / %).
+    pub coef: [f64; 4],
+    /// Time constant of the running average, s.
+    pub time_constant_s: f64,
+    /// Lowest running average inside the envelope, lb.
+    pub min_lb: f64,
+    /// Highest running average inside the envelope, lb.
+    pub max_lb: f64,
+}
+
+/// Bank beyond which a window's load factor is not estimated (its cosine below this).
+const MIN_COS_ROLL: f64 = 0.3;
+/// Equivalent airspeed below which a window's dynamic pressure is not used, kt.
+const MIN_EAS_KT: f64 = 20.0;
+
+/// A window's means, as the weight check reads them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindowTrim {
+    /// Mean dynamic pressure of the equivalent airspeed, lb/ft^2.
+    pub q_psf: f64,
+    /// Mean load factor `cos(gamma) / cos(roll)`.
+    pub load_factor: f64,
+    /// Mean angle of attack, deg.
+    pub alpha_deg: f64,
+    /// Mean elevator command, %.
+    pub elevator_pct: f64,
+    /// Mean throttle command, %.
+    pub throttle_pct: f64,
+}
+
+impl WindowTrim {
+    /// The window's means, or `None` when they say nothing of its weight: banked beyond
+    /// 72 deg at some sample, slower than 20 kt on average, or not numbers.
+    pub fn of(window: &[Sample]) -> Option<WindowTrim> {
+        if window.is_empty() {
+            return None;
+        }
+        let (mut q, mut n, mut alpha, mut de, mut thr) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        let mut eas = 0.0;
+        for s in window {
+            let v = s[Channel::Eas.index()] * FT_S_PER_KT;
+            eas += s[Channel::Eas.index()];
+            q += 0.5 * RHO0_SLUG_FT3 * v * v;
+            let cr = s[Channel::Roll.index()].to_radians().cos();
+            if cr.is_nan() || cr < MIN_COS_ROLL {
+                return None;
+            }
+            n += s[Channel::Gamma.index()].to_radians().cos() / cr;
+            alpha += s[Channel::Alpha.index()];
+            de += s[Channel::ElevatorCommand.index()];
+            thr += s[Channel::ThrottleCommand.index()];
+        }
+        let k = window.len() as f64;
+        let t = WindowTrim {
+            q_psf: q / k,
+            load_factor: n / k,
+            alpha_deg: alpha / k,
+            elevator_pct: de / k,
+            throttle_pct: thr / k,
+        };
+        let finite = [
+            t.q_psf,
+            t.load_factor,
+            t.alpha_deg,
+            t.elevator_pct,
+            t.throttle_pct,
+        ]
+        .iter()
+        .all(|v| v.is_finite());
+        (finite && eas / k >= MIN_EAS_KT).then_some(t)
+    }
+
+    /// The regressors of `S C_L`: 1, alpha, elevator, throttle.
+    pub fn regressors(&self) -> [f64; 4] {
+        [1.0, self.alpha_deg, self.elevator_pct, self.throttle_pct]
+    }
+}
+
+impl WeightCheck {
+    /// The weight the window implies, lb, or `None` when it says nothing
+    /// ([`WindowTrim::of`]).
+    pub fn window_weight_lb(&self, window: &[Sample]) -> Option<f64> {
+        WindowTrim::of(window).and_then(|t| self.weight_lb(&t))
+    }
+
+    /// The weight the means `t` imply, lb.
+    pub fn weight_lb(&self, t: &WindowTrim) -> Option<f64> {
+        let x = t.regressors();
+        let scl: f64 = self.coef.iter().zip(x).map(|(c, v)| c * v).sum();
+        let w = t.q_psf * scl / t.load_factor;
+        w.is_finite().then_some(w)
+    }
+
+    /// Whether a running average is outside the range.
+    pub fn exceeded(&self, average_lb: f64) -> bool {
+        !(self.min_lb..=self.max_lb).contains(&average_lb)
+    }
+
+    /// What is wrong with the check, if anything.
+    pub fn problem(&self) -> Option<String> {
+        if self.coef.iter().any(|c| !c.is_finite()) {
+            return Some("weight check coefficients must be finite".into());
+        }
+        if !(self.time_constant_s.is_finite()
+            && self.time_constant_s > 0.0
+            && self.time_constant_s <= 600.0)
+        {
+            return Some(format!(
+                "weight check time constant {} s must be positive and at most 600 s",
+                self.time_constant_s
+            ));
+        }
+        if !(self.min_lb.is_finite() && self.max_lb.is_finite() && self.min_lb < self.max_lb) {
+            return Some(format!(
+                "weight check range {}..{} lb must be finite and increasing",
+                self.min_lb, self.max_lb
+            ));
+        }
+        None
+    }
+}
+
+/// The running average of a flight's implied weight ([`WeightCheck`]): allocation-free state
+/// of the scorer.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WeightAverage {
+    /// The average, lb.
+    pub lb: f64,
+    /// Seconds of windows averaged since the last restart.
+    pub span_s: f64,
+}
+
+impl WeightAverage {
+    /// Fold in one window's estimate, `dt_s` after the last; the first after a restart starts
+    /// the average.
+    pub fn update(&mut self, estimate_lb: f64, dt_s: f64, time_constant_s: f64) {
+        if self.span_s == 0.0 {
+            self.lb = estimate_lb;
+        } else {
+            let a = 1.0 - (-dt_s / time_constant_s).exp();
+            self.lb += a * (estimate_lb - self.lb);
+        }
+        self.span_s += dt_s;
+    }
+
+    /// The average, once a whole time constant of windows is in it.
+    pub fn ready(&self, time_constant_s: f64) -> Option<f64> {
+        (self.span_s >= time_constant_s).then_some(self.lb)
+    }
+}
 
 /// The limits of a model's nominal envelope.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -120,6 +302,58 @@ impl Envelope {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_implied_weight_balances_lift_and_load_and_its_average_waits_a_time_constant() {
+        let c = WeightCheck {
+            coef: [2.0, 0.1, 0.0, 0.0],
+            time_constant_s: 10.0,
+            min_lb: 40.0,
+            max_lb: 70.0,
+        };
+        let mut s = [0.0; crate::telemetry::N_CHANNELS];
+        s[Channel::Eas.index()] = 80.0;
+        s[Channel::Alpha.index()] = 3.0;
+        let q = 0.5 * RHO0_SLUG_FT3 * (80.0 * FT_S_PER_KT).powi(2);
+        let level = c.window_weight_lb(&[s; 5]).unwrap();
+        assert!((level - q * 2.3).abs() < 1e-9, "{level}");
+        // A 60 deg bank doubles the load: the same trim then implies half the weight.
+        s[Channel::Roll.index()] = 60.0;
+        let banked = c.window_weight_lb(&[s; 5]).unwrap();
+        assert!((banked - level / 2.0).abs() < 1e-9, "{banked}");
+        // Steeper than 72 deg at one sample, or too slow: no estimate.
+        let mut steep = [s; 5];
+        steep[2][Channel::Roll.index()] = 80.0;
+        assert_eq!(c.window_weight_lb(&steep), None);
+        s[Channel::Roll.index()] = 0.0;
+        s[Channel::Eas.index()] = 10.0;
+        assert_eq!(c.window_weight_lb(&[s; 5]), None);
+        s[Channel::Eas.index()] = f64::NAN;
+        assert_eq!(c.window_weight_lb(&[s; 5]), None);
+        assert_eq!(c.window_weight_lb(&[]), None);
+
+        let mut a = WeightAverage::default();
+        a.update(80.0, 0.05, 10.0);
+        assert_eq!(a.lb, 80.0);
+        assert_eq!(a.ready(10.0), None);
+        for _ in 0..199 {
+            a.update(60.0, 0.05, 10.0);
+        }
+        let r = a.ready(10.0).unwrap();
+        // e^-1 of the first 20 lb is left after one time constant.
+        assert!(
+            (r - (60.0 + 20.0 * (-9.95f64 / 10.0).exp())).abs() < 1e-6,
+            "{r}"
+        );
+        assert!(!c.exceeded(r) && c.exceeded(75.0) && c.exceeded(30.0) && c.exceeded(f64::NAN));
+        assert_eq!(c.problem(), None);
+        let mut bad = c.clone();
+        bad.min_lb = 80.0;
+        assert!(bad.problem().unwrap().contains("range"));
+        bad = c.clone();
+        bad.time_constant_s = 0.0;
+        assert!(bad.problem().is_some());
+    }
 
     #[test]
     fn spe_is_what_the_axes_miss_and_t2_is_in_nominal_spreads() {

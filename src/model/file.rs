@@ -21,7 +21,8 @@
 //!               by whether the response fit takes the airflow angles
 //!               ([`FeatureSpec::response_airflow`], postcard `bool`), whether the model
 //!               is gated (postcard `bool`) and, if it is, the gate and the member as in
-//!               version 8
+//!               version 8; in version 10, then by its implied-weight test
+//!               (`Option<WeightCheck>`, postcard)
 //! ```
 //!
 //! A model without an envelope and with a feature kind version 3 knew is written as version 3,
@@ -30,7 +31,8 @@
 //! list) or measures its recent block from the mean before it as version 5, or as version 6
 //! when its response block is fitted over a span of its own, or as version 7 when a class is
 //! held to an alert rule of its own, or as version 8 when it is gated ([`Gated`]), or as version
-//! 9 when its response fit takes the airflow angles; any other as version 4. All seven are read.
+//! 9 when its response fit takes the airflow angles, or as version 10 when it carries a
+//! [`WeightCheck`]; any other as version 4. All eight are read.
 //!
 //! # Warning: do not reorder fields
 //!
@@ -46,7 +48,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::envelope::{Envelope, EnvelopeStats};
+use super::envelope::{Envelope, EnvelopeStats, WeightCheck};
 use super::forest::Forest;
 use super::gate::{Gate, ROUGH};
 use super::pca::Projection;
@@ -57,9 +59,12 @@ use crate::telemetry::{N_COMMANDS, N_KINEMATIC};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"DMGMODEL";
-/// Version of the layout and of the payload's field order: models whose response fit takes the
+/// The version of models whose response fit takes the
 /// airflow angles ([`FeatureSpec::response_airflow`]), gated or not.
-pub const FORMAT_VERSION: u16 = 9;
+pub const FORMAT_VERSION_AIRFLOW: u16 = 9;
+/// Version of the layout and of the payload's field order: models with an implied-weight test
+/// ([`WeightCheck`]).
+pub const FORMAT_VERSION: u16 = 10;
 /// The version of gated models ([`Gated`]) whose fit does not take the airflow angles (still
 /// written and read).
 pub const FORMAT_VERSION_GATED: u16 = 8;
@@ -188,6 +193,9 @@ pub struct Model {
     /// model itself is then the calm-air member.
     #[serde(skip)]
     pub gated: Option<Gated>,
+    /// The implied-weight test (format version 10; encoded after the rest).
+    #[serde(skip)]
+    pub weight_check: Option<WeightCheck>,
 }
 
 /// A gated model's rough-air member and the gate that chooses it ([`super::gate`]).
@@ -465,6 +473,9 @@ impl Model {
         {
             return bad(p);
         }
+        if let Some(p) = self.weight_check.as_ref().and_then(|w| w.problem()) {
+            return bad(p);
+        }
         if let Some(g) = &self.gated {
             if let Some(p) = g.gate.problem() {
                 return bad(p);
@@ -558,7 +569,7 @@ impl Model {
                 .collect();
             payload.extend(postcard::to_allocvec(&own).expect("postcard encodes the rules"));
         }
-        if version >= FORMAT_VERSION {
+        if version >= FORMAT_VERSION_AIRFLOW {
             let flags = (self.features.response_airflow, self.gated.is_some());
             payload.extend(postcard::to_allocvec(&flags).expect("postcard encodes two bools"));
         }
@@ -566,6 +577,11 @@ impl Model {
             payload.extend(postcard::to_allocvec(&g.gate).expect("postcard encodes the gate"));
             payload.extend(
                 postcard::to_allocvec(&g.rough.to_bytes()).expect("postcard encodes bytes"),
+            );
+        }
+        if version >= FORMAT_VERSION {
+            payload.extend(
+                postcard::to_allocvec(&self.weight_check).expect("postcard encodes the check"),
             );
         }
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
@@ -582,11 +598,13 @@ impl Model {
     /// model (3: no envelope, no feature kind newer than it; 5: reads the commands or measures
     /// its recent block from the mean before it; 6: a response span of its own; 7: a class
     /// held to a rule of its own; 8: gated; 9: a response fit with the airflow angles, in
-    /// either member; else 4).
+    /// either member; 10: an implied-weight test; else 4).
     pub fn format_version(&self) -> u16 {
         let airflow = |m: &Model| m.features.response_airflow;
-        if airflow(self) || self.gated.as_ref().is_some_and(|g| airflow(&g.rough)) {
+        if self.weight_check.is_some() {
             FORMAT_VERSION
+        } else if airflow(self) || self.gated.as_ref().is_some_and(|g| airflow(&g.rough)) {
+            FORMAT_VERSION_AIRFLOW
         } else if self.gated.is_some() {
             FORMAT_VERSION_GATED
         } else if self.rule.is_per_class() {
@@ -708,7 +726,7 @@ impl Model {
         } else {
             rest
         };
-        let (rest, gated) = if version >= FORMAT_VERSION {
+        let (rest, gated) = if version >= FORMAT_VERSION_AIRFLOW {
             let ((airflow, gated), rest): ((bool, bool), &[u8]) =
                 postcard::take_from_bytes(rest)
                     .map_err(|e| LoadError::Decode(format!("response fit and gate flags: {e}")))?;
@@ -738,6 +756,14 @@ impl Model {
                 gate,
                 rough: Box::new(rough),
             });
+            rest
+        } else {
+            rest
+        };
+        let rest = if version >= FORMAT_VERSION {
+            let (w, rest): (Option<WeightCheck>, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("weight check: {e}")))?;
+            model.weight_check = w;
             rest
         } else {
             rest
@@ -986,7 +1012,7 @@ mod tests {
         }
         airflow.projection =
             crate::model::pca::Projection::new(vec![0.0; n9], basis, k9, n9).unwrap();
-        assert_eq!(airflow.format_version(), FORMAT_VERSION);
+        assert_eq!(airflow.format_version(), FORMAT_VERSION_AIRFLOW);
         let b9 = airflow.to_bytes();
         let back = Model::from_bytes(&b9).unwrap();
         assert_eq!(back, airflow);
@@ -1002,7 +1028,7 @@ mod tests {
             });
             let b = g9.to_bytes();
             let want = if calm.features.response_airflow || member.features.response_airflow {
-                FORMAT_VERSION
+                FORMAT_VERSION_AIRFLOW
             } else {
                 FORMAT_VERSION_GATED
             };
@@ -1015,11 +1041,34 @@ mod tests {
                     .response_airflow,
                 member.features.response_airflow
             );
-            if want == FORMAT_VERSION {
+            if want == FORMAT_VERSION_AIRFLOW {
                 let mut v8 = b.clone();
                 v8[8..10].copy_from_slice(&FORMAT_VERSION_GATED.to_le_bytes());
                 assert!(Model::from_bytes(&v8).is_err());
             }
+        }
+        // An implied-weight test: version 10, gated or not; under a version-9 header it is
+        // left over, and a bad one is refused.
+        let check = WeightCheck {
+            coef: [2.7, 0.07, 0.14, 0.004],
+            time_constant_s: 10.0,
+            min_lb: 30.0,
+            max_lb: 72.0,
+        };
+        for base in [&airflow, &g] {
+            let mut w = base.clone();
+            w.weight_check = Some(check.clone());
+            let b = w.to_bytes();
+            assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION);
+            let back = Model::from_bytes(&b).unwrap();
+            assert_eq!(back, w);
+            assert_eq!(back.to_bytes(), b);
+            let mut v9 = b.clone();
+            v9[8..10].copy_from_slice(&FORMAT_VERSION_AIRFLOW.to_le_bytes());
+            assert!(Model::from_bytes(&v9).is_err());
+            w.weight_check.as_mut().unwrap().max_lb = f64::NAN;
+            let err = w.validate().unwrap_err().to_string();
+            assert!(err.contains("weight check range"), "{err}");
         }
         // Under a version-7 header the gate is left over.
         let mut v7 = b8.clone();
@@ -1052,7 +1101,7 @@ mod tests {
         if let Some(x) = &mut bad9.gated {
             x.rough.features.response_weight = 5.0;
             x.rough.features.response_airflow = true;
-            assert_eq!(x.rough.format_version(), FORMAT_VERSION);
+            assert_eq!(x.rough.format_version(), FORMAT_VERSION_AIRFLOW);
         }
         let err = Model::from_bytes(&bad9.to_bytes()).unwrap_err().to_string();
         assert!(

@@ -756,6 +756,9 @@ pub struct OfflineReport {
     pub outside_windows: u64,
     /// Times the monitor went OUT_OF_ENVELOPE.
     pub out_of_envelope_entries: u64,
+    /// Of the windows outside, those whose implied weight was outside the model's weight check
+    /// (models with one).
+    pub weight_outside_windows: u64,
     /// Windows scored.
     pub windows_scored: u64,
     /// Windows a gated model scored with its rough-air member.
@@ -957,6 +960,7 @@ pub fn score_frames_choosing<'a>(
     report.skipped_ticks = skipped + clock.skipped;
     report.outside_windows = cores.iter().map(|c| c.outside_windows).sum();
     report.out_of_envelope_entries = cores.iter().map(|c| c.out_of_envelope_entries).sum();
+    report.weight_outside_windows = cores.iter().map(|c| c.weight_outside_windows).sum();
     report.windows_scored = cores.iter().map(|c| c.windows_scored).sum();
     report.rough_windows = cores.iter().map(|c| c.rough_windows).sum();
     report.member_switches = cores.iter().map(|c| c.member_switches).sum();

@@ -49,6 +49,10 @@ pub struct Trace {
     /// Per tick, the member that scored the window ([`crate::scorer::ScoredWindow::member`]);
     /// empty for a model that is not gated.
     pub member: Vec<u8>,
+    /// Per tick, the running average of the weight the flight implies, lb, NaN until it is
+    /// ready ([`crate::scorer::ScoredWindow::implied_weight_lb`]); empty for a model without a
+    /// weight check.
+    pub implied_weight_lb: Vec<f64>,
 }
 
 /// Score `lf` at every tick from the first full window to the end, through the daemon's own
@@ -74,8 +78,10 @@ pub fn trace(model: &Arc<Model>, lf: &LabeledFlight, timed: bool) -> Trace {
         envelope: Vec::new(),
         flagged: Vec::new(),
         member: Vec::new(),
+        implied_weight_lb: Vec::new(),
     };
     let gated = model.gated.is_some();
+    let weighed = model.weight_check.is_some();
 
     // The first tick is the first period boundary with a full window behind it: `window_s`
     // for a record from 0 s, later for one that starts later (a companion stream's first
@@ -101,6 +107,10 @@ pub fn trace(model: &Arc<Model>, lf: &LabeledFlight, timed: bool) -> Trace {
             }
             if gated {
                 tr.member.push(w.member);
+            }
+            if weighed {
+                tr.implied_weight_lb
+                    .push(w.implied_weight_lb.unwrap_or(f64::NAN));
             }
         }
         if let Some(d) = out.detection
@@ -1163,6 +1173,7 @@ mod tests {
             envelope: vec![],
             flagged: vec![],
             member: vec![],
+            implied_weight_lb: vec![],
         }
     }
 
@@ -1176,6 +1187,7 @@ mod tests {
             envelope: vec![],
             flagged: vec![],
             member: vec![],
+            implied_weight_lb: vec![],
         }
     }
 

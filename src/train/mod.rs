@@ -6,7 +6,8 @@
 //! [`pca`], [`forest`], and [`evaluate`] (tick-by-tick traces, threshold search, metrics).
 //! [`export`] writes the same training windows, before the PCA, as NumPy files for the peer
 //! benchmarks (`benches/peers/`). [`separability`] measures how soon the response block's fit
-//! can tell each damage from nominal flight under the autopilot.
+//! can tell each damage from nominal flight under the autopilot. [`weight`] fits the
+//! implied-weight test of a model's envelope.
 
 pub mod dataset;
 pub mod evaluate;
@@ -16,3 +17,4 @@ pub mod pca;
 pub mod pipeline;
 pub mod report;
 pub mod separability;
+pub mod weight;

@@ -700,6 +700,7 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         evaluation: None,
         envelope,
         gated: None,
+        weight_check: None,
     };
 
     let pb = bar(

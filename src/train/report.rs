@@ -68,6 +68,10 @@ pub struct Card<'a> {
     /// The out-of-envelope test's limits and persistence (models with one).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub envelope: Option<CardEnvelope>,
+    /// The implied-weight test of the envelope (models with one): `S C_L`'s coefficients,
+    /// the running average's time constant and its range.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub weight_check: Option<&'a crate::model::envelope::WeightCheck>,
     /// A gated model: the gate and the rough-air member (the fields above are the calm-air
     /// member's, but `evaluation`, which is the gated model's).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -189,6 +193,7 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         provenance: &model.provenance,
         evaluation: metrics,
         envelope: model.envelope.as_ref().map(card_envelope),
+        weight_check: model.weight_check.as_ref(),
         gate: model.gated.as_ref().map(|g| CardGate {
             channel: g
                 .gate
