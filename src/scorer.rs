@@ -22,7 +22,7 @@
 use std::fmt;
 
 use crate::ingest::Continuity;
-use crate::model::envelope::{EnvelopeStats, WeightAverage};
+use crate::model::envelope::{EnvelopeStats, SampleTrim, WeightAverage, sample_trim};
 use crate::model::rule::{MAX_CLASSES, RuleState};
 use crate::model::{Model, Scratch};
 use crate::telemetry::DamageCase;
@@ -224,6 +224,8 @@ pub struct ScorerCore {
     envelope_flag: bool,
     /// The running average of the implied weight since the last break.
     weight: WeightAverage,
+    /// With a weight check, each held sample's trim terms, beside `ring` (empty without).
+    trim: Box<[SampleTrim]>,
     /// Windows whose implied weight was outside the model's weight check.
     pub weight_outside_windows: u64,
     /// Completed windows dropped unscored: the scorer fell more than [`MAX_PENDING_WINDOWS`]
@@ -270,6 +272,11 @@ impl ScorerCore {
             envelope_streak: 0,
             envelope_flag: false,
             weight: WeightAverage::default(),
+            trim: if model.weight_check.is_some() {
+                vec![[0.0; 6]; cap].into_boxed_slice()
+            } else {
+                Box::default()
+            },
             weight_outside_windows: 0,
             lagged_windows: 0,
             rough_windows: 0,
@@ -361,6 +368,9 @@ impl ScorerCore {
         let slot = (i % cap) as usize;
         self.ring[slot] = *s;
         self.ring_t[slot] = t;
+        if let Some(x) = self.trim.get_mut(slot) {
+            *x = sample_trim(s);
+        }
         self.pushed += 1;
         self.len = (self.len + 1).min(cap as usize);
         self.last_sample_t = Some(t);
@@ -456,7 +466,16 @@ impl ScorerCore {
         let mut implied_weight_lb = None;
         let mut heavy = false;
         if let Some(c) = &self.model.weight_check {
-            if let Some(w) = c.window_weight_lb(&self.window) {
+            // The window's samples' terms, oldest first, as `copy_window` takes the samples.
+            let cap = self.trim.len();
+            let w = self.window.len();
+            let start = ((end + 1 - w as u64) % cap as u64) as usize;
+            let first = (cap - start).min(w);
+            let terms = self.trim[start..start + first]
+                .iter()
+                .chain(&self.trim[..w - first])
+                .copied();
+            if let Some(w) = c.terms_weight_lb(terms) {
                 self.weight
                     .update(w, self.model.tick_period_s, c.time_constant_s);
             }

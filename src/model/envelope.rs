@@ -80,35 +80,60 @@ pub struct WindowTrim {
     pub throttle_pct: f64,
 }
 
+/// One sample's terms of a [`WindowTrim`]: equivalent airspeed (kt), dynamic pressure
+/// (lb/ft^2), load factor (NaN when banked beyond [`MIN_COS_ROLL`]), angle of attack (deg),
+/// elevator and throttle commands (%). The scorer computes them once per sample as it arrives,
+/// and sums a window's at each tick.
+pub type SampleTrim = [f64; 6];
+
+/// The terms of sample `s`.
+pub fn sample_trim(s: &Sample) -> SampleTrim {
+    let eas = s[Channel::Eas.index()];
+    let v = eas * FT_S_PER_KT;
+    let cr = s[Channel::Roll.index()].to_radians().cos();
+    let n = if cr.is_nan() || cr < MIN_COS_ROLL {
+        f64::NAN
+    } else {
+        s[Channel::Gamma.index()].to_radians().cos() / cr
+    };
+    [
+        eas,
+        0.5 * RHO0_SLUG_FT3 * v * v,
+        n,
+        s[Channel::Alpha.index()],
+        s[Channel::ElevatorCommand.index()],
+        s[Channel::ThrottleCommand.index()],
+    ]
+}
+
 impl WindowTrim {
     /// The window's means, or `None` when they say nothing of its weight: banked beyond
     /// 72 deg at some sample, slower than 20 kt on average, or not numbers.
     pub fn of(window: &[Sample]) -> Option<WindowTrim> {
-        if window.is_empty() {
+        WindowTrim::from_terms(window.iter().map(sample_trim))
+    }
+
+    /// [`WindowTrim::of`] from the window's samples' terms ([`sample_trim`]), oldest first:
+    /// the same sums in the same order, so the same bits.
+    pub fn from_terms(terms: impl Iterator<Item = SampleTrim>) -> Option<WindowTrim> {
+        let mut sum = [0.0f64; 6];
+        let mut k = 0usize;
+        for t in terms {
+            for (a, v) in sum.iter_mut().zip(t) {
+                *a += v;
+            }
+            k += 1;
+        }
+        if k == 0 {
             return None;
         }
-        let (mut q, mut n, mut alpha, mut de, mut thr) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        let mut eas = 0.0;
-        for s in window {
-            let v = s[Channel::Eas.index()] * FT_S_PER_KT;
-            eas += s[Channel::Eas.index()];
-            q += 0.5 * RHO0_SLUG_FT3 * v * v;
-            let cr = s[Channel::Roll.index()].to_radians().cos();
-            if cr.is_nan() || cr < MIN_COS_ROLL {
-                return None;
-            }
-            n += s[Channel::Gamma.index()].to_radians().cos() / cr;
-            alpha += s[Channel::Alpha.index()];
-            de += s[Channel::ElevatorCommand.index()];
-            thr += s[Channel::ThrottleCommand.index()];
-        }
-        let k = window.len() as f64;
+        let k = k as f64;
         let t = WindowTrim {
-            q_psf: q / k,
-            load_factor: n / k,
-            alpha_deg: alpha / k,
-            elevator_pct: de / k,
-            throttle_pct: thr / k,
+            q_psf: sum[1] / k,
+            load_factor: sum[2] / k,
+            alpha_deg: sum[3] / k,
+            elevator_pct: sum[4] / k,
+            throttle_pct: sum[5] / k,
         };
         let finite = [
             t.q_psf,
@@ -119,7 +144,7 @@ impl WindowTrim {
         ]
         .iter()
         .all(|v| v.is_finite());
-        (finite && eas / k >= MIN_EAS_KT).then_some(t)
+        (finite && sum[0] / k >= MIN_EAS_KT).then_some(t)
     }
 
     /// The regressors of `S C_L`: 1, alpha, elevator, throttle.
@@ -133,6 +158,12 @@ impl WeightCheck {
     /// ([`WindowTrim::of`]).
     pub fn window_weight_lb(&self, window: &[Sample]) -> Option<f64> {
         WindowTrim::of(window).and_then(|t| self.weight_lb(&t))
+    }
+
+    /// The weight the window whose samples' terms are `terms` implies, lb (as
+    /// [`WeightCheck::window_weight_lb`]).
+    pub fn terms_weight_lb(&self, terms: impl Iterator<Item = SampleTrim>) -> Option<f64> {
+        WindowTrim::from_terms(terms).and_then(|t| self.weight_lb(&t))
     }
 
     /// The weight the means `t` imply, lb.
