@@ -256,6 +256,15 @@ pub struct NominalHours {
     pub false_alarms_per_flight_hour: f64,
     /// Ticks scored.
     pub ticks: u64,
+    /// Windows scored.
+    pub windows_scored: u64,
+    /// Of them, those beyond the model's envelope (SPE, T^2 or the implied weight): nominal
+    /// flights like the model's training should have almost none.
+    pub outside_windows: u64,
+    /// Of those, the ones whose implied weight was outside the model's weight check.
+    pub weight_outside_windows: u64,
+    /// Flights that went OUT_OF_ENVELOPE at least once.
+    pub out_of_envelope_flights: usize,
     /// Wall-clock seconds it took.
     pub wall_s: f64,
 }
@@ -671,8 +680,9 @@ pub fn nominal_hours(
     // Enough flights for the monitored hours (each flight's first window only warms up).
     let monitored_per_flight = (cfg.nominal_flight_s - model.window_s).max(1.0);
     let n = ((cfg.nominal_hours * 3600.0) / monitored_per_flight).ceil() as u64;
-    // Per flight: monitored seconds, its false alarms, ticks; or why it could not be flown.
-    type Scored = Result<(f64, Vec<NominalFalseAlarm>, u64), String>;
+    // Per flight: monitored seconds, its false alarms, ticks, its envelope counts (windows
+    // scored, outside, outside by weight, entries); or why it could not be flown.
+    type Scored = Result<(f64, Vec<NominalFalseAlarm>, u64, [u64; 4]), String>;
     let per: Vec<Scored> = (0..n)
         .into_par_iter()
         .map(|i| {
@@ -695,7 +705,13 @@ pub fn nominal_hours(
                     reproduce: cfg.reproduce(design_seed),
                 })
                 .collect();
-            Ok((monitored, alarms, rep.ticks))
+            let envelope = [
+                rep.windows_scored,
+                rep.outside_windows,
+                rep.weight_outside_windows,
+                rep.out_of_envelope_entries,
+            ];
+            Ok((monitored, alarms, rep.ticks, envelope))
         })
         .collect();
     let errors: Vec<String> = per
@@ -719,6 +735,10 @@ pub fn nominal_hours(
             f64::NAN
         },
         ticks: per.iter().map(|p| p.2).sum(),
+        windows_scored: per.iter().map(|p| p.3[0]).sum(),
+        outside_windows: per.iter().map(|p| p.3[1]).sum(),
+        weight_outside_windows: per.iter().map(|p| p.3[2]).sum(),
+        out_of_envelope_flights: per.iter().filter(|p| p.3[3] > 0).count(),
         wall_s: t.elapsed().as_secs_f64(),
     })
 }

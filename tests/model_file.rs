@@ -226,7 +226,7 @@ fn reproduce_gated_card(name: &str, hz: u32) {
     // Its envelope holds the flight to the weights it was trained on (39-65 lb).
     let w = model.weight_check.as_ref().expect("a weight check");
     assert!(
-        w.min_lb > 25.0 && w.min_lb < 39.0 && w.max_lb > 65.0 && w.max_lb < 72.0,
+        w.min_lb > 25.0 && w.min_lb < 39.0 && w.max_lb > 65.0 && w.max_lb < 75.0,
         "{w:?}"
     );
     assert_eq!(card["weight_check"]["max_lb"].as_f64(), Some(w.max_lb));

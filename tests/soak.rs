@@ -65,6 +65,20 @@ fn the_daemon_holds_its_deadline_and_detects_every_damage_event_for_ten_minutes(
         v["nominal"]["errors"]
     );
     assert!(v["nominal"]["false_alarms_per_flight_hour"].is_f64());
+    // The envelope's counts of the nominal windows, which the report gives for its model.
+    let scored = v["nominal"]["windows_scored"].as_u64().unwrap();
+    assert!(
+        scored >= v["nominal"]["ticks"].as_u64().unwrap() / 2,
+        "{}",
+        v["nominal"]
+    );
+    for k in [
+        "outside_windows",
+        "weight_outside_windows",
+        "out_of_envelope_flights",
+    ] {
+        assert!(v["nominal"][k].as_u64().unwrap() <= scored, "{k}");
+    }
     assert!(
         v["nominal"]["monitored_hours"].as_f64().unwrap() >= hours.parse::<f64>().unwrap() - 1e-9
     );

@@ -398,6 +398,16 @@ pub fn run_soak(a: &SoakArgs) -> Result<u8> {
         r.nominal.false_alarms_per_flight_hour,
         r.nominal.wall_s
     );
+    if r.nominal.windows_scored > 0 {
+        outln!(
+            "nominal envelope: {} of {} windows outside ({:.3} %; {} by the implied weight), {} flights OUT_OF_ENVELOPE",
+            r.nominal.outside_windows,
+            r.nominal.windows_scored,
+            100.0 * r.nominal.outside_windows as f64 / r.nominal.windows_scored as f64,
+            r.nominal.weight_outside_windows,
+            r.nominal.out_of_envelope_flights
+        );
+    }
     outln!("wrote {}", a.report.display());
     if r.failures.is_empty() {
         outln!("soak passed");

@@ -259,14 +259,16 @@ fn test_set(
     model: &damage_monitor::model::Model,
     t: &TestSetArgs,
 ) -> Result<Vec<damage_monitor::train::dataset::LabeledFlight>> {
-    test_set_seeded(model, t, t.seed)
+    test_set_seeded(model, t, t.seed, t.duration_s)
 }
 
-/// [`test_set`] with the design's seed `seed` in place of the set's own.
+/// [`test_set`] with the design's seed `seed` and the flights' length `duration_s` in place
+/// of the set's own.
 fn test_set_seeded(
     model: &damage_monitor::model::Model,
     t: &TestSetArgs,
     seed: u64,
+    duration_s: f64,
 ) -> Result<Vec<damage_monitor::train::dataset::LabeledFlight>> {
     use damage_monitor::train::dataset;
     let onset = match (&t.onset_range_s, t.onset_s) {
@@ -282,25 +284,24 @@ fn test_set_seeded(
         dataset::Onset::Range(_, b) => b,
         dataset::Onset::Never => 0.0,
     };
-    if !(t.duration_s.is_finite() && t.duration_s > model.window_s) {
+    if !(duration_s.is_finite() && duration_s > model.window_s) {
         bail!(UsageError(format!(
             "--duration-s {} must exceed the model's {} s window",
-            t.duration_s, model.window_s
+            duration_s, model.window_s
         )));
     }
-    if !latest.is_finite() || latest < 0.0 || latest > t.duration_s {
+    if !latest.is_finite() || latest < 0.0 || latest > duration_s {
         bail!(UsageError(format!(
-            "onset {latest} s must lie within the {} s flight",
-            t.duration_s
+            "onset {latest} s must lie within the {duration_s} s flight"
         )));
     }
     if t.flights_per_class == 0 {
         bail!(UsageError("--flights-per-class must be at least 1".into()));
     }
-    if !(t.horizon_s.is_finite() && t.horizon_s > 0.0 && t.horizon_s <= t.duration_s) {
+    if !(t.horizon_s.is_finite() && t.horizon_s > 0.0 && t.horizon_s <= duration_s) {
         bail!(UsageError(format!(
-            "--horizon-s {} must be positive and at most the {} s flight",
-            t.horizon_s, t.duration_s
+            "--horizon-s {} must be positive and at most the {duration_s} s flight",
+            t.horizon_s
         )));
     }
     let (mix, mut companion) = t.set.parse()?;
@@ -311,7 +312,7 @@ fn test_set_seeded(
         seed,
         flights_per_class: t.flights_per_class,
         onset,
-        duration_s: t.duration_s,
+        duration_s,
         rate_hz: model.sample_rate_hz,
         turbulence: t.realism.turbulence,
         sensor_noise: t.realism.noise().0,
@@ -430,8 +431,14 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
                 a.test.seed
             )));
         }
-        let fit_set = test_set_seeded(&model, &a.test, seed)?;
-        let range_set = test_set_seeded(&model, &a.test, seed.wrapping_add(1))?;
+        // As long as the soak's nominal flights, or the test set's if longer: a longer
+        // flight's average wanders further.
+        let long_s = a
+            .test
+            .duration_s
+            .max(damage_monitor::train::weight::RANGE_FLIGHT_S);
+        let fit_set = test_set_seeded(&model, &a.test, seed, a.test.duration_s)?;
+        let range_set = test_set_seeded(&model, &a.test, seed.wrapping_add(1), long_s)?;
         let f = damage_monitor::train::weight::fit(&model, &fit_set, &range_set)?;
         outln!(
             "weight check: S C_L = {:.4} + {:.5} alpha + {:.5} elevator + {:.5} throttle (ft^2; deg, %), {} windows, RMS error {:.1} %; nominal averages {:.1}-{:.1} lb over {} flights; range {:.1}-{:.1} lb",

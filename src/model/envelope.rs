@@ -81,7 +81,7 @@ pub struct WindowTrim {
 }
 
 /// One sample's terms of a [`WindowTrim`]: equivalent airspeed (kt), dynamic pressure
-/// (lb/ft^2), load factor (NaN when banked beyond [`MIN_COS_ROLL`]), angle of attack (deg),
+/// (lb/ft^2), load factor (NaN when banked beyond 72 deg), angle of attack (deg),
 /// elevator and throttle commands (%). The scorer computes them once per sample as it arrives,
 /// and sums a window's at each tick.
 pub type SampleTrim = [f64; 6];

@@ -21,8 +21,14 @@ pub const TIME_CONSTANT_S: f64 = 10.0;
 pub const FIT_FROM_S: f64 = 10.0;
 /// Fitting windows end every this many seconds.
 pub const FIT_STEP_S: f64 = 1.0;
-/// The range is the nominal averages' extremes widened by this share of each.
-pub const MARGIN: f64 = 0.03;
+/// Length of the flights the range is measured on (`gate --weight-check-seed`), s: the soak's
+/// nominal flights'. Over 60 s flights the range left 0.07 % of 120 s nominal flights' ticks
+/// outside in MIL light and moderate air.
+pub const RANGE_FLIGHT_S: f64 = 120.0;
+/// The range is the nominal averages' extremes widened by this share of each: 100 flights of
+/// 120 s are 3.3 hours, and a daemon's hours reach further (widened by 3 %, 7 of 314 nominal
+/// flights of 10 light-air soak hours went OUT_OF_ENVELOPE by their weight).
+pub const MARGIN: f64 = 0.06;
 
 /// What the fit found, for the card and the note.
 #[derive(Debug, Clone, PartialEq)]
