@@ -489,12 +489,8 @@ impl ScorerCore {
         if outside {
             self.outside_windows += 1;
         }
-        let ticks = m.envelope.as_ref().map(|e| e.ticks).or(self
-            .model
-            .weight_check
-            .as_ref()
-            .map(|_| 1));
-        if let Some(ticks) = ticks {
+        // A weight check is part of an envelope (`Model::validate`), whose persistence it takes.
+        if let Some(ticks) = m.envelope.as_ref().map(|e| e.ticks) {
             // Count the windows that would change the flag; flip it after `ticks` in a row.
             if outside != self.envelope_flag {
                 self.envelope_streak = self.envelope_streak.saturating_add(1);

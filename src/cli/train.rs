@@ -421,6 +421,8 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
             a.rough.display()
         )));
     }
+    // A weight check the calm member's file brought is not the gated model's.
+    model.weight_check = None;
     if let Some(seed) = a.weight_check_seed {
         // Fitted on one set's nominal flights and ranged on another's, both the test set's
         // air and design on seeds of their own.

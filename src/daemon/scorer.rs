@@ -287,8 +287,8 @@ impl Cores {
     }
 
     /// Windows scored, lagged and outside the envelope, out-of-envelope entries, windows of a
-    /// gated model's rough-air member and its changes of member, over every model's core but
-    /// the current one.
+    /// gated model's rough-air member, its changes of member, and windows outside by the
+    /// implied weight, over every model's core but the current one.
     fn others(&self) -> [u64; 7] {
         let mut t = [0; 7];
         for (_, c) in self

@@ -60,6 +60,8 @@ pub struct WeightCheck {
     pub max_lb: f64,
 }
 
+/// Largest size of a weight check's coefficient or range bound accepted in a model file.
+const MAX_COEF: f64 = 1e6;
 /// Bank beyond which a window's load factor is not estimated (its cosine below this).
 const MIN_COS_ROLL: f64 = 0.3;
 /// Equivalent airspeed below which a window's dynamic pressure is not used, kt.
@@ -181,8 +183,16 @@ impl WeightCheck {
 
     /// What is wrong with the check, if anything.
     pub fn problem(&self) -> Option<String> {
-        if self.coef.iter().any(|c| !c.is_finite()) {
-            return Some("weight check coefficients must be finite".into());
+        // Bounded, so that no estimate a window can give overflows the running average.
+        if self
+            .coef
+            .iter()
+            .any(|c| !(c.is_finite() && c.abs() <= MAX_COEF))
+        {
+            return Some(format!(
+                "weight check coefficients {:?} must be finite and at most {MAX_COEF} in size",
+                self.coef
+            ));
         }
         if !(self.time_constant_s.is_finite()
             && self.time_constant_s > 0.0
@@ -193,9 +203,14 @@ impl WeightCheck {
                 self.time_constant_s
             ));
         }
-        if !(self.min_lb.is_finite() && self.max_lb.is_finite() && self.min_lb < self.max_lb) {
+        if !(self.min_lb.is_finite()
+            && self.max_lb.is_finite()
+            && self.min_lb < self.max_lb
+            && self.min_lb.abs() <= MAX_COEF
+            && self.max_lb.abs() <= MAX_COEF)
+        {
             return Some(format!(
-                "weight check range {}..{} lb must be finite and increasing",
+                "weight check range {}..{} lb must be finite, increasing and at most 1e6 in size",
                 self.min_lb, self.max_lb
             ));
         }

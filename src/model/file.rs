@@ -476,6 +476,9 @@ impl Model {
         if let Some(p) = self.weight_check.as_ref().and_then(|w| w.problem()) {
             return bad(p);
         }
+        if self.weight_check.is_some() && self.envelope.is_none() {
+            return bad("a weight check is part of an envelope: the model has none".into());
+        }
         if let Some(g) = &self.gated {
             if let Some(p) = g.gate.problem() {
                 return bad(p);
@@ -486,6 +489,11 @@ impl Model {
             let r = &g.rough;
             if r.gated.is_some() {
                 return bad("the rough-air member is itself gated".into());
+            }
+            if r.weight_check.is_some() {
+                return bad(
+                    "the weight check belongs to the gated model, not its rough-air member".into(),
+                );
             }
             if r.envelope.is_some() != self.envelope.is_some() {
                 return bad(
@@ -1055,9 +1063,32 @@ mod tests {
             min_lb: 30.0,
             max_lb: 72.0,
         };
+        let open_envelope = |m: &Model| Envelope {
+            mean: vec![0.0; m.projection.n_components()],
+            inv_sd: vec![1.0; m.projection.n_components()],
+            spe_limit: 1.0,
+            t2_limit: 1.0,
+            ticks: 3,
+        };
         for base in [&airflow, &g] {
             let mut w = base.clone();
             w.weight_check = Some(check.clone());
+            // Part of an envelope: refused without one.
+            let err = w.validate().unwrap_err().to_string();
+            assert!(err.contains("part of an envelope"), "{err}");
+            let e = open_envelope(&w);
+            w.envelope = Some(e);
+            if let Some(x) = &mut w.gated {
+                let e = open_envelope(&x.rough);
+                x.rough.envelope = Some(e);
+                // The gated model's, not its member's.
+                let mut bad = w.clone();
+                if let Some(y) = &mut bad.gated {
+                    y.rough.weight_check = Some(check.clone());
+                }
+                let err = bad.validate().unwrap_err().to_string();
+                assert!(err.contains("not its rough-air member"), "{err}");
+            }
             let b = w.to_bytes();
             assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION);
             let back = Model::from_bytes(&b).unwrap();
@@ -1069,6 +1100,13 @@ mod tests {
             w.weight_check.as_mut().unwrap().max_lb = f64::NAN;
             let err = w.validate().unwrap_err().to_string();
             assert!(err.contains("weight check range"), "{err}");
+            // Coefficients that could overflow the running average are refused too.
+            w.weight_check = Some(WeightCheck {
+                coef: [1e300, 0.0, 0.0, 0.0],
+                ..check.clone()
+            });
+            let err = w.validate().unwrap_err().to_string();
+            assert!(err.contains("coefficients"), "{err}");
         }
         // Under a version-7 header the gate is left over.
         let mut v7 = b8.clone();

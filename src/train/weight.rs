@@ -12,9 +12,9 @@ use crate::model::envelope::{WeightCheck, WindowTrim};
 use crate::telemetry::DamageCase;
 
 /// Time constant of the running average, s: the gusts' alpha and the autopilot's trim
-/// changes average out over about this long (a 10 s average held 100 nominal flights of
-/// MIL light turbulence within 39-70 lb, and put 95 % of a 78 lb aircraft's windows above
-/// 72 lb).
+/// changes average out over about this long (in a first survey, a 10 s boxcar average of
+/// 100 nominal flights of MIL light turbulence stayed within 36-70 lb, and 95 % of a 78 lb
+/// aircraft's were above 72 lb).
 pub const TIME_CONSTANT_S: f64 = 10.0;
 /// Windows ending earlier than this into a fitting flight are left out: the start's pitch
 /// transient (the design's alpha offset) is not trim.
