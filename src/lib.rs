@@ -24,7 +24,7 @@
 //! | layer | module | owns |
 //! |---|---|---|
 //! | vocabulary | [`telemetry`] | the 13 channels of the paper's Table 1 and the autopilot's 4 commands (names, units, order; [`telemetry::ServoOutput`]: pulse width to command), the classes ([`telemetry::DamageCase`]), the angle helpers, a flight record |
-//! | | [`shutdown`], [`stats`], [`tlog`] | the shutdown token every entry point takes; the one quantile every report uses; the .tlog format and the rotating recorder |
+//! | | [`shutdown`], [`stats`], [`tlog`], [`outfile`] | the shutdown token every entry point takes; the one quantile every report uses; the .tlog format and the rotating recorder; which outputs are written in place rather than renamed (devices, pipes) |
 //! | pure core | [`ingest`] | bytes -> samples on the model grid (`Pipeline`; a `Choice` of one per model, by the stream's rate): MAVLink and native decoding, assembly, resampling, counters |
 //! | | [`features`], [`ring`] | one window -> one feature vector, the same function for training and the daemon; the bounded lock-free handoff, its `WhenFull` policy and drop counter |
 //! | | [`model`], [`link`] | inference only: the model file, PCA projection, forest walk, the alert rule, the air gate between a gated model's members; the transports (udpin, udpout, tcpin, tcpout, serial), the I/O shell around [`ingest`] |
@@ -49,6 +49,7 @@
 
 pub mod telemetry;
 
+pub mod outfile;
 pub mod shutdown;
 pub mod stats;
 pub mod tlog;

@@ -165,13 +165,16 @@ pub fn now_us() -> u64 {
 
 /// The daemon's recording: appends to `path`; when it would grow past `rotate_bytes` it is
 /// fsynced, renamed to `path.1` (older ones shift to `.2`, `.3` ...; beyond `keep_files` they
-/// are deleted) and a fresh file is started. Write errors are counted, never fatal: recording
-/// must not stop monitoring.
+/// are deleted) and a fresh file is started. A device or a pipe (`/dev/null`) is written and
+/// never rotated: a rename would replace it ([`crate::outfile`]). Write errors are counted,
+/// never fatal: recording must not stop monitoring.
 #[derive(Debug)]
 pub struct Recorder {
     path: PathBuf,
     rotate_bytes: u64,
     keep_files: usize,
+    /// False for a device or a pipe, which is never renamed.
+    rotates: bool,
     w: Option<Writer<BufWriter<File>>>,
     /// Bytes in the current file.
     pub file_bytes: u64,
@@ -190,11 +193,13 @@ impl Recorder {
     /// The file cannot be opened.
     pub fn open(path: &Path, rotate_bytes: u64, keep_files: usize) -> io::Result<Recorder> {
         let f = OpenOptions::new().create(true).append(true).open(path)?;
-        let file_bytes = f.metadata()?.len();
+        let meta = f.metadata()?;
+        let file_bytes = meta.len();
         Ok(Recorder {
             path: path.to_path_buf(),
             rotate_bytes: rotate_bytes.max(1024),
             keep_files,
+            rotates: meta.is_file(),
             w: Some(Writer::new(BufWriter::with_capacity(64 * 1024, f))),
             file_bytes,
             frames: 0,
@@ -211,7 +216,7 @@ impl Recorder {
     /// Record one frame received at `t_us`.
     pub fn record(&mut self, t_us: u64, frame: &[u8]) {
         let n = 8 + frame.len() as u64;
-        if self.file_bytes > 0 && self.file_bytes + n > self.rotate_bytes {
+        if self.rotates && self.file_bytes > 0 && self.file_bytes + n > self.rotate_bytes {
             self.rotate();
         }
         match self.w.as_mut().map(|w| w.record(t_us, frame)) {
@@ -270,7 +275,10 @@ impl Recorder {
     pub fn sync(&mut self) -> io::Result<()> {
         if let Some(w) = self.w.as_mut() {
             w.get_mut().flush()?;
-            w.get_mut().get_ref().sync_all()?;
+            if self.rotates {
+                // A device or a pipe has nothing to sync (fsync fails on /dev/null).
+                w.get_mut().get_ref().sync_all()?;
+            }
         }
         Ok(())
     }
@@ -310,6 +318,41 @@ mod tests {
             parse(b"", Path::new("c")),
             Err(TlogError::Empty { .. })
         ));
+    }
+
+    #[test]
+    fn a_recording_into_a_pipe_is_written_in_place_and_never_rotated() {
+        use std::io::Read;
+        use std::os::unix::fs::FileTypeExt;
+        let dir = std::env::temp_dir().join(format!("dm-rec-fifo-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("ingest.tlog");
+        let made = std::process::Command::new("mkfifo")
+            .arg(&path)
+            .status()
+            .unwrap();
+        assert!(made.success());
+        let reader = {
+            let path = path.clone();
+            std::thread::spawn(move || {
+                let mut all = Vec::new();
+                File::open(&path).unwrap().read_to_end(&mut all).unwrap();
+                all.len()
+            })
+        };
+        let mut r = Recorder::open(&path, 2000, 2).unwrap();
+        let f = frame(0, 40); // 60 bytes with the timestamp
+        for k in 0..200u64 {
+            r.record(k, &f);
+        }
+        r.sync().unwrap();
+        assert_eq!((r.frames, r.rotations, r.errors), (200, 0, 0));
+        drop(r);
+        assert_eq!(reader.join().unwrap(), 200 * 60);
+        assert!(std::fs::metadata(&path).unwrap().file_type().is_fifo());
+        assert!(!dir.join("ingest.tlog.1").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

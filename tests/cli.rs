@@ -33,6 +33,45 @@ fn sim_writes_1601_samples_with_the_documented_header_and_prints_the_design_poin
 
 #[test]
 #[cfg(feature = "sim")]
+fn an_output_that_is_a_pipe_is_written_into_not_replaced() {
+    use std::io::Read;
+    use std::os::unix::fs::FileTypeExt;
+    // `--out /dev/null` run as root once replaced /dev/null with a regular file: a rename onto
+    // a device or a pipe destroys it. A FIFO stands for both here.
+    let dir = Dir::new("sim-fifo");
+    let fifo = dir.join("flight.csv");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    // The reader waits for a writer; a rename would leave it waiting, so it reports by channel.
+    let (tx, rx) = std::sync::mpsc::channel();
+    {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || {
+            let mut text = String::new();
+            let read = std::fs::File::open(&fifo).and_then(|mut f| f.read_to_string(&mut text));
+            let _ = tx.send(read.map(|_| text));
+        });
+    }
+    let o = run(&["sim", "--seed", "3", "--out", fifo.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = rx
+        .recv_timeout(std::time::Duration::from_secs(60))
+        .expect("nothing was written into the pipe")
+        .unwrap();
+    assert_eq!(text.lines().next().unwrap(), csv_header_with_commands());
+    assert_eq!(
+        Flight::read_csv(text.as_bytes()).unwrap().samples.len(),
+        1601
+    );
+    assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
+    assert_eq!(dir.files(), vec!["flight.csv".to_string()]);
+}
+
+#[test]
+#[cfg(feature = "sim")]
 fn same_seed_gives_the_same_file_bit_for_bit() {
     let dir = Dir::new("sim-det");
     let a = dir.join("a.csv");

@@ -12,6 +12,7 @@ const LAYERS: &[(&str, u32)] = &[
     ("shutdown", 1),
     ("stats", 1),
     ("tlog", 1),
+    ("outfile", 1),
     ("features", 2),
     ("ingest", 2),
     ("ring", 2),

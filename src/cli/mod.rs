@@ -191,6 +191,13 @@ pub fn check_output_path(flag: &str, path: &std::path::Path) -> Result<()> {
     if path.is_dir() {
         bail!(refuse("is a folder, not a file".into()));
     }
+    if damage_monitor::outfile::is_special(path) {
+        // A device or a pipe is written in place (`write_atomically`); it must take writes.
+        return match std::fs::OpenOptions::new().write(true).open(path) {
+            Ok(_) => Ok(()),
+            Err(e) => bail!(refuse(format!("cannot be opened for writing: {e}"))),
+        };
+    }
     let (dir, tmp) = temporary_beside(path).map_err(|e| refuse(e.to_string()))?;
     if !dir.is_dir() {
         bail!(refuse(format!(
@@ -215,12 +222,23 @@ pub fn check_output_path(flag: &str, path: &std::path::Path) -> Result<()> {
 }
 
 /// Write `bytes` to `path` through a temporary file in the same directory and a rename, so a
-/// failure never leaves a half-written file behind.
+/// failure never leaves a half-written file behind. A device or a pipe (`/dev/null`) is
+/// written in place: a rename would replace it ([`damage_monitor::outfile`]).
 #[cfg(feature = "sim")]
 pub fn write_atomically(
     path: &std::path::Path,
     write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
 ) -> Result<()> {
+    if damage_monitor::outfile::is_special(path) {
+        let result = (|| -> std::io::Result<()> {
+            let f = std::fs::OpenOptions::new().write(true).open(path)?;
+            let mut w = std::io::BufWriter::new(f);
+            write(&mut w)?;
+            w.into_inner().map_err(|e| e.into_error())?;
+            Ok(())
+        })();
+        return result.with_context(|| format!("cannot write {}", path.display()));
+    }
     let (_, tmp) = temporary_beside(path)?;
     let result = (|| -> std::io::Result<()> {
         let f = std::fs::File::create(&tmp)?;

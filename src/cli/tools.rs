@@ -73,10 +73,22 @@ fn draw_png<E: std::error::Error + Send + Sync + 'static>(
     path: &std::path::Path,
     draw: impl FnOnce(&std::path::Path) -> std::result::Result<(), E>,
 ) -> Result<()> {
-    let tmp = path.with_extension(format!("tmp{}.png", std::process::id()));
-    let drawn = draw(&tmp)
-        .map_err(anyhow::Error::from)
-        .and_then(|()| fs::rename(&tmp, path).map_err(anyhow::Error::from));
+    let special = damage_monitor::outfile::is_special(path);
+    let tmp = if special {
+        // A device or a pipe is copied into, never renamed over (`damage_monitor::outfile`).
+        std::env::temp_dir().join(format!("damage-monitor-figure-{}.png", std::process::id()))
+    } else {
+        path.with_extension(format!("tmp{}.png", std::process::id()))
+    };
+    let drawn = draw(&tmp).map_err(anyhow::Error::from).and_then(|()| {
+        if special {
+            let copied = fs::copy(&tmp, path).map(|_| ());
+            let _ = fs::remove_file(&tmp);
+            copied.map_err(anyhow::Error::from)
+        } else {
+            fs::rename(&tmp, path).map_err(anyhow::Error::from)
+        }
+    });
     if let Err(e) = drawn {
         let _ = fs::remove_file(&tmp);
         return Err(e.context(format!("cannot draw {}", path.display())));

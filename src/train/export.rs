@@ -301,6 +301,23 @@ fn write_file(
     write: impl FnOnce(&mut BufWriter<fs::File>) -> io::Result<()>,
 ) -> Result<PathBuf, ExportError> {
     let path = dir.join(name);
+    if crate::outfile::is_special(&path) {
+        // A device or a pipe is written in place, never renamed over (`crate::outfile`).
+        let result = (|| -> io::Result<()> {
+            let mut w =
+                BufWriter::with_capacity(1 << 20, fs::OpenOptions::new().write(true).open(&path)?);
+            write(&mut w)?;
+            w.into_inner().map_err(|e| e.into_error())?;
+            Ok(())
+        })();
+        return result
+            .map(|()| path.clone())
+            .map_err(|source| ExportError::Io {
+                path,
+                what: "cannot write",
+                source,
+            });
+    }
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     let result = (|| -> io::Result<()> {
         let mut w = BufWriter::with_capacity(1 << 20, fs::File::create(&tmp)?);
