@@ -260,19 +260,24 @@ impl Framer {
         self.encode(&msg)
     }
 
-    /// One NAMED_VALUE_FLOAT frame per class probability ([`PROBABILITY_NAMES`]), and with a
+    /// One NAMED_VALUE_FLOAT frame per class probability ([`PROBABILITY_NAMES`]); with a
     /// model that has an envelope one more, [`ENVELOPE_NAME`], carrying how near its limit the
-    /// window's envelope statistic is (1: at the limit), appended to `out` (one datagram).
+    /// window's envelope statistic is (1: at the limit); and with a weight check whose average
+    /// is ready one more, [`WEIGHT_NAME`], the weight the flight implies in lb (the envelope
+    /// holds a flight whose average leaves the model's range, shown by `validate`). Appended
+    /// to `out` (one datagram).
     pub fn probabilities(
         &mut self,
         proba: &[f32],
         envelope_ratio: Option<f32>,
+        implied_weight_lb: Option<f32>,
         time_boot_ms: u32,
         out: &mut Vec<u8>,
     ) {
         let env = envelope_ratio.map(|r| (ENVELOPE_NAME, r));
+        let weight = implied_weight_lb.map(|w| (WEIGHT_NAME, w));
         let named = PROBABILITY_NAMES.iter().copied().zip(proba.iter().copied());
-        for (name, p) in named.chain(env) {
+        for (name, p) in named.chain(env).chain(weight) {
             let mut n = [0u8; 10];
             n[..name.len()].copy_from_slice(name.as_bytes());
             let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
@@ -334,6 +339,9 @@ pub const PROBABILITY_NAMES: [&str; 6] = [
 
 /// NAMED_VALUE_FLOAT name of the envelope ratio (see [`Framer::probabilities`]).
 pub const ENVELOPE_NAME: &str = "dm_env";
+
+/// NAMED_VALUE_FLOAT name of the implied weight, lb (see [`Framer::probabilities`]).
+pub const WEIGHT_NAME: &str = "dm_wt_lb";
 
 /// Messages the daemon reads, for MAV_CMD_SET_MESSAGE_INTERVAL: id, name, and whether it is
 /// wanted at the model's rate (the wind estimate changes slowly and is asked for at
@@ -412,8 +420,8 @@ mod tests {
         assert_eq!(serde_json::from_str::<AlertRecord>(&line).unwrap(), rec);
         let mut f = Framer::new(1);
         let (mut plain, mut with) = (Vec::new(), Vec::new());
-        f.probabilities(&[0.1; 6], None, 1000, &mut plain);
-        f.probabilities(&[0.1; 6], Some(1.5), 1000, &mut with);
+        f.probabilities(&[0.1; 6], None, None, 1000, &mut plain);
+        f.probabilities(&[0.1; 6], Some(1.5), Some(61.25), 1000, &mut with);
         let mut counters = crate::ingest::Counters::default();
         let mut names = Vec::new();
         crate::ingest::split_frames(&with, false, 1, &mut counters, |_, _, m| {
@@ -422,8 +430,9 @@ mod tests {
                 names.push((String::from_utf8(n).unwrap(), d.value));
             }
         });
-        assert_eq!(names.len(), 7, "{names:?}");
+        assert_eq!(names.len(), 8, "{names:?}");
         assert_eq!(names[6], (ENVELOPE_NAME.to_string(), 1.5));
+        assert_eq!(names[7], (WEIGHT_NAME.to_string(), 61.25));
         assert!(with.len() > plain.len());
     }
 
@@ -460,7 +469,7 @@ mod tests {
         assert!(f.is_signed());
         let mut bytes = f.heartbeat(MonitorState::Monitoring);
         bytes.extend(f.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "DAMAGE wing p=0.90"));
-        f.probabilities(&[0.1; 6], None, 1000, &mut bytes);
+        f.probabilities(&[0.1; 6], None, None, 1000, &mut bytes);
         f.message_intervals(1, 200.0, true, &mut bytes);
         let verify = |k: [u8; 32]| {
             let signing =

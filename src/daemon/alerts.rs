@@ -117,10 +117,10 @@ pub(super) fn alert_loop(
                 link.send(&framer.statustext(severity, rec.text()));
                 stats.statustext_sent += 1;
             }
-            Ok(Event::Proba(t, p, ratio)) => {
+            Ok(Event::Proba(t, p, ratio, weight)) => {
                 buf.clear();
                 let ms = (t * 1000.0).round().clamp(0.0, u32::MAX as f64) as u32;
-                framer.probabilities(&p, ratio, ms, &mut buf);
+                framer.probabilities(&p, ratio, weight, ms, &mut buf);
                 link.send(&buf);
             }
             Err(crossbeam::channel::RecvTimeoutError::Timeout) => {}

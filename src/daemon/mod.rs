@@ -80,9 +80,9 @@ struct Handoff {
 enum Event {
     State(MonitorState),
     Damage(Detection),
-    /// Class probabilities of one scored window (telemetry time of its last sample) and its
-    /// envelope ratio.
-    Proba(f64, [f32; MAX_CLASSES], Option<f32>),
+    /// Class probabilities of one scored window (telemetry time of its last sample), its
+    /// envelope ratio and the implied weight, lb.
+    Proba(f64, [f32; MAX_CLASSES], Option<f32>, Option<f32>),
     /// The scorer went over to this model (index, grid rate in Hz; whether it is the first
     /// choice, made before any sample was scored).
     Model(usize, f64, bool),

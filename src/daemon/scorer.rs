@@ -174,7 +174,8 @@ impl<'a> Book<'a> {
                     .as_ref()
                     .zip(w.envelope.as_ref())
                     .map(|(e, st)| e.ratio(st) as f32);
-                self.send(Event::Proba(w.end_t_s, w.proba, ratio));
+                let weight = w.implied_weight_lb.map(|lb| lb as f32);
+                self.send(Event::Proba(w.end_t_s, w.proba, ratio, weight));
             }
         }
         if self.last_summary.elapsed().as_secs_f64() >= self.summary_interval_s {
