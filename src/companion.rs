@@ -26,7 +26,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::IngestConfig;
-use crate::ingest::{Continuity, Pipeline};
+use crate::ingest::{Continuity, Pipeline, air_data_of};
 pub use crate::replay::Autopilot;
 use crate::replay::AutopilotEncoder;
 use crate::sim::dynamics::Controls;
@@ -47,6 +47,11 @@ pub struct Link {
     pub airspeed_hz: f64,
     /// AOA_SSA, Hz; 0: not sent (PX4 never sends it).
     pub air_data_hz: f64,
+    /// Whether AOA_SSA carries the angles as ArduPlane computes them (`AP_AHRS::update_AOA_SSA`:
+    /// the estimated ground velocity less the wind estimate, turned into body axes; the gusts
+    /// are not in it) rather than the true air-relative angles, gusts and all, that vanes
+    /// would measure.
+    pub air_data_estimated: bool,
     /// WIND (PX4: WIND_COV), Hz.
     pub wind_hz: f64,
     /// Largest scheduling delay of a message after its nominal time, ms (uniform).
@@ -101,6 +106,7 @@ impl Link {
             position_hz: position_hz.unwrap_or(attitude_hz),
             airspeed_hz: airspeed_hz.unwrap_or(attitude_hz),
             air_data_hz: air_data_hz.unwrap_or(attitude_hz),
+            air_data_estimated: false,
             wind_hz: DEFAULT_WIND_HZ.min(attitude_hz),
             jitter_ms: DEFAULT_JITTER_MS,
             latency_ms: 0.0,
@@ -149,6 +155,14 @@ impl Link {
                 "AOA_SSA rate {} Hz must be 0 (not sent) or 0.5 to {SIM_RATE_HZ} Hz",
                 self.air_data_hz
             ));
+        }
+        if self.air_data_estimated
+            && (self.air_data_hz == 0.0 || self.autopilot != Autopilot::ArduPilot)
+        {
+            out.push(
+                "an estimated AOA_SSA is ArduPilot's and needs AOA_SSA sent (an AOA_SSA rate above 0)"
+                    .into(),
+            );
         }
         if !(self.jitter_ms.is_finite() && (0.0..=100.0).contains(&self.jitter_ms)) {
             out.push(format!("jitter {} ms must be 0 to 100 ms", self.jitter_ms));
@@ -295,6 +309,14 @@ fn stream(
             Msg::LocalPosition => enc.local_position(t, s, origin, v, &mut b),
             Msg::Hud => enc.vfr_hud(s, v[0].hypot(v[1]), &mut b),
             Msg::Altitude => enc.altitude(t, s, &mut b),
+            Msg::AirData if link.air_data_estimated => {
+                // ArduPlane's way: the velocity it sends less the wind estimate it sends.
+                let w = kin.wind_ned_fps.map(|x| x * FPS_TO_MPS);
+                let angles = [Channel::Roll, Channel::Pitch, Channel::Yaw].map(|c| s[c.index()]);
+                let [alpha, beta] = air_data_of(angles, [v[0] - w[0], v[1] - w[1], v[2] - w[2]])
+                    .unwrap_or([0.0; 2]);
+                enc.aoa_ssa_angles(t, alpha, beta, &mut b);
+            }
             Msg::AirData => enc.aoa_ssa(t, s, &mut b),
             Msg::Wind => enc.wind(t, kin.wind_ned_fps.map(|x| x * FPS_TO_MPS), &mut b),
             Msg::Attitude => enc.attitude(t, s, &mut b),
@@ -587,6 +609,7 @@ mod tests {
             position_hz: 5.0,
             airspeed_hz: 10.0,
             air_data_hz: 25.0,
+            air_data_estimated: false,
             wind_hz: 1.0,
             jitter_ms: 20.0,
             latency_ms: 30.0,
@@ -715,6 +738,67 @@ mod tests {
         let (_, gusty, _) = &e.levels[2];
         assert!(gusty[0].sd > 10.0 * known[0].sd.max(1e-3), "{e}");
         assert!(e.to_string().contains("MIL moderate"));
+    }
+
+    #[test]
+    fn an_estimated_aoa_ssa_is_the_velocity_less_the_wind_estimate_and_misses_the_gusts() {
+        use crate::sim::{latin_hypercube, min_level_tas_kt, mission::Mission, simulate};
+        let d = latin_hypercube(1, 7)[0];
+        let mut spec = FlightSpec::paper(d, DamageCase::Nominal);
+        spec.duration_s = 8.0;
+        spec.turbulence = crate::sim::Intensity::MODERATE;
+        spec.mission = Some(Mission::generate(
+            7,
+            8.0,
+            d.altitude_ft,
+            d.airspeed_kt,
+            min_level_tas_kt(&d).unwrap(),
+        ));
+        let run = simulate(&spec).unwrap();
+        let mut l = Link::uniform(20.0);
+        l.jitter_ms = 0.0;
+        let aoa_ssa = |l: &Link| {
+            let mut got = Vec::new();
+            let mut c = crate::ingest::Counters::default();
+            for (_, b) in frames(&run, l, 3).unwrap() {
+                crate::ingest::decode_mavlink(&b, 1, &mut c, |_, m| {
+                    if let mavlink::dialects::ardupilotmega::MavMessage::AOA_SSA(a) = m {
+                        let j = (a.time_usec as f64 * 1e-6 * SIM_RATE_HZ).round() as usize;
+                        got.push((j, f64::from(a.AOA), f64::from(a.SSA)));
+                    }
+                });
+            }
+            got
+        };
+        // Vanes: the simulator's angles, gusts and all.
+        let vanes = aoa_ssa(&l);
+        assert!(vanes.len() >= 150, "{}", vanes.len());
+        for &(j, a, b) in &vanes {
+            let x = &run.flight.samples[j];
+            assert!((a - x[Channel::Alpha.index()]).abs() < 1e-4, "{j}");
+            assert!((b - x[Channel::Beta.index()]).abs() < 1e-4, "{j}");
+        }
+        // ArduPlane's: the velocity it sends less the wind it sends, in body axes.
+        l.air_data_estimated = true;
+        let estimated = aoa_ssa(&l);
+        assert_eq!(estimated.len(), vanes.len());
+        let mut gust = 0.0f64;
+        for &(j, a, b) in &estimated {
+            let x = &run.flight.samples[j];
+            let k = &run.kinematics[j];
+            let v = k.v_ned_fps.map(|c| c * FPS_TO_MPS);
+            let w = k.wind_ned_fps.map(|c| c * FPS_TO_MPS);
+            let angles = [Channel::Roll, Channel::Pitch, Channel::Yaw].map(|c| x[c.index()]);
+            let [ea, eb] = air_data_of(angles, [v[0] - w[0], v[1] - w[1], v[2] - w[2]]).unwrap();
+            assert!((a - ea).abs() < 1e-4 && (b - eb).abs() < 1e-4, "{j}");
+            gust = gust.max((a - x[Channel::Alpha.index()]).abs());
+        }
+        // Moderate turbulence: the gusts' angle is not in it.
+        assert!(gust > 1.0, "{gust}");
+        // It is ArduPilot's, and needs AOA_SSA sent.
+        l.air_data_hz = 0.0;
+        let e = frames(&run, &l, 3).unwrap_err().to_string();
+        assert!(e.contains("an estimated AOA_SSA is ArduPilot's"), "{e}");
     }
 
     #[test]

@@ -165,6 +165,10 @@ pub struct SetRealismArgs {
     /// WIND (PX4: WIND_COV) rate, Hz (default 2).
     #[arg(long, requires = "attitude_hz")]
     pub wind_hz: Option<f64>,
+    /// AOA_SSA as ArduPlane computes it (its estimated velocity less its wind estimate: no
+    /// gusts), not the true angles vanes would measure.
+    #[arg(long, requires = "attitude_hz")]
+    pub aoa_ssa_estimated: bool,
     /// Largest scheduling delay of a message, ms (default 4).
     #[arg(long, requires = "attitude_hz")]
     pub jitter_ms: Option<f64>,
@@ -338,6 +342,10 @@ pub struct SimArgs {
     /// With the companion stream: WIND (PX4: WIND_COV) rate, Hz (default 2).
     #[arg(long)]
     pub wind_hz: Option<f64>,
+    /// Send AOA_SSA as ArduPlane computes it (its estimated velocity less its wind estimate:
+    /// no gusts), not the true angles vanes would measure (a companion stream).
+    #[arg(long)]
+    pub aoa_ssa_estimated: bool,
 }
 
 #[cfg(feature = "sim")]

@@ -166,6 +166,7 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
             || a.latency_ms.is_some()
             || a.autopilot.is_some()
             || a.wind_hz.is_some()
+            || a.aoa_ssa_estimated
             || a.rates.air_data_hz == Some(0.0);
         let frames = if companion || (spec.mission.is_some() && full_rate) {
             use damage_monitor::companion::{self, DEFAULT_JITTER_MS, Link};
@@ -179,6 +180,7 @@ pub fn run_sim(a: &SimArgs) -> Result<u8> {
             link.jitter_ms = a.jitter_ms.unwrap_or(DEFAULT_JITTER_MS);
             link.latency_ms = a.latency_ms.unwrap_or(0.0);
             link.autopilot = a.autopilot.unwrap_or_default();
+            link.air_data_estimated = a.aoa_ssa_estimated;
             if let Some(w) = a.wind_hz {
                 link.wind_hz = w;
             }

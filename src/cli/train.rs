@@ -560,6 +560,7 @@ impl super::args::SetRealismArgs {
                 link.jitter_ms = self.jitter_ms.unwrap_or(DEFAULT_JITTER_MS);
                 link.latency_ms = self.latency_ms.unwrap_or(0.0);
                 link.autopilot = self.autopilot.unwrap_or_default();
+                link.air_data_estimated = self.aoa_ssa_estimated;
                 if let Some(w) = self.wind_hz {
                     link.wind_hz = w;
                 }

@@ -390,11 +390,21 @@ impl AutopilotEncoder {
 
     /// AOA_SSA at `t_s`, appended to `out`.
     pub fn aoa_ssa(&mut self, t_s: f64, s: &Sample, out: &mut Vec<u8>) {
+        self.aoa_ssa_angles(
+            t_s,
+            s[Channel::Alpha.index()],
+            s[Channel::Beta.index()],
+            out,
+        );
+    }
+
+    /// AOA_SSA with these angle of attack and sideslip, deg.
+    pub fn aoa_ssa_angles(&mut self, t_s: f64, alpha_deg: f64, beta_deg: f64, out: &mut Vec<u8>) {
         self.frame(
             &MavMessage::AOA_SSA(AOA_SSA_DATA {
                 time_usec: us_of(t_s),
-                AOA: s[Channel::Alpha.index()] as f32,
-                SSA: s[Channel::Beta.index()] as f32,
+                AOA: alpha_deg as f32,
+                SSA: beta_deg as f32,
             }),
             out,
         );

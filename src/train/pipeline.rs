@@ -275,6 +275,8 @@ impl TrainConfig {
             }
             if l.air_data_hz == 0.0 || l.autopilot == crate::companion::Autopilot::Px4 {
                 parts.push("derived air data".into());
+            } else if l.air_data_estimated {
+                parts.push(format!("AOA_SSA {} Hz estimated", l.air_data_hz));
             }
             match m.latency_ms {
                 Some((a, b)) => parts.push(format!("latency {a}:{b} ms")),
