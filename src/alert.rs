@@ -362,11 +362,14 @@ pub const COMMAND_MESSAGE: (u32, &str) = (36, "SERVO_OUTPUT_RAW");
 pub const WIND_REQUEST_HZ: f64 = 2.0;
 
 /// The append-only alert log. [`AlertLog::append`] returns only after the line is on disk
-/// (`fsync`), so an alert reported as sent survives a crash.
+/// (`fsync`), so an alert reported as sent survives a crash. A device or a pipe
+/// (`/dev/null`, a FIFO a logger reads) is written without the sync, which it does not take.
 #[derive(Debug)]
 pub struct AlertLog {
     path: PathBuf,
     file: File,
+    /// False for a device or a pipe.
+    sync: bool,
 }
 
 impl AlertLog {
@@ -376,9 +379,11 @@ impl AlertLog {
     /// The I/O error, for example a missing directory or no permission.
     pub fn open(path: &Path) -> std::io::Result<AlertLog> {
         let file = OpenOptions::new().create(true).append(true).open(path)?;
+        let sync = file.metadata()?.is_file();
         Ok(AlertLog {
             path: path.to_path_buf(),
             file,
+            sync,
         })
     }
 
@@ -395,7 +400,10 @@ impl AlertLog {
         let mut line = serde_json::to_vec(r).map_err(std::io::Error::other)?;
         line.push(b'\n');
         self.file.write_all(&line)?;
-        self.file.sync_data()
+        if self.sync {
+            self.file.sync_data()?;
+        }
+        Ok(())
     }
 }
 
@@ -434,6 +442,15 @@ mod tests {
         assert_eq!(names[6], (ENVELOPE_NAME.to_string(), 1.5));
         assert_eq!(names[7], (WEIGHT_NAME.to_string(), 61.25));
         assert!(with.len() > plain.len());
+    }
+
+    #[test]
+    fn an_alert_log_on_dev_null_takes_every_line() {
+        // fsync fails on a device (EINVAL): a log pointed at /dev/null must not count every
+        // alert as unlogged.
+        let mut log = AlertLog::open(Path::new("/dev/null")).unwrap();
+        let rec = AlertRecord::state(MonitorState::Monitoring, 1.0);
+        assert!(log.append(&rec).is_ok());
     }
 
     #[test]
