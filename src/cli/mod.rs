@@ -192,11 +192,9 @@ pub fn check_output_path(flag: &str, path: &std::path::Path) -> Result<()> {
         bail!(refuse("is a folder, not a file".into()));
     }
     if damage_monitor::outfile::is_special(path) {
-        // A device or a pipe is written in place (`write_atomically`); it must take writes.
-        return match std::fs::OpenOptions::new().write(true).open(path) {
-            Ok(_) => Ok(()),
-            Err(e) => bail!(refuse(format!("cannot be opened for writing: {e}"))),
-        };
+        // A device or a pipe is written in place (`write_atomically`), and not opened here:
+        // opening a FIFO waits for its reader, and closing it again ends the reader's input.
+        return Ok(());
     }
     let (dir, tmp) = temporary_beside(path).map_err(|e| refuse(e.to_string()))?;
     if !dir.is_dir() {
