@@ -34,7 +34,7 @@
 //! | tools (feature `sim`) | `sim`, `plot` | the bundled GTM simulator; the paper's figures |
 //! | | `companion`, `bench`, `demo` | a simulated flight as a companion computer receives it (its own message rates, jitter and latency, through [`ingest`]'s pipeline); the tick benchmark, the demo: each returns a typed report |
 //! | | `soak` | live flights through the daemon (the paper's turn, or closed-loop missions as a companion receives them), then nominal hours; a typed report |
-//! | tools (feature `train`) | `train` | fitting only: dataset, PCA fit, forest fit, threshold search, evaluation through the daemon's scorer, the response survey |
+//! | tools (feature `train`) | `train` | fitting only: dataset, PCA fit, forest fit, threshold search, evaluation through the daemon's scorer, the response survey, the envelope's limits and weight check |
 //!
 //! The core is pure and synchronous: ingest's pipeline, the features, the scorer and the alert
 //! rule are plain functions over borrowed data, so tests, benchmarks, training, offline scoring

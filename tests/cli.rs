@@ -1057,8 +1057,13 @@ fn gate_refuses_members_that_cannot_be_joined_and_a_gated_model_refuses_a_rule()
         "30",
     ];
     // (the two members, what follows `--rise 3`, the reason named)
-    let cases: [(&str, &[&str], &str); 5] = [
+    let cases: [(&str, &[&str], &str); 6] = [
         (&flight, &[], "gated already"),
+        (
+            &flight,
+            &["--envelope-seed", "0"],
+            "(seeds 0 to 2) must not be the test set (1)",
+        ),
         (&paper, &[], "must read the autopilot's commands"),
         (
             &flight,

@@ -304,6 +304,123 @@ fn an_aircraft_heavier_than_the_flight_models_know_is_out_of_their_envelope() {
     }
 }
 
+/// `gate --envelope-seed`'s refit: each member's limits widened to the quantile and margin of
+/// the statistics over the windows it scored on nominal flights, in the stratum of air that
+/// needs them widest among those with enough of its windows, and never narrowed; a damaged
+/// flight is refused.
+#[test]
+#[cfg(feature = "train")]
+fn an_envelope_refit_widens_each_member_to_its_nominal_windows_and_never_narrows() {
+    use damage_monitor::companion::Link;
+    use damage_monitor::sim::turbulence::Intensity;
+    use damage_monitor::train::envelope;
+    let shipped_model = Model::load(&shipped("gtm-flight-10hz.bin")).unwrap();
+    let mut link = Link::with_rates(10.0, None, None, Some(0.0));
+    link.servo_outputs = true;
+    // Still air, which the calm member scores, and rough air, which the rough one does.
+    let spec = |seed: u64, w20_kt: (f64, f64)| dataset::SetSpec {
+        seed,
+        flights_per_class: 6,
+        onset: dataset::Onset::Never,
+        duration_s: 50.0,
+        rate_hz: shipped_model.sample_rate_hz,
+        turbulence: Intensity::LIGHT,
+        sensor_noise: true,
+        noise_scale: 1.0,
+        closed_loop: true,
+        companion: Some(link),
+        mix: Some(dataset::Mix {
+            w20_kt: Some(w20_kt),
+            ..Default::default()
+        }),
+        weight_lb: None,
+    };
+    let strata = vec![
+        dataset::simulate_set(&spec(1_300_001, (0.0, 0.1))).unwrap(),
+        dataset::simulate_set(&spec(1_300_002, (25.0, 30.0))).unwrap(),
+    ];
+    let fit = pipeline::EnvelopeFit::default();
+    // Limits far too tight: the refit sets its own, and few windows lie beyond them.
+    let mut tight = shipped_model.clone();
+    let squeeze = |e: &mut damage_monitor::model::envelope::Envelope| {
+        e.spe_limit = 1e-6;
+        e.t2_limit = 1e-6;
+    };
+    squeeze(tight.envelope.as_mut().unwrap());
+    squeeze(
+        tight
+            .gated
+            .as_mut()
+            .unwrap()
+            .rough
+            .envelope
+            .as_mut()
+            .unwrap(),
+    );
+    let r = envelope::refit(&mut tight, &strata, &fit).unwrap();
+    assert_eq!((r.flights, r.members.len()), (72, 2));
+    for (m, f) in r.members.iter().enumerate() {
+        let f = f.unwrap();
+        // Each member's limits from the stratum of its own air.
+        assert_eq!(f.from_stratum, [Some(m), Some(m)], "member {m}: {r:?}");
+        assert!(r.stratum_windows[m][m] >= envelope::MIN_STRATUM_WINDOWS);
+        assert!(r.stratum_windows[1 - m][m] < envelope::MIN_STRATUM_WINDOWS);
+        assert_eq!(f.before, [1e-6, 1e-6], "member {m}");
+        assert_eq!(f.after, f.fitted, "member {m}");
+        assert!(f.beyond_before > 0.99, "member {m}: {f:?}");
+        let e = tight.member(m as u8).envelope.as_ref().unwrap();
+        assert_eq!([e.spe_limit, e.t2_limit], f.after, "member {m}");
+        // The limit is the quantile and margin of the member's own windows in that stratum.
+        let mut v: [Vec<f64>; 2] = [vec![], vec![]];
+        for t in evaluate::traces(&shipped_model, &strata[m], false) {
+            for (k, st) in t.envelope.iter().enumerate() {
+                if t.member[k] as usize == m {
+                    v[0].push(st[0]);
+                    v[1].push(st[1]);
+                }
+            }
+        }
+        assert_eq!(v[0].len(), r.stratum_windows[m][m]);
+        // Few of them beyond it (the 0.999 quantile, times 1.2).
+        let beyond = v[0]
+            .iter()
+            .zip(&v[1])
+            .filter(|&(&a, &b)| a > f64::from(f.after[0]) || b > f64::from(f.after[1]))
+            .count();
+        assert!(
+            beyond as f64 <= 0.002 * v[0].len() as f64,
+            "member {m}: {beyond}"
+        );
+        assert!(f.beyond_after < f.beyond_before, "member {m}: {f:?}");
+        for (j, x) in v.iter_mut().enumerate() {
+            x.sort_by(f64::total_cmp);
+            assert_eq!(
+                envelope::limit(x, &fit),
+                f.fitted[j],
+                "member {m}, statistic {j}"
+            );
+        }
+    }
+    // The same refit again gives the same limits; limits far too wide stay as they are.
+    let again = envelope::refit(&mut tight.clone(), &strata, &fit).unwrap();
+    for (a, b) in again.members.iter().zip(&r.members) {
+        assert_eq!(a.unwrap().fitted, b.unwrap().fitted);
+    }
+    let mut wide = shipped_model.clone();
+    wide.envelope.as_mut().unwrap().spe_limit = 1e30;
+    let w = envelope::refit(&mut wide, &strata, &fit).unwrap();
+    assert_eq!(w.members[0].unwrap().after[0], 1e30);
+    // A damaged flight is not nominal.
+    let damaged = dataset::simulate_set(&dataset::SetSpec {
+        onset: dataset::Onset::Fixed(20.0),
+        flights_per_class: 1,
+        ..spec(1_300_003, (0.0, 30.0))
+    })
+    .unwrap();
+    let e = envelope::refit(&mut shipped_model.clone(), &[damaged], &fit).unwrap_err();
+    assert!(e.to_string().contains("nominal flights, and one is"), "{e}");
+}
+
 #[test]
 fn bad_model_files_are_refused_with_the_reason() {
     let (bytes, _) = load_shipped();

@@ -607,6 +607,13 @@ pub struct GateArgs {
     /// seed (default: none).
     #[arg(long)]
     pub weight_check_seed: Option<u64>,
+    /// Widen each member's SPE and T^2 limits to cover the windows it scores on nominal flights
+    /// of the test set's design and air drawn with this seed and the next (a drawn W20 range
+    /// flown in three strata, seeds from this one on), as long as the soak's (120 s) or the
+    /// test set's if longer: training's quantile and margin, in the stratum that needs them
+    /// widest (default: the members' own limits).
+    #[arg(long)]
+    pub envelope_seed: Option<u64>,
     #[command(flatten)]
     pub test: TestSetArgs,
     /// The gated model file (its card, .json, beside it).

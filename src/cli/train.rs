@@ -259,17 +259,30 @@ fn test_set(
     model: &damage_monitor::model::Model,
     t: &TestSetArgs,
 ) -> Result<Vec<damage_monitor::train::dataset::LabeledFlight>> {
-    test_set_seeded(model, t, t.seed, t.duration_s)
+    test_set_seeded(model, t, t.seed, t.duration_s, false)
 }
 
 /// [`test_set`] with the design's seed `seed` and the flights' length `duration_s` in place
-/// of the set's own.
+/// of the set's own; with `nominal`, every flight of the design undamaged.
 fn test_set_seeded(
     model: &damage_monitor::model::Model,
     t: &TestSetArgs,
     seed: u64,
     duration_s: f64,
+    nominal: bool,
 ) -> Result<Vec<damage_monitor::train::dataset::LabeledFlight>> {
+    let spec = test_spec(model, t, seed, duration_s, nominal)?;
+    Ok(damage_monitor::train::dataset::simulate_set(&spec)?)
+}
+
+/// The set [`test_set_seeded`] flies.
+fn test_spec(
+    model: &damage_monitor::model::Model,
+    t: &TestSetArgs,
+    seed: u64,
+    duration_s: f64,
+    nominal: bool,
+) -> Result<damage_monitor::train::dataset::SetSpec> {
     use damage_monitor::train::dataset;
     let onset = match (&t.onset_range_s, t.onset_s) {
         (Some(r), _) => {
@@ -311,7 +324,11 @@ fn test_set_seeded(
     let spec = dataset::SetSpec {
         seed,
         flights_per_class: t.flights_per_class,
-        onset,
+        onset: if nominal {
+            dataset::Onset::Never
+        } else {
+            onset
+        },
         duration_s,
         rate_hz: model.sample_rate_hz,
         turbulence: t.realism.turbulence,
@@ -322,7 +339,7 @@ fn test_set_seeded(
         companion,
         weight_lb: t.weight_lb,
     };
-    Ok(dataset::simulate_set(&spec)?)
+    Ok(spec)
 }
 
 pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
@@ -393,6 +410,17 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
             Channel::COMMANDS.map(|c| c.name()).join(", ")
         ))
     })?;
+    if let Some(seed) = a.envelope_seed {
+        let last = seed.wrapping_add(damage_monitor::train::envelope::STRATA as u64 - 1);
+        if (0..damage_monitor::train::envelope::STRATA as u64)
+            .any(|i| seed.wrapping_add(i) == a.test.seed)
+        {
+            bail!(UsageError(format!(
+                "--envelope-seed {seed}: the envelope's flights (seeds {seed} to {last}) must not be the test set ({})",
+                a.test.seed
+            )));
+        }
+    }
     let gate = Gate {
         channel: channel.index() as u8,
         rise: a.rise,
@@ -439,8 +467,8 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
             .test
             .duration_s
             .max(damage_monitor::train::weight::RANGE_FLIGHT_S);
-        let fit_set = test_set_seeded(&model, &a.test, seed, a.test.duration_s)?;
-        let range_set = test_set_seeded(&model, &a.test, seed.wrapping_add(1), long_s)?;
+        let fit_set = test_set_seeded(&model, &a.test, seed, a.test.duration_s, false)?;
+        let range_set = test_set_seeded(&model, &a.test, seed.wrapping_add(1), long_s, false)?;
         let f = damage_monitor::train::weight::fit(&model, &fit_set, &range_set)?;
         outln!(
             "weight check: S C_L = {:.4} + {:.5} alpha + {:.5} elevator + {:.5} throttle (ft^2; deg, %), {} windows, RMS error {:.1} %; nominal averages {:.1}-{:.1} lb over {} flights; range {:.1}-{:.1} lb",
@@ -457,6 +485,78 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
             f.check.max_lb
         );
         model.weight_check = Some(f.check);
+    }
+    if let Some(seed) = a.envelope_seed {
+        let long_s = a
+            .test
+            .duration_s
+            .max(damage_monitor::train::weight::RANGE_FLIGHT_S);
+        use damage_monitor::train::{dataset, envelope};
+        let spec = test_spec(&model, &a.test, seed, long_s, true)?;
+        // The air in strata: a set per part of a drawn W20 range, seeds from `seed` on.
+        let strata: Vec<dataset::SetSpec> = match spec.mix.and_then(|m| m.w20_kt) {
+            Some((lo, hi)) if hi > lo => (0..envelope::STRATA)
+                .map(|i| {
+                    let k = envelope::STRATA as f64;
+                    let mut s = spec.clone();
+                    s.seed = seed.wrapping_add(i as u64);
+                    s.flights_per_class = spec.flights_per_class.div_ceil(envelope::STRATA);
+                    let w20 = (
+                        lo + (hi - lo) * i as f64 / k,
+                        lo + (hi - lo) * (i + 1) as f64 / k,
+                    );
+                    s.mix = spec.mix.map(|m| dataset::Mix {
+                        w20_kt: Some(w20),
+                        ..m
+                    });
+                    s
+                })
+                .collect(),
+            _ => vec![spec],
+        };
+        let sets = strata
+            .iter()
+            .map(dataset::simulate_set)
+            .collect::<Result<Vec<_>, _>>()?;
+        let fit = damage_monitor::train::pipeline::EnvelopeFit::default();
+        let r = envelope::refit(&mut model, &sets, &fit)?;
+        outln!(
+            "envelope: {} nominal flights of {long_s} s, {} of them held OUT_OF_ENVELOPE (by either test) with the members' own limits; limits at the {} quantile times {}, the widest of the strata with {} of a member's windows:",
+            r.flights,
+            r.flights_flagged_before,
+            fit.quantile,
+            fit.margin,
+            envelope::MIN_STRATUM_WINDOWS
+        );
+        for (i, (s, w)) in strata.iter().zip(&r.stratum_windows).enumerate() {
+            let air = s.mix.and_then(|m| m.w20_kt).map_or_else(
+                || "the test set's air".to_string(),
+                |(a, b)| format!("W20 {a:.1}-{b:.1} kt"),
+            );
+            outln!(
+                "  stratum {i}: seed {}, {} flights, {air}; windows per member {w:?}",
+                s.seed,
+                s.flights_per_class * 6
+            );
+        }
+        for (m, f) in r.members.iter().enumerate() {
+            if let Some(f) = f {
+                outln!(
+                    "  member {m}: {} windows; SPE {:.4} -> {:.4} (fitted {:.4}, stratum {:?}), T^2 {:.2} -> {:.2} (fitted {:.2}, stratum {:?}); windows beyond {:.3} % -> {:.3} %",
+                    f.windows,
+                    f.before[0],
+                    f.after[0],
+                    f.fitted[0],
+                    f.from_stratum[0],
+                    f.before[1],
+                    f.after[1],
+                    f.fitted[1],
+                    f.from_stratum[1],
+                    100.0 * f.beyond_before,
+                    100.0 * f.beyond_after
+                );
+            }
+        }
     }
     let flights = test_set(&model, &a.test)?;
     let traces = evaluate::traces(&model, &flights, true);
@@ -483,7 +583,8 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
                 | "--gate-channel"
                 | "--rise"
                 | "--fall"
-                | "--weight-check-seed" => {
+                | "--weight-check-seed"
+                | "--envelope-seed" => {
                     args.next();
                 }
                 "--out" => {

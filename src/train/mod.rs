@@ -7,9 +7,11 @@
 //! [`export`] writes the same training windows, before the PCA, as NumPy files for the peer
 //! benchmarks (`benches/peers/`). [`separability`] measures how soon the response block's fit
 //! can tell each damage from nominal flight under the autopilot. [`weight`] fits the
-//! implied-weight test of a model's envelope.
+//! implied-weight test of a model's envelope, and [`envelope`] refits its limits on the
+//! flights it will be used on.
 
 pub mod dataset;
+pub mod envelope;
 pub mod evaluate;
 pub mod export;
 pub mod forest;

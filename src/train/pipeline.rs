@@ -763,12 +763,8 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         }
         spe.sort_by(f64::total_cmp);
         t2.sort_by(f64::total_cmp);
-        // Floored above zero (an SPE of 0 when every component is kept) and kept finite.
-        let limit = |v: &[f64]| {
-            ((crate::stats::quantile(v, ef.quantile) * ef.margin) as f32).clamp(1e-6, f32::MAX)
-        };
-        e.spe_limit = limit(&spe);
-        e.t2_limit = limit(&t2);
+        e.spe_limit = super::envelope::limit(&spe, ef);
+        e.t2_limit = super::envelope::limit(&t2, ef);
     }
     pb.finish_with_message(format!(
         "learned rule: {rule}{}",
