@@ -224,6 +224,8 @@ pub struct ScorerCore {
     envelope_flag: bool,
     /// The running average of the implied weight since the last break.
     weight: WeightAverage,
+    /// End time of the last window folded into `weight`, s (`None` since a restart).
+    weight_last_t_s: Option<f64>,
     /// With a weight check, each held sample's trim terms, beside `ring` (empty without).
     trim: Box<[SampleTrim]>,
     /// Windows whose implied weight was outside the model's weight check.
@@ -272,6 +274,7 @@ impl ScorerCore {
             envelope_streak: 0,
             envelope_flag: false,
             weight: WeightAverage::default(),
+            weight_last_t_s: None,
             trim: if model.weight_check.is_some() {
                 vec![[0.0; 6]; cap].into_boxed_slice()
             } else {
@@ -355,6 +358,7 @@ impl ScorerCore {
                 self.reset_streaks();
                 self.envelope_flag = false;
                 self.weight = WeightAverage::default();
+                self.weight_last_t_s = None;
                 if continuity == Continuity::TimeJump {
                     self.latched = None;
                 }
@@ -476,8 +480,9 @@ impl ScorerCore {
                 .chain(&self.trim[..w - first])
                 .copied();
             if let Some(w) = c.terms_weight_lb(terms) {
-                self.weight
-                    .update(w, self.model.tick_period_s, c.time_constant_s);
+                let dt = weight_dt_s(self.weight_last_t_s, end_t_s, self.model.tick_period_s);
+                self.weight.update(w, dt, c.time_constant_s);
+                self.weight_last_t_s = Some(end_t_s);
             }
             implied_weight_lb = self.weight.ready(c.time_constant_s);
             heavy = implied_weight_lb.is_some_and(|w| c.exceeded(w));
@@ -593,6 +598,17 @@ impl ScorerCore {
             detection,
             scored,
         }
+    }
+}
+
+/// The time a window ending at `end_t_s` adds to the weight average whose last window ended at
+/// `last_t_s`: whole tick periods, so that consecutive windows add exactly one (their end
+/// samples sit up to half a sample off the boundaries) and windows lagged unscored, or without
+/// an estimate, between the two add theirs.
+fn weight_dt_s(last_t_s: Option<f64>, end_t_s: f64, tick_period_s: f64) -> f64 {
+    match last_t_s {
+        Some(t) => ((end_t_s - t) / tick_period_s).round().max(1.0) * tick_period_s,
+        None => tick_period_s,
     }
 }
 
@@ -975,6 +991,65 @@ mod tests {
         assert_eq!(core.outside_windows, core.weight_outside_windows);
         assert_eq!(core.out_of_envelope_entries, 1);
         assert_eq!(out.last().unwrap().state, MonitorState::OutOfEnvelope);
+    }
+
+    /// Windows lagged unscored between two scored ones count in the weight average's time: it
+    /// is ready one time constant of telemetry after its first window, however few windows
+    /// were scored in it.
+    #[test]
+    fn the_weight_average_counts_the_time_of_windows_lagged_unscored() {
+        use crate::model::envelope::{WeightAverage, WeightCheck};
+        let mut m = shipped_model().unwrap();
+        let t = m.projection.n_components();
+        m.envelope = Some(crate::model::envelope::Envelope {
+            mean: vec![0.0; t],
+            inv_sd: vec![0.0; t],
+            spe_limit: f32::MAX,
+            t2_limit: f32::MAX,
+            ticks: 3,
+        });
+        let check = WeightCheck {
+            coef: [2.8, 0.05, 0.0, 0.0],
+            time_constant_s: 1.0,
+            min_lb: 1.0,
+            max_lb: 1e6,
+        };
+        m.weight_check = Some(check.clone());
+        let f = paper_flight(11, DamageCase::Nominal);
+        let tp = m.tick_period_s;
+        let mut core = ScorerCore::new(Arc::new(m.clone()), 0.5);
+        let mut scored = Vec::new();
+        // A tick every 0.5 s: ten windows complete between ticks, two are scored, the rest
+        // wait or are dropped.
+        for (i, s) in f.samples.iter().enumerate() {
+            let t = f.time_s(i);
+            core.push(t, s, Continuity::Continuous);
+            if i % 100 == 0 {
+                scored.extend(core.tick(t).scored.into_iter().flatten());
+            }
+        }
+        assert!(core.lagged_windows > 0);
+        let mut a = WeightAverage::default();
+        let mut last: Option<f64> = None;
+        for (k, w) in scored.iter().enumerate() {
+            let end = ((w.end_t_s - f.t0_s) * f.rate_hz).round() as usize;
+            let win = &f.samples[end + 1 - m.window_samples()..=end];
+            let dt = last.map_or(tp, |l| ((w.end_t_s - l) / tp).round().max(1.0) * tp);
+            a.update(check.window_weight_lb(win).unwrap(), dt, 1.0);
+            last = Some(w.end_t_s);
+            assert_eq!(w.implied_weight_lb, a.ready(1.0), "window {k}");
+        }
+        let first = scored
+            .iter()
+            .position(|w| w.implied_weight_lb.is_some())
+            .unwrap();
+        let ready_after_s = scored[first].end_t_s - scored[0].end_t_s;
+        // Its first time constant, up to the next scored window (a tick's 0.5 s at most).
+        assert!(
+            ready_after_s >= 1.0 - tp - 1e-9 && ready_after_s <= 1.5 + 1e-9,
+            "{ready_after_s} s after the first window, {first} windows"
+        );
+        assert!(first < 19, "{first}");
     }
 
     /// The shipped model gated with a copy of itself whose rule never fires, on the elevator
