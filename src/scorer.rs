@@ -939,9 +939,9 @@ mod tests {
         assert_eq!(core.out_of_envelope_entries, 1);
     }
 
-    #[test]
-    fn an_implied_weight_outside_the_check_flags_the_flight_once_its_average_is_ready() {
-        use crate::model::envelope::{WeightAverage, WeightCheck};
+    /// The shipped model with an open envelope and a weight check of a 1 s time constant and a
+    /// wide range.
+    fn weight_checked_model() -> (Model, crate::model::envelope::WeightCheck) {
         let mut m = shipped_model().unwrap();
         let t = m.projection.n_components();
         m.envelope = Some(crate::model::envelope::Envelope {
@@ -951,13 +951,20 @@ mod tests {
             t2_limit: f32::MAX,
             ticks: 3,
         });
-        let check = WeightCheck {
+        let check = crate::model::envelope::WeightCheck {
             coef: [2.8, 0.05, 0.0, 0.0],
             time_constant_s: 1.0,
             min_lb: 1.0,
             max_lb: 1e6,
         };
         m.weight_check = Some(check.clone());
+        (m, check)
+    }
+
+    #[test]
+    fn an_implied_weight_outside_the_check_flags_the_flight_once_its_average_is_ready() {
+        use crate::model::envelope::WeightAverage;
+        let (mut m, check) = weight_checked_model();
         let f = paper_flight(11, DamageCase::Nominal);
         let (core, out) = ticks_of(Arc::new(m.clone()), &f);
         let scored: Vec<ScoredWindow> = out.iter().flat_map(|o| o.scored).flatten().collect();
@@ -998,23 +1005,8 @@ mod tests {
     /// were scored in it.
     #[test]
     fn the_weight_average_counts_the_time_of_windows_lagged_unscored() {
-        use crate::model::envelope::{WeightAverage, WeightCheck};
-        let mut m = shipped_model().unwrap();
-        let t = m.projection.n_components();
-        m.envelope = Some(crate::model::envelope::Envelope {
-            mean: vec![0.0; t],
-            inv_sd: vec![0.0; t],
-            spe_limit: f32::MAX,
-            t2_limit: f32::MAX,
-            ticks: 3,
-        });
-        let check = WeightCheck {
-            coef: [2.8, 0.05, 0.0, 0.0],
-            time_constant_s: 1.0,
-            min_lb: 1.0,
-            max_lb: 1e6,
-        };
-        m.weight_check = Some(check.clone());
+        use crate::model::envelope::WeightAverage;
+        let (m, check) = weight_checked_model();
         let f = paper_flight(11, DamageCase::Nominal);
         let tp = m.tick_period_s;
         let mut core = ScorerCore::new(Arc::new(m.clone()), 0.5);
