@@ -493,27 +493,7 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
             .max(damage_monitor::train::weight::RANGE_FLIGHT_S);
         use damage_monitor::train::{dataset, envelope};
         let spec = test_spec(&model, &a.test, seed, long_s, true)?;
-        // The air in strata: a set per part of a drawn W20 range, seeds from `seed` on.
-        let strata: Vec<dataset::SetSpec> = match spec.mix.and_then(|m| m.w20_kt) {
-            Some((lo, hi)) if hi > lo => (0..envelope::STRATA)
-                .map(|i| {
-                    let k = envelope::STRATA as f64;
-                    let mut s = spec.clone();
-                    s.seed = seed.wrapping_add(i as u64);
-                    s.flights_per_class = spec.flights_per_class.div_ceil(envelope::STRATA);
-                    let w20 = (
-                        lo + (hi - lo) * i as f64 / k,
-                        lo + (hi - lo) * (i + 1) as f64 / k,
-                    );
-                    s.mix = spec.mix.map(|m| dataset::Mix {
-                        w20_kt: Some(w20),
-                        ..m
-                    });
-                    s
-                })
-                .collect(),
-            _ => vec![spec],
-        };
+        let strata = envelope::strata(&spec);
         let sets = strata
             .iter()
             .map(dataset::simulate_set)

@@ -10,7 +10,7 @@
 //! widens each member's limits to the same quantile and margin of the statistics over the
 //! windows it scored in whichever stratum needs them widest.
 
-use super::dataset::LabeledFlight;
+use super::dataset::{LabeledFlight, Mix, SetSpec};
 use super::evaluate;
 use super::pipeline::{EnvelopeFit, TrainError};
 use crate::model::Model;
@@ -18,13 +18,44 @@ use crate::model::envelope::Envelope;
 use crate::telemetry::DamageCase;
 
 /// A limit of `fit`'s quantile of `sorted` (ascending) times its margin, floored above zero (an
-/// SPE of 0 when every component is kept) and kept finite.
+/// SPE of 0 when every component is kept) and kept finite: a quantile among statistics that
+/// overflowed (infinite, or not a number: sorted last) is the largest limit.
 pub fn limit(sorted: &[f64], fit: &EnvelopeFit) -> f32 {
-    ((crate::stats::quantile(sorted, fit.quantile) * fit.margin) as f32).clamp(1e-6, f32::MAX)
+    let q = crate::stats::quantile(sorted, fit.quantile) * fit.margin;
+    if q.is_nan() {
+        return f32::MAX;
+    }
+    (q as f32).clamp(1e-6, f32::MAX)
 }
 
 /// Strata a drawn W20 range is flown in by `gate --envelope-seed`: equal parts of the range.
 pub const STRATA: usize = 3;
+
+/// The sets [`refit`] takes for the flights of `spec`: with a drawn W20 range, [`STRATA`] sets
+/// each drawn in an equal part of it, seeds `spec.seed` on, `spec.flights_per_class` shared
+/// among them (rounded up); otherwise `spec` alone.
+pub fn strata(spec: &SetSpec) -> Vec<SetSpec> {
+    match spec.mix.and_then(|m| m.w20_kt) {
+        Some((lo, hi)) if hi > lo => (0..STRATA)
+            .map(|i| {
+                let k = STRATA as f64;
+                let mut s = spec.clone();
+                s.seed = spec.seed.wrapping_add(i as u64);
+                s.flights_per_class = spec.flights_per_class.div_ceil(STRATA);
+                let w20 = (
+                    lo + (hi - lo) * i as f64 / k,
+                    lo + (hi - lo) * (i + 1) as f64 / k,
+                );
+                s.mix = spec.mix.map(|m| Mix {
+                    w20_kt: Some(w20),
+                    ..m
+                });
+                s
+            })
+            .collect(),
+        _ => vec![spec.clone()],
+    }
+}
 
 /// A stratum gives a member a limit only with at least this many of its windows: its
 /// 0.999 quantile is then the tenth-largest of ten thousand.
@@ -191,6 +222,46 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_drawn_air_is_flown_in_equal_strata_on_consecutive_seeds() {
+        use crate::sim::turbulence::Intensity;
+        let spec = SetSpec {
+            seed: 7,
+            flights_per_class: 100,
+            onset: super::super::dataset::Onset::Never,
+            duration_s: 120.0,
+            rate_hz: 50.0,
+            turbulence: Intensity::None,
+            sensor_noise: true,
+            noise_scale: 1.0,
+            closed_loop: true,
+            companion: None,
+            mix: Some(Mix {
+                w20_kt: Some((0.0, 30.0)),
+                ..Default::default()
+            }),
+            weight_lb: None,
+        };
+        let s = strata(&spec);
+        let got: Vec<(u64, usize, Option<(f64, f64)>)> = s
+            .iter()
+            .map(|x| (x.seed, x.flights_per_class, x.mix.and_then(|m| m.w20_kt)))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                (7, 34, Some((0.0, 10.0))),
+                (8, 34, Some((10.0, 20.0))),
+                (9, 34, Some((20.0, 30.0)))
+            ]
+        );
+        // The rest as the set's own.
+        assert!(s.iter().all(|x| x.duration_s == 120.0 && x.closed_loop));
+        // A fixed air: the set itself.
+        let fixed = SetSpec { mix: None, ..spec };
+        assert_eq!(strata(&fixed), vec![fixed]);
+    }
+
+    #[test]
     fn a_limit_is_the_quantile_times_the_margin_floored_above_zero() {
         let fit = EnvelopeFit {
             quantile: 0.5,
@@ -200,5 +271,8 @@ mod tests {
         assert_eq!(limit(&[1.0, 2.0, 3.0], &fit), 4.0);
         assert_eq!(limit(&[0.0, 0.0], &fit), 1e-6);
         assert_eq!(limit(&[1.0, f64::INFINITY, f64::INFINITY], &fit), f32::MAX);
+        assert_eq!(limit(&[1.0, 2.0, f64::NAN], &fit), 4.0);
+        assert_eq!(limit(&[1.0, f64::NAN], &fit), f32::MAX);
+        assert_eq!(limit(&[1.0, 1e300, 1e300], &fit), f32::MAX);
     }
 }
