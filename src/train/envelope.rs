@@ -242,7 +242,7 @@ mod tests {
             weight_lb: None,
         };
         let s = strata(&spec);
-        let got: Vec<(u64, usize, Option<(f64, f64)>)> = s
+        let got: Vec<_> = s
             .iter()
             .map(|x| (x.seed, x.flights_per_class, x.mix.and_then(|m| m.w20_kt)))
             .collect();
