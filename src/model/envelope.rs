@@ -64,6 +64,10 @@ pub struct WeightCheck {
 const MAX_COEF: f64 = 1e6;
 /// Bank beyond which a window's load factor is not estimated (its cosine below this).
 const MIN_COS_ROLL: f64 = 0.3;
+/// Flight-path angle beyond which a window's load factor is not estimated (its cosine below
+/// this): towards the vertical `cos(gamma) / cos(roll)` goes to 0 and the weight it divides
+/// grows without bound, and a zoom or a dive is not the quasi-steady flight the balance holds in.
+const MIN_COS_GAMMA: f64 = 0.3;
 /// Equivalent airspeed below which a window's dynamic pressure is not used, kt.
 const MIN_EAS_KT: f64 = 20.0;
 
@@ -83,7 +87,8 @@ pub struct WindowTrim {
 }
 
 /// One sample's terms of a [`WindowTrim`]: equivalent airspeed (kt), dynamic pressure
-/// (lb/ft^2), load factor (NaN when banked beyond 72 deg), angle of attack (deg),
+/// (lb/ft^2), load factor (NaN when banked, or climbing or diving, beyond 72 deg), angle of
+/// attack (deg),
 /// elevator and throttle commands (%). The scorer computes them once per sample as it arrives,
 /// and sums a window's at each tick.
 pub type SampleTrim = [f64; 6];
@@ -93,10 +98,12 @@ pub fn sample_trim(s: &Sample) -> SampleTrim {
     let eas = s[Channel::Eas.index()];
     let v = eas * FT_S_PER_KT;
     let cr = s[Channel::Roll.index()].to_radians().cos();
-    let n = if cr.is_nan() || cr < MIN_COS_ROLL {
+    let cg = s[Channel::Gamma.index()].to_radians().cos();
+    // (`!(x >= min)`: not a number fails too.)
+    let n = if !(cr >= MIN_COS_ROLL && cg >= MIN_COS_GAMMA) {
         f64::NAN
     } else {
-        s[Channel::Gamma.index()].to_radians().cos() / cr
+        cg / cr
     };
     [
         eas,
@@ -109,8 +116,8 @@ pub fn sample_trim(s: &Sample) -> SampleTrim {
 }
 
 impl WindowTrim {
-    /// The window's means, or `None` when they say nothing of its weight: banked beyond
-    /// 72 deg at some sample, slower than 20 kt on average, or not numbers.
+    /// The window's means, or `None` when they say nothing of its weight: banked, or climbing
+    /// or diving, beyond 72 deg at some sample, slower than 20 kt on average, or not numbers.
     pub fn of(window: &[Sample]) -> Option<WindowTrim> {
         WindowTrim::from_terms(window.iter().map(sample_trim))
     }
@@ -371,6 +378,19 @@ mod tests {
         let mut steep = [s; 5];
         steep[2][Channel::Roll.index()] = 80.0;
         assert_eq!(c.window_weight_lb(&steep), None);
+        // So is a flight path steeper than 72 deg, up or down; at 60 deg, wings level, the load
+        // is half and the same trim implies twice the weight.
+        let mut zoom = [s; 5];
+        for x in &mut zoom {
+            x[Channel::Roll.index()] = 0.0;
+            x[Channel::Gamma.index()] = 60.0;
+        }
+        let climbing = c.window_weight_lb(&zoom).unwrap();
+        assert!((climbing - 2.0 * level).abs() < 1e-9, "{climbing}");
+        for g in [80.0, -80.0, f64::NAN] {
+            zoom[3][Channel::Gamma.index()] = g;
+            assert_eq!(c.window_weight_lb(&zoom), None, "gamma {g}");
+        }
         s[Channel::Roll.index()] = 0.0;
         s[Channel::Eas.index()] = 10.0;
         assert_eq!(c.window_weight_lb(&[s; 5]), None);
