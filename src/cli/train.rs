@@ -451,6 +451,12 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
     }
     // A weight check the calm member's file brought is not the gated model's.
     model.weight_check = None;
+    // The weight check's range and the envelope's limits are measured on flights as long as the
+    // soak's nominal flights, or the test set's if longer: a longer flight wanders further.
+    let long_s = a
+        .test
+        .duration_s
+        .max(damage_monitor::train::weight::RANGE_FLIGHT_S);
     if let Some(seed) = a.weight_check_seed {
         // Fitted on one set's nominal flights and ranged on another's, both the test set's
         // air and design on seeds of their own.
@@ -461,12 +467,6 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
                 a.test.seed
             )));
         }
-        // As long as the soak's nominal flights, or the test set's if longer: a longer
-        // flight's average wanders further.
-        let long_s = a
-            .test
-            .duration_s
-            .max(damage_monitor::train::weight::RANGE_FLIGHT_S);
         let fit_set = test_set_seeded(&model, &a.test, seed, a.test.duration_s, false)?;
         let range_set = test_set_seeded(&model, &a.test, seed.wrapping_add(1), long_s, false)?;
         let f = damage_monitor::train::weight::fit(&model, &fit_set, &range_set)?;
@@ -487,10 +487,6 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
         model.weight_check = Some(f.check);
     }
     if let Some(seed) = a.envelope_seed {
-        let long_s = a
-            .test
-            .duration_s
-            .max(damage_monitor::train::weight::RANGE_FLIGHT_S);
         use damage_monitor::train::{dataset, envelope};
         let spec = test_spec(&model, &a.test, seed, long_s, true)?;
         let strata = envelope::strata(&spec);
@@ -516,7 +512,7 @@ pub fn run_gate(a: &GateArgs) -> Result<u8> {
             outln!(
                 "  stratum {i}: seed {}, {} flights, {air}; windows per member {w:?}",
                 s.seed,
-                s.flights_per_class * 6
+                s.flights_per_class * damage_monitor::telemetry::DamageCase::ALL.len()
             );
         }
         for (m, f) in r.members.iter().enumerate() {
