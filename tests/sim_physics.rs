@@ -583,11 +583,13 @@ fn under_the_autopilot_light_turbulence_buries_all_but_the_wing_within_half_a_se
 /// limit behind those classes' detection times (docs/validation.md). With the airflow angles in
 /// the fit (`--response-airflow`) the gust's own moment leaves `a`, and the rudder's loss shows
 /// within two seconds too, though still not within half a second; not with sideslip derived
-/// from ground velocity and wind (`--derived-air-data`), which does not carry the gusts.
+/// from ground velocity and wind (`--derived-air-data`), which does not carry the gusts. The
+/// accelerometer's side force carries them (`--accelerometer 0`), but not through 0.3 m/s^2
+/// of noise.
 #[test]
 #[cfg(feature = "train")]
 fn the_response_fit_finds_the_fin_within_two_seconds_and_with_the_airflow_the_rudder_too() {
-    use damage_monitor::train::separability::{FitInputs, measure};
+    use damage_monitor::train::separability::{Angles, FitInputs, measure};
     let s = measure(8, 1, FitInputs::default()).unwrap();
     let (level, light) = &s.separated[1];
     assert_eq!(*level, "MIL light");
@@ -620,7 +622,7 @@ fn the_response_fit_finds_the_fin_within_two_seconds_and_with_the_airflow_the_ru
         1,
         FitInputs {
             airflow: true,
-            derived: true,
+            angles: Angles::Derived,
         },
     )
     .unwrap();
@@ -635,4 +637,32 @@ fn the_response_fit_finds_the_fin_within_two_seconds_and_with_the_airflow_the_ru
         derived(DamageCase::Elevator, 2) > any(DamageCase::Elevator, 2),
         "{d}\n{s}"
     );
+    // The accelerometer's side force carries the gust's sideslip: in the angle's place,
+    // noise-free, it tells the rudder's loss at 4 s where the derived angle does not. With
+    // 0.3 m/s^2 of noise on each sample it no longer does.
+    let acc = |noise_mps2: f64| {
+        let m = measure(
+            8,
+            1,
+            FitInputs {
+                airflow: true,
+                angles: Angles::Accelerometer {
+                    noise_mps2,
+                    lowpass_hz: 0.0,
+                },
+            },
+        )
+        .unwrap();
+        let rudder = m.separated[1]
+            .1
+            .iter()
+            .find(|(x, _)| *x == DamageCase::Rudder)
+            .unwrap()
+            .1[3][3];
+        (rudder, m)
+    };
+    let (clean, c) = acc(0.0);
+    assert!(clean > derived(DamageCase::Rudder, 3) + 0.5, "{c}\n{d}");
+    let (noisy, n) = acc(0.3);
+    assert!(noisy + 0.5 < clean, "{n}\n{c}");
 }

@@ -695,6 +695,20 @@ pub struct SurveyArgs {
     /// not the true ones that vanes would measure, gusts and all.
     #[arg(long, requires = "response_airflow")]
     pub derived_air_data: bool,
+    /// With --response-airflow: in place of the angles, the accelerometer's lateral and upward
+    /// specific force (the side force and lift the airflow makes, gusts and all), with this
+    /// much white noise on each 50 Hz sample, m/s^2 (1 sigma).
+    #[arg(
+        long,
+        requires = "response_airflow",
+        conflicts_with = "derived_air_data",
+        value_name = "NOISE_MPS2"
+    )]
+    pub accelerometer: Option<f64>,
+    /// With --accelerometer: pass the noisy force through a first-order low-pass at this
+    /// corner, Hz (0: none).
+    #[arg(long, requires = "accelerometer", default_value_t = 0.0)]
+    pub accelerometer_lowpass_hz: f64,
 }
 
 /// Which flight `sim` and `survey` fly.

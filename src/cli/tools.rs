@@ -463,6 +463,7 @@ pub fn run_survey(a: &SurveyArgs) -> Result<u8> {
         }
         #[cfg(feature = "train")]
         {
+            use damage_monitor::train::separability::Angles;
             out!(
                 "{}",
                 damage_monitor::train::separability::measure(
@@ -470,7 +471,27 @@ pub fn run_survey(a: &SurveyArgs) -> Result<u8> {
                     a.seed,
                     damage_monitor::train::separability::FitInputs {
                         airflow: a.response_airflow,
-                        derived: a.derived_air_data,
+                        angles: match (a.derived_air_data, a.accelerometer) {
+                            (true, _) => Angles::Derived,
+                            (false, Some(noise_mps2)) => {
+                                if !(noise_mps2.is_finite() && (0.0..=10.0).contains(&noise_mps2)) {
+                                    bail!(UsageError(format!(
+                                        "--accelerometer {noise_mps2}: the noise must be 0 to 10 m/s^2"
+                                    )));
+                                }
+                                let lowpass_hz = a.accelerometer_lowpass_hz;
+                                if !(lowpass_hz.is_finite() && (0.0..=25.0).contains(&lowpass_hz)) {
+                                    bail!(UsageError(format!(
+                                        "--accelerometer-lowpass-hz {lowpass_hz}: the corner must be 0 (none) to 25 Hz, the 50 Hz grid's Nyquist rate"
+                                    )));
+                                }
+                                Angles::Accelerometer {
+                                    noise_mps2,
+                                    lowpass_hz,
+                                }
+                            }
+                            (false, None) => Angles::Vanes,
+                        },
                     },
                 )?
             );

@@ -163,6 +163,10 @@ pub struct Kinematics {
     pub v_ned_fps: [f64; 3],
     /// The steady wind (air-mass velocity, with shear) at the aircraft, NED, ft/s.
     pub wind_ned_fps: [f64; 3],
+    /// What an accelerometer at the CG measures: the specific force (aerodynamic and thrust
+    /// force over mass, gravity not in it), body axes, ft/s^2. The gusts are in it, through the
+    /// force they make.
+    pub specific_force_fps2: [f64; 3],
 }
 
 /// Steady wind as NED air-mass velocity, ft/s, from speed (kt) and the direction it blows
@@ -401,6 +405,7 @@ impl Aircraft {
         let kin = Kinematics {
             v_ned_fps: e.v_ned.into(),
             wind_ned_fps: self.wind_ned.map(|w| w * k),
+            specific_force_fps2: (e.force / self.mass.mass).into(),
         };
         (self.sample_of(x, &e), kin)
     }

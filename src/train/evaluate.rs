@@ -355,6 +355,101 @@ pub struct Metrics {
     /// A gated model: the rough-air member's rule and how much it scored.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gate: Option<GateRates>,
+    /// Per damage class, the share of its flights told (and mistold) by each time after the
+    /// onset, up to the horizon.
+    pub detection_curve: DetectionCurve,
+}
+
+/// How soon the damaged flights are told ([`Metrics::detection_curve`]): the share of each
+/// damage class's flights whose first alert after the onset named their class, and the share
+/// whose first alert named another, by each time after the onset. A flight whose first alert
+/// was a false alarm is in neither. Every point counts every flight of its class: the curve
+/// stops where the flight that ends soonest after its onset ends, if that is before the horizon.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DetectionCurve {
+    /// Time between points, s: point `k` is `(k + 1) * step_s` after the onset.
+    pub step_s: f64,
+    /// The last point's time after the onset, s.
+    pub until_s: f64,
+    /// Damage class -> share of its flights detected with their class by each point.
+    pub correct: BTreeMap<String, Vec<f64>>,
+    /// Damage class -> share of its flights whose first alert named another class by each point.
+    pub misclassified: BTreeMap<String, Vec<f64>>,
+}
+
+/// One damaged flight as [`DetectionCurve`] counts it: its class, how long after the onset its
+/// trace runs, s, and its first alert after the onset (seconds after it, and whether it named
+/// the class), if any.
+type Told = (DamageCase, f64, Option<(f64, bool)>);
+
+impl DetectionCurve {
+    /// The curve's time step, s.
+    pub const STEP_S: f64 = 0.1;
+    /// The times after the onset the printed summary and the report's table give, s.
+    pub const MARKS_S: [f64; 7] = [0.3, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0];
+
+    /// The curve of the damaged flights' [`Told`], up to `horizon_s`.
+    fn of(flights: &[Told], horizon_s: f64) -> DetectionCurve {
+        let observed = flights
+            .iter()
+            .map(|f| f.1)
+            .fold(horizon_s, f64::min)
+            .max(0.0);
+        // The points are whole steps; a tick's time carries float error, hence the slack.
+        let n = ((observed + 1e-6) / Self::STEP_S).floor() as usize;
+        let mut correct = BTreeMap::new();
+        let mut misclassified = BTreeMap::new();
+        for class in DamageCase::DAMAGED {
+            let of_class: Vec<_> = flights.iter().filter(|f| f.0 == class).collect();
+            let share = |right: bool| -> Vec<f64> {
+                (1..=n)
+                    .map(|k| {
+                        let t = k as f64 * Self::STEP_S + 1e-6;
+                        let told = of_class
+                            .iter()
+                            .filter(|f| f.2.is_some_and(|(a, ok)| ok == right && a <= t))
+                            .count();
+                        told as f64 / of_class.len().max(1) as f64
+                    })
+                    .collect()
+            };
+            correct.insert(class.name().to_string(), share(true));
+            misclassified.insert(class.name().to_string(), share(false));
+        }
+        DetectionCurve {
+            step_s: Self::STEP_S,
+            until_s: n as f64 * Self::STEP_S,
+            correct,
+            misclassified,
+        }
+    }
+
+    /// The times of [`Self::MARKS_S`] the curve reaches, s.
+    pub fn marks(&self) -> Vec<f64> {
+        Self::MARKS_S
+            .into_iter()
+            .filter(|&t| t <= self.until_s + 1e-9)
+            .collect()
+    }
+
+    /// The share of `class`'s flights detected with their class by `t_s` after the onset, if
+    /// the curve reaches that far.
+    pub fn correct_by(&self, class: &str, t_s: f64) -> Option<f64> {
+        Self::at(self.correct.get(class)?, t_s, self.step_s)
+    }
+
+    /// The share of `class`'s flights whose first alert named another class by `t_s`.
+    pub fn misclassified_by(&self, class: &str, t_s: f64) -> Option<f64> {
+        Self::at(self.misclassified.get(class)?, t_s, self.step_s)
+    }
+
+    fn at(v: &[f64], t_s: f64, step_s: f64) -> Option<f64> {
+        let k = (t_s / step_s + 1e-6).floor() as usize;
+        if k == 0 {
+            return (t_s >= 0.0).then_some(0.0);
+        }
+        v.get(k - 1).copied()
+    }
 }
 
 /// How a gated model's members shared the flights ([`metrics_with`]).
@@ -467,6 +562,21 @@ impl std::fmt::Display for Metrics {
                 t.n, t.mean, t.median, t.p95, t.max
             )?;
         }
+        let curve = &self.detection_curve;
+        let at = curve.marks();
+        if !at.is_empty() {
+            let marks: Vec<String> = at.iter().map(|t| format!("{t}")).collect();
+            write!(f, "  told by {} s after onset:", marks.join(" / "))?;
+            for c in DamageCase::DAMAGED {
+                let shares: Vec<String> = at
+                    .iter()
+                    .filter_map(|&t| curve.correct_by(c.name(), t))
+                    .map(|v| format!("{v:.2}"))
+                    .collect();
+                write!(f, " {} {}", c.name(), shares.join(" / "))?;
+            }
+            writeln!(f)?;
+        }
         if let Some(e) = &self.out_of_envelope {
             writeln!(
                 f,
@@ -572,9 +682,18 @@ pub fn metrics_with(
     let mut compute: Vec<f64> = Vec::new();
     // Per segment: flights, correct, damaged, detection times.
     let mut segments: BTreeMap<&str, (usize, usize, usize, Vec<f64>)> = BTreeMap::new();
+    let mut told = Vec::new();
     for (lf, tr) in flights.iter().zip(traces) {
         compute.extend_from_slice(&tr.compute_us);
         let o = outcome_with(rules, lf, tr, n_classes, horizon_s);
+        if lf.class != DamageCase::Nominal {
+            let observed = tr.t_s.last().map_or(0.0, |t| t - lf.onset_s);
+            let first = o
+                .alert_s
+                .filter(|_| !o.false_alarm)
+                .map(|t| (t - lf.onset_s, o.predicted == lf.class));
+            told.push((lf.class, observed, first));
+        }
         if let Some(seg) = lf.segment {
             let e = segments.entry(seg).or_default();
             e.0 += 1;
@@ -665,6 +784,7 @@ pub fn metrics_with(
         gate,
         by_segment,
         horizon_s,
+        detection_curve: DetectionCurve::of(&told, horizon_s),
         flights: flights.len(),
         classes: names,
         confusion,
@@ -1218,6 +1338,72 @@ mod tests {
         assert_eq!(g.rough_thresholds.probability as f32, 0.4);
         assert!((g.rough_ticks - 0.6).abs() < 1e-12);
         assert_eq!((g.switches, g.damaged_flights_rough), (3, 1.0));
+    }
+
+    #[test]
+    fn the_detection_curve_counts_each_flights_first_alert_by_its_time_and_stops_where_a_flight_ends()
+     {
+        // Onset at 5 s; rows from 5.05 s every 0.05 s. Rudder flights: one told at its 6th tick
+        // (0.30 s after the onset), one called the tail at its 20th (1.00 s), one never told.
+        // A wing flight alarms before its onset, so it is in neither curve.
+        let rudder = [0.2f32, 0.0, 0.0, 0.0, 0.8, 0.0];
+        let tail = [0.2f32, 0.0, 0.0, 0.0, 0.0, 0.8];
+        let quiet = [0.9f32, 0.0, 0.0, 0.0, 0.1, 0.0];
+        let from = |k: usize, hot: [f32; 6]| {
+            let mut r = vec![quiet; 60];
+            for row in &mut r[k - 1..] {
+                *row = hot;
+            }
+            r
+        };
+        let rule = Rule::new(0.5, 2);
+        let early = vec![[0.2f32, 0.8, 0.0, 0.0, 0.0, 0.0]; 70];
+        let flights = vec![
+            flight(DamageCase::Rudder),
+            flight(DamageCase::Rudder),
+            flight(DamageCase::Rudder),
+            flight(DamageCase::Wing),
+        ];
+        let traces = vec![
+            rows(5.05, &from(5, rudder)),
+            rows(5.05, &from(19, tail)),
+            rows(5.05, &vec![quiet; 60]),
+            rows(4.0, &early),
+        ];
+        let m = metrics_within(&rule, &flights, &traces, 6, 2.0);
+        let c = &m.detection_curve;
+        assert_eq!(c.step_s, 0.1);
+        // The wing flight's trace ends 2.45 s after its onset, the rudder's 3.0 s: the horizon
+        // (2 s) comes first.
+        assert!((c.until_s - 2.0).abs() < 1e-9, "{c:?}");
+        assert_eq!(c.correct["rudder"].len(), 20);
+        let third = 1.0 / 3.0;
+        assert_eq!(c.correct_by("rudder", 0.2), Some(0.0));
+        assert_eq!(c.correct_by("rudder", 0.3), Some(third));
+        assert_eq!(c.correct_by("rudder", 2.0), Some(third));
+        assert_eq!(c.misclassified_by("rudder", 0.9), Some(0.0));
+        assert_eq!(c.misclassified_by("rudder", 1.0), Some(third));
+        assert_eq!(c.correct_by("rudder", 0.0), Some(0.0));
+        assert_eq!(c.correct_by("rudder", 2.1), None);
+        assert_eq!(c.correct_by("wing", 2.0), Some(0.0));
+        assert_eq!(c.misclassified_by("wing", 2.0), Some(0.0));
+        // At the horizon the curve is the detections the metrics count.
+        assert_eq!(m.detection_time_s["rudder"].n, 1);
+        assert_eq!(m.false_alarms, 1);
+        // A longer horizon runs to where the shortest flight ends after its onset.
+        let m = metrics_within(&rule, &flights, &traces, 6, 10.0);
+        assert!(
+            (m.detection_curve.until_s - 2.4).abs() < 1e-9,
+            "{:?}",
+            m.detection_curve
+        );
+        // Its printed summary gives the marks the curve reaches.
+        let text = m.to_string();
+        assert!(
+            text.contains("told by 0.3 / 0.5 / 1 / 2 s after onset:"),
+            "{text}"
+        );
+        assert!(text.contains("rudder 0.33 / 0.33 / 0.33 / 0.33"), "{text}");
     }
 
     #[test]

@@ -7,7 +7,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::dataset::LabeledFlight;
-use super::evaluate::{FALSE_ALARM, Metrics, Trace, outcome_with};
+use super::evaluate::{self, FALSE_ALARM, Metrics, Trace, outcome_with};
 use super::pipeline::TrainOutput;
 use crate::model::Model;
 use crate::plot::{self, PlotError, Series, class_color};
@@ -260,7 +260,9 @@ pub fn training_figures(dir: &Path, out: &TrainOutput) -> Result<(), PlotError> 
 }
 
 /// Figures 4-10 of an evaluation into `dir`: probability traces of the first flight of each
-/// class, detection-time histograms per class, and the tick compute-time histogram.
+/// class, detection-time histograms per class, the share of each class told by each time after
+/// the onset (Figure 8, [`crate::train::evaluate::DetectionCurve`]), and the tick compute-time
+/// histogram.
 ///
 /// # Errors
 /// [`PlotError`] if a file cannot be written.
@@ -328,6 +330,29 @@ pub fn evaluation_figures(
             class_color(class),
         )?;
     }
+    let curve = evaluate::metrics_with(&rules, flights, traces, nc, horizon_s).detection_curve;
+    let series: Vec<Series<'_>> = DamageCase::DAMAGED
+        .iter()
+        .map(|c| Series {
+            label: c.name(),
+            color: class_color(*c),
+            points: std::iter::once((0.0, 0.0))
+                .chain(
+                    curve.correct[c.name()]
+                        .iter()
+                        .enumerate()
+                        .map(|(k, &v)| ((k + 1) as f64 * curve.step_s, v)),
+                )
+                .collect(),
+        })
+        .collect();
+    plot::lines(
+        &dir.join("fig8-detection-curve.png"),
+        "Share of each damage class told by each time after the onset",
+        "seconds after onset",
+        "share detected with the right class",
+        &series,
+    )?;
     let compute: Vec<f64> = traces
         .iter()
         .flat_map(|t| t.compute_us.iter().copied())
@@ -414,6 +439,28 @@ pub fn report_md(model: &Model, m: &Metrics, title: &str, command: &str) -> Stri
             t.n, t.mean, t.median, t.p95, t.max
         );
     }
+    let curve = &m.detection_curve;
+    let marks = curve.marks();
+    if !marks.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n## Told by each time after onset (Figure 8): the share of each class's flights whose first alert named it (in brackets: named another class)\n"
+        );
+        let _ = write!(s, "| class |");
+        for t in &marks {
+            let _ = write!(s, " {t} s |");
+        }
+        let _ = writeln!(s, "\n|---|{}", "---|".repeat(marks.len()));
+        for c in DamageCase::DAMAGED {
+            let _ = write!(s, "| {} |", c.name());
+            for &t in &marks {
+                let right = curve.correct_by(c.name(), t).unwrap_or(f64::NAN);
+                let wrong = curve.misclassified_by(c.name(), t).unwrap_or(f64::NAN);
+                let _ = write!(s, " {right:.2} ({wrong:.2}) |");
+            }
+            let _ = writeln!(s);
+        }
+    }
     if !m.by_segment.is_empty() {
         let _ = writeln!(
             s,
@@ -439,6 +486,7 @@ pub fn report_md(model: &Model, m: &Metrics, title: &str, command: &str) -> Stri
     for c in DamageCase::DAMAGED {
         let _ = writeln!(s, "- ![detection {0}](fig7-detection-{0}.png)", c.name());
     }
+    let _ = writeln!(s, "- ![told by each time](fig8-detection-curve.png)");
     let _ = writeln!(s, "- ![tick compute](fig10-tick-compute.png)");
     s
 }

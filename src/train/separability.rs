@@ -30,6 +30,8 @@ use crate::sim::{
 use crate::stats::quantile;
 use crate::telemetry::Flight;
 
+const FT_TO_M: f64 = 0.3048;
+
 /// The fit lengths, s.
 pub const FIT_S: [f64; 4] = [0.5, 1.0, 2.0, 4.0];
 
@@ -60,20 +62,103 @@ pub struct Separability {
     pub nominal_fits: usize,
     /// Whether the fits take the airflow angles.
     pub airflow: bool,
-    /// Whether the angles are derived from ground velocity, attitude and the steady wind, as
-    /// the daemon derives them without AOA_SSA (and ArduPlane computes its own AOA_SSA), instead
-    /// of the true air-relative ones, gusts and all, that vanes would measure.
-    pub derived: bool,
+    /// Where the angles come from ([`Angles::describe`]).
+    pub angles: String,
 }
 
 /// What the fits are made of: the airflow angles in them, and where those come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct FitInputs {
     /// Fit each axis with its airflow angle too.
     pub airflow: bool,
-    /// Angle of attack and sideslip derived from ground velocity, attitude and the steady wind
-    /// ([`crate::ingest::air_data_of`]; the gusts are not in them), not the true ones.
-    pub derived: bool,
+    /// Where the angles come from.
+    pub angles: Angles,
+}
+
+/// Where the airflow angles of a fit come from.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Angles {
+    /// The true air-relative angles, gusts and all, as vanes would measure them (the
+    /// simulator's AOA_SSA).
+    #[default]
+    Vanes,
+    /// Derived from ground velocity, attitude and the steady wind
+    /// ([`crate::ingest::air_data_of`]; the gusts are not in them), as the daemon derives them
+    /// without AOA_SSA and ArduPlane computes its own AOA_SSA.
+    Derived,
+    /// In their place, what an accelerometer at the CG measures of the force the airflow makes:
+    /// the lateral specific force for the roll and yaw axes (the side force, which sideslip
+    /// makes) and the upward one for pitch (the lift, which angle of attack makes), in m/s^2,
+    /// with white noise of `noise_mps2` (1 sigma) on each sample. The fit is affine in the
+    /// angle, so a force proportional to it over the fit serves as well; the gusts are in it.
+    Accelerometer {
+        /// Noise on each sample, m/s^2.
+        noise_mps2: f64,
+        /// A first-order low-pass on the noisy force, Hz (0: none), as a companion would
+        /// filter it.
+        lowpass_hz: f64,
+    },
+}
+
+impl Angles {
+    /// What the report calls them.
+    pub fn describe(&self) -> String {
+        match self {
+            Angles::Vanes => "the true airflow angles".into(),
+            Angles::Derived => {
+                "the airflow angles derived from ground velocity, attitude and the steady wind"
+                    .into()
+            }
+            Angles::Accelerometer {
+                noise_mps2,
+                lowpass_hz,
+            } => format!(
+                "the accelerometer's lateral and upward specific force for the airflow angles ({noise_mps2} m/s^2 noise{})",
+                if *lowpass_hz > 0.0 {
+                    format!(", low-passed at {lowpass_hz} Hz")
+                } else {
+                    String::new()
+                }
+            ),
+        }
+    }
+}
+
+/// The flight of `run` with its sideslip channel replaced by the lateral specific force and
+/// its angle-of-attack channel by the upward one, m/s^2, each sample with white noise of
+/// `noise_mps2` drawn from `seed`, then through a first-order low-pass at `lowpass_hz` (0:
+/// none) ([`Angles::Accelerometer`]).
+fn with_accelerometer(
+    run: crate::sim::SimRun,
+    noise_mps2: f64,
+    lowpass_hz: f64,
+    seed: u64,
+) -> Flight {
+    use crate::telemetry::Channel;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut f = run.flight;
+    // The first-order low-pass's gain per sample (1: none).
+    let gain = if lowpass_hz > 0.0 {
+        let dt = 1.0 / f.rate_hz;
+        dt / (1.0 / (std::f64::consts::TAU * lowpass_hz) + dt)
+    } else {
+        1.0
+    };
+    let mut held: Option<[f64; 2]> = None;
+    for (s, k) in f.samples.iter_mut().zip(&run.kinematics) {
+        let [_, fy, fz] = k.specific_force_fps2.map(|v| v * FT_TO_M);
+        let mut noise = || noise_mps2 * Distribution::<f64>::sample(&StandardNormal, &mut rng);
+        let raw = [fy + noise(), -fz + noise()];
+        let y = held.map_or(raw, |h| {
+            std::array::from_fn(|i| h[i] + gain * (raw[i] - h[i]))
+        });
+        held = Some(y);
+        s[Channel::Beta.index()] = y[0];
+        s[Channel::Alpha.index()] = y[1];
+    }
+    f
 }
 
 /// The flight of `run` with its angle of attack and sideslip replaced by those derived from
@@ -113,13 +198,22 @@ fn fit(f: &Flight, t0: f64, len: f64, airflow: bool) -> Option<[f64; 3]> {
 /// # Errors
 /// [`SimError`] if a design point does not trim.
 pub fn measure(points: usize, seed: u64, inputs: FitInputs) -> Result<Separability, SimError> {
-    let FitInputs { airflow, derived } = inputs;
+    let FitInputs { airflow, angles } = inputs;
     let fly = |spec: &FlightSpec| -> Result<Flight, SimError> {
         let run = simulate(spec)?;
-        Ok(if derived {
-            with_derived_air_data(run)
-        } else {
-            run.flight
+        Ok(match angles {
+            Angles::Vanes => run.flight,
+            Angles::Derived => with_derived_air_data(run),
+            Angles::Accelerometer {
+                noise_mps2,
+                lowpass_hz,
+            } => {
+                // Each flight its own noise, drawn like the sensor noise from the flight's
+                // noise seed (the same at every level), here with the class.
+                let class = spec.damage.index() as u64 + 1;
+                let seed = spec.noise_seed ^ class.wrapping_mul(0x2545_f491_4f6c_dd1d);
+                with_accelerometer(run, noise_mps2, lowpass_hz, seed)
+            }
         })
     };
     use rayon::prelude::*;
@@ -234,7 +328,7 @@ pub fn measure(points: usize, seed: u64, inputs: FitInputs) -> Result<Separabili
         nominal_median,
         nominal_fits,
         airflow,
-        derived,
+        angles: angles.describe(),
     })
 }
 
@@ -244,12 +338,10 @@ impl fmt::Display for Separability {
             f,
             "response separability under the autopilot, {} design points: share of damaged fits (over [onset, onset + T] at {RATE_HZ} Hz{}) whose surface effectiveness lies outside the central 99 % of {} nominal fits of the same length, by axis and on any",
             self.points,
-            match (self.airflow, self.derived) {
-                (false, _) => "",
-                (true, false) => ", with the true airflow angles",
-                (true, true) => {
-                    ", with the airflow angles derived from ground velocity, attitude and the steady wind"
-                }
+            if self.airflow {
+                format!(", with {}", self.angles)
+            } else {
+                String::new()
             },
             self.nominal_fits
         )?;
