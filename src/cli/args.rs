@@ -137,6 +137,10 @@ pub struct SetRealismArgs {
     /// W20 in the range).
     #[arg(long, requires = "mix_w20_kt", default_value_t = 0.0)]
     pub mix_still_share: f64,
+    /// Closed loop with an onset range: strike this share of the flights within the time their
+    /// mission spends turning, e.g. 0.5 (a mission turns about a sixth of its time).
+    #[arg(long, default_value_t = 0.0)]
+    pub mix_turn_onset_share: f64,
     /// Draw each flight's sensor-noise scale uniformly in A:B, e.g. 0:2 (overrides
     /// --sensor-noise and --noise-scale).
     #[arg(long)]

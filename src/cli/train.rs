@@ -649,8 +649,10 @@ impl super::args::SetRealismArgs {
             }
             None => None,
         };
-        let any =
-            self.mix_w20_kt.is_some() || self.mix_noise.is_some() || self.mix_latency_ms.is_some();
+        let any = self.mix_w20_kt.is_some()
+            || self.mix_noise.is_some()
+            || self.mix_latency_ms.is_some()
+            || self.mix_turn_onset_share != 0.0;
         if !any {
             return Ok((None, companion));
         }
@@ -670,6 +672,7 @@ impl super::args::SetRealismArgs {
             noise_scale: range("--mix-noise", &self.mix_noise, "0:2")?,
             latency_ms: range("--mix-latency-ms", &self.mix_latency_ms, "0:50")?,
             still_share: self.mix_still_share,
+            turn_onset_share: self.mix_turn_onset_share,
         };
         let p = mix.problems();
         if !p.is_empty() {

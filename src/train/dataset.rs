@@ -70,6 +70,39 @@ pub struct Mix {
     /// below 0.5 kt); the rest draw W20 uniformly in the range. Still air is where an autopilot
     /// moves the rudder least, so a set that counts false alarms needs its share of it.
     pub still_share: f64,
+    /// Closed loop, with an onset range: the share of flights whose onset is drawn within the
+    /// time their mission spends turning inside the range (uniformly there), the rest, and a
+    /// flight whose mission does not turn within the range, as the set's onset says. A mission
+    /// turns a sixth of its time, so a forest sees few windows of a damage that struck in a
+    /// turn (0: none beyond that).
+    pub turn_onset_share: f64,
+}
+
+/// The onset within the time `mission` spends turning in `[a, b]`, at the fraction `v` of that
+/// time (on the integration grid, and short of each turn's end), or `None` if it does not turn
+/// there.
+fn onset_in_a_turn(mission: &sim::mission::Mission, a: f64, b: f64, v: f64) -> Option<f64> {
+    let mut spans = Vec::new();
+    let mut start: f64 = 0.0;
+    for seg in &mission.segments {
+        let (lo, hi) = (start.max(a), (start + seg.duration_s).min(b));
+        // A span shorter than two integration steps has no grid time safely inside it.
+        if seg.maneuver.kind() == "turn" && hi - lo >= 2.0 * sim::DT {
+            spans.push((lo, hi));
+        }
+        start += seg.duration_s;
+    }
+    let total: f64 = spans.iter().map(|(lo, hi)| hi - lo).sum();
+    let mut left = v * total;
+    for (lo, hi) in spans {
+        if left <= hi - lo {
+            // On the grid, and inside the turn (its end belongs to the next segment).
+            let t = ((lo + left) / sim::DT).round() * sim::DT;
+            return Some(t.clamp(lo, hi - sim::DT));
+        }
+        left -= hi - lo;
+    }
+    None
 }
 
 impl Mix {
@@ -95,6 +128,12 @@ impl Mix {
             ));
         } else if self.still_share > 0.0 && self.w20_kt.is_none() {
             out.push("a still-air share needs a W20 range".into());
+        }
+        if !(self.turn_onset_share.is_finite() && (0.0..=1.0).contains(&self.turn_onset_share)) {
+            out.push(format!(
+                "turn-onset share {} must be 0 to 1",
+                self.turn_onset_share
+            ));
         }
         out
     }
@@ -268,6 +307,26 @@ pub fn simulate_set_part(
         Some(w) => design.iter().map(|d| d.at_weight(w)).collect(),
     };
     let realism = spec.realism(n);
+    // Which flights strike in a turn, and where in it: a stream of its own, so that a set
+    // without a turn share draws what it always drew.
+    let turn_share = spec.mix.map_or(0.0, |m| m.turn_onset_share);
+    if turn_share > 0.0 && (!spec.closed_loop || matches!(spec.onset, Onset::Fixed(_))) {
+        return Err(SimError::Invalid(
+            "a turn-onset share needs closed-loop flights and an onset range".into(),
+        ));
+    }
+    let in_turn: Vec<Option<f64>> = match spec.onset {
+        Onset::Range(..) if spec.closed_loop && turn_share > 0.0 => {
+            let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0x7475_726e_6f6e_7365);
+            (0..n)
+                .map(|_| {
+                    let (u, v) = (rng.random::<f64>(), rng.random::<f64>());
+                    (u < turn_share).then_some(v)
+                })
+                .collect()
+        }
+        _ => vec![None; n],
+    };
     part.into_par_iter()
         .map(|i| {
             let class = match spec.onset {
@@ -275,7 +334,6 @@ pub fn simulate_set_part(
                 _ => DamageCase::ALL[i % DamageCase::ALL.len()],
             };
             let mut fs = FlightSpec::paper(design[i], class);
-            fs.onset_s = onsets[i];
             fs.duration_s = spec.duration_s;
             let r = realism[i];
             fs.rate_hz = if r.companion.is_some() {
@@ -300,6 +358,13 @@ pub fn simulate_set_part(
                     sim::min_level_tas_kt(d)?,
                 ));
             }
+            let onset = match (spec.onset, in_turn[i], &fs.mission) {
+                (Onset::Range(a, b), Some(v), Some(m)) => {
+                    onset_in_a_turn(m, a, b, v).unwrap_or(onsets[i])
+                }
+                _ => onsets[i],
+            };
+            fs.onset_s = onset;
             let run = sim::simulate(&fs)?;
             let flight = match &r.companion {
                 Some(link) => companion::through(&run, link, fs.noise_seed, spec.rate_hz)?,
@@ -333,11 +398,11 @@ pub fn simulate_set_part(
             let segment = fs
                 .mission
                 .as_ref()
-                .and_then(|m| m.segments.get(m.segment_at(onsets[i]).0))
+                .and_then(|m| m.segments.get(m.segment_at(onset).0))
                 .map(|s| s.maneuver.kind());
             Ok(LabeledFlight {
                 class,
-                onset_s: onsets[i],
+                onset_s: onset,
                 design: design[i],
                 flight,
                 segment,
@@ -637,6 +702,55 @@ mod tests {
     use crate::features::FeatureKind;
 
     #[test]
+    fn an_onset_in_a_turn_falls_in_the_turning_time_inside_the_range() {
+        use sim::mission::{Maneuver, Mission, Segment};
+        let seg = |duration_s, maneuver| Segment {
+            duration_s,
+            maneuver,
+            tas_kt: 80.0,
+        };
+        let turn = Maneuver::Turn { bank_deg: 30.0 };
+        let m = Mission {
+            segments: vec![
+                seg(20.0, Maneuver::Straight),
+                seg(10.0, turn),
+                seg(15.0, Maneuver::Climb { gamma_deg: 3.0 }),
+                seg(20.0, turn),
+            ],
+        };
+        // Turning inside 15-55 s: 20-30 s and 45-55 s, 20 s in all.
+        let at = |a, b, v| onset_in_a_turn(&m, a, b, v);
+        let near = |t: Option<f64>, want: f64| t.is_some_and(|t| (t - want).abs() < 1e-9);
+        assert!(near(at(15.0, 55.0, 0.0), 20.0));
+        assert!(near(at(15.0, 55.0, 0.25), 25.0));
+        assert!(near(at(15.0, 55.0, 0.75), 50.0));
+        assert!(near(at(15.0, 55.0, 1.0), 55.0 - sim::DT));
+        assert_eq!(at(32.0, 44.0, 0.5), None);
+        // A set with every onset in a turn strikes its turning flights there, the others where
+        // they were drawn; the same set without the share is unchanged by its existence.
+        let mut spec = SetSpec::paper(11, 2, 50.0);
+        spec.closed_loop = true;
+        spec.duration_s = 40.0;
+        spec.onset = Onset::Range(10.0, 35.0);
+        let plain = simulate_set(&spec).unwrap();
+        spec.mix = Some(Mix {
+            turn_onset_share: 1.0,
+            ..Mix::default()
+        });
+        let turned = simulate_set(&spec).unwrap();
+        let turns = turned.iter().filter(|f| f.segment == Some("turn")).count();
+        let before = plain.iter().filter(|f| f.segment == Some("turn")).count();
+        assert!(turns > before, "{turns} against {before}");
+        for (p, t) in plain.iter().zip(&turned) {
+            assert!(t.segment == Some("turn") || t.onset_s == p.onset_s);
+            assert!((10.0..=35.0).contains(&t.onset_s));
+        }
+        // A share needs closed loop and a range.
+        spec.onset = Onset::Fixed(20.0);
+        assert!(simulate_set(&spec).is_err());
+    }
+
+    #[test]
     fn seven_paper_windows_per_8s_flight_and_honest_labels() {
         let set = simulate_set(&SetSpec::paper(3, 1, 200.0)).unwrap();
         assert_eq!(set.len(), 6);
@@ -683,6 +797,7 @@ mod tests {
             noise_scale: Some((0.0, 2.0)),
             latency_ms: Some((0.0, 50.0)),
             still_share: 0.0,
+            turn_onset_share: 0.0,
         });
         let r = spec.realism(12);
         assert_eq!(r, spec.realism(12));

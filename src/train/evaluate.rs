@@ -352,6 +352,10 @@ pub struct Metrics {
     /// `climb`, `descent`).
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub by_segment: BTreeMap<String, SegmentRates>,
+    /// Closed loop: per segment, per class, `[flights, correct]`: which classes a segment's
+    /// accuracy is lost in.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub by_segment_class: BTreeMap<String, BTreeMap<String, [usize; 2]>>,
     /// A gated model: the rough-air member's rule and how much it scored.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gate: Option<GateRates>,
@@ -683,6 +687,7 @@ pub fn metrics_with(
     // Per segment: flights, correct, damaged, detection times.
     let mut segments: BTreeMap<&str, (usize, usize, usize, Vec<f64>)> = BTreeMap::new();
     let mut told = Vec::new();
+    let mut by_segment_class: BTreeMap<String, BTreeMap<String, [usize; 2]>> = BTreeMap::new();
     for (lf, tr) in flights.iter().zip(traces) {
         compute.extend_from_slice(&tr.compute_us);
         let o = outcome_with(rules, lf, tr, n_classes, horizon_s);
@@ -695,6 +700,13 @@ pub fn metrics_with(
             told.push((lf.class, observed, first));
         }
         if let Some(seg) = lf.segment {
+            let c = by_segment_class
+                .entry(seg.to_string())
+                .or_default()
+                .entry(lf.class.name().to_string())
+                .or_insert([0, 0]);
+            c[0] += 1;
+            c[1] += usize::from(correct(lf, &o));
             let e = segments.entry(seg).or_default();
             e.0 += 1;
             e.1 += usize::from(correct(lf, &o));
@@ -783,6 +795,7 @@ pub fn metrics_with(
     Metrics {
         gate,
         by_segment,
+        by_segment_class,
         horizon_s,
         detection_curve: DetectionCurve::of(&told, horizon_s),
         flights: flights.len(),
@@ -1704,6 +1717,12 @@ mod tests {
         assert!(climb.mean_detection_s.is_nan());
         assert_eq!(m.by_segment["level"].accuracy, 1.0);
         assert!(!m.by_segment.contains_key("descent"));
+        // By class within each: the turn's nominal and wing flights both right, the climb's
+        // tail missed.
+        assert_eq!(m.by_segment_class["turn"]["nominal"], [1, 1]);
+        assert_eq!(m.by_segment_class["turn"]["wing"], [1, 1]);
+        assert_eq!(m.by_segment_class["climb"]["tail"], [1, 0]);
+        assert!(!m.by_segment_class["climb"].contains_key("wing"));
         assert!(
             m.to_string()
                 .contains("onset in a climb segment: 1 flights, accuracy 0.0000")
@@ -1713,13 +1732,9 @@ mod tests {
             f.segment = None;
         }
         let m = metrics(&rule, &flights, &traces, 6);
-        assert!(m.by_segment.is_empty());
-        assert!(
-            serde_json::to_value(&m)
-                .unwrap()
-                .get("by_segment")
-                .is_none()
-        );
+        assert!(m.by_segment.is_empty() && m.by_segment_class.is_empty());
+        let v = serde_json::to_value(&m).unwrap();
+        assert!(v.get("by_segment").is_none() && v.get("by_segment_class").is_none());
     }
 
     /// A damaged flight whose only alert came before its onset, naming its own class, is a

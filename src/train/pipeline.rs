@@ -260,6 +260,10 @@ impl TrainConfig {
             Some((a, b)) => format!("W20 {a}:{b} kt"),
             None => self.turbulence.name(),
         });
+        if m.turn_onset_share > 0.0 {
+            let pct = (m.turn_onset_share * 1000.0).round() / 10.0;
+            parts.push(format!("{pct} % of onsets in turns"));
+        }
         match (m.noise_scale, self.sensor_noise) {
             (Some((a, b)), _) => parts.push(format!("noise {a}:{b}x")),
             (None, true) => parts.push(format!("noise {}x", self.noise_scale)),

@@ -473,6 +473,22 @@ pub fn report_md(model: &Model, m: &Metrics, title: &str, command: &str) -> Stri
                 r.flights, r.accuracy, r.detected, r.damaged, r.mean_detection_s
             );
         }
+        let _ = write!(
+            s,
+            "\nFlights classified correctly of those of each class, by segment:\n\n| segment |"
+        );
+        for c in DamageCase::ALL {
+            let _ = write!(s, " {} |", c.name());
+        }
+        let _ = writeln!(s, "\n|---|{}", "---|".repeat(DamageCase::ALL.len()));
+        for (k, row) in &m.by_segment_class {
+            let _ = write!(s, "| {k} |");
+            for c in DamageCase::ALL {
+                let [n, right] = row.get(c.name()).copied().unwrap_or([0, 0]);
+                let _ = write!(s, " {right} of {n} |");
+            }
+            let _ = writeln!(s);
+        }
     }
     let _ = writeln!(
         s,
