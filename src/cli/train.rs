@@ -218,7 +218,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     if let Some(dir) = &a.report {
         fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         report::training_figures(dir, &out)?;
-        report::evaluation_figures(dir, &model, &test, &traces, evaluate::SEARCH_AFTER_ONSET_S)?;
+        report::evaluation_figures(dir, &model, &test, &traces, &metrics)?;
         write_json(&dir.join("metrics.json"), &metrics)?;
         write_json(&dir.join("validation-grid.json"), &out.grid)?;
         let cmd = format!(
@@ -367,7 +367,7 @@ pub fn run_evaluate(a: &EvaluateArgs) -> Result<u8> {
     let nc = model.n_classes();
     let metrics = evaluate::metrics_with(&model.rules(), &flights, &traces, nc, horizon_s);
     write_json(&a.out.join("metrics.json"), &metrics)?;
-    report::evaluation_figures(&a.out, &model, &flights, &traces, horizon_s)?;
+    report::evaluation_figures(&a.out, &model, &flights, &traces, &metrics)?;
     let cmd: Vec<String> = std::env::args().skip(1).collect();
     let md = report::report_md(
         &model,

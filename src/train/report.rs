@@ -7,7 +7,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::dataset::LabeledFlight;
-use super::evaluate::{self, FALSE_ALARM, Metrics, Trace, outcome_with};
+use super::evaluate::{FALSE_ALARM, Metrics, Trace, outcome_with};
 use super::pipeline::TrainOutput;
 use crate::model::Model;
 use crate::plot::{self, PlotError, Series, class_color};
@@ -259,10 +259,10 @@ pub fn training_figures(dir: &Path, out: &TrainOutput) -> Result<(), PlotError> 
     )
 }
 
-/// Figures 4-10 of an evaluation into `dir`: probability traces of the first flight of each
-/// class, detection-time histograms per class, the share of each class told by each time after
-/// the onset (Figure 8, [`crate::train::evaluate::DetectionCurve`]), and the tick compute-time
-/// histogram.
+/// Figures 4-10 of the evaluation `metrics` of `flights` into `dir`: probability traces of the
+/// first flight of each class, detection-time histograms per class (up to the metrics'
+/// horizon), the share of each class told by each time after the onset (Figure 8,
+/// [`crate::train::evaluate::DetectionCurve`]), and the tick compute-time histogram.
 ///
 /// # Errors
 /// [`PlotError`] if a file cannot be written.
@@ -271,8 +271,9 @@ pub fn evaluation_figures(
     model: &Model,
     flights: &[LabeledFlight],
     traces: &[Trace],
-    horizon_s: f64,
+    metrics: &Metrics,
 ) -> Result<(), PlotError> {
+    let horizon_s = metrics.horizon_s;
     let nc = model.n_classes();
     for class in DamageCase::ALL {
         let Some(k) = flights.iter().position(|f| f.class == class) else {
@@ -330,7 +331,7 @@ pub fn evaluation_figures(
             class_color(class),
         )?;
     }
-    let curve = evaluate::metrics_with(&rules, flights, traces, nc, horizon_s).detection_curve;
+    let curve = &metrics.detection_curve;
     let series: Vec<Series<'_>> = DamageCase::DAMAGED
         .iter()
         .map(|c| Series {
