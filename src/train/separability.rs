@@ -23,14 +23,13 @@
 use std::fmt;
 
 use crate::features::{N_RESPONSE, RESPONSE_AXES, response_fit};
+use crate::sim::atmosphere::M_PER_FT;
 use crate::sim::mission::Mission;
 use crate::sim::{
     DamageCase, FlightSpec, Intensity, SimError, latin_hypercube, min_level_tas_kt, simulate,
 };
 use crate::stats::quantile;
 use crate::telemetry::Flight;
-
-const FT_TO_M: f64 = 0.3048;
 
 /// The fit lengths, s.
 pub const FIT_S: [f64; 4] = [0.5, 1.0, 2.0, 4.0];
@@ -148,7 +147,7 @@ fn with_accelerometer(
     };
     let mut held: Option<[f64; 2]> = None;
     for (s, k) in f.samples.iter_mut().zip(&run.kinematics) {
-        let [_, fy, fz] = k.specific_force_fps2.map(|v| v * FT_TO_M);
+        let [_, fy, fz] = k.specific_force_fps2.map(|v| v * M_PER_FT);
         let mut noise = || noise_mps2 * Distribution::<f64>::sample(&StandardNormal, &mut rng);
         let raw = [fy + noise(), -fz + noise()];
         let y = held.map_or(raw, |h| {
@@ -169,7 +168,7 @@ fn with_derived_air_data(run: crate::sim::SimRun) -> Flight {
     let mut f = run.flight;
     for (s, k) in f.samples.iter_mut().zip(&run.kinematics) {
         let angles = [Channel::Roll, Channel::Pitch, Channel::Yaw].map(|c| s[c.index()]);
-        let air = std::array::from_fn(|i| (k.v_ned_fps[i] - k.wind_ned_fps[i]) * 0.3048);
+        let air = std::array::from_fn(|i| (k.v_ned_fps[i] - k.wind_ned_fps[i]) * M_PER_FT);
         if let Some([alpha, beta]) = crate::ingest::air_data_of(angles, air) {
             s[Channel::Alpha.index()] = alpha;
             s[Channel::Beta.index()] = beta;
