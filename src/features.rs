@@ -36,6 +36,18 @@
 //! that a surface command that gusts move about, or a noisy rate, shows its shift after damage
 //! instead of the noise of one sample.
 //!
+//! A model may end its vector with a short-change block ([`FeatureSpec::short_rows`] > 0):
+//! the newest sample's change since the sample `j * short_step` before it, for `j` from 1 to
+//! `short_rows` (within the recent block), each divided by the spread of such changes over the
+//! nominal training windows and compressed and weighted like the recent block. Gusts move a
+//! channel over seconds, so a change measured from a reference a second or more back carries
+//! their slow wander; over a tenth of a second they move it little, while a damage's first
+//! answer (the autopilot's aileron against a lost wingtip) is already there (`survey
+//! --signatures`: the disturbance of a lag is `d(t + tau) - d(t)`). These values also reach
+//! the forest directly, beside the principal component scores ([`FeatureSpec::n_direct`]):
+//! a handful of entries among a thousand weigh little in the PCA's leading directions, and a
+//! tree can then split on the aileron's last tenth of a second itself.
+//!
 //! A model that reads the commands may end its vector with the response block
 //! ([`FeatureSpec::response_weight`] > 0): for each axis, the aileron's roll, the elevator's
 //! pitch and the rudder's yaw, a least-squares fit over the recent block of the angular
@@ -365,6 +377,15 @@ pub struct FeatureSpec {
     /// The response fit also takes each axis's airflow angle ([`RESPONSE_AIRFLOW`]), so that a
     /// gust's own moment is not read as the surface's effectiveness.
     pub response_airflow: bool,
+    /// Rows of the short-change block (0: none): row `j` (1 to `short_rows`) holds the newest
+    /// sample's change since the sample `j * short_step` before it (see the module docs).
+    pub short_rows: usize,
+    /// Samples between the short block's lags.
+    pub short_step: usize,
+    /// Weight of the short-change block.
+    pub short_weight: f32,
+    /// Per-channel divisor of the short changes.
+    pub short_scales: [f32; N_CHANNELS],
 }
 
 impl FeatureSpec {
@@ -384,6 +405,10 @@ impl FeatureSpec {
             response_scales: [1.0; N_RESPONSE],
             response_samples: 0,
             response_airflow: false,
+            short_rows: 0,
+            short_step: 1,
+            short_weight: 1.0,
+            short_scales: [1.0; N_CHANNELS],
         }
     }
 
@@ -420,7 +445,19 @@ impl FeatureSpec {
 
     /// Length of the feature vector.
     pub fn n_features(&self) -> usize {
-        (self.long_samples() + self.recent_samples) * self.n_channels() + self.n_response()
+        (self.long_samples() + self.recent_samples + self.short_rows) * self.n_channels()
+            + self.n_response()
+    }
+
+    /// Features that reach the forest beside the principal component scores: the short
+    /// block's, the vector's last (0 without one).
+    pub fn n_direct(&self) -> usize {
+        self.short_rows * self.n_channels()
+    }
+
+    /// Samples the short block looks back over (0 without one).
+    pub fn short_span(&self) -> usize {
+        self.short_rows * self.short_step
     }
 
     /// Check the spec is usable: at least two samples, finite positive scales.
@@ -499,16 +536,38 @@ impl FeatureSpec {
         if self.response_airflow && self.response_weight == 0.0 {
             return Err("the response fit's airflow angles need a response block".into());
         }
-        if !(self.recent_weight.is_finite() && self.recent_weight > 0.0) {
+        self.block_problem("recent", self.recent_weight, &self.recent_scales)?;
+        if self.short_rows != 0 {
+            if self.short_step == 0 || self.short_span() >= self.recent_samples {
+                return Err(format!(
+                    "a short block of {} lags {} samples apart needs a recent block longer than {} samples (it has {})",
+                    self.short_rows,
+                    self.short_step,
+                    self.short_span(),
+                    self.recent_samples
+                ));
+            }
+            self.block_problem("short", self.short_weight, &self.short_scales)?;
+        }
+        Ok(())
+    }
+
+    /// A change block's weight and the scales of the channels read must be finite and positive.
+    fn block_problem(
+        &self,
+        block: &str,
+        weight: f32,
+        scales: &[f32; N_CHANNELS],
+    ) -> Result<(), String> {
+        if !(weight.is_finite() && weight > 0.0) {
             return Err(format!(
-                "recent weight {} must be finite and positive",
-                self.recent_weight
+                "{block} weight {weight} must be finite and positive"
             ));
         }
-        for (c, s) in self.channels.channels().iter().zip(self.recent_scales) {
-            if !(s.is_finite() && s > 0.0) {
+        for (c, s) in self.channels.channels().iter().zip(scales) {
+            if !(s.is_finite() && *s > 0.0) {
                 return Err(format!(
-                    "recent scale of {} is {s}; must be finite and positive",
+                    "{block} scale of {} is {s}; must be finite and positive",
                     c.name()
                 ));
             }
@@ -684,7 +743,8 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
     let r = spec.recent_samples;
     let nc = spec.n_channels();
     let (long, recent) = out.split_at_mut(spec.long_samples() * nc);
-    let (recent, response) = recent.split_at_mut(r * nc);
+    let (recent, rest) = recent.split_at_mut(r * nc);
+    let (response, short) = rest.split_at_mut(spec.n_response());
     let mean_reference = spec.recent_reference == RecentReference::Mean && r > 0;
     let keep = if mean_reference {
         Keep::every(w, spec.long_stride, r)
@@ -736,6 +796,25 @@ fn extract_portable(spec: &FeatureSpec, window: &[Sample], out: &mut [f32]) {
         });
         for ((o, v), s) in response.iter_mut().zip(values).zip(spec.response_scales) {
             *o = compress((v / f64::from(s)) as f32) * spec.response_weight;
+        }
+    }
+    if spec.short_rows > 0 {
+        // The newest sample's change since each lag, from the recent block's rows (still
+        // unscaled).
+        let newest = &recent[(r - 1) * nc..];
+        let mut inv_s = [0.0f32; N_CHANNELS];
+        for (g, s) in inv_s.iter_mut().zip(&spec.short_scales) {
+            *g = 1.0 / s;
+        }
+        for (j, row) in short.chunks_exact_mut(nc).enumerate() {
+            let then = &recent[(r - 1 - (j + 1) * spec.short_step) * nc..][..nc];
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = (newest[c] - then[c]) * inv_s[c];
+            }
+        }
+        let weight = spec.short_weight;
+        for v in short.iter_mut() {
+            *v = compress(*v) * weight;
         }
     }
     // Changes since the first recent sample, newest first so that the first row is read
@@ -838,6 +917,26 @@ impl ScaleFit {
             let mut d = [0.0; N_CHANNELS];
             for c in 0..N_CHANNELS {
                 d[c] = v[c] - first[c];
+            }
+            self.add_values(&d);
+        }
+    }
+
+    /// Add the short-block changes of one window: the newest sample's change since the sample
+    /// `j * step` before it, for `j` from 1 to `rows`, as [`extract`] measures them (each lag
+    /// one vector).
+    pub fn add_short(&mut self, kind: FeatureKind, window: &[Sample], rows: usize, step: usize) {
+        let span = rows * step;
+        if rows == 0 || step == 0 || span >= window.len() {
+            return;
+        }
+        let t = transformed_window(kind, &window[window.len() - span - 1..]);
+        let newest = t[span].map(|x| x as f32);
+        for j in 1..=rows {
+            let then = t[span - j * step].map(|x| x as f32);
+            let mut d = [0.0; N_CHANNELS];
+            for c in 0..N_CHANNELS {
+                d[c] = f64::from(newest[c] - then[c]);
             }
             self.add_values(&d);
         }
@@ -1099,6 +1198,75 @@ mod tests {
         mean.recent_samples = w.len();
         assert!(mean.validate().unwrap_err().contains("longer window"));
         assert_eq!("mean".parse::<RecentReference>(), Ok(RecentReference::Mean));
+    }
+
+    /// The short block holds the newest sample's change since each lag, after the recent and
+    /// response blocks, leaves everything before it as it was, and is what reaches the forest
+    /// directly.
+    #[test]
+    fn the_short_block_holds_the_newest_changes_over_tenths_of_a_second() {
+        let w = window_of(Origin::default());
+        let mut base = FeatureSpec::unscaled(FeatureKind::Flight, w.len());
+        base.channels = ChannelSet::WithCommands;
+        base.long_stride = 4;
+        base.recent_samples = 26;
+        base.recent_reference = RecentReference::Mean;
+        base.response_weight = 2.0;
+        let mut short = base.clone();
+        short.short_rows = 3;
+        short.short_step = 4;
+        short.short_weight = 3.0;
+        short.short_scales = [0.25; N_CHANNELS];
+        assert!(short.validate().is_ok());
+        assert_eq!(short.n_direct(), 3 * N_CHANNELS);
+        assert_eq!(base.n_direct(), 0);
+        assert_eq!(short.n_features(), base.n_features() + short.n_direct());
+        let (mut a, mut b) = (vec![0.0; base.n_features()], vec![0.0; short.n_features()]);
+        extract(&base, &w, &mut a);
+        extract(&short, &w, &mut b);
+        assert_eq!(a[..], b[..a.len()]);
+        let t = transformed_window(FeatureKind::Flight, &w);
+        let newest = w.len() - 1;
+        let mut moved = 0;
+        for j in 0..3 {
+            for c in 0..N_CHANNELS {
+                let d = (t[newest][c] as f32 - t[newest - 4 * (j + 1)][c] as f32) as f64;
+                let want = (d / 0.25).asinh() * 3.0;
+                let got = b[a.len() + j * N_CHANNELS + c] as f64;
+                assert!(
+                    (got - want).abs() <= 1e-3 * want.abs().max(1.0),
+                    "j {j} c {c}: {got} vs {want}"
+                );
+                moved += usize::from(got != 0.0);
+            }
+        }
+        assert!(moved > 8, "the wing's loss moves the channels: {moved}");
+        // The scale fit measures the changes the same way, each lag a vector.
+        let mut fit = ScaleFit::default();
+        fit.add_short(FeatureKind::Flight, &w, 3, 4);
+        let e = Channel::P.index();
+        let d: Vec<f64> = (1..=3)
+            .map(|j| f64::from(t[newest][e] as f32 - t[newest - 4 * j][e] as f32))
+            .collect();
+        let mu = d.iter().sum::<f64>() / 3.0;
+        let sd = (d.iter().map(|x| (x - mu) * (x - mu)).sum::<f64>() / 3.0).sqrt();
+        assert!(
+            sd > 1e-3 && ((fit.scales()[e] as f64) - sd).abs() < 1e-3 * sd,
+            "{sd}"
+        );
+        // Its lags end within the recent block, and it takes a weight.
+        short.short_step = 9;
+        assert!(
+            short
+                .validate()
+                .unwrap_err()
+                .contains("recent block longer than 27")
+        );
+        short.short_step = 0;
+        assert!(short.validate().is_err());
+        short.short_step = 4;
+        short.short_weight = 0.0;
+        assert!(short.validate().unwrap_err().contains("short weight"));
     }
 
     /// The response block recovers a surface's effectiveness and the axis's damping from a

@@ -656,6 +656,14 @@ fn train_refuses_bad_forest_and_rule_search_options_by_name() {
             ],
             "5 samples or more at 200 Hz",
         ),
+        (
+            vec!["--short-lags", "6", "--short-step-s", "0.1"],
+            "a short block of 6 lags 0.1 s apart",
+        ),
+        (
+            vec!["--short-lags", "2", "--short-step-s", "0"],
+            "--short-step-s 0",
+        ),
     ] {
         let mut all = vec!["train", "--out", out_s];
         all.extend(&args);

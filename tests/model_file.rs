@@ -537,6 +537,46 @@ fn a_small_end_to_end_training_runs_and_round_trips() {
     assert!((sum - 1.0).abs() < 1e-5);
 }
 
+/// A model with the short-change block: its lags at the grid's rate, their values given to the
+/// forest beside the scores, the file written as version 11 and read back the same.
+#[test]
+#[cfg(feature = "train")]
+fn a_model_with_the_short_change_block_trains_and_round_trips() {
+    let mut cfg = pipeline::TrainConfig::paper(7);
+    cfg.flights_per_class = 3;
+    cfg.validation_flights_per_class = 2;
+    cfg.n_trees = 10;
+    cfg.rate_hz = 50.0;
+    cfg.short_lags = 2;
+    cfg.short_step_s = 0.1;
+    let out = pipeline::train(&cfg).unwrap();
+    let m = &out.model;
+    assert_eq!((m.features.short_rows, m.features.short_step), (2, 5));
+    let direct = m.features.n_direct();
+    assert_eq!(direct, 2 * m.features.n_channels());
+    assert_eq!(m.forest.n_features(), m.projection.n_components() + direct);
+    assert!(
+        m.features.short_scales[..m.features.n_channels()]
+            .iter()
+            .all(|s| s.is_finite() && *s > 0.0 && *s != 1.0),
+        "{:?}",
+        m.features.short_scales
+    );
+    let bytes = m.to_bytes();
+    assert_eq!(
+        u16::from_le_bytes([bytes[8], bytes[9]]),
+        damage_monitor::model::file::FORMAT_VERSION
+    );
+    assert_eq!(&Model::from_bytes(&bytes).unwrap(), m);
+    let set = dataset::simulate_set(&cfg.set(2, 1)).unwrap();
+    let mut scratch = Scratch::new(m);
+    let f = &set[1].flight;
+    m.score(&f.samples[f.samples.len() - 251..], &mut scratch);
+    assert_eq!(scratch.scores().len(), m.forest.n_features());
+    let sum: f32 = scratch.proba.iter().sum();
+    assert!((sum - 1.0).abs() < 1e-5);
+}
+
 /// With a false-alarm budget the rule is searched on nominal flights of their own seed, and
 /// the model's rule gives no more false alarms there than the budget, as the scorer counts
 /// them; the search is as deterministic as the rest of training.

@@ -483,6 +483,17 @@ pub struct TrainArgs {
     /// (the mean of the window before it, steadier under gusts and noise).
     #[arg(long, default_value = "first")]
     pub recent_reference: damage_monitor::features::RecentReference,
+    /// Lags of the short-change block (0: none): the newest sample's change since each of
+    /// this many earlier samples, --short-step-s apart (within --recent-s), which gusts move
+    /// little over a tenth of a second; these reach the forest directly too.
+    #[arg(long, default_value_t = 0)]
+    pub short_lags: usize,
+    /// Time between the short block's lags, s.
+    #[arg(long, default_value_t = 0.1)]
+    pub short_step_s: f64,
+    /// Weight of the short-change block.
+    #[arg(long, default_value_t = 3.0)]
+    pub short_weight: f32,
     /// Weight of the response block (0: none): each surface's effectiveness and each axis's
     /// damping fitted over the recent block; needs --channels with-commands.
     #[arg(long, default_value_t = 0.0)]

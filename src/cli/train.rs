@@ -87,6 +87,15 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     cfg.long_period_s = a.long_period_s;
     cfg.channels = a.channels;
     cfg.recent_reference = a.recent_reference;
+    if !(a.short_step_s.is_finite() && a.short_step_s > 0.0) {
+        bail!(UsageError(format!(
+            "--short-step-s {} must be a positive number of seconds",
+            a.short_step_s
+        )));
+    }
+    cfg.short_lags = a.short_lags;
+    cfg.short_step_s = a.short_step_s;
+    cfg.short_weight = a.short_weight;
     cfg.response_weight = a.response_weight;
     cfg.response_s = a.response_s.unwrap_or(0.0);
     cfg.response_airflow = a.response_airflow;

@@ -21,8 +21,9 @@
 //!               by whether the response fit takes the airflow angles
 //!               ([`FeatureSpec::response_airflow`], postcard `bool`), whether the model
 //!               is gated (postcard `bool`) and, if it is, the gate and the member as in
-//!               version 8; in version 10, then by its implied-weight test
-//!               (`Option<WeightCheck>`, postcard)
+//!               version 8; in version 10 and 11, then by its implied-weight test
+//!               (`Option<WeightCheck>`, postcard); in version 11, then by its short-change
+//!               block ([`Short`], postcard)
 //! ```
 //!
 //! A model without an envelope and with a feature kind version 3 knew is written as version 3,
@@ -32,7 +33,8 @@
 //! when its response block is fitted over a span of its own, or as version 7 when a class is
 //! held to an alert rule of its own, or as version 8 when it is gated ([`Gated`]), or as version
 //! 9 when its response fit takes the airflow angles, or as version 10 when it carries a
-//! [`WeightCheck`]; any other as version 4. All eight are read.
+//! [`WeightCheck`], or as version 11 when it (or its rough-air member) has a short-change block
+//! ([`FeatureSpec::short_rows`]); any other as version 4. All nine are read.
 //!
 //! # Warning: do not reorder fields
 //!
@@ -55,16 +57,19 @@ use super::pca::Projection;
 use super::rule::{ClassRule, MAX_CLASSES, Rule};
 use crate::features::{ChannelSet, FeatureSpec, N_RESPONSE, RecentReference};
 use crate::telemetry::DamageCase;
-use crate::telemetry::{N_COMMANDS, N_KINEMATIC};
+use crate::telemetry::{N_CHANNELS, N_COMMANDS, N_KINEMATIC};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"DMGMODEL";
 /// The version of models whose response fit takes the
 /// airflow angles ([`FeatureSpec::response_airflow`]), gated or not.
 pub const FORMAT_VERSION_AIRFLOW: u16 = 9;
-/// Version of the layout and of the payload's field order: models with an implied-weight test
-/// ([`WeightCheck`]).
-pub const FORMAT_VERSION: u16 = 10;
+/// Version of the layout and of the payload's field order: models with a short-change block
+/// ([`FeatureSpec::short_rows`]), in either member.
+pub const FORMAT_VERSION: u16 = 11;
+/// The version of models with an implied-weight test ([`WeightCheck`]) and no short-change
+/// block (still written and read).
+pub const FORMAT_VERSION_WEIGHT: u16 = 10;
 /// The version of gated models ([`Gated`]) whose fit does not take the airflow angles (still
 /// written and read).
 pub const FORMAT_VERSION_GATED: u16 = 8;
@@ -208,6 +213,19 @@ pub struct Gated {
     pub rough: Box<Model>,
 }
 
+/// What a version 11 file adds last: the short-change block.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Short {
+    /// Lags (0: none).
+    pub rows: u32,
+    /// Samples between lags.
+    pub step: u32,
+    /// Weight.
+    pub weight: f32,
+    /// Per-channel divisors.
+    pub scales: [f32; N_CHANNELS],
+}
+
 /// What a version 5 or 6 file adds after the envelope.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Extensions {
@@ -279,6 +297,10 @@ mod wire_features {
             response_scales: [1.0; crate::features::N_RESPONSE],
             response_samples: 0,
             response_airflow: false,
+            short_rows: 0,
+            short_step: 1,
+            short_weight: 1.0,
+            short_scales: [1.0; N_CHANNELS],
         })
     }
 }
@@ -447,11 +469,11 @@ impl Model {
         self.forest
             .validate()
             .map_err(|e| LoadError::Invalid(e.to_string()))?;
-        if self.forest.n_features() != self.projection.n_components() {
+        let inputs = self.projection.n_components() + self.features.n_direct();
+        if self.forest.n_features() != inputs {
             return bad(format!(
-                "forest takes {} inputs, projection gives {}",
+                "forest takes {} inputs, projection and direct features give {inputs}",
                 self.forest.n_features(),
-                self.projection.n_components()
             ));
         }
         if self.forest.n_classes() != self.classes.len() {
@@ -587,10 +609,19 @@ impl Model {
                 postcard::to_allocvec(&g.rough.to_bytes()).expect("postcard encodes bytes"),
             );
         }
-        if version >= FORMAT_VERSION {
+        if version >= FORMAT_VERSION_WEIGHT {
             payload.extend(
                 postcard::to_allocvec(&self.weight_check).expect("postcard encodes the check"),
             );
+        }
+        if version >= FORMAT_VERSION {
+            let short = Short {
+                rows: u32::try_from(self.features.short_rows).unwrap_or(u32::MAX),
+                step: u32::try_from(self.features.short_step).unwrap_or(u32::MAX),
+                weight: self.features.short_weight,
+                scales: self.features.short_scales,
+            };
+            payload.extend(postcard::to_allocvec(&short).expect("postcard encodes the block"));
         }
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
         out.extend_from_slice(&MAGIC);
@@ -606,11 +637,15 @@ impl Model {
     /// model (3: no envelope, no feature kind newer than it; 5: reads the commands or measures
     /// its recent block from the mean before it; 6: a response span of its own; 7: a class
     /// held to a rule of its own; 8: gated; 9: a response fit with the airflow angles, in
-    /// either member; 10: an implied-weight test; else 4).
+    /// either member; 10: an implied-weight test; 11: a short-change block, in either member;
+    /// else 4).
     pub fn format_version(&self) -> u16 {
         let airflow = |m: &Model| m.features.response_airflow;
-        if self.weight_check.is_some() {
+        let short = |m: &Model| m.features.short_rows > 0;
+        if short(self) || self.gated.as_ref().is_some_and(|g| short(&g.rough)) {
             FORMAT_VERSION
+        } else if self.weight_check.is_some() {
+            FORMAT_VERSION_WEIGHT
         } else if airflow(self) || self.gated.as_ref().is_some_and(|g| airflow(&g.rough)) {
             FORMAT_VERSION_AIRFLOW
         } else if self.gated.is_some() {
@@ -768,10 +803,21 @@ impl Model {
         } else {
             rest
         };
-        let rest = if version >= FORMAT_VERSION {
+        let rest = if version >= FORMAT_VERSION_WEIGHT {
             let (w, rest): (Option<WeightCheck>, &[u8]) = postcard::take_from_bytes(rest)
                 .map_err(|e| LoadError::Decode(format!("weight check: {e}")))?;
             model.weight_check = w;
+            rest
+        } else {
+            rest
+        };
+        let rest = if version >= FORMAT_VERSION {
+            let (short, rest): (Short, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("short-change block: {e}")))?;
+            model.features.short_rows = short.rows as usize;
+            model.features.short_step = short.step as usize;
+            model.features.short_weight = short.weight;
+            model.features.short_scales = short.scales;
             rest
         } else {
             rest
@@ -821,13 +867,14 @@ impl Scratch {
     pub fn new(model: &Model) -> Scratch {
         Scratch {
             features: vec![0.0; model.features.n_features()],
-            scores: vec![0.0; model.projection.n_components()],
+            scores: vec![0.0; model.projection.n_components() + model.features.n_direct()],
             proba: vec![0.0; model.n_classes()],
             envelope: None,
         }
     }
 
-    /// The principal component scores of the last [`Model::score`].
+    /// The forest's inputs of the last [`Model::score`]: the principal component scores,
+    /// then the direct features ([`FeatureSpec::n_direct`]).
     pub fn scores(&self) -> &[f32] {
         &self.scores
     }
@@ -842,15 +889,17 @@ impl Model {
     /// If the window has the wrong length or `scratch` was made for another model.
     pub fn score(&self, window: &[crate::telemetry::Sample], scratch: &mut Scratch) {
         crate::features::extract(&self.features, window, &mut scratch.features);
-        self.projection
-            .project(&scratch.features, &mut scratch.scores);
+        let k = self.projection.n_components();
+        let (scores, direct) = scratch.scores.split_at_mut(k);
+        self.projection.project(&scratch.features, scores);
+        direct.copy_from_slice(&scratch.features[scratch.features.len() - direct.len()..]);
         self.forest
             .predict_proba(&scratch.scores, &mut scratch.proba);
         scratch.envelope = self.envelope.as_ref().map(|e| {
             EnvelopeStats::of(
                 &scratch.features,
                 self.projection.mean(),
-                &scratch.scores,
+                &scratch.scores[..k],
                 e,
             )
         });
@@ -1090,7 +1139,7 @@ mod tests {
                 assert!(err.contains("not its rough-air member"), "{err}");
             }
             let b = w.to_bytes();
-            assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION);
+            assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION_WEIGHT);
             let back = Model::from_bytes(&b).unwrap();
             assert_eq!(back, w);
             assert_eq!(back.to_bytes(), b);
@@ -1108,6 +1157,63 @@ mod tests {
             let err = w.validate().unwrap_err().to_string();
             assert!(err.contains("coefficients"), "{err}");
         }
+        // A short-change block: version 11, alone, as the calm member or the rough one; under
+        // a version-10 header it is left over, and one longer than the recent block is refused.
+        let with_short = |m: &Model| {
+            let mut s = m.clone();
+            s.features.short_rows = 2;
+            s.features.short_step = 5;
+            s.features.short_weight = 2.5;
+            s.features.short_scales = std::array::from_fn(|k| 0.1 + k as f32);
+            // The forest's inputs stay: fewer components, and the direct features.
+            let n = s.features.n_features();
+            let k = s.forest.n_features() - s.features.n_direct();
+            let mut basis = vec![0.0f32; k * n];
+            for i in 0..k {
+                basis[i * n + i] = 1.0;
+            }
+            s.projection = crate::model::pca::Projection::new(vec![0.0; n], basis, k, n).unwrap();
+            s
+        };
+        let short = with_short(&c);
+        // Scored, the forest gets the scores and then the short block itself.
+        let window: Vec<crate::telemetry::Sample> = (0..short.window_samples())
+            .map(|i| std::array::from_fn(|ch| ((i * (ch + 1)) % 97) as f64 * 0.01))
+            .collect();
+        let mut sc = Scratch::new(&short);
+        short.score(&window, &mut sc);
+        let (k, d) = (short.projection.n_components(), short.features.n_direct());
+        assert_eq!(sc.scores().len(), k + d);
+        assert_eq!(sc.scores()[k..], sc.features[sc.features.len() - d..]);
+        assert!(sc.scores()[k..].iter().any(|v| *v != 0.0));
+        let mut short_rough = g.clone();
+        if let Some(x) = &mut short_rough.gated {
+            *x.rough = with_short(&x.rough);
+        }
+        let mut short_calm = with_short(&g);
+        short_calm.gated = g.gated.clone();
+        for s11 in [&short, &short_rough, &short_calm] {
+            let b = s11.to_bytes();
+            assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION);
+            let back = Model::from_bytes(&b).unwrap();
+            assert_eq!(&back, s11);
+            assert_eq!(back.to_bytes(), b);
+            let mut v10 = b.clone();
+            v10[8..10].copy_from_slice(&FORMAT_VERSION_WEIGHT.to_le_bytes());
+            let err = Model::from_bytes(&v10).unwrap_err().to_string();
+            assert!(err.contains("bytes after the model"), "{err}");
+        }
+        assert_eq!(
+            Model::from_bytes(&short.to_bytes())
+                .unwrap()
+                .features
+                .short_scales[N_KINEMATIC + 2],
+            short.features.short_scales[N_KINEMATIC + 2]
+        );
+        let mut long = short.clone();
+        long.features.short_step = long.features.recent_samples;
+        let err = Model::from_bytes(&long.to_bytes()).unwrap_err().to_string();
+        assert!(err.contains("short block"), "{err}");
         // Under a version-7 header the gate is left over.
         let mut v7 = b8.clone();
         v7[8..10].copy_from_slice(&FORMAT_VERSION_CLASS_RULES.to_le_bytes());

@@ -504,12 +504,14 @@ pub struct FittedScales {
     pub recent: [f32; N_CHANNELS],
     /// The response block's (unit without one).
     pub response: [f32; features::N_RESPONSE],
+    /// The short-change block's, per channel (unit without one).
+    pub short: [f32; N_CHANNELS],
 }
 
 /// Fit the feature scales of `spec` on the planned windows of every flight (for
-/// [`FeatureKind::Flight`], on those that hold no damage), and the recent and response
-/// blocks' scales on those windows that hold no damage (the recent block's floored at the
-/// channel's sensor noise, or 1e-3).
+/// [`FeatureKind::Flight`], on those that hold no damage), and the recent, short and response
+/// blocks' scales on those windows that hold no damage (the recent and short blocks' floored at
+/// the channel's sensor noise, or 1e-3, and a command's at its step).
 pub fn fit_scales(
     flights: &[LabeledFlight],
     spec: &FeatureSpec,
@@ -518,6 +520,7 @@ pub fn fit_scales(
     let mut fit = ScaleFit::default();
     let mut recent = ScaleFit::default();
     let mut response = ScaleFit::default();
+    let mut short = ScaleFit::default();
     let w = spec.window_samples;
     for lf in flights {
         for e in plan.ends(lf) {
@@ -530,6 +533,7 @@ pub fn fit_scales(
                 }
                 if undamaged {
                     recent.add_recent(spec.kind, win, spec.recent_samples, spec.recent_reference);
+                    short.add_short(spec.kind, win, spec.short_rows, spec.short_step);
                     if spec.n_response() > 0 {
                         response.add_response(
                             spec.kind,
@@ -543,7 +547,16 @@ pub fn fit_scales(
         }
     }
     let mut rs = recent.scales();
-    for (c, r) in Channel::ALL.iter().zip(rs.iter_mut()) {
+    let mut ss = if spec.short_rows > 0 {
+        short.scales()
+    } else {
+        [1.0; N_CHANNELS]
+    };
+    for (c, r) in Channel::ALL
+        .iter()
+        .zip(rs.iter_mut())
+        .chain(Channel::ALL.iter().zip(ss.iter_mut()))
+    {
         // A command moves in steps of one microsecond of its output's 400 (0.25 %).
         let floor = if c.is_command() {
             COMMAND_STEP_PCT
@@ -555,7 +568,11 @@ pub fn fit_scales(
     let mut ws = fit.scales();
     // A model that does not read the commands keeps unit scales for them (as its file does).
     if !spec.channels.commands() {
-        for v in ws[N_KINEMATIC..].iter_mut().chain(&mut rs[N_KINEMATIC..]) {
+        for v in ws[N_KINEMATIC..]
+            .iter_mut()
+            .chain(&mut rs[N_KINEMATIC..])
+            .chain(&mut ss[N_KINEMATIC..])
+        {
             *v = 1.0;
         }
     }
@@ -567,6 +584,11 @@ pub fn fit_scales(
         window: ws,
         recent: rs,
         response: rsp,
+        short: if spec.short_rows > 0 {
+            ss
+        } else {
+            [1.0; N_CHANNELS]
+        },
     }
 }
 

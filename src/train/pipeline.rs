@@ -53,6 +53,12 @@ pub struct TrainConfig {
     pub recent_s: f64,
     /// Weight of the recent-change block.
     pub recent_weight: f32,
+    /// Lags of the short-change block (0: none; see [`crate::features`]).
+    pub short_lags: usize,
+    /// Time between the short block's lags, s (their span within `recent_s`).
+    pub short_step_s: f64,
+    /// Weight of the short-change block.
+    pub short_weight: f32,
     /// Spacing of the samples kept in the 5 s window block, s (0: every sample, as the paper;
     /// the shipped models: 0.02, i.e. 50 Hz, which keeps the basis in cache at 200 Hz).
     pub long_period_s: f64,
@@ -160,6 +166,9 @@ impl TrainConfig {
             post_onset_s: 3.0,
             recent_s: 0.5,
             recent_weight: 3.0,
+            short_lags: 0,
+            short_step_s: 0.1,
+            short_weight: 3.0,
             long_period_s: 0.02,
             features: FeatureKind::Invariant,
             channels: ChannelSet::Kinematic,
@@ -529,6 +538,19 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
             spec.response_samples = (cfg.response_s * cfg.rate_hz).round() as usize + 1;
         }
     }
+    if cfg.short_lags > 0 {
+        let step = (cfg.short_step_s * cfg.rate_hz).round();
+        let span_s = cfg.short_step_s * cfg.short_lags as f64;
+        if !(step >= 1.0 && span_s < cfg.recent_s) {
+            return Err(TrainError::Config(format!(
+                "a short block of {} lags {} s apart must be at least a sample apart and end within the {} s recent block",
+                cfg.short_lags, cfg.short_step_s, cfg.recent_s
+            )));
+        }
+        spec.short_rows = cfg.short_lags;
+        spec.short_step = step as usize;
+        spec.short_weight = cfg.short_weight;
+    }
     if !(cfg.response_s.is_finite() && cfg.response_s >= 0.0 && cfg.response_s <= cfg.window_s) {
         return Err(TrainError::Config(format!(
             "response fit {} s must be within the window",
@@ -540,6 +562,7 @@ pub(crate) fn prepare(cfg: &TrainConfig) -> Result<Prepared, TrainError> {
         spec.scales = fitted.window;
         spec.recent_scales = fitted.recent;
         spec.response_scales = fitted.response;
+        spec.short_scales = fitted.short;
     }
     spec.validate().map_err(TrainError::Config)?;
     Ok(Prepared {
@@ -628,10 +651,15 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
             .unwrap_or(f64::NAN)
     ));
 
-    let t = projection.n_components();
+    // The forest's inputs: each window's scores, then its direct features (the vector's last).
+    let k = projection.n_components();
+    let direct = spec.n_direct();
+    let t = k + direct;
     let mut scores = vec![0.0f32; w.n * t];
     for (r, out) in scores.chunks_exact_mut(t).enumerate() {
-        projection.project(&w.x[r * w.p..(r + 1) * w.p], out);
+        let x = &w.x[r * w.p..(r + 1) * w.p];
+        projection.project(x, &mut out[..k]);
+        out[k..].copy_from_slice(&x[w.p - direct..]);
     }
     drop(w.x);
     let pb = stage(cfg.progress, &format!("growing {} trees", cfg.n_trees));
@@ -650,7 +678,9 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
     ));
 
     let envelope = cfg.envelope.map(|ef| {
-        let (mean, inv_sd) = nominal_spread(&scores, t, &w.y);
+        let (mut mean, mut inv_sd) = nominal_spread(&scores, t, &w.y);
+        mean.truncate(k);
+        inv_sd.truncate(k);
         Envelope {
             mean,
             inv_sd,

@@ -36,6 +36,13 @@ pub struct Card<'a> {
     /// ([`crate::features::FeatureSpec::response_airflow`]).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub response_airflow: bool,
+    /// The short-change block's lags ([`crate::features::FeatureSpec::short_rows`]), when it
+    /// has one.
+    #[serde(skip_serializing_if = "is_no_samples")]
+    pub short_lags: usize,
+    /// The samples between its lags.
+    #[serde(skip_serializing_if = "is_no_samples")]
+    pub short_step_samples: usize,
     /// Principal components kept.
     pub n_components: usize,
     /// Precision of the stored basis values: `"f16"` when every one is exactly a
@@ -119,6 +126,10 @@ fn is_one(n: &usize) -> bool {
     *n == 1
 }
 
+fn is_no_samples(n: &usize) -> bool {
+    *n == 0
+}
+
 /// The rule search within a false-alarm budget, as the card shows it.
 #[derive(Debug, Clone, Serialize)]
 pub struct CardRuleSearch {
@@ -180,6 +191,12 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         features: model.features.kind.name(),
         feature_scales: model.features.scales[..model.features.n_channels()].to_vec(),
         response_airflow: model.features.response_airflow,
+        short_lags: model.features.short_rows,
+        short_step_samples: if model.features.short_rows > 0 {
+            model.features.short_step
+        } else {
+            0
+        },
         n_components: model.projection.n_components(),
         basis_precision: model.projection.precision_name(),
         n_trees: model.forest.n_trees(),
