@@ -36,7 +36,8 @@
 //! that a surface command that gusts move about, or a noisy rate, shows its shift after damage
 //! instead of the noise of one sample.
 //!
-//! A model may end its vector with a short-change block ([`FeatureSpec::short_rows`] > 0):
+//! A model may end its vector, after the response block if it has one (below), with a
+//! short-change block ([`FeatureSpec::short_rows`] > 0):
 //! the newest sample's change since the sample `j * short_step` before it, for `j` from 1 to
 //! `short_rows` (within the recent block), each divided by the spread of such changes over the
 //! nominal training windows and compressed and weighted like the recent block. Gusts move a
@@ -48,7 +49,7 @@
 //! a handful of entries among a thousand weigh little in the PCA's leading directions, and a
 //! tree can then split on the aileron's last tenth of a second itself.
 //!
-//! A model that reads the commands may end its vector with the response block
+//! A model that reads the commands may follow the recent block with the response block
 //! ([`FeatureSpec::response_weight`] > 0): for each axis, the aileron's roll, the elevator's
 //! pitch and the rudder's yaw, a least-squares fit over the recent block of the angular
 //! acceleration (central differences of p, q, r) on the command one sample earlier and the

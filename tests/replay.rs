@@ -883,11 +883,13 @@ fn serve_alerts_as_scored(
 /// Issue 16's end: with the default configuration the daemon's embedded flight model
 /// (`models/gtm-flight.bin`, trained on derived air data) monitors a closed-loop flight in MIL light turbulence with sensor noise sent the PX4
 /// way (no AOA_SSA: air data derived with WIND_COV) and the ArduPilot way with AOA_SSA left out
-/// (derived with WIND), at 50 Hz, its rough-air member scoring. The wing, stabilizer and tail
-/// losses of seed 5 are alerted with their class within 2 s of the onset; the elevator and
-/// rudder losses, which it detects in 59 and 5 of 100 such flights sent the PX4 way
-/// (docs/validation.md), raise no wrong class; the
-/// nominal flight raises nothing; `serve` on the telemetry clock makes `score`'s decision.
+/// (derived with WIND), at 50 Hz, its rough-air member scoring. The wing loss of seed 5 is
+/// alerted with its class within issue 15's 0.5 s of the onset (the short-change block's
+/// doing: the model before it alerted this flight at 1.2 s), the tail loss within 2 s; the
+/// stabilizer, elevator and rudder losses, which it detects in 71, 54 and 10 of 100 such
+/// flights sent the PX4 way within 2 s (docs/validation.md; this stabilizer loss is not one of
+/// them, the model before the block's 86), raise no wrong class; the nominal flight raises
+/// nothing; `serve` on the telemetry clock makes `score`'s decision.
 #[test]
 #[cfg(feature = "sim")]
 fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
@@ -922,11 +924,12 @@ fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
             }
             let alerts = v["alerts"].as_array().unwrap();
             match class {
-                "wing" | "stabilizer" | "tail" => {
+                "wing" | "tail" => {
                     assert_eq!(alerts.len(), 1, "{what}");
                     assert_eq!(alerts[0]["class"], class, "{what}");
                     let at = alerts[0]["telemetry_t_s"].as_f64().unwrap();
-                    assert!(at > 20.0 && at <= 22.0, "{what}");
+                    let within = if class == "wing" { 0.5 } else { 2.0 };
+                    assert!(at > 20.0 && at <= 20.0 + within, "{what}");
                 }
                 "nominal" => assert!(alerts.is_empty(), "{what}"),
                 _ => assert!(alerts.iter().all(|a| a["class"] == class), "{what}"),
