@@ -946,9 +946,9 @@ fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
 /// carries), the PX4 way and the ArduPilot way without AOA_SSA. Too slow for the 50 Hz flight
 /// model and the anytime model, it gets the embedded 10 Hz flight model (model 2) with the
 /// default configuration, whose decisions are those of the model named alone. Seed 5's wing
-/// loss is alerted within 2 s of the onset, its tail loss by 2.1 s (at 2.1 s, after the 2 s
-/// horizon the cards count detection within), both with their class; the elevator, stabilizer and rudder
-/// losses, which it detects in 34, 50 and 7 of 100 such flights (docs/validation.md), raise no
+/// and tail losses are alerted within 2 s of the onset (the wing at 0.3 s the PX4 way and 1.0 s
+/// the ArduPilot way, the tail at 1.5 s), with their class; the elevator, stabilizer and rudder
+/// losses, which it detects in 31, 52 and 12 of 100 such flights (docs/validation.md), raise no
 /// wrong class; the nominal flight raises nothing; `serve` on the telemetry clock makes
 /// `score`'s decision.
 #[test]
@@ -974,8 +974,7 @@ fn a_telemetry_radio_stream_at_10_hz_gets_the_10_hz_flight_model() {
                     assert_eq!(alerts.len(), 1, "{what}");
                     assert_eq!(alerts[0]["class"], class, "{what}");
                     let at = alerts[0]["telemetry_t_s"].as_f64().unwrap();
-                    let by = if class == "wing" { 22.0 } else { 22.1 + 1e-6 };
-                    assert!(at > 20.0 && at <= by, "{what}");
+                    assert!(at > 20.0 && at <= 22.0, "{what}");
                 }
                 "nominal" => assert!(alerts.is_empty(), "{what}"),
                 _ => assert!(alerts.iter().all(|a| a["class"] == class), "{what}"),
