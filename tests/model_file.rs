@@ -565,7 +565,7 @@ fn a_model_with_the_short_change_block_trains_and_round_trips() {
     let bytes = m.to_bytes();
     assert_eq!(
         u16::from_le_bytes([bytes[8], bytes[9]]),
-        damage_monitor::model::file::FORMAT_VERSION
+        damage_monitor::model::file::FORMAT_VERSION_SHORT
     );
     assert_eq!(&Model::from_bytes(&bytes).unwrap(), m);
     let set = dataset::simulate_set(&cfg.set(2, 1)).unwrap();
@@ -598,6 +598,7 @@ fn a_rule_searched_within_a_false_alarm_budget_keeps_to_it() {
         nominal_hours: 0.2,
         false_alarms: 0,
         per_class: true,
+        sums: false,
         still_share: 0.0,
     });
     let out = pipeline::train(&cfg).unwrap();

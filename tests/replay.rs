@@ -946,10 +946,9 @@ fn the_flight_model_monitors_px4_and_ardupilot_streams_without_aoa_ssa() {
 /// carries), the PX4 way and the ArduPilot way without AOA_SSA. Too slow for the 50 Hz flight
 /// model and the anytime model, it gets the embedded 10 Hz flight model (model 2) with the
 /// default configuration, whose decisions are those of the model named alone. Seed 5's wing
-/// and tail losses are alerted within 2 s of the onset (the wing at 0.3 s the PX4 way and 1.0 s
-/// the ArduPilot way, the tail at 1.5 s), with their class; the elevator, stabilizer and rudder
-/// losses, which it detects in 31, 52 and 12 of 100 such flights (docs/validation.md), raise no
-/// wrong class; the nominal flight raises nothing; `serve` on the telemetry clock makes
+/// and tail losses are alerted within 2 s of the onset (the wing at 0.3 s and the tail at 1.5 s,
+/// both ways), with their class; the elevator, stabilizer and rudder losses, which it detects
+/// in 49, 64 and 14 of 100 such flights (docs/validation.md), raise no wrong class; the nominal flight raises nothing; `serve` on the telemetry clock makes
 /// `score`'s decision.
 #[test]
 #[cfg(feature = "sim")]

@@ -534,6 +534,11 @@ pub struct TrainArgs {
     /// too (the model file is then format version 7).
     #[arg(long)]
     pub rule_per_class: bool,
+    /// With --rule-nominal-hours, search sums beside the streaks: a class fires when its
+    /// probability less a drift, summed tick by tick and floored at zero, reaches a limit
+    /// (Page's CUSUM; drift 0.20-0.70, limit 0.1-6; the model file is then format version 12).
+    #[arg(long)]
+    pub rule_sums: bool,
     /// With --rule-nominal-hours, fly this share of those nominal flights in still air (the
     /// rest in the sets' W20), e.g. 0.5.
     #[arg(long, default_value_t = 0.0)]

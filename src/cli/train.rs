@@ -137,10 +137,13 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
         ));
     }
     if hours == 0.0
-        && (a.rule_per_class || a.rule_false_alarms > 0 || a.rule_nominal_still_share > 0.0)
+        && (a.rule_per_class
+            || a.rule_sums
+            || a.rule_false_alarms > 0
+            || a.rule_nominal_still_share > 0.0)
     {
         bail!(UsageError(
-            "--rule-per-class, --rule-false-alarms and --rule-nominal-still-share need --rule-nominal-hours".into()
+            "--rule-per-class, --rule-sums, --rule-false-alarms and --rule-nominal-still-share need --rule-nominal-hours".into()
         ));
     }
     if !(a.rule_nominal_still_share.is_finite() && (0.0..1.0).contains(&a.rule_nominal_still_share))
@@ -162,6 +165,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
             nominal_hours: hours,
             false_alarms: a.rule_false_alarms,
             per_class: a.rule_per_class,
+            sums: a.rule_sums,
             still_share: a.rule_nominal_still_share,
         });
     }

@@ -21,9 +21,10 @@
 //!               by whether the response fit takes the airflow angles
 //!               ([`FeatureSpec::response_airflow`], postcard `bool`), whether the model
 //!               is gated (postcard `bool`) and, if it is, the gate and the member as in
-//!               version 8; in version 10 and 11, then by its implied-weight test
-//!               (`Option<WeightCheck>`, postcard); in version 11, then by its short-change
-//!               block ([`Short`], postcard)
+//!               version 8; in versions 10 to 12, then by its implied-weight test
+//!               (`Option<WeightCheck>`, postcard); in versions 11 and 12, then by its
+//!               short-change block ([`Short`], postcard); in version 12, then by the sums
+//!               its rule holds classes to ([`Sums`], postcard)
 //! ```
 //!
 //! A model without an envelope and with a feature kind version 3 knew is written as version 3,
@@ -54,7 +55,7 @@ use super::envelope::{Envelope, EnvelopeStats, WeightCheck};
 use super::forest::Forest;
 use super::gate::{Gate, ROUGH};
 use super::pca::Projection;
-use super::rule::{ClassRule, MAX_CLASSES, Rule};
+use super::rule::{ClassRule, MAX_CLASSES, Rule, SumRule};
 use crate::features::{ChannelSet, FeatureSpec, N_RESPONSE, RecentReference};
 use crate::telemetry::DamageCase;
 use crate::telemetry::{N_CHANNELS, N_COMMANDS, N_KINEMATIC};
@@ -64,9 +65,12 @@ pub const MAGIC: [u8; 8] = *b"DMGMODEL";
 /// The version of models whose response fit takes the
 /// airflow angles ([`FeatureSpec::response_airflow`]), gated or not.
 pub const FORMAT_VERSION_AIRFLOW: u16 = 9;
-/// Version of the layout and of the payload's field order: models with a short-change block
-/// ([`FeatureSpec::short_rows`]), in either member.
-pub const FORMAT_VERSION: u16 = 11;
+/// Version of the layout and of the payload's field order: models whose rule holds a class to
+/// a sum ([`Rule::has_sums`]), in either member.
+pub const FORMAT_VERSION: u16 = 12;
+/// The version of models with a short-change block ([`FeatureSpec::short_rows`]), in either
+/// member, and no sums in their rules (still written and read).
+pub const FORMAT_VERSION_SHORT: u16 = 11;
 /// The version of models with an implied-weight test ([`WeightCheck`]) and no short-change
 /// block (still written and read).
 pub const FORMAT_VERSION_WEIGHT: u16 = 10;
@@ -213,7 +217,17 @@ pub struct Gated {
     pub rough: Box<Model>,
 }
 
-/// What a version 11 file adds last: the short-change block.
+/// What a version 12 file adds last: the sums of its rule ([`Rule::sum`] and
+/// [`Rule::sum_classes`], one entry per class).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Sums {
+    /// The sum every class without a rule of its own is held to.
+    pub shared: Option<SumRule>,
+    /// Each class's own sum, in class order.
+    pub classes: Vec<Option<SumRule>>,
+}
+
+/// What a version 11 or 12 file adds after the weight check: the short-change block.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Short {
     /// Lags (0: none).
@@ -484,7 +498,8 @@ impl Model {
             ));
         }
         self.rule.validate().map_err(LoadError::Invalid)?;
-        if let Some(k) = (self.classes.len()..MAX_CLASSES).find(|&k| self.rule.classes[k].is_some())
+        if let Some(k) = (self.classes.len()..MAX_CLASSES)
+            .find(|&k| self.rule.classes[k].is_some() || self.rule.sum_classes[k].is_some())
         {
             return bad(format!("a rule for class {k} of {}", self.classes.len()));
         }
@@ -614,7 +629,7 @@ impl Model {
                 postcard::to_allocvec(&self.weight_check).expect("postcard encodes the check"),
             );
         }
-        if version >= FORMAT_VERSION {
+        if version >= FORMAT_VERSION_SHORT {
             let short = Short {
                 rows: u32::try_from(self.features.short_rows).unwrap_or(u32::MAX),
                 step: u32::try_from(self.features.short_step).unwrap_or(u32::MAX),
@@ -622,6 +637,13 @@ impl Model {
                 scales: self.features.short_scales,
             };
             payload.extend(postcard::to_allocvec(&short).expect("postcard encodes the block"));
+        }
+        if version >= FORMAT_VERSION {
+            let sums = Sums {
+                shared: self.rule.sum,
+                classes: self.rule.sum_classes[..self.n_classes().min(MAX_CLASSES)].to_vec(),
+            };
+            payload.extend(postcard::to_allocvec(&sums).expect("postcard encodes the sums"));
         }
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
         out.extend_from_slice(&MAGIC);
@@ -638,12 +660,15 @@ impl Model {
     /// its recent block from the mean before it; 6: a response span of its own; 7: a class
     /// held to a rule of its own; 8: gated; 9: a response fit with the airflow angles, in
     /// either member; 10: an implied-weight test; 11: a short-change block, in either member;
-    /// else 4).
+    /// 12: a class held to a sum, in either member's rule; else 4).
     pub fn format_version(&self) -> u16 {
         let airflow = |m: &Model| m.features.response_airflow;
         let short = |m: &Model| m.features.short_rows > 0;
-        if short(self) || self.gated.as_ref().is_some_and(|g| short(&g.rough)) {
+        let sums = |m: &Model| m.rule.has_sums();
+        if sums(self) || self.gated.as_ref().is_some_and(|g| sums(&g.rough)) {
             FORMAT_VERSION
+        } else if short(self) || self.gated.as_ref().is_some_and(|g| short(&g.rough)) {
+            FORMAT_VERSION_SHORT
         } else if self.weight_check.is_some() {
             FORMAT_VERSION_WEIGHT
         } else if airflow(self) || self.gated.as_ref().is_some_and(|g| airflow(&g.rough)) {
@@ -811,13 +836,29 @@ impl Model {
         } else {
             rest
         };
-        let rest = if version >= FORMAT_VERSION {
+        let rest = if version >= FORMAT_VERSION_SHORT {
             let (short, rest): (Short, &[u8]) = postcard::take_from_bytes(rest)
                 .map_err(|e| LoadError::Decode(format!("short-change block: {e}")))?;
             model.features.short_rows = short.rows as usize;
             model.features.short_step = short.step as usize;
             model.features.short_weight = short.weight;
             model.features.short_scales = short.scales;
+            rest
+        } else {
+            rest
+        };
+        let rest = if version >= FORMAT_VERSION {
+            let (sums, rest): (Sums, &[u8]) = postcard::take_from_bytes(rest)
+                .map_err(|e| LoadError::Decode(format!("rule sums: {e}")))?;
+            if sums.classes.len() != model.classes.len() || sums.classes.len() > MAX_CLASSES {
+                return Err(LoadError::Invalid(format!(
+                    "{} class sums for {} classes",
+                    sums.classes.len(),
+                    model.classes.len()
+                )));
+            }
+            model.rule.sum = sums.shared;
+            model.rule.sum_classes[..sums.classes.len()].copy_from_slice(&sums.classes);
             rest
         } else {
             rest
@@ -1194,7 +1235,7 @@ mod tests {
         short_calm.gated = g.gated.clone();
         for s11 in [&short, &short_rough, &short_calm] {
             let b = s11.to_bytes();
-            assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION);
+            assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION_SHORT);
             let back = Model::from_bytes(&b).unwrap();
             assert_eq!(&back, s11);
             assert_eq!(back.to_bytes(), b);
@@ -1203,6 +1244,55 @@ mod tests {
             let err = Model::from_bytes(&v10).unwrap_err().to_string();
             assert!(err.contains("bytes after the model"), "{err}");
         }
+        // A class held to a sum, in the calm member's rule or the rough member's, or one sum
+        // for every class: version 12, the sums last.
+        let mut sum_calm = short.clone();
+        sum_calm.rule = sum_calm.rule.with_class_sum(4, 0.3, 2.5);
+        let mut sum_rough = short_rough.clone();
+        if let Some(x) = &mut sum_rough.gated {
+            x.rough.rule = Rule::summing(0.35, 3.0).with_class(1, 0.75, 2);
+        }
+        for s12 in [&sum_calm, &sum_rough] {
+            let b = s12.to_bytes();
+            assert_eq!(u16::from_le_bytes([b[8], b[9]]), FORMAT_VERSION);
+            let back = Model::from_bytes(&b).unwrap();
+            assert_eq!(&back, s12);
+            assert_eq!(back.to_bytes(), b);
+            let mut v11 = b.clone();
+            v11[8..10].copy_from_slice(&FORMAT_VERSION_SHORT.to_le_bytes());
+            assert!(Model::from_bytes(&v11).is_err());
+        }
+        assert_eq!(
+            Model::from_bytes(&sum_calm.to_bytes())
+                .unwrap()
+                .rule
+                .test_for(4),
+            crate::model::rule::ClassTest::Sum(SumRule {
+                drift: 0.3,
+                limit: 2.5
+            })
+        );
+        let mut bad_sum = sum_calm.clone();
+        bad_sum.rule.sum_classes[4] = Some(SumRule {
+            drift: 0.3,
+            limit: -1.0,
+        });
+        let err = Model::from_bytes(&bad_sum.to_bytes())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(err.contains("sum limit -1"), "{err}");
+        let mut extra_sum = sum_calm.clone();
+        extra_sum.rule.sum_classes[7] = Some(SumRule {
+            drift: 0.3,
+            limit: 1.0,
+        });
+        let err = extra_sum
+            .validate()
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(err.contains("a rule for class 7 of 6"), "{err}");
         assert_eq!(
             Model::from_bytes(&short.to_bytes())
                 .unwrap()

@@ -14,7 +14,7 @@ use super::dataset::LabeledFlight;
 use crate::ingest::Continuity;
 use crate::model::Model;
 use crate::model::file::EvalSummary;
-use crate::model::rule::{ClassRule, Rule, RuleState};
+use crate::model::rule::{ClassRule, Rule, RuleState, SumRule, sum_step};
 use crate::scorer::{ScorerCore, TelemetryClock, TickOutcome};
 use crate::telemetry::DamageCase;
 
@@ -304,15 +304,36 @@ pub struct Thresholds {
     /// none is).
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub classes: BTreeMap<String, ClassRule>,
+    /// The sum every class without a rule of its own is held to in place of the threshold
+    /// and persistence above (absent when none).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sum: Option<SumRule>,
+    /// The classes held to a sum of their own, by name (absent when none is).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub sum_classes: BTreeMap<String, SumRule>,
 }
 
 impl Thresholds {
+    /// The parameters of `rule`.
+    pub fn of(rule: &Rule) -> Thresholds {
+        Thresholds {
+            probability: rule.probability as f64,
+            steps: rule.steps,
+            classes: rule.named_classes(),
+            sum: rule.sum,
+            sum_classes: rule.named_sum_classes(),
+        }
+    }
+
     /// The rule these are.
     pub fn rule(&self) -> Rule {
         let mut r = Rule::new(self.probability as f32, self.steps);
+        r.sum = self.sum;
         for (k, d) in DamageCase::ALL.iter().enumerate() {
             if let Some(c) = self.classes.get(d.name()) {
                 r = r.with_class(k, c.probability, c.steps);
+            } else if let Some(u) = self.sum_classes.get(d.name()) {
+                r = r.with_class_sum(k, u.drift, u.limit);
             }
         }
         r
@@ -778,11 +799,7 @@ pub fn metrics_with(
             k as f64 / n.max(1) as f64
         };
         GateRates {
-            rough_thresholds: Thresholds {
-                probability: r.probability as f64,
-                steps: r.steps,
-                classes: r.named_classes(),
-            },
+            rough_thresholds: Thresholds::of(r),
             rough_ticks: rough as f64 / ticks.max(1) as f64,
             nominal_flights_rough: rough_share(true),
             damaged_flights_rough: rough_share(false),
@@ -813,11 +830,7 @@ pub fn metrics_with(
                 )
             })
             .collect(),
-        thresholds: Thresholds {
-            probability: rule.probability as f64,
-            steps: rule.steps,
-            classes: rule.named_classes(),
-        },
+        thresholds: Thresholds::of(rule),
         tick_compute_us: ComputeStats {
             median: quantile(&compute, 0.5),
             p99: quantile(&compute, 0.99),
@@ -975,9 +988,104 @@ pub struct BudgetedRule {
     pub shared: Option<(Rule, f64, usize)>,
 }
 
-/// For one flight's trace, the first tick at which each damage class's streak above each
-/// threshold of a grid reaches each persistence, within the time [`outcome`] searches
-/// (`u32::MAX`: never); indexed `[class][probability][steps]`, flattened.
+/// The rules a budgeted search ([`search_rule_within_budget`]) chooses from, as cells: every
+/// streak of the threshold and persistence grid (persistence outermost), then every sum
+/// ([`SumRule`]) of the drift and limit grid (drift outermost), if any.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RuleGrid {
+    /// Streak thresholds.
+    pub probabilities: Vec<f32>,
+    /// Streak persistences, ticks.
+    pub steps: Vec<u32>,
+    /// Sum drifts (none: no sums).
+    pub drifts: Vec<f32>,
+    /// Sum limits.
+    pub limits: Vec<f32>,
+}
+
+/// A cell of a [`RuleGrid`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Cell {
+    Streak(f32, u32),
+    Sum(SumRule),
+}
+
+impl RuleGrid {
+    /// Streaks only: `probabilities` x `steps`.
+    pub fn streaks(probabilities: &[f32], steps: &[u32]) -> RuleGrid {
+        RuleGrid {
+            probabilities: probabilities.to_vec(),
+            steps: steps.to_vec(),
+            drifts: Vec::new(),
+            limits: Vec::new(),
+        }
+    }
+
+    /// This grid with the sums of `drifts` x `limits` too.
+    #[must_use]
+    pub fn with_sums(mut self, drifts: &[f32], limits: &[f32]) -> RuleGrid {
+        self.drifts = drifts.to_vec();
+        self.limits = limits.to_vec();
+        self
+    }
+
+    /// The sum grid `train --rule-sums` searches: drift 0.20 to 0.70 by 0.05, limit 0.1 to 6.
+    pub fn sum_grid() -> (Vec<f32>, Vec<f32>) {
+        (
+            (0..=10).map(|k| 0.2 + 0.05 * k as f32).collect(),
+            vec![0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0],
+        )
+    }
+
+    fn n_streaks(&self) -> usize {
+        self.probabilities.len() * self.steps.len()
+    }
+
+    /// Number of cells.
+    pub fn len(&self) -> usize {
+        self.n_streaks() + self.drifts.len() * self.limits.len()
+    }
+
+    /// Whether the grid has no cell.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn cell(&self, c: usize) -> Cell {
+        let np = self.probabilities.len();
+        if c < self.n_streaks() {
+            Cell::Streak(self.probabilities[c % np], self.steps[c / np])
+        } else {
+            let c = c - self.n_streaks();
+            let nl = self.limits.len();
+            Cell::Sum(SumRule {
+                drift: self.drifts[c / nl],
+                limit: self.limits[c % nl],
+            })
+        }
+    }
+
+    /// The fewest ticks cell `c` can fire in (a streak's persistence; a sum's limit over
+    /// `1 - drift`, at probability 1), the search's first tie-break.
+    fn fewest_ticks(&self, c: usize) -> f64 {
+        match self.cell(c) {
+            Cell::Streak(_, s) => f64::from(s),
+            Cell::Sum(u) => (f64::from(u.limit) / (1.0 - f64::from(u.drift))).ceil(),
+        }
+    }
+
+    /// The cell's threshold or drift, the last tie-break.
+    fn level(&self, c: usize) -> f32 {
+        match self.cell(c) {
+            Cell::Streak(p, _) => p,
+            Cell::Sum(u) => u.drift,
+        }
+    }
+}
+
+/// For one flight's trace, the first tick at which each damage class fires under each cell of
+/// a [`RuleGrid`] (a streak reaching its persistence, a sum its limit), within the time
+/// [`outcome`] searches (`u32::MAX`: never); indexed `[class][cell]`, flattened.
 struct FirstFire {
     first: Vec<u32>,
     t_s: Vec<f64>,
@@ -986,34 +1094,52 @@ struct FirstFire {
 
 impl FirstFire {
     /// The table of `lf`'s trace, searched as [`outcome`] searches it.
-    fn of(lf: &LabeledFlight, tr: &Trace, nc: usize, probabilities: &[f32], steps: &[u32]) -> Self {
+    fn of(lf: &LabeledFlight, tr: &Trace, nc: usize, grid: &RuleGrid) -> Self {
         let limit_s = if lf.class == DamageCase::Nominal {
             f64::INFINITY
         } else {
             lf.onset_s + SEARCH_AFTER_ONSET_S
         };
-        FirstFire::until(limit_s, tr, nc, probabilities, steps)
+        FirstFire::until(limit_s, tr, nc, grid)
     }
 
     /// The table of the ticks of `tr` up to `limit_s`.
-    fn until(limit_s: f64, tr: &Trace, nc: usize, probabilities: &[f32], steps: &[u32]) -> Self {
-        let (np, ns) = (probabilities.len(), steps.len());
+    fn until(limit_s: f64, tr: &Trace, nc: usize, grid: &RuleGrid) -> Self {
+        let (np, ns, nl) = (
+            grid.probabilities.len(),
+            grid.steps.len(),
+            grid.limits.len(),
+        );
+        let n_cells = grid.len();
         let ticks = tr
             .t_s
             .iter()
             .take_while(|&&t| t <= limit_s + 1e-9)
             .count()
             .min(tr.proba.len() / nc.max(1));
-        let mut first = vec![u32::MAX; nc * np * ns];
+        let mut first = vec![u32::MAX; nc * n_cells];
         for k in 1..nc {
-            for (pi, &th) in probabilities.iter().enumerate() {
-                let cell = &mut first[(k * np + pi) * ns..][..ns];
+            let class = &mut first[k * n_cells..][..n_cells];
+            for (pi, &th) in grid.probabilities.iter().enumerate() {
                 let mut streak = 0u32;
                 for (i, row) in tr.proba.chunks_exact(nc).take(ticks).enumerate() {
                     streak = if row[k] > th { streak + 1 } else { 0 };
-                    for (si, &st) in steps.iter().enumerate() {
-                        if streak == st && cell[si] == u32::MAX {
-                            cell[si] = i as u32;
+                    for (si, &st) in grid.steps.iter().enumerate() {
+                        let cell = &mut class[si * np + pi];
+                        if streak == st && *cell == u32::MAX {
+                            *cell = i as u32;
+                        }
+                    }
+                }
+            }
+            for (di, &drift) in grid.drifts.iter().enumerate() {
+                let cells = &mut class[np * ns + di * nl..][..nl];
+                let mut sum = 0.0f32;
+                for (i, row) in tr.proba.chunks_exact(nc).take(ticks).enumerate() {
+                    sum = sum_step(sum, row[k], drift);
+                    for (cell, &limit) in cells.iter_mut().zip(&grid.limits) {
+                        if sum >= limit && *cell == u32::MAX {
+                            *cell = i as u32;
                         }
                     }
                 }
@@ -1026,14 +1152,14 @@ impl FirstFire {
         }
     }
 
-    /// The class and time of the first alert under the rule given as grid indices per class
-    /// (`cells[k]` = (probability, steps) index), as [`RuleState::update`] fires it: the
-    /// earliest tick, and at one tick the most probable class (the lowest index on a tie).
-    fn fire(&self, cells: &[(usize, usize)], np: usize, ns: usize) -> Option<(usize, f64)> {
+    /// The class and time of the first alert under the rule given as grid cells per class
+    /// (`cells[k]`), as [`RuleState::update`] fires it: the earliest tick, and at one tick
+    /// the most probable class (the lowest index on a tie).
+    fn fire(&self, cells: &[usize], n_cells: usize) -> Option<(usize, f64)> {
         let nc = cells.len();
         let mut best: Option<(u32, usize)> = None;
-        for (k, &(pi, si)) in cells.iter().enumerate().skip(1) {
-            let i = self.first[(k * np + pi) * ns + si];
+        for (k, &c) in cells.iter().enumerate().skip(1) {
+            let i = self.first[k * n_cells + c];
             if i == u32::MAX {
                 continue;
             }
@@ -1047,25 +1173,23 @@ impl FirstFire {
 }
 
 /// The long nominal flights of a rule's false-alarm budget, kept only as what the search needs
-/// of them: for each flight, damage class, threshold and persistence of the grid, whether the
-/// class's streak ever reaches it. Filled a part of the flights at a time
-/// ([`NominalFires::add`]), so hundreds of hours need not be held at once.
+/// of them: for each flight, damage class and cell of the grid, whether the class ever fires
+/// under it. Filled a part of the flights at a time ([`NominalFires::add`]), so hundreds of
+/// hours need not be held at once.
 #[derive(Debug, Clone)]
 pub struct NominalFires {
     n_classes: usize,
-    probabilities: Vec<f32>,
-    steps: Vec<u32>,
-    /// Per flight, `[class][probability][steps]` flattened: the streak reaches it.
+    grid: RuleGrid,
+    /// Per flight, `[class][cell]` flattened: the class fires under the cell.
     fires: Vec<Vec<bool>>,
 }
 
 impl NominalFires {
     /// None yet, for this grid.
-    pub fn new(n_classes: usize, probabilities: &[f32], steps: &[u32]) -> NominalFires {
+    pub fn new(n_classes: usize, grid: &RuleGrid) -> NominalFires {
         NominalFires {
             n_classes,
-            probabilities: probabilities.to_vec(),
-            steps: steps.to_vec(),
+            grid: grid.clone(),
             fires: Vec::new(),
         }
     }
@@ -1076,7 +1200,7 @@ impl NominalFires {
         let more: Vec<Vec<bool>> = traces
             .par_iter()
             .map(|tr| {
-                let ff = FirstFire::until(f64::INFINITY, tr, nc, &self.probabilities, &self.steps);
+                let ff = FirstFire::until(f64::INFINITY, tr, nc, &self.grid);
                 ff.first.iter().map(|&i| i != u32::MAX).collect()
             })
             .collect();
@@ -1094,17 +1218,11 @@ impl NominalFires {
     }
 
     /// Flights on which the rule `cells` fires.
-    fn alarms(&self, cells: &[(usize, usize)]) -> usize {
-        let (np, ns) = (self.probabilities.len(), self.steps.len());
+    fn alarms(&self, cells: &[usize]) -> usize {
+        let n = self.grid.len();
         self.fires
             .iter()
-            .filter(|f| {
-                cells
-                    .iter()
-                    .enumerate()
-                    .skip(1)
-                    .any(|(k, &(pi, si))| f[(k * np + pi) * ns + si])
-            })
+            .filter(|f| cells.iter().enumerate().skip(1).any(|(k, &c)| f[k * n + c]))
             .count()
     }
 }
@@ -1114,13 +1232,12 @@ impl NominalFires {
 fn budget_score(
     flights: &[(&LabeledFlight, FirstFire)],
     nominal: &NominalFires,
-    cells: &[(usize, usize)],
-    np: usize,
-    ns: usize,
+    cells: &[usize],
 ) -> (usize, f64, usize, usize) {
+    let n_cells = nominal.grid.len();
     let (mut wrong, mut det, mut n) = (0, 0.0, 0);
     for (lf, ff) in flights {
-        match ff.fire(cells, np, ns) {
+        match ff.fire(cells, n_cells) {
             None if lf.class == DamageCase::Nominal => {}
             None => wrong += 1,
             Some((k, t)) => {
@@ -1149,17 +1266,12 @@ pub fn search_rule_within_budget(
     budget: usize,
     per_class: bool,
 ) -> Option<BudgetedRule> {
-    let (n_classes, probabilities, steps) = (
-        nominal.n_classes,
-        &nominal.probabilities[..],
-        &nominal.steps[..],
-    );
-    let (np, ns) = (probabilities.len(), steps.len());
-    if np == 0 || ns == 0 || n_classes < 2 {
+    let (n_classes, grid) = (nominal.n_classes, &nominal.grid);
+    let n_cells = grid.len();
+    if n_cells == 0 || n_classes < 2 {
         return None;
     }
-    let table =
-        |lf: &LabeledFlight, tr: &Trace| FirstFire::of(lf, tr, n_classes, probabilities, steps);
+    let table = |lf: &LabeledFlight, tr: &Trace| FirstFire::of(lf, tr, n_classes, grid);
     let flights: Vec<(&LabeledFlight, FirstFire)> = validation
         .0
         .par_iter()
@@ -1168,8 +1280,8 @@ pub fn search_rule_within_budget(
         .collect();
     let nf = flights.len().max(1) as f64;
     // (errors, mean detection) of a rule within the budget.
-    let score = |cells: &[(usize, usize)]| -> Option<(usize, f64)> {
-        let (wrong, det, n, alarms) = budget_score(&flights, nominal, cells, np, ns);
+    let score = |cells: &[usize]| -> Option<(usize, f64)> {
+        let (wrong, det, n, alarms) = budget_score(&flights, nominal, cells);
         (alarms <= budget).then(|| {
             (
                 wrong,
@@ -1182,40 +1294,43 @@ pub fn search_rule_within_budget(
         })
     };
     // (errors, mean detection) and the grid cell of each class.
-    type Scored = ((usize, f64), Vec<(usize, usize)>);
+    type Scored = ((usize, f64), Vec<usize>);
     let mut best: Option<Scored> = None;
-    for si in 0..ns {
-        for pi in 0..np {
-            let cells = vec![(pi, si); n_classes];
-            if let Some(o) = score(&cells) {
-                let better = best.as_ref().is_none_or(|(b, bc)| {
-                    o.0.cmp(&b.0)
-                        .then(steps[si].cmp(&steps[bc[0].1]))
-                        .then(o.1.total_cmp(&b.1))
-                        .then(probabilities[pi].total_cmp(&probabilities[bc[0].0]))
-                        .is_lt()
-                });
-                if better {
-                    best = Some((o, cells));
-                }
+    for c in 0..n_cells {
+        let cells = vec![c; n_classes];
+        if let Some(o) = score(&cells) {
+            let better = best.as_ref().is_none_or(|(b, bc)| {
+                o.0.cmp(&b.0)
+                    .then(grid.fewest_ticks(c).total_cmp(&grid.fewest_ticks(bc[0])))
+                    .then(o.1.total_cmp(&b.1))
+                    .then(grid.level(c).total_cmp(&grid.level(bc[0])))
+                    .is_lt()
+            });
+            if better {
+                best = Some((o, cells));
             }
         }
     }
     let (shared_score, shared_cells) = best?;
     // The damage classes' most common cell is the shared rule (the first on a tie), and each
     // class that differs from it is held to its own.
-    let to_rule = |cells: &[(usize, usize)]| {
+    let to_rule = |cells: &[usize]| {
         let damage = &cells[1.min(cells.len() - 1)..];
-        let count = |c: &(usize, usize)| damage.iter().filter(|d| *d == c).count();
-        let (p0, s0) =
-            damage.iter().fold(
-                damage[0],
-                |best, c| if count(c) > count(&best) { *c } else { best },
-            );
-        let mut r = Rule::new(probabilities[p0], steps[s0]);
-        for (k, &(pi, si)) in cells.iter().enumerate().skip(1) {
-            if (pi, si) != (p0, s0) {
-                r = r.with_class(k, probabilities[pi], steps[si]);
+        let count = |c: &usize| damage.iter().filter(|d| *d == c).count();
+        let shared = damage.iter().fold(
+            damage[0],
+            |best, c| if count(c) > count(&best) { *c } else { best },
+        );
+        let mut r = match grid.cell(shared) {
+            Cell::Streak(p, s) => Rule::new(p, s),
+            Cell::Sum(u) => Rule::summing(u.drift, u.limit),
+        };
+        for (k, &c) in cells.iter().enumerate().skip(1) {
+            if c != shared {
+                r = match grid.cell(c) {
+                    Cell::Streak(p, s) => r.with_class(k, p, s),
+                    Cell::Sum(u) => r.with_class_sum(k, u.drift, u.limit),
+                };
             }
         }
         r
@@ -1226,21 +1341,19 @@ pub fn search_rule_within_budget(
         while improved {
             improved = false;
             for k in 1..n_classes {
-                for si in 0..ns {
-                    for pi in 0..np {
-                        let mut c = cells.clone();
-                        c[k] = (pi, si);
-                        if let Some(o) = score(&c)
-                            && (o.0 < cur.0 || (o.0 == cur.0 && o.1 < cur.1 - 1e-12))
-                        {
-                            (cur, cells, improved) = (o, c, true);
-                        }
+                for cell in 0..n_cells {
+                    let mut c = cells.clone();
+                    c[k] = cell;
+                    if let Some(o) = score(&c)
+                        && (o.0 < cur.0 || (o.0 == cur.0 && o.1 < cur.1 - 1e-12))
+                    {
+                        (cur, cells, improved) = (o, c, true);
                     }
                 }
             }
         }
     }
-    let alarms = |c: &[(usize, usize)]| nominal.alarms(c);
+    let alarms = |c: &[usize]| nominal.alarms(c);
     let rule = to_rule(&cells);
     Some(BudgetedRule {
         rule,
@@ -1308,6 +1421,15 @@ mod tests {
             member: vec![],
             implied_weight_lb: vec![],
         }
+    }
+
+    /// Five flights of every class (onset 5 s), each with the trace `trace` gives its class.
+    fn five_of_each(trace: impl Fn(DamageCase) -> Trace) -> (Vec<LabeledFlight>, Vec<Trace>) {
+        DamageCase::ALL
+            .iter()
+            .flat_map(|&c| std::iter::repeat_n(c, 5))
+            .map(|c| (flight(c), trace(c)))
+            .unzip()
     }
 
     /// A trace of these rows, one tick every 0.05 s from `t0`.
@@ -1479,18 +1601,28 @@ mod tests {
             traces.push(rows(5.0, &r));
             flights.push(lf);
         }
-        for _ in 0..300 {
-            let cells: Vec<(usize, usize)> = (0..6)
-                .map(|_| (rng.random_range(0..4), rng.random_range(0..4)))
-                .collect();
-            let mut rule = Rule::new(probs[cells[1].0], steps[cells[1].1]);
-            for (k, &(pi, si)) in cells.iter().enumerate().skip(1) {
-                rule = rule.with_class(k, probs[pi], steps[si]);
+        // Streaks and sums: 16 streak cells, then 3 x 3 sums.
+        let grid = RuleGrid::streaks(&probs, &steps).with_sums(&[0.3, 0.45, 0.6], &[0.1, 0.5, 2.0]);
+        assert_eq!(grid.len(), 25);
+        let tables: Vec<FirstFire> = flights
+            .iter()
+            .zip(&traces)
+            .map(|(lf, tr)| FirstFire::of(lf, tr, 6, &grid))
+            .collect();
+        for n in 0..300 {
+            // Half the rules with sums among their classes, half streaks only.
+            let top = if n % 2 == 0 { grid.len() } else { 16 };
+            let cells: Vec<usize> = (0..6).map(|_| rng.random_range(0..top)).collect();
+            let mut rule = Rule::new(0.5, 2);
+            for (k, &c) in cells.iter().enumerate().skip(1) {
+                rule = match grid.cell(c) {
+                    Cell::Streak(p, s) => rule.with_class(k, p, s),
+                    Cell::Sum(u) => rule.with_class_sum(k, u.drift, u.limit),
+                };
             }
-            for (lf, tr) in flights.iter().zip(&traces) {
+            for ((lf, tr), ff) in flights.iter().zip(&traces).zip(&tables) {
                 let o = outcome(&rule, lf, tr, 6);
-                let ff = FirstFire::of(lf, tr, 6, &probs, &steps);
-                let got = ff.fire(&cells, 4, 4);
+                let got = ff.fire(&cells, grid.len());
                 assert_eq!(got.map(|g| g.1), o.alert_s, "{rule}");
                 if let Some((k, _)) = got {
                     assert_eq!(DamageCase::ALL[k], o.predicted, "{rule}");
@@ -1513,18 +1645,11 @@ mod tests {
             r.extend(std::iter::repeat_n(row, 40));
             rows(4.0, &r)
         };
-        let mut flights = Vec::new();
-        let mut traces = Vec::new();
-        for c in DamageCase::ALL {
-            for _ in 0..5 {
-                flights.push(flight(c));
-                traces.push(match c {
-                    DamageCase::Nominal => after(0, 0.0),
-                    DamageCase::Rudder => after(c.index(), 0.55),
-                    _ => after(c.index(), 0.65),
-                });
-            }
-        }
+        let (flights, traces) = five_of_each(|c| match c {
+            DamageCase::Nominal => after(0, 0.0),
+            DamageCase::Rudder => after(c.index(), 0.55),
+            _ => after(c.index(), 0.65),
+        });
         let mut nominal_traces = Vec::new();
         for _ in 0..4 {
             let mut r = vec![[0.9, 0.05, 0.0, 0.0, 0.05, 0.0]; 200];
@@ -1540,7 +1665,7 @@ mod tests {
         assert_eq!(plain, Rule::new(0.4, 2));
         let v = (&flights[..], &traces[..]);
         // Added in two parts, as training adds them.
-        let mut n = NominalFires::new(6, &probs, &steps);
+        let mut n = NominalFires::new(6, &RuleGrid::streaks(&probs, &steps));
         n.add(&nominal_traces[..1]);
         n.add(&nominal_traces[1..]);
         assert_eq!(n.len(), 4);
@@ -1584,9 +1709,89 @@ mod tests {
         assert_eq!(loose.rule, Rule::new(0.4, 2));
         assert_eq!(loose.nominal_false_alarms, 4);
         // A grid with no rule within the budget gives none.
-        let mut low = NominalFires::new(6, &[0.4], &steps);
+        let mut low = NominalFires::new(6, &RuleGrid::streaks(&[0.4], &steps));
         low.add(&nominal_traces);
         assert_eq!(search_rule_within_budget(v, &low, 0, true), None);
+    }
+
+    #[test]
+    fn the_budget_search_holds_a_flickering_class_to_a_sum() {
+        // After the onset every damaged class's probability holds at 0.65, except the
+        // rudder's, which flickers 0.7, 0.35, 0.7, ...: above 0.4 only every other tick, so no
+        // streak of two ticks above 0.4 or higher. The long nominal flights hold the rudder at
+        // 0.32 for five ticks (a 0.3 streak false-alarms there) and spike it to 0.75 twice,
+        // a tick apart (a sum of 0.3 above a 0.4 or 0.5 drift false-alarms there).
+        let after = |k: usize, flicker: bool| -> Trace {
+            let mut r = vec![[0.9, 0.0, 0.0, 0.0, 0.1, 0.0]; 20];
+            for i in 0..40 {
+                let p = if !flicker {
+                    0.65
+                } else if i % 2 == 0 {
+                    0.7
+                } else {
+                    0.35
+                };
+                let mut row = [0.0f32; 6];
+                row[k] = p;
+                row[0] = 1.0 - p;
+                r.push(row);
+            }
+            rows(4.0, &r)
+        };
+        let (flights, traces) = five_of_each(|c| match c {
+            DamageCase::Nominal => after(0, false),
+            DamageCase::Rudder => after(c.index(), true),
+            _ => after(c.index(), false),
+        });
+        let mut nominal_traces = Vec::new();
+        for _ in 0..4 {
+            let mut r = vec![[0.9, 0.0, 0.0, 0.0, 0.1, 0.0]; 200];
+            for row in &mut r[100..105] {
+                *row = [0.68, 0.0, 0.0, 0.0, 0.32, 0.0];
+            }
+            r[150] = [0.25, 0.0, 0.0, 0.0, 0.75, 0.0];
+            r[151] = [0.7, 0.0, 0.0, 0.0, 0.3, 0.0];
+            r[152] = [0.25, 0.0, 0.0, 0.0, 0.75, 0.0];
+            nominal_traces.push(rows(5.0, &r));
+        }
+        let v = (&flights[..], &traces[..]);
+        let streaks = RuleGrid::streaks(&[0.3, 0.4, 0.5, 0.6], &[2, 3]);
+        let search = |grid: &RuleGrid| {
+            let mut n = NominalFires::new(6, grid);
+            n.add(&nominal_traces);
+            search_rule_within_budget(v, &n, 0, true).unwrap()
+        };
+        // Streaks alone lose the rudder: 5 of 30 flights.
+        let plain = search(&streaks);
+        assert!(
+            (plain.validation_error - 5.0 / 30.0).abs() < 1e-12,
+            "{}",
+            plain.rule
+        );
+        assert!(!plain.rule.has_sums());
+        // With sums, the rudder (0.25 a pair of ticks above a 0.4 drift) is held to one and
+        // told; the nominal excursions (0.35, 0.25, 0.6 above it) stay below its limit of 1.
+        let summed = search(&streaks.clone().with_sums(&[0.4, 0.5], &[0.3, 1.0]));
+        assert_eq!(summed.validation_error, 0.0, "{}", summed.rule);
+        assert_eq!(summed.nominal_false_alarms, 0);
+        assert_eq!(
+            summed.rule.test_for(4),
+            crate::model::rule::ClassTest::Sum(SumRule {
+                drift: 0.4,
+                limit: 1.0
+            })
+        );
+        assert_eq!(summed.rule.spec(), "0.3:2,rudder=sum:0.4:1");
+        // Its alert comes where the sum first reaches 1.0: 0.3, 0.25, 0.55, 0.5, 0.8, 0.75,
+        // 1.05 at the seventh tick after the onset.
+        let rudder = flights
+            .iter()
+            .position(|f| f.class == DamageCase::Rudder)
+            .unwrap();
+        let o = outcome(&summed.rule, &flights[rudder], &traces[rudder], 6);
+        assert_eq!(o.predicted, DamageCase::Rudder);
+        let t = o.alert_s.unwrap();
+        assert!((t - (5.0 + 6.0 * 0.05)).abs() < 1e-9, "{t}");
     }
 
     #[test]

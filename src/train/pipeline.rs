@@ -131,6 +131,9 @@ pub struct RuleBudget {
     pub false_alarms: usize,
     /// Search each damage class's own threshold and persistence too.
     pub per_class: bool,
+    /// Search sums ([`crate::model::rule::SumRule`], [`evaluate::RuleGrid::sum_grid`]) beside
+    /// the streaks.
+    pub sums: bool,
     /// Fly this share of the nominal flights in still air (0: the sets' realism as it is),
     /// the rest in the sets' W20 (their mixed range, or their fixed MIL-F-8785C level). A W20
     /// drawn uniformly from 0 kt is still air in a few flights only, and still air is where an
@@ -759,7 +762,12 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         );
         pb.set_length(n as u64);
         // A part at a time: only what the search needs of each flight is kept.
-        let mut fires = evaluate::NominalFires::new(model.n_classes(), &probs, &steps);
+        let mut grid = evaluate::RuleGrid::streaks(&probs, &steps);
+        if b.sums {
+            let (drifts, limits) = evaluate::RuleGrid::sum_grid();
+            grid = grid.with_sums(&drifts, &limits);
+        }
+        let mut fires = evaluate::NominalFires::new(model.n_classes(), &grid);
         for start in (0..n).step_by(RULE_NOMINAL_PART) {
             let part = dataset::simulate_set_part(&spec, start..start + RULE_NOMINAL_PART, &pb)?;
             fires.add(&evaluate::traces(&model, &part, false));

@@ -60,6 +60,12 @@ pub struct Card<'a> {
     /// The classes held to a threshold and persistence of their own, by name.
     #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub rule_classes: std::collections::BTreeMap<String, crate::model::rule::ClassRule>,
+    /// The sum every class without a rule of its own is held to instead of the streak above.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rule_sum: Option<crate::model::rule::SumRule>,
+    /// The classes held to a sum of their own, by name.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub rule_sum_classes: std::collections::BTreeMap<String, crate::model::rule::SumRule>,
     /// The lowest probability threshold the rule search tried, when not the paper's 0.400.
     #[serde(skip_serializing_if = "is_paper_grid")]
     pub rule_grid_from: f32,
@@ -107,6 +113,12 @@ pub struct CardGate {
     /// Its classes held to a rule of their own.
     #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub rough_rule_classes: std::collections::BTreeMap<String, crate::model::rule::ClassRule>,
+    /// Its shared sum, when it has one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rough_rule_sum: Option<crate::model::rule::SumRule>,
+    /// Its classes held to a sum of their own.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub rough_rule_sum_classes: std::collections::BTreeMap<String, crate::model::rule::SumRule>,
     /// Its envelope.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rough_envelope: Option<CardEnvelope>,
@@ -204,6 +216,8 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
         min_node_size: 1,
         rule: model.rule,
         rule_classes: model.rule.named_classes(),
+        rule_sum: model.rule.sum,
+        rule_sum_classes: model.rule.named_sum_classes(),
         rule_grid_from: crate::train::evaluate::PAPER_GRID_FROM,
         rule_search: None,
         classes: &model.classes,
@@ -224,6 +238,8 @@ pub fn card<'a>(model: &'a Model, metrics: &'a Metrics) -> Card<'a> {
             rough_n_nodes: g.rough.forest.n_nodes(),
             rough_rule: g.rough.rule,
             rough_rule_classes: g.rough.rule.named_classes(),
+            rough_rule_sum: g.rough.rule.sum,
+            rough_rule_sum_classes: g.rough.rule.named_sum_classes(),
             rough_envelope: g.rough.envelope.as_ref().map(card_envelope),
             rough_provenance: g.rough.provenance.clone(),
         }),
