@@ -605,6 +605,20 @@ fn train_refuses_bad_forest_and_rule_search_options_by_name() {
         (vec!["--rule-grid-from", "0.95"], "--rule-grid-from"),
         (vec!["--rule-grid-from", "0"], "--rule-grid-from"),
         (
+            vec!["--rule-sum-drift-from", "0.5"],
+            "--rule-sum-drift-from needs --rule-sums",
+        ),
+        (
+            vec![
+                "--rule-nominal-hours",
+                "1",
+                "--rule-sums",
+                "--rule-sum-drift-from",
+                "0.8",
+            ],
+            "--rule-sum-drift-from 0.8 must be in [0.2, 0.7]",
+        ),
+        (
             vec!["--rule-nominal-still-share", "0.5"],
             "--rule-nominal-still-share need --rule-nominal-hours",
         ),

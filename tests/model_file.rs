@@ -598,7 +598,7 @@ fn a_rule_searched_within_a_false_alarm_budget_keeps_to_it() {
         nominal_hours: 0.2,
         false_alarms: 0,
         per_class: true,
-        sums: false,
+        sums: None,
         still_share: 0.0,
     });
     let out = pipeline::train(&cfg).unwrap();

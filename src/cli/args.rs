@@ -539,6 +539,11 @@ pub struct TrainArgs {
     /// (Page's CUSUM; drift 0.20-0.70, limit 0.1-6; the model file is then format version 12).
     #[arg(long)]
     pub rule_sums: bool,
+    /// With --rule-sums, the lowest drift the sums may have (0.20-0.70; default 0.20): a tick
+    /// adds to a class's sum only when its probability is above the drift, so a floor of 0.5
+    /// counts only ticks at which the class holds most of the forest's votes.
+    #[arg(long, default_value_t = 0.2)]
+    pub rule_sum_drift_from: f32,
     /// With --rule-nominal-hours, fly this share of those nominal flights in still air (the
     /// rest in the sets' W20), e.g. 0.5.
     #[arg(long, default_value_t = 0.0)]

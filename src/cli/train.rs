@@ -153,6 +153,19 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
             a.rule_nominal_still_share
         )));
     }
+    if !(a.rule_sum_drift_from.is_finite()
+        && (evaluate::SUM_DRIFT_FROM..=evaluate::SUM_DRIFT_TO).contains(&a.rule_sum_drift_from))
+    {
+        bail!(UsageError(format!(
+            "--rule-sum-drift-from {} must be in [{}, {}]",
+            a.rule_sum_drift_from,
+            evaluate::SUM_DRIFT_FROM,
+            evaluate::SUM_DRIFT_TO
+        )));
+    }
+    if a.rule_sum_drift_from != evaluate::SUM_DRIFT_FROM && !a.rule_sums {
+        bail!(UsageError("--rule-sum-drift-from needs --rule-sums".into()));
+    }
     if !(a.rule_grid_from.is_finite() && (0.05..=0.9).contains(&a.rule_grid_from)) {
         bail!(UsageError(format!(
             "--rule-grid-from {} must be in [0.05, 0.9]",
@@ -165,7 +178,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
             nominal_hours: hours,
             false_alarms: a.rule_false_alarms,
             per_class: a.rule_per_class,
-            sums: a.rule_sums,
+            sums: a.rule_sums.then_some(a.rule_sum_drift_from),
             still_share: a.rule_nominal_still_share,
         });
     }

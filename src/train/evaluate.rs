@@ -902,6 +902,11 @@ pub struct GridPoint {
     pub mean_detection_s: f64,
 }
 
+/// The lowest drift of the sum grid ([`RuleGrid::sum_grid`]).
+pub const SUM_DRIFT_FROM: f32 = 0.2;
+/// The highest drift of the sum grid.
+pub const SUM_DRIFT_TO: f32 = 0.7;
+
 /// The paper's grid: probability 0.400..0.900 step 0.025, persistence 2..12 ticks.
 pub fn paper_grid() -> (Vec<f32>, Vec<u32>) {
     rule_grid(PAPER_GRID_FROM)
@@ -1029,10 +1034,14 @@ impl RuleGrid {
         self
     }
 
-    /// The sum grid `train --rule-sums` searches: drift 0.20 to 0.70 by 0.05, limit 0.1 to 6.
-    pub fn sum_grid() -> (Vec<f32>, Vec<f32>) {
+    /// The sum grid `train --rule-sums` searches: drift `from` to 0.70 by 0.05 (from
+    /// [`SUM_DRIFT_FROM`], 0.20, unless `train --rule-sum-drift-from` raises it), limit 0.1
+    /// to 6. A `from` off the 0.05 steps starts the steps there; one above 0.70 gives 0.70.
+    pub fn sum_grid(from: f32) -> (Vec<f32>, Vec<f32>) {
+        let from = from.clamp(SUM_DRIFT_FROM, SUM_DRIFT_TO);
+        let n = ((SUM_DRIFT_TO - from) / 0.05 + 1e-3).floor() as usize;
         (
-            (0..=10).map(|k| 0.2 + 0.05 * k as f32).collect(),
+            (0..=n).map(|k| from + 0.05 * k as f32).collect(),
             vec![0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0],
         )
     }
@@ -1712,6 +1721,22 @@ mod tests {
         let mut low = NominalFires::new(6, &RuleGrid::streaks(&[0.4], &steps));
         low.add(&nominal_traces);
         assert_eq!(search_rule_within_budget(v, &low, 0, true), None);
+    }
+
+    #[test]
+    fn the_sum_grid_starts_at_its_drift_floor() {
+        let (d, l) = RuleGrid::sum_grid(SUM_DRIFT_FROM);
+        assert_eq!(d.len(), 11);
+        assert_eq!(l.len(), 11);
+        assert_eq!((d[0], d[10]), (0.2, 0.2 + 0.05 * 10.0));
+        let (d, _) = RuleGrid::sum_grid(0.5);
+        let want = [0.5, 0.55, 0.6, 0.65, 0.7];
+        assert_eq!(d.len(), want.len(), "{d:?}");
+        for (a, b) in d.iter().zip(want) {
+            assert!((a - b).abs() < 1e-6, "{d:?}");
+        }
+        assert_eq!(RuleGrid::sum_grid(0.7).0.len(), 1);
+        assert_eq!(RuleGrid::sum_grid(0.0).0.len(), 11);
     }
 
     #[test]

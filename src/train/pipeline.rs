@@ -132,8 +132,9 @@ pub struct RuleBudget {
     /// Search each damage class's own threshold and persistence too.
     pub per_class: bool,
     /// Search sums ([`crate::model::rule::SumRule`], [`evaluate::RuleGrid::sum_grid`]) beside
-    /// the streaks.
-    pub sums: bool,
+    /// the streaks, with drifts from this one up ([`evaluate::SUM_DRIFT_FROM`]: all of the
+    /// grid); `None`: streaks only.
+    pub sums: Option<f32>,
     /// Fly this share of the nominal flights in still air (0: the sets' realism as it is),
     /// the rest in the sets' W20 (their mixed range, or their fixed MIL-F-8785C level). A W20
     /// drawn uniformly from 0 kt is still air in a few flights only, and still air is where an
@@ -763,8 +764,8 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
         pb.set_length(n as u64);
         // A part at a time: only what the search needs of each flight is kept.
         let mut grid = evaluate::RuleGrid::streaks(&probs, &steps);
-        if b.sums {
-            let (drifts, limits) = evaluate::RuleGrid::sum_grid();
+        if let Some(from) = b.sums {
+            let (drifts, limits) = evaluate::RuleGrid::sum_grid(from);
             grid = grid.with_sums(&drifts, &limits);
         }
         let mut fires = evaluate::NominalFires::new(model.n_classes(), &grid);
