@@ -1036,7 +1036,8 @@ impl RuleGrid {
 
     /// The sum grid `train --rule-sums` searches: drift `from` to 0.70 by 0.05 (from
     /// [`SUM_DRIFT_FROM`], 0.20, unless `train --rule-sum-drift-from` raises it), limit 0.1
-    /// to 6. A `from` off the 0.05 steps starts the steps there; one above 0.70 gives 0.70.
+    /// to 6. A `from` off the 0.05 steps starts the steps there; one outside 0.20-0.70 is taken
+    /// to the nearer end.
     pub fn sum_grid(from: f32) -> (Vec<f32>, Vec<f32>) {
         let from = from.clamp(SUM_DRIFT_FROM, SUM_DRIFT_TO);
         let n = ((SUM_DRIFT_TO - from) / 0.05 + 1e-3).floor() as usize;
