@@ -620,7 +620,37 @@ fn train_refuses_bad_forest_and_rule_search_options_by_name() {
         ),
         (
             vec!["--rule-nominal-still-share", "0.5"],
-            "--rule-nominal-still-share need --rule-nominal-hours",
+            "--rule-nominal-still-share and --rule-nominal-top-share need --rule-nominal-hours",
+        ),
+        (
+            vec!["--rule-nominal-top-share", "0.5"],
+            "--rule-nominal-top-share need --rule-nominal-hours",
+        ),
+        (
+            vec!["--rule-nominal-hours", "1", "--rule-nominal-top-share", "1"],
+            "--rule-nominal-top-share 1 must be at least 0 and below 1",
+        ),
+        (
+            vec![
+                "--rule-nominal-hours",
+                "1",
+                "--rule-nominal-still-share",
+                "0.5",
+                "--rule-nominal-top-share",
+                "0.5",
+            ],
+            "their sum below 1",
+        ),
+        (
+            vec![
+                "--rule-nominal-hours",
+                "1",
+                "--rule-nominal-top-share",
+                "0.5",
+                "--turbulence",
+                "nasa-light",
+            ],
+            "still-air or top-of-range share",
         ),
         (
             vec![

@@ -600,6 +600,7 @@ fn a_rule_searched_within_a_false_alarm_budget_keeps_to_it() {
         per_class: true,
         sums: None,
         still_share: 0.0,
+        top_share: 0.0,
     });
     let out = pipeline::train(&cfg).unwrap();
     let (found, hours) = out.rule_search.clone().unwrap();

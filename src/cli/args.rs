@@ -548,6 +548,11 @@ pub struct TrainArgs {
     /// rest in the sets' W20), e.g. 0.5.
     #[arg(long, default_value_t = 0.0)]
     pub rule_nominal_still_share: f64,
+    /// With --rule-nominal-hours, fly this share of those nominal flights at the top of the
+    /// sets' W20 range (its roughest air, e.g. 30 kt of --mix-w20-kt 8:30; the rest over the
+    /// range), e.g. 0.5.
+    #[arg(long, default_value_t = 0.0)]
+    pub rule_nominal_top_share: f64,
     /// The lowest probability threshold the rule search tries, in 0.025 steps up to 0.900
     /// (the paper's grid starts at 0.400; below it a class may fire without leading).
     #[arg(long, default_value_t = 0.4)]

@@ -140,17 +140,27 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
         && (a.rule_per_class
             || a.rule_sums
             || a.rule_false_alarms > 0
-            || a.rule_nominal_still_share > 0.0)
+            || a.rule_nominal_still_share > 0.0
+            || a.rule_nominal_top_share > 0.0)
     {
         bail!(UsageError(
-            "--rule-per-class, --rule-sums, --rule-false-alarms and --rule-nominal-still-share need --rule-nominal-hours".into()
+            "--rule-per-class, --rule-sums, --rule-false-alarms, --rule-nominal-still-share and --rule-nominal-top-share need --rule-nominal-hours".into()
         ));
     }
-    if !(a.rule_nominal_still_share.is_finite() && (0.0..1.0).contains(&a.rule_nominal_still_share))
-    {
+    for (flag, v) in [
+        ("--rule-nominal-still-share", a.rule_nominal_still_share),
+        ("--rule-nominal-top-share", a.rule_nominal_top_share),
+    ] {
+        if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+            bail!(UsageError(format!(
+                "{flag} {v} must be at least 0 and below 1"
+            )));
+        }
+    }
+    if a.rule_nominal_still_share + a.rule_nominal_top_share >= 1.0 {
         bail!(UsageError(format!(
-            "--rule-nominal-still-share {} must be at least 0 and below 1",
-            a.rule_nominal_still_share
+            "--rule-nominal-still-share {} and --rule-nominal-top-share {} must leave some of the nominal flights to the W20 range (their sum below 1)",
+            a.rule_nominal_still_share, a.rule_nominal_top_share
         )));
     }
     if !(a.rule_sum_drift_from.is_finite()
@@ -180,6 +190,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
             per_class: a.rule_per_class,
             sums: a.rule_sums.then_some(a.rule_sum_drift_from),
             still_share: a.rule_nominal_still_share,
+            top_share: a.rule_nominal_top_share,
         });
     }
     let ticks = a
@@ -220,8 +231,10 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     let card_path = a.out.with_extension("json");
     let mut card = report::card(&model, &metrics);
     card.rule_search = out.rule_search.as_ref().map(|(found, hours)| {
-        let share = cfg.rule_budget.map_or(0.0, |b| b.still_share);
-        report::CardRuleSearch::of(found, *hours, share)
+        let (still, top) = cfg
+            .rule_budget
+            .map_or((0.0, 0.0), |b| (b.still_share, b.top_share));
+        report::CardRuleSearch::of(found, *hours, still, top)
     });
     card.min_node_size = cfg.min_node_size;
     card.rule_grid_from = cfg.rule_grid_from;
@@ -698,6 +711,7 @@ impl super::args::SetRealismArgs {
             noise_scale: range("--mix-noise", &self.mix_noise, "0:2")?,
             latency_ms: range("--mix-latency-ms", &self.mix_latency_ms, "0:50")?,
             still_share: self.mix_still_share,
+            top_share: 0.0,
             turn_onset_share: self.mix_turn_onset_share,
         };
         let p = mix.problems();

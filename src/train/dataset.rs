@@ -70,6 +70,10 @@ pub struct Mix {
     /// below 0.5 kt); the rest draw W20 uniformly in the range. Still air is where an autopilot
     /// moves the rudder least, so a set that counts false alarms needs its share of it.
     pub still_share: f64,
+    /// With `w20_kt`, the share of flights flown at the top of the range, its roughest air
+    /// (0: none beyond the uniform draws); a set that counts false alarms in the air it is
+    /// made for needs more of its top than a uniform draw gives it.
+    pub top_share: f64,
     /// Closed loop, with an onset range: the share of flights whose onset is drawn within the
     /// time their mission spends turning inside the range (uniformly there), the rest, and a
     /// flight whose mission does not turn within the range, as the set's onset says. A mission
@@ -129,6 +133,19 @@ impl Mix {
         } else if self.still_share > 0.0 && self.w20_kt.is_none() {
             out.push("a still-air share needs a W20 range".into());
         }
+        if !(self.top_share.is_finite() && (0.0..1.0).contains(&self.top_share)) {
+            out.push(format!(
+                "top-of-range share {} must be at least 0 and below 1",
+                self.top_share
+            ));
+        } else if self.top_share > 0.0 && self.w20_kt.is_none() {
+            out.push("a top-of-range share needs a W20 range".into());
+        } else if self.still_share + self.top_share >= 1.0 {
+            out.push(format!(
+                "the still-air share {} and the top-of-range share {} must leave some flights to the range",
+                self.still_share, self.top_share
+            ));
+        }
         if !(self.turn_onset_share.is_finite() && (0.0..=1.0).contains(&self.turn_onset_share)) {
             out.push(format!(
                 "turn-onset share {} must be 0 to 1",
@@ -187,15 +204,18 @@ impl SetSpec {
         (0..n)
             .map(|_| {
                 // Three draws per flight whatever is mixed, so one range does not move the others.
-                // W20's first: a still-air share takes the bottom of it and the rest spreads over
-                // the range (with no share, the plain uniform draw).
-                let share = m.still_share;
+                // W20's first: a still-air share takes the bottom of it, a top-of-range share
+                // its top, and the rest spreads over the range (with no share, the plain
+                // uniform draw).
+                let (share, top) = (m.still_share, m.top_share);
                 let x = rng.random::<f64>();
                 let w20 = m.w20_kt.map(|(a, b)| {
                     if x < share {
                         0.0
+                    } else if x >= 1.0 - top {
+                        b
                     } else {
-                        a + (b - a) * (x - share) / (1.0 - share)
+                        a + (b - a) * (x - share) / (1.0 - share - top)
                     }
                 });
                 let mut u = |r: Option<(f64, f64)>| {
@@ -819,6 +839,7 @@ mod tests {
             noise_scale: Some((0.0, 2.0)),
             latency_ms: Some((0.0, 50.0)),
             still_share: 0.0,
+            top_share: 0.0,
             turn_onset_share: 0.0,
         });
         let r = spec.realism(12);
@@ -912,6 +933,52 @@ mod tests {
                 .unwrap_err()
                 .to_string()
                 .contains("W20 range")
+        );
+    }
+
+    #[test]
+    fn a_top_share_flies_its_share_at_the_top_of_the_range_and_moves_no_other_draw() {
+        let mut spec = SetSpec::paper(17, 100, 50.0);
+        spec.mix = Some(Mix {
+            w20_kt: Some((8.0, 30.0)),
+            noise_scale: Some((0.0, 2.0)),
+            still_share: 0.2,
+            ..Mix::default()
+        });
+        let plain = spec.realism(600);
+        spec.mix.as_mut().unwrap().top_share = 0.5;
+        let topped = spec.realism(600);
+        let count = |r: &[Realism], t: Intensity| r.iter().filter(|x| x.turbulence == t).count();
+        let at_top = count(&topped, Intensity::MODERATE);
+        assert!((270..=330).contains(&at_top), "{at_top} of 600 at 30 kt");
+        assert!(count(&plain, Intensity::MODERATE) < 10);
+        // The still-air share and every other draw stay where they were.
+        for (a, b) in plain.iter().zip(&topped) {
+            assert_eq!(a.noise_scale, b.noise_scale);
+            assert_eq!(
+                a.turbulence == Intensity::None,
+                b.turbulence == Intensity::None
+            );
+        }
+        // The rest still spread over the whole range.
+        let tenths: Vec<u16> = topped
+            .iter()
+            .filter_map(|r| match r.turbulence {
+                Intensity::MilSpec(d) if d < 300 => Some(d),
+                _ => None,
+            })
+            .collect();
+        let (lo, hi) = (tenths.iter().min().unwrap(), tenths.iter().max().unwrap());
+        assert!(
+            (80..=85).contains(lo) && (290..300).contains(hi),
+            "{lo} {hi}"
+        );
+        spec.mix.as_mut().unwrap().top_share = 0.8;
+        assert!(
+            simulate_set(&spec)
+                .unwrap_err()
+                .to_string()
+                .contains("leave some flights to the range")
         );
     }
 

@@ -140,6 +140,10 @@ pub struct RuleBudget {
     /// drawn uniformly from 0 kt is still air in a few flights only, and still air is where an
     /// autopilot moves the rudder least.
     pub still_share: f64,
+    /// Fly this share of the nominal flights at the top of the sets' W20 range (0: none beyond
+    /// the uniform draws): the roughest air the model is made for, where a false alarm is
+    /// likeliest, which a uniform draw reaches in few flights.
+    pub top_share: f64,
 }
 
 /// Length of each nominal flight of the rule's false-alarm budget, s (the soak's).
@@ -214,16 +218,17 @@ impl TrainConfig {
         s.seed = self.seed.wrapping_mul(1_000_003).wrapping_add(5);
         s.onset = dataset::Onset::Never;
         s.duration_s = NOMINAL_FLIGHT_S;
-        if b.still_share > 0.0 {
+        if b.still_share > 0.0 || b.top_share > 0.0 {
             let mut m = s.mix.unwrap_or_default();
             m.w20_kt = m.w20_kt.or(self.turbulence.w20_kt().map(|w| (w, w)));
             if m.w20_kt.is_none() {
                 return Err(TrainError::Config(format!(
-                    "a still-air share of the rule's nominal flights needs a MIL-F-8785C W20 (a mixed range or a fixed level), not {}",
+                    "a still-air or top-of-range share of the rule's nominal flights needs a MIL-F-8785C W20 (a mixed range or a fixed level), not {}",
                     self.turbulence.name()
                 )));
             }
             m.still_share = b.still_share;
+            m.top_share = b.top_share;
             s.mix = Some(m);
         }
         Ok(s)

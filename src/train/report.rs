@@ -150,6 +150,9 @@ pub struct CardRuleSearch {
     /// The share of those hours flown in still air, when one was asked for.
     #[serde(skip_serializing_if = "is_zero")]
     pub still_share: f64,
+    /// The share flown at the top of the W20 range, when one was asked for.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub top_share: f64,
     /// False alarms the rule gives there.
     pub nominal_false_alarms: usize,
     /// Its validation error.
@@ -165,10 +168,12 @@ impl CardRuleSearch {
         found: &crate::train::evaluate::BudgetedRule,
         hours: f64,
         still_share: f64,
+        top_share: f64,
     ) -> CardRuleSearch {
         CardRuleSearch {
             nominal_hours: hours,
             still_share,
+            top_share,
             nominal_false_alarms: found.nominal_false_alarms,
             validation_error: found.validation_error,
             shared: found.shared.map(|(r, e, a)| (r.spec(), e, a)),
