@@ -267,6 +267,16 @@ pub enum Update {
         /// The vehicle's MAV_TYPE, when it is not an aircraft flown on wings
         /// ([`winged`]): a multicopter's, a submarine's or a rover's.
         wingless: Option<u8>,
+        /// The mode hovers on lift motors: an ArduPlane QuadPlane's Q mode, its number
+        /// ([`hover_mode`]).
+        hover_mode: Option<u8>,
+    },
+    /// EXTENDED_SYS_STATE from the autopilot: a VTOL's state, when it says one.
+    Vtol {
+        /// Hovering or in a transition (MAV_VTOL_STATE_MC, TRANSITION_TO_FW or
+        /// TRANSITION_TO_MC): `Some(true)`; on its wings (FW): `Some(false)`; not a VTOL
+        /// (UNDEFINED): `None`.
+        hover: Option<bool>,
     },
     /// SERVO_OUTPUT_RAW: eight of the autopilot's outputs, microseconds.
     Servo {
@@ -365,10 +375,18 @@ pub fn winged(mavtype: mavlink::dialects::ardupilotmega::MavType) -> bool {
 /// and ACRO).
 pub fn flown_by_autopilot(arduplane: bool, custom_mode: u32, stabilize_enabled: bool) -> bool {
     if arduplane {
-        !matches!(custom_mode, 0 | 3 | 17..=23 | 25)
+        !matches!(custom_mode, 0 | 3) && hover_mode(arduplane, custom_mode).is_none()
     } else {
         stabilize_enabled
     }
+}
+
+/// The ArduPlane mode number when it hovers on a QuadPlane's lift motors (QSTABILIZE 17, QHOVER
+/// 18, QLOITER 19, QLAND 20, QRTL 21, QAUTOTUNE 22, QACRO 23, LOITER_ALT_QLAND 25), `None` for
+/// any other mode or autopilot. PX4 says it by EXTENDED_SYS_STATE's VTOL state instead
+/// ([`Update::Vtol`]). No model here knows a hover: the GTM flies on its wings only.
+pub fn hover_mode(arduplane: bool, custom_mode: u32) -> Option<u8> {
+    (arduplane && matches!(custom_mode, 17..=23 | 25)).then_some(custom_mode as u8)
 }
 
 /// Map a decoded message onto channel updates (`None` for messages that carry none, or for
@@ -460,16 +478,28 @@ pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
                 return None;
             }
             let wings = winged(h.mavtype);
+            let arduplane = h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
+                && h.mavtype != MavType::MAV_TYPE_GENERIC;
             Update::Mode {
                 stabilized: wings
                     && flown_by_autopilot(
-                        h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
-                            && h.mavtype != MavType::MAV_TYPE_GENERIC,
+                        arduplane,
                         h.custom_mode,
                         h.base_mode
                             .contains(MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED),
                     ),
                 wingless: (!wings).then_some(h.mavtype as u8),
+                hover_mode: hover_mode(wings && arduplane, h.custom_mode),
+            }
+        }
+        MavMessage::EXTENDED_SYS_STATE(e) => {
+            use mavlink::dialects::ardupilotmega::MavVtolState;
+            Update::Vtol {
+                hover: match e.vtol_state {
+                    MavVtolState::MAV_VTOL_STATE_UNDEFINED => None,
+                    MavVtolState::MAV_VTOL_STATE_FW => Some(false),
+                    _ => Some(true),
+                },
             }
         }
         MavMessage::SERVO_OUTPUT_RAW(o) => {
@@ -522,7 +552,7 @@ pub fn update_of(msg: &MavMessage, counters: &mut Counters) -> Option<Update> {
             alpha_deg,
             beta_deg,
         } => alpha_deg.is_finite() && beta_deg.is_finite(),
-        Update::Servo { .. } | Update::Mode { .. } => true,
+        Update::Servo { .. } | Update::Mode { .. } | Update::Vtol { .. } => true,
     };
     if ok {
         Some(u)
@@ -719,6 +749,9 @@ pub struct Pipeline {
     /// Samples refused because the autopilot's HEARTBEAT said the vehicle is not an aircraft
     /// on wings ([`winged`]), for any model.
     pub wingless: u64,
+    /// Samples refused because the autopilot said the vehicle hovers on lift motors or is in a
+    /// VTOL transition (an ArduPlane Q mode, [`hover_mode`]; EXTENDED_SYS_STATE), for any model.
+    pub hover: u64,
     /// Attitude from other systems.
     others: OtherSystems,
 }
@@ -752,6 +785,7 @@ impl Pipeline {
             no_commands: 0,
             manual: 0,
             wingless: 0,
+            hover: 0,
             others: OtherSystems::default(),
         }
     }
@@ -825,7 +859,8 @@ impl Pipeline {
     /// SERVO_OUTPUT_RAW is still within the stream's first `ingest.stale_s` or has fewer
     /// intervals measured, or while the HEARTBEAT is awaited.
     pub fn stream_fits(&self) -> Option<bool> {
-        if !self.attitude_fits()? || self.assembler.wingless.is_some() {
+        if !self.attitude_fits()? || self.assembler.wingless.is_some() || self.assembler.hovering()
+        {
             return Some(false);
         }
         if !self.require_commands {
@@ -940,6 +975,7 @@ impl Pipeline {
         let no_commands = &mut self.no_commands;
         let manual = &mut self.manual;
         let wingless = &mut self.wingless;
+        let hover = &mut self.hover;
         let require_commands = self.require_commands;
         let used = split(
             d,
@@ -953,8 +989,10 @@ impl Pipeline {
                 on_frame(raw);
                 // The flight mode is the autopilot component's (a camera or gimbal of the same
                 // system sends its own HEARTBEAT).
-                if matches!(m, MavMessage::HEARTBEAT(_))
-                    && header.component_id != AUTOPILOT_COMPONENT
+                if matches!(
+                    m,
+                    MavMessage::HEARTBEAT(_) | MavMessage::EXTENDED_SYS_STATE(_)
+                ) && header.component_id != AUTOPILOT_COMPONENT
                 {
                     return;
                 }
@@ -980,6 +1018,10 @@ impl Pipeline {
                     }
                     (Some((t, s)), _) if asm.wingless.is_some() => {
                         *wingless += 1;
+                        emit(t, &s, Continuity::Unusable)
+                    }
+                    (Some((t, s)), _) if asm.hovering() => {
+                        *hover += 1;
                         emit(t, &s, Continuity::Unusable)
                     }
                     (Some((t, s)), _) if require_commands && !has_commands(&s) => {
@@ -1128,6 +1170,18 @@ impl Pipeline {
             out.push(format!(
                 "{} samples refused while the autopilot's HEARTBEAT said the vehicle was not an aircraft on wings",
                 self.wingless
+            ));
+        }
+        if self.assembler.hovering() {
+            out.push(format!(
+                "the autopilot says the vehicle hovers on its lift motors ({}; {} samples refused): every model here knows flight on the wings only, and monitoring resumes once it flies on them",
+                self.assembler.hover_cause(),
+                self.hover
+            ));
+        } else if self.hover > 0 {
+            out.push(format!(
+                "{} samples refused while the autopilot said the vehicle hovered on its lift motors or was in a VTOL transition",
+                self.hover
             ));
         }
         if self.manual > 0 {
@@ -1713,6 +1767,11 @@ pub struct Assembler {
     /// The vehicle type (MAV_TYPE) of the latest HEARTBEAT, when it is not an aircraft on wings
     /// ([`winged`]).
     pub wingless: Option<u8>,
+    /// The ArduPlane Q mode of the latest HEARTBEAT, when it hovers ([`hover_mode`]).
+    pub hover_mode: Option<u8>,
+    /// The latest EXTENDED_SYS_STATE's VTOL state: hovering or in a transition (`true`), on
+    /// the wings (`false`); none before its first, or from a vehicle that says it is no VTOL.
+    pub vtol_hover: Option<bool>,
     /// HEARTBEATs accepted from the autopilot.
     pub heartbeats: u64,
 }
@@ -1821,6 +1880,8 @@ impl Assembler {
             source: None,
             stabilized: None,
             wingless: None,
+            hover_mode: None,
+            vtol_hover: None,
             heartbeats: 0,
             v_ned_mps: None,
             wind: None,
@@ -1854,6 +1915,20 @@ impl Assembler {
                 Some(AirDataSource::Derived) => self.wind_source(),
                 _ => None,
             },
+        }
+    }
+
+    /// Whether the autopilot's latest word is that the vehicle hovers on its lift motors or is
+    /// in a VTOL transition: an ArduPlane Q mode ([`hover_mode`]) or EXTENDED_SYS_STATE.
+    pub fn hovering(&self) -> bool {
+        self.hover_mode.is_some() || self.vtol_hover == Some(true)
+    }
+
+    /// What says the vehicle hovers, for the diagnosis.
+    fn hover_cause(&self) -> String {
+        match (self.hover_mode, self.vtol_hover) {
+            (Some(m), _) => format!("ArduPlane Q mode {m}"),
+            _ => "EXTENDED_SYS_STATE: VTOL state MC or a transition".into(),
         }
     }
 
@@ -1922,10 +1997,16 @@ impl Assembler {
             Update::Mode {
                 stabilized,
                 wingless,
+                hover_mode,
             } => {
                 self.stabilized = Some(stabilized);
                 self.wingless = wingless;
+                self.hover_mode = hover_mode;
                 self.heartbeats += 1;
+                None
+            }
+            Update::Vtol { hover } => {
+                self.vtol_hover = hover;
                 None
             }
             Update::Servo {
@@ -3210,6 +3291,133 @@ mod tests {
         assert_eq!(commands_max_interpolated_periods(50.0), 2.0);
         assert_eq!(commands_max_interpolated_periods(200.0), 2.0);
         assert_eq!(commands_max_interpolated_periods(10.0), 1.0);
+    }
+
+    /// A VTOL hovering on its lift motors is not flown on its wings, whatever the model: an
+    /// ArduPlane Q mode (its HEARTBEAT) or PX4's VTOL state MC or a transition
+    /// (EXTENDED_SYS_STATE) has every sample refused and counted, the stream fits no model and
+    /// the diagnosis says why; back on the wings, the samples go on again. Only the autopilot
+    /// component's word counts.
+    #[test]
+    fn a_hovering_vtol_has_its_samples_refused_by_every_model_until_it_flies_on_its_wings() {
+        use mavlink::dialects::ardupilotmega::{
+            EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavType,
+            MavVtolState,
+        };
+        let send = |component: u8, msg: MavMessage| {
+            let mut f = Vec::new();
+            let h = MavHeader {
+                system_id: 1,
+                component_id: component,
+                sequence: 0,
+            };
+            mavlink::write_versioned_msg(&mut f, MavlinkVersion::V2, h, &msg).unwrap();
+            f
+        };
+        let beat = |autopilot, custom_mode| {
+            send(
+                1,
+                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                    mavtype: MavType::MAV_TYPE_VTOL_TILTROTOR,
+                    autopilot,
+                    custom_mode,
+                    base_mode: MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED,
+                    ..Default::default()
+                }),
+            )
+        };
+        let vtol = |component, vtol_state| {
+            send(
+                component,
+                MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                    vtol_state,
+                    ..Default::default()
+                }),
+            )
+        };
+        let mut enc = crate::replay::AutopilotEncoder::new(1);
+        let mut t = 10.0;
+        // A second of samples; how many came through usable.
+        let mut fly = |p: &mut Pipeline| {
+            let mut usable = 0;
+            for _ in 0..50 {
+                let mut b = Vec::new();
+                enc.encode(t, &level_sample(), &mut b);
+                p.datagram(
+                    &b,
+                    |_| {},
+                    |_, _, c| usable += (c != Continuity::Unusable) as usize,
+                );
+                t += 0.02;
+            }
+            usable
+        };
+        let ardupilot = MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
+        // A model that reads no commands (the anytime model's pipeline) takes a hand-flown
+        // stream, but not a hover: QLOITER (19).
+        let mut p = Pipeline::new(1, 50.0, 0.5, 0.25).max_interpolated_periods(4.0);
+        p.datagram(&beat(ardupilot, 10), |_| {}, |_, _, _| {});
+        assert!(fly(&mut p) > 30);
+        assert_eq!(p.stream_fits(), Some(true));
+        p.datagram(&beat(ardupilot, 19), |_| {}, |_, _, _| {});
+        assert_eq!(p.assembler.hover_mode, Some(19));
+        assert_eq!(fly(&mut p), 0);
+        assert!(p.hover >= 50 && p.manual == 0, "{} {}", p.hover, p.manual);
+        assert_eq!(p.stream_fits(), Some(false));
+        let d = p.diagnosis().join(" | ");
+        assert!(
+            d.contains("hovers on its lift motors (ArduPlane Q mode 19;"),
+            "{d}"
+        );
+        // FBWA (5) flies on the wings again.
+        p.datagram(&beat(ardupilot, 5), |_| {}, |_, _, _| {});
+        assert!(fly(&mut p) > 30);
+        assert_eq!(p.stream_fits(), Some(true));
+        let d = p.diagnosis().join(" | ");
+        assert!(
+            d.contains("samples refused while the autopilot said the vehicle hovered"),
+            "{d}"
+        );
+        // PX4 says it in EXTENDED_SYS_STATE; a camera's (component 100) does not count.
+        let px4 = MavAutopilot::MAV_AUTOPILOT_PX4;
+        let mut p = Pipeline::new(1, 50.0, 0.5, 0.25).max_interpolated_periods(4.0);
+        p.datagram(&beat(px4, (4 << 16) | (4 << 24)), |_| {}, |_, _, _| {});
+        p.datagram(
+            &vtol(100, MavVtolState::MAV_VTOL_STATE_MC),
+            |_| {},
+            |_, _, _| {},
+        );
+        assert!(fly(&mut p) > 30);
+        for state in [
+            MavVtolState::MAV_VTOL_STATE_MC,
+            MavVtolState::MAV_VTOL_STATE_TRANSITION_TO_FW,
+            MavVtolState::MAV_VTOL_STATE_TRANSITION_TO_MC,
+        ] {
+            p.datagram(&vtol(1, state), |_| {}, |_, _, _| {});
+            assert!(p.assembler.hovering(), "{state:?}");
+            assert_eq!(fly(&mut p), 0, "{state:?}");
+        }
+        let d = p.diagnosis().join(" | ");
+        assert!(d.contains("EXTENDED_SYS_STATE"), "{d}");
+        p.datagram(
+            &vtol(1, MavVtolState::MAV_VTOL_STATE_FW),
+            |_| {},
+            |_, _, _| {},
+        );
+        assert!(fly(&mut p) > 30);
+        // A vehicle that says it is no VTOL (UNDEFINED) is not hovering.
+        p.datagram(
+            &vtol(1, MavVtolState::MAV_VTOL_STATE_UNDEFINED),
+            |_| {},
+            |_, _, _| {},
+        );
+        assert_eq!(p.assembler.vtol_hover, None);
+        assert!(!p.assembler.hovering());
+        // The rule: Q modes only, ArduPlane only.
+        assert_eq!(hover_mode(true, 25), Some(25));
+        assert_eq!(hover_mode(true, 24), None);
+        assert_eq!(hover_mode(false, 19), None);
+        assert!(!flown_by_autopilot(true, 19, true));
     }
 
     #[test]

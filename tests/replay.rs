@@ -999,3 +999,69 @@ fn a_telemetry_radio_stream_at_10_hz_gets_the_10_hz_flight_model() {
         "{diag}"
     );
 }
+
+/// A QuadPlane hovering on its lift motors is scored by no model (every model here knows the
+/// GTM on its wings only): the closed-loop wing loss at 20 s, flown on its wings, is told; the
+/// same frames with the autopilot's HEARTBEAT saying QLOITER (ArduPlane mode 19) from 15 s on
+/// give no alert, every sample from then refused as a hover, and the diagnosis says why.
+#[test]
+#[cfg(feature = "sim")]
+fn a_hovering_quadplane_is_scored_by_no_model() {
+    use damage_monitor::ingest::{Counters, decode_mavlink};
+    use mavlink::MavlinkVersion;
+    use mavlink::dialects::ardupilotmega::MavMessage;
+    let dir = Dir::new("hover");
+    let tl = dir.join("wing.tlog");
+    closed_loop_wing_loss(&tl, &["--air-data-hz", "0"]);
+    let rec = replay::read_recording(&tl, 1, &Rates::default()).unwrap();
+    let score = |frames: &[(f64, Vec<u8>)]| {
+        replay::score_frames_choosing(
+            frames.iter().map(|f| f.1.as_slice()),
+            &default_models(),
+            &Config::default(),
+        )
+        .unwrap()
+    };
+    let flown = score(&rec.frames);
+    assert_eq!(flown.alerts.len(), 1, "{:?}", flown.alerts);
+    assert_eq!(flown.alerts[0].class.name(), "wing");
+    assert_eq!(flown.hover_samples, 0);
+    let t0 = rec.frames[0].0;
+    let (mut beats, mut rewritten) = (0, 0);
+    let hovering: Vec<(f64, Vec<u8>)> = rec
+        .frames
+        .iter()
+        .map(|(t, f)| {
+            let mut out = f.clone();
+            decode_mavlink(f, 1, &mut Counters::default(), |h, m| {
+                if let MavMessage::HEARTBEAT(mut b) = m {
+                    beats += 1;
+                    if t - t0 >= 15.0 {
+                        b.custom_mode = 19;
+                        out.clear();
+                        mavlink::write_versioned_msg(
+                            &mut out,
+                            MavlinkVersion::V2,
+                            h,
+                            &MavMessage::HEARTBEAT(b),
+                        )
+                        .unwrap();
+                        rewritten += 1;
+                    }
+                }
+            });
+            (*t, out)
+        })
+        .collect();
+    assert!(beats >= 39 && rewritten >= 24, "{beats} {rewritten}");
+    let hovered = score(&hovering);
+    assert!(hovered.alerts.is_empty(), "{:?}", hovered.alerts);
+    // 50 Hz for the 25 s from the first QLOITER HEARTBEAT (within a second of 15 s).
+    assert!(
+        (1200..=1260).contains(&hovered.hover_samples),
+        "{}",
+        hovered.hover_samples
+    );
+    let d = hovered.diagnosis.join(" | ");
+    assert!(d.contains("ArduPlane Q mode 19"), "{d}");
+}

@@ -18,6 +18,7 @@ pub(super) struct IngestStats {
     pub(super) no_commands: u64,
     pub(super) manual: u64,
     pub(super) wingless: u64,
+    pub(super) hover: u64,
     pub(super) diagnosis: Vec<String>,
     pub(super) air_data: AirDataUse,
     pub(super) read_errors: u64,
@@ -95,7 +96,8 @@ pub(super) fn ingest_loop(
             let c = &p.counters;
             restarts = (c.gaps, c.time_jumps);
             rejects = RejectLog::from(c);
-            unusable.0 = p.assembler.stale + p.too_slow + p.no_commands + p.manual + p.wingless;
+            unusable.0 =
+                p.assembler.stale + p.too_slow + p.no_commands + p.manual + p.wingless + p.hover;
         }
         let pipeline = choice.pipeline();
         let c = &pipeline.counters;
@@ -123,7 +125,8 @@ pub(super) fn ingest_loop(
             + pipeline.too_slow
             + pipeline.no_commands
             + pipeline.manual
-            + pipeline.wingless;
+            + pipeline.wingless
+            + pipeline.hover;
         if stale != unusable.0
             && unusable
                 .1
@@ -150,6 +153,7 @@ pub(super) fn ingest_loop(
         no_commands: pipeline.no_commands,
         manual: pipeline.manual,
         wingless: pipeline.wingless,
+        hover: pipeline.hover,
         diagnosis: choice.diagnosis(),
         air_data: pipeline.assembler.air_data_use(),
         read_errors: rx.read_errors,

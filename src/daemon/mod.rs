@@ -108,6 +108,9 @@ pub struct Report {
     /// Samples refused because the autopilot's HEARTBEAT said the vehicle is not an aircraft on
     /// wings ([`crate::ingest::winged`]).
     pub wingless_samples: u64,
+    /// Samples refused because the autopilot said the vehicle hovers on lift motors or is in a
+    /// VTOL transition ([`crate::ingest::hover_mode`], EXTENDED_SYS_STATE).
+    pub hover_samples: u64,
     /// Where alpha and sideslip came from (`ingest.air_data`).
     pub air_data: crate::ingest::AirDataUse,
     /// The model scoring at the end, by its index in the order the daemon was given (`model.path`
@@ -388,6 +391,7 @@ impl Daemon {
             no_commands_samples: i.no_commands,
             manual_samples: i.manual,
             wingless_samples: i.wingless,
+            hover_samples: i.hover,
             air_data: i.air_data,
             diagnosis: i.diagnosis,
             model_in_use: i.model_in_use,

@@ -758,6 +758,9 @@ pub struct OfflineReport {
     /// Samples refused because the autopilot's HEARTBEAT said the vehicle is not an aircraft on
     /// wings ([`crate::ingest::winged`]).
     pub wingless_samples: u64,
+    /// Samples refused because the autopilot said the vehicle hovers on lift motors or is in a
+    /// VTOL transition ([`crate::ingest::hover_mode`], EXTENDED_SYS_STATE).
+    pub hover_samples: u64,
     /// Ticks run.
     pub ticks: u64,
     /// Ticks skipped inside long silences.
@@ -963,6 +966,7 @@ pub fn score_frames_choosing<'a>(
     report.no_commands_samples = pipeline.no_commands;
     report.manual_samples = pipeline.manual;
     report.wingless_samples = pipeline.wingless;
+    report.hover_samples = pipeline.hover;
     report.diagnosis = choice.diagnosis();
     report.health = pipeline.assembler.health;
     report.air_data = pipeline.assembler.air_data_use();
