@@ -12,9 +12,11 @@
 //! * a **leaf** node marks itself with the reserved feature value `u32::MAX` and holds its
 //!   class in the child slot.
 //!
-//! That is the stored layout (the model file's, and training's). At load time the walk gets its
-//! own copy in 8-byte nodes (a 16-bit feature and a 16-bit distance to the left child) when
-//! every field fits, so the forest takes two thirds of the cache; see `Packed`.
+//! That is the stored layout (the model file's, and training's). When every field fits, a built
+//! or loaded forest keeps its nodes in 8-byte form only (a 16-bit feature and a 16-bit distance
+//! to the left child; see `Packed`): the walk then takes two thirds of the cache, and the
+//! forest of a shipped model two fifths of the memory it took with both forms. The 12-byte
+//! layout is rebuilt from them exactly ([`Forest::nodes`]) when it is written or asked for.
 //!
 //! Children always come after their parent and inside the parent's tree. [`Forest::validate`]
 //! checks that, and every other index, so a forest that passed it (and every [`Forest`] does:
@@ -29,6 +31,8 @@
 //! a time, interleaved, so that the memory latency of one tree's next node hides behind the
 //! others' work; [`Forest::predict_proba_reference`] is the plain one-tree-at-a-time walk they
 //! are tested against.
+
+use std::borrow::Cow;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -218,17 +222,72 @@ pub enum ForestError {
 ///
 /// Every `Forest` is valid in the sense of [`Forest::validate`]: it is built by
 /// [`Forest::from_parts`] or deserialized, and both validate.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Deserialize)]
 #[serde(try_from = "ForestParts")]
 pub struct Forest {
-    nodes: Vec<Node>,
+    nodes: Nodes,
     tree_roots: Vec<u32>,
     n_classes: u32,
     n_features: u32,
-    /// The same nodes in the 8-byte form the fast walk reads, when they fit it (see
-    /// [`Packed`]); derived from `nodes`, never stored.
-    #[serde(skip)]
-    packed: Option<Box<[Packed]>>,
+}
+
+/// A forest's nodes, in one form only.
+#[derive(Debug, Clone)]
+enum Nodes {
+    /// The stored 12-byte layout: a forest whose fields do not fit [`Packed`].
+    Wide(Vec<Node>),
+    /// The 8-byte form the fast walk reads, from which the stored layout is rebuilt exactly
+    /// ([`unpack`]).
+    Packed(Box<[Packed]>),
+}
+
+impl Nodes {
+    /// The nodes in the given 12-byte form, packed when they fit ([`pack`]).
+    fn of(nodes: Vec<Node>) -> Nodes {
+        match pack(&nodes) {
+            Some(p) => Nodes::Packed(p),
+            None => Nodes::Wide(nodes),
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Nodes::Wide(n) => n.len(),
+            Nodes::Packed(p) => p.len(),
+        }
+    }
+}
+
+impl PartialEq for Forest {
+    /// The same trees and dimensions, whichever form holds the nodes.
+    fn eq(&self, other: &Forest) -> bool {
+        self.tree_roots == other.tree_roots
+            && self.n_classes == other.n_classes
+            && self.n_features == other.n_features
+            && self.nodes() == other.nodes()
+    }
+}
+
+impl Serialize for Forest {
+    /// The stored layout, field for field as it always was: the 12-byte nodes, the roots and
+    /// the dimensions.
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        #[derive(Serialize)]
+        #[serde(rename = "Forest")]
+        struct Stored<'a> {
+            nodes: &'a [Node],
+            tree_roots: &'a [u32],
+            n_classes: u32,
+            n_features: u32,
+        }
+        Stored {
+            nodes: &self.nodes(),
+            tree_roots: &self.tree_roots,
+            n_classes: self.n_classes,
+            n_features: self.n_features,
+        }
+        .serialize(s)
+    }
 }
 
 /// The feature value that marks a leaf in a [`Packed`] node.
@@ -281,12 +340,14 @@ impl WalkNode for Packed {
     }
 }
 
-/// The packed form of `nodes`, or `None` when some field does not fit 16 bits.
+/// The packed form of `nodes`, or `None` when some field does not fit 16 bits or a leaf
+/// carries a threshold other than +0 (which [`unpack`] could not give back).
 fn pack(nodes: &[Node]) -> Option<Box<[Packed]>> {
     nodes
         .iter()
         .enumerate()
         .map(|(i, n)| match n.kind() {
+            NodeKind::Leaf { .. } if n.threshold.to_bits() != 0 => None,
             NodeKind::Leaf { class } => Some(Packed {
                 threshold: 0.0,
                 feature: PACKED_LEAF,
@@ -309,6 +370,25 @@ fn pack(nodes: &[Node]) -> Option<Box<[Packed]>> {
         .collect()
 }
 
+/// The 12-byte nodes `packed` was made from ([`pack`]), bit for bit.
+fn unpack(packed: &[Packed]) -> Vec<Node> {
+    packed
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            if p.feature == PACKED_LEAF {
+                Node::leaf(u32::from(p.rel))
+            } else {
+                Node {
+                    feature: u32::from(p.feature),
+                    threshold: p.threshold,
+                    child: i as u32 + u32::from(p.rel),
+                }
+            }
+        })
+        .collect()
+}
+
 /// The serialized form of a [`Forest`], validated on the way in.
 #[derive(Deserialize)]
 struct ForestParts {
@@ -323,16 +403,25 @@ impl TryFrom<ForestParts> for Forest {
 
     fn try_from(p: ForestParts) -> Result<Self, ForestError> {
         let mut forest = Forest {
-            nodes: p.nodes,
+            nodes: Nodes::Wide(p.nodes),
             tree_roots: p.tree_roots,
             n_classes: p.n_classes,
             n_features: p.n_features,
-            packed: None,
         };
         forest.validate()?;
-        forest.packed = pack(&forest.nodes);
+        forest.pack();
         Ok(forest)
     }
+}
+
+/// The leaf class the tree at `root` of `nodes` sends `x` to: the plain walk.
+#[inline]
+fn leaf_class_in<N: WalkNode>(nodes: &[N], root: u32, x: &[f32]) -> usize {
+    let mut at = root;
+    while let Some(next) = nodes[at as usize].step(at, x) {
+        at = next;
+    }
+    nodes[at as usize].class()
 }
 
 /// The index of the largest count, the lowest index among ties (0 for an empty slice).
@@ -357,7 +446,25 @@ impl Forest {
             tree_roots: self.tree_roots[..k.clamp(1, self.tree_roots.len())].to_vec(),
             n_classes: self.n_classes,
             n_features: self.n_features,
-            packed: self.packed.clone(),
+        }
+    }
+
+    /// The nodes in the 12-byte form, for a test to corrupt (the forest then walks them).
+    #[cfg(test)]
+    fn wide_mut(&mut self) -> &mut Vec<Node> {
+        if let Nodes::Packed(p) = &self.nodes {
+            self.nodes = Nodes::Wide(unpack(p));
+        }
+        match &mut self.nodes {
+            Nodes::Wide(n) => n,
+            Nodes::Packed(_) => unreachable!("unpacked above"),
+        }
+    }
+
+    /// Keep the nodes packed, when they fit ([`Nodes::of`]).
+    fn pack(&mut self) {
+        if let Nodes::Wide(n) = &mut self.nodes {
+            self.nodes = Nodes::of(std::mem::take(n));
         }
     }
 
@@ -375,12 +482,11 @@ impl Forest {
         let mut forest = Forest {
             n_classes: to_u32("n_classes", n_classes)?,
             n_features: to_u32("n_features", n_features)?,
-            nodes,
+            nodes: Nodes::Wide(nodes),
             tree_roots,
-            packed: None,
         };
         forest.validate()?;
-        forest.packed = pack(&forest.nodes);
+        forest.pack();
         Ok(forest)
     }
 
@@ -396,7 +502,8 @@ impl Forest {
         if self.n_classes == 0 {
             return Err(ForestError::NoClasses);
         }
-        let n_nodes = self.nodes.len();
+        let nodes = self.nodes();
+        let n_nodes = nodes.len();
         if u32::try_from(n_nodes).is_err() {
             return Err(ForestError::TooLarge {
                 what: "n_nodes",
@@ -429,7 +536,7 @@ impl Forest {
         for tree in 0..self.tree_roots.len() {
             let (tree_start, tree_end) = self.tree_range(tree);
             for node in tree_start..tree_end {
-                match self.nodes[node].kind() {
+                match nodes[node].kind() {
                     NodeKind::Leaf { class } => {
                         if class >= self.n_classes {
                             return Err(ForestError::ClassOutOfRange {
@@ -502,9 +609,13 @@ impl Forest {
         self.n_features as usize
     }
 
-    /// All nodes, tree after tree.
-    pub fn nodes(&self) -> &[Node] {
-        &self.nodes
+    /// All nodes, tree after tree, in the stored 12-byte layout (rebuilt from the packed
+    /// form when the forest holds that: a copy, for writing and inspection, not the walk).
+    pub fn nodes(&self) -> Cow<'_, [Node]> {
+        match &self.nodes {
+            Nodes::Wide(n) => Cow::Borrowed(n),
+            Nodes::Packed(p) => Cow::Owned(unpack(p)),
+        }
     }
 
     /// The index in [`Forest::nodes`] of each tree's root.
@@ -532,20 +643,19 @@ impl Forest {
     /// The leaf class tree `root` sends `x` to: the plain walk.
     #[inline]
     fn leaf_class(&self, root: u32, x: &[f32]) -> usize {
-        let mut node = self.nodes[root as usize];
-        while !node.is_leaf() {
-            node = self.nodes[node.next(x) as usize];
+        match &self.nodes {
+            Nodes::Wide(n) => leaf_class_in(n, root, x),
+            Nodes::Packed(p) => leaf_class_in(p, root, x),
         }
-        node.child as usize
     }
 
     /// Calls `vote` with every tree's class for `x`, [`LANES`] trees at a time, on the packed
     /// nodes when there are some.
     #[inline]
     fn for_each_vote(&self, x: &[f32], vote: impl FnMut(usize)) {
-        match &self.packed {
-            Some(packed) => self.walk(packed, x, vote),
-            None => self.walk(&self.nodes, x, vote),
+        match &self.nodes {
+            Nodes::Packed(packed) => self.walk(packed, x, vote),
+            Nodes::Wide(nodes) => self.walk(nodes, x, vote),
         }
     }
 
@@ -574,13 +684,13 @@ impl Forest {
             }
         }
         for &root in chunks.remainder() {
-            vote(self.leaf_class(root, x));
+            vote(leaf_class_in(nodes, root, x));
         }
     }
 
     /// Whether the fast walk reads the 8-byte packed nodes (true for every shipped model).
     pub fn is_packed(&self) -> bool {
-        self.packed.is_some()
+        matches!(self.nodes, Nodes::Packed(_))
     }
 
     /// Writes into `votes` (length [`Forest::n_classes`]) how many trees vote for each class.
@@ -793,6 +903,37 @@ mod tests {
         assert_eq!(majority_class(&[]), 0);
     }
 
+    /// A forest that keeps its nodes packed gives back the stored layout bit for bit: the
+    /// same 12-byte nodes, the same file bytes (postcard, as the model file writes it) and the
+    /// same JSON as the same forest holding the wide nodes; a leaf with a threshold other than
+    /// +0, which the packed form could not give back, keeps the wide nodes.
+    #[test]
+    fn a_packed_forest_writes_back_the_stored_layout_bit_for_bit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let packed = random_forest(&mut rng, 37, 6, 300, 40);
+        assert!(packed.is_packed());
+        let mut wide = packed.clone();
+        let stored = wide.wide_mut().clone();
+        assert!(!wide.is_packed());
+        assert_eq!(packed.nodes().as_ref(), stored.as_slice());
+        assert_eq!(packed, wide);
+        let bytes = postcard::to_allocvec(&packed).unwrap();
+        assert_eq!(bytes, postcard::to_allocvec(&wide).unwrap());
+        assert_eq!(
+            serde_json::to_string(&packed).unwrap(),
+            serde_json::to_string(&wide).unwrap()
+        );
+        let back: Forest = postcard::from_bytes(&bytes).unwrap();
+        assert!(back.is_packed());
+        assert_eq!(postcard::to_allocvec(&back).unwrap(), bytes);
+        let mut odd = stored.clone();
+        let leaf = odd.iter().position(Node::is_leaf).unwrap();
+        odd[leaf].threshold = -0.0;
+        let odd = Forest::from_parts(odd, packed.tree_roots().to_vec(), 6, 300).unwrap();
+        assert!(!odd.is_packed());
+        assert_eq!(odd.nodes()[leaf].threshold.to_bits(), (-0.0f32).to_bits());
+    }
+
     #[test]
     fn fast_walk_equals_reference_on_random_forests() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
@@ -825,8 +966,8 @@ mod tests {
 
         // The same bytes with a leaf class past n_classes must not deserialize.
         let mut bad = f.clone();
-        let leaf = bad.nodes.iter().position(Node::is_leaf).unwrap();
-        bad.nodes[leaf].child = 4;
+        let leaf = bad.wide_mut().iter().position(Node::is_leaf).unwrap();
+        bad.wide_mut()[leaf].child = 4;
         let bytes = postcard::to_allocvec(&bad).unwrap();
         // (postcard reports every custom error as one opaque variant)
         assert!(postcard::from_bytes::<Forest>(&bytes).is_err());
@@ -861,16 +1002,16 @@ mod tests {
         ));
         // A child pointing back at its parent would loop: rejected.
         assert!(matches!(
-            corrupt(&|f| f.nodes[2].child = 2),
+            corrupt(&|f| f.wide_mut()[2].child = 2),
             ForestError::ChildNotAfterParent { node: 2, left: 2 }
         ));
         assert!(matches!(
-            corrupt(&|f| f.nodes[2].child = 0),
+            corrupt(&|f| f.wide_mut()[2].child = 0),
             ForestError::ChildNotAfterParent { node: 2, left: 0 }
         ));
         // Children in the next tree, or past the end.
         assert!(matches!(
-            corrupt(&|f| f.nodes[2].child = 4),
+            corrupt(&|f| f.wide_mut()[2].child = 4),
             ForestError::ChildOutsideTree {
                 node: 2,
                 left: 4,
@@ -879,11 +1020,11 @@ mod tests {
             }
         ));
         assert!(matches!(
-            corrupt(&|f| f.nodes[2].child = u32::MAX - 1),
+            corrupt(&|f| f.wide_mut()[2].child = u32::MAX - 1),
             ForestError::ChildOutsideTree { .. }
         ));
         assert!(matches!(
-            corrupt(&|f| f.nodes[0].feature = 2),
+            corrupt(&|f| f.wide_mut()[0].feature = 2),
             ForestError::FeatureOutOfRange {
                 node: 0,
                 feature: 2,
@@ -899,11 +1040,11 @@ mod tests {
             }
         ));
         assert!(matches!(
-            corrupt(&|f| f.nodes[0].threshold = f32::NAN),
+            corrupt(&|f| f.wide_mut()[0].threshold = f32::NAN),
             ForestError::NonFiniteThreshold { node: 0, .. }
         ));
         assert!(matches!(
-            corrupt(&|f| f.nodes[4].child = 3),
+            corrupt(&|f| f.wide_mut()[4].child = 3),
             ForestError::ClassOutOfRange {
                 node: 4,
                 class: 3,
@@ -911,7 +1052,7 @@ mod tests {
             }
         ));
         assert!(matches!(
-            corrupt(&|f| f.nodes[5].child = u32::MAX),
+            corrupt(&|f| f.wide_mut()[5].child = u32::MAX),
             ForestError::ClassOutOfRange { node: 5, .. }
         ));
         // from_parts validates too.
@@ -923,7 +1064,7 @@ mod tests {
     fn check_garbage(f: &Forest, x_seed: u64) -> Result<(), TestCaseError> {
         let valid = f.validate();
         let parts = Forest::from_parts(
-            f.nodes.clone(),
+            f.nodes().into_owned(),
             f.tree_roots.clone(),
             f.n_classes(),
             f.n_features(),
@@ -1003,7 +1144,7 @@ mod tests {
             n_features in prop_oneof![8 => 4u32..6, 1 => 0u32..4],
             x_seed in any::<u64>(),
         ) {
-            let f = Forest { nodes, tree_roots, n_classes, n_features, packed: None };
+            let f = Forest { nodes: Nodes::Wide(nodes), tree_roots, n_classes, n_features };
             check_garbage(&f, x_seed)?;
         }
 
@@ -1015,19 +1156,18 @@ mod tests {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let mut f = random_forest(&mut rng, 9, 3, 4, 6);
             for (at, field, value) in edits {
-                let i = at.index(f.nodes.len());
+                let i = at.index(f.n_nodes());
                 match field {
-                    0 => f.nodes[i].feature = value % 6,
-                    1 => f.nodes[i].child = value % (f.nodes.len() as u32 + 2),
-                    2 => f.nodes[i].child = value,
-                    3 => f.nodes[i].threshold = f32::from_bits(value),
-                    4 => { let t = at.index(f.tree_roots.len()); f.tree_roots[t] = value % (f.nodes.len() as u32 + 1) }
+                    0 => f.wide_mut()[i].feature = value % 6,
+                    1 => f.wide_mut()[i].child = value % (f.n_nodes() as u32 + 2),
+                    2 => f.wide_mut()[i].child = value,
+                    3 => f.wide_mut()[i].threshold = f32::from_bits(value),
+                    4 => { let t = at.index(f.tree_roots.len()); f.tree_roots[t] = value % (f.n_nodes() as u32 + 1) }
                     _ => f.n_features = value % 5,
                 }
             }
-            // The edits bypassed the constructors: the packed copy no longer matches, so the
-            // forest as given walks its wide nodes (check_garbage rebuilds the packed one).
-            f.packed = None;
+            // The edits bypassed the constructors: the forest as given walks its wide nodes
+            // (check_garbage builds the packed one).
             check_garbage(&f, seed)?;
         }
     }

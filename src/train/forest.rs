@@ -734,7 +734,7 @@ mod tests {
         let forest = fit(&x, n, d, &y, 2, &p).unwrap().forest;
         assert_eq!(forest.n_nodes(), 3 * forest.n_trees());
         assert_eq!(error_rate(&forest, &x, &y), 0.0);
-        for node in forest.nodes() {
+        for node in forest.nodes().iter() {
             if let NodeKind::Split {
                 feature, threshold, ..
             } = node.kind()
