@@ -886,7 +886,7 @@ fn serve_alerts_as_scored(
 /// (derived with WIND), at 50 Hz, its rough-air member scoring. The wing loss of seed 5 is
 /// alerted with its class within issue 15's 0.5 s of the onset (the short-change block's
 /// doing: the model before it alerted this flight at 1.2 s), the tail loss within 2 s; the
-/// stabilizer, elevator and rudder losses, which it detects in 76, 60 and 15 of 100 such
+/// stabilizer, elevator and rudder losses, which it detects in 74, 60 and 8 of 100 such
 /// flights sent the PX4 way within 2 s (docs/validation.md; this stabilizer loss is not one of
 /// them, the model before the block's 86), raise no wrong class; the nominal flight raises
 /// nothing; `serve` on the telemetry clock makes `score`'s decision.
