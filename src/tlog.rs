@@ -54,6 +54,11 @@ pub struct Tlog {
     pub frames: Vec<(u64, Vec<u8>)>,
     /// Bytes at the end that did not hold a whole record (a recording cut off by a crash).
     pub truncated_tail_bytes: usize,
+    /// Bytes inside the log that held no record (corruption), skipped to the next place
+    /// where records start again ([`parse`]).
+    pub skipped_bytes: usize,
+    /// Places where bytes were skipped.
+    pub resyncs: usize,
 }
 
 /// Length of the frame starting at `b[0]`, if `b` holds its header.
@@ -68,43 +73,99 @@ pub fn frame_len(b: &[u8]) -> Option<usize> {
     }
 }
 
+/// How far a record found after corruption may be from the last good one's time, us: an hour
+/// back, a day on.
+const RESYNC_BACK_US: u64 = 3_600_000_000;
+const RESYNC_AHEAD_US: u64 = 86_400_000_000;
+
+/// The length of the whole record (timestamp and frame) at `i`, if one starts there.
+fn record_at(bytes: &[u8], i: usize) -> Option<usize> {
+    let n = frame_len(bytes.get(i + 8..)?)?;
+    (i + 8 + n <= bytes.len()).then_some(8 + n)
+}
+
+fn stamp(bytes: &[u8], i: usize) -> u64 {
+    let mut ts = [0u8; 8];
+    ts.copy_from_slice(&bytes[i..i + 8]);
+    u64::from_be_bytes(ts)
+}
+
+/// Whether records start again at `j` after corruption: a record there whose time is near
+/// `last_us` (the last good record's, if any), followed by another such record or by the
+/// end of the log.
+fn resumes_at(bytes: &[u8], j: usize, last_us: Option<u64>) -> bool {
+    let near = |i: usize| {
+        last_us.is_none_or(|l| {
+            let t = stamp(bytes, i);
+            t + RESYNC_BACK_US >= l && t <= l.saturating_add(RESYNC_AHEAD_US)
+        })
+    };
+    let Some(n) = record_at(bytes, j) else {
+        return false;
+    };
+    if !near(j) {
+        return false;
+    }
+    let k = j + n;
+    k == bytes.len() || record_at(bytes, k).is_some_and(|_| near(k))
+}
+
 /// Parse a log held in memory (`path` names it in errors). A record cut short at the end is
-/// not an error: it is reported in [`Tlog::truncated_tail_bytes`].
+/// not an error: it is reported in [`Tlog::truncated_tail_bytes`]. Where a frame must start
+/// and does not (a corrupt stretch, as a radio link or a ground station's crash can leave),
+/// the bytes up to the next place where records start again are skipped and counted
+/// ([`Tlog::skipped_bytes`], [`Tlog::resyncs`]): the next place holding a record whose time
+/// is within an hour before or a day after the last good one, followed by another such record.
 ///
 /// # Errors
-/// [`TlogError::BadFrame`] where a frame must start and does not, [`TlogError::Empty`].
+/// [`TlogError::BadFrame`] (the first bad offset) when no record can be found, or when more
+/// of the log is skipped than read (not a .tlog); [`TlogError::Empty`].
 pub fn parse(bytes: &[u8], path: &Path) -> Result<Tlog, TlogError> {
     let mut out = Tlog::default();
+    let mut first_bad: Option<usize> = None;
+    let mut last_us: Option<u64> = None;
+    let mut read_bytes = 0usize;
     let mut i = 0;
     while i < bytes.len() {
         if i + 8 + 3 > bytes.len() {
             out.truncated_tail_bytes = bytes.len() - i;
             break;
         }
-        let mut ts = [0u8; 8];
-        ts.copy_from_slice(&bytes[i..i + 8]);
         let start = i + 8;
-        let Some(n) = frame_len(&bytes[start..]) else {
-            return Err(TlogError::BadFrame {
-                path: path.to_path_buf(),
-                offset: start,
-                found: bytes[start],
-            });
-        };
-        if start + n > bytes.len() {
+        if frame_len(&bytes[start..]).is_none() {
+            first_bad.get_or_insert(start);
+            let Some(j) = (i + 1..bytes.len()).find(|&j| resumes_at(bytes, j, last_us)) else {
+                // Nothing after the corruption: the rest is a tail that holds no record.
+                out.truncated_tail_bytes = bytes.len() - i;
+                break;
+            };
+            out.skipped_bytes += j - i;
+            out.resyncs += 1;
+            i = j;
+            continue;
+        }
+        let Some(n) = record_at(bytes, i) else {
             out.truncated_tail_bytes = bytes.len() - i;
             break;
-        }
-        out.frames
-            .push((u64::from_be_bytes(ts), bytes[start..start + n].to_vec()));
-        i = start + n;
+        };
+        let t = stamp(bytes, i);
+        out.frames.push((t, bytes[start..i + n].to_vec()));
+        last_us = Some(t);
+        read_bytes += n;
+        i += n;
     }
-    if out.frames.is_empty() {
-        return Err(TlogError::Empty {
+    let refuse = |offset: usize| TlogError::BadFrame {
+        path: path.to_path_buf(),
+        offset,
+        found: bytes[offset],
+    };
+    match first_bad {
+        Some(o) if out.frames.is_empty() || out.skipped_bytes > read_bytes => Err(refuse(o)),
+        _ if out.frames.is_empty() => Err(TlogError::Empty {
             path: path.to_path_buf(),
-        });
+        }),
+        _ => Ok(out),
     }
-    Ok(out)
 }
 
 /// Read and parse a log file.
@@ -318,6 +379,64 @@ mod tests {
             parse(b"", Path::new("c")),
             Err(TlogError::Empty { .. })
         ));
+    }
+
+    #[test]
+    fn a_corrupt_stretch_is_skipped_to_where_records_start_again_and_counted() {
+        let t0 = 1_700_000_000_000_000u64;
+        let rec = |t: u64, seq: u8| {
+            let mut w = Writer::new(Vec::new());
+            w.record(t, &frame(seq, 20)).unwrap();
+            w.into_inner()
+        };
+        let (a, b, c) = (rec(t0, 0), rec(t0 + 5_000, 1), rec(t0 + 10_000, 2));
+        // Five bytes of junk between two records.
+        let bytes = [a.clone(), vec![1, 2, 3, 4, 5], b.clone(), c.clone()].concat();
+        let t = parse(&bytes, Path::new("a.tlog")).unwrap();
+        assert_eq!(t.frames.len(), 3);
+        assert_eq!(t.frames[1], (t0 + 5_000, frame(1, 20)));
+        assert_eq!(
+            (t.skipped_bytes, t.resyncs, t.truncated_tail_bytes),
+            (5, 1, 0)
+        );
+        // Junk before the first record: the first record followed by another is where the
+        // log starts.
+        let t = parse(
+            &[vec![9, 9, 9], a.clone(), b.clone()].concat(),
+            Path::new("a"),
+        )
+        .unwrap();
+        assert_eq!((t.frames.len(), t.skipped_bytes), (2, 3));
+        // A frame start inside the junk whose time is years from the last good record's is
+        // not taken for a record.
+        let fake = rec(5, 7);
+        let bytes = [a.clone(), vec![0x42], fake.clone(), b.clone(), c.clone()].concat();
+        let t = parse(&bytes, Path::new("a.tlog")).unwrap();
+        assert_eq!(
+            t.frames.iter().map(|f| f.1[4]).collect::<Vec<_>>(),
+            [0, 1, 2]
+        );
+        assert_eq!((t.skipped_bytes, t.resyncs), (1 + fake.len(), 1));
+        // Junk at the end is a tail that holds no record.
+        let t = parse(
+            &[a.clone(), b.clone(), vec![0x42; 30]].concat(),
+            Path::new("a"),
+        )
+        .unwrap();
+        assert_eq!(
+            (t.frames.len(), t.skipped_bytes, t.truncated_tail_bytes),
+            (2, 0, 30)
+        );
+        // More junk than records: not a .tlog, refused at the first bad byte.
+        let e = parse(
+            &[a.clone(), vec![0x42; 500], b].concat(),
+            Path::new("d.tlog"),
+        )
+        .unwrap_err();
+        assert!(
+            matches!(e, TlogError::BadFrame { offset, found: 0x42, .. } if offset == a.len() + 8),
+            "{e}"
+        );
     }
 
     #[test]

@@ -631,6 +631,18 @@ fn train_refuses_bad_forest_and_rule_search_options_by_name() {
             "--rule-nominal-top-share 1 must be at least 0 and below 1",
         ),
         (
+            vec!["--rule-margin", "held-out"],
+            "--rule-margin needs --rule-nominal-hours",
+        ),
+        (
+            vec!["--rule-nominal-hours", "1", "--rule-margin", "0.6"],
+            "--rule-margin \"0.6\" must be a number in [0, 0.5] or held-out",
+        ),
+        (
+            vec!["--rule-nominal-hours", "1", "--rule-margin", "wide"],
+            "--rule-margin \"wide\" must be a number in [0, 0.5] or held-out",
+        ),
+        (
             vec![
                 "--rule-nominal-hours",
                 "1",
@@ -765,6 +777,47 @@ fn score_reads_a_cut_tlog_up_to_the_cut_and_warns() {
         r["ingest"]["frames"].as_u64().unwrap() + 1,
         w["ingest"]["frames"].as_u64().unwrap()
     );
+}
+
+/// `score` on a .tlog with a corrupt stretch inside it: the bytes up to where records start
+/// again are skipped, counted and warned of, and the flight is scored on either side of them.
+#[test]
+fn score_skips_a_corrupt_stretch_of_a_tlog_and_counts_it() {
+    let src = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/sim-wing-seed3.tlog"
+    );
+    let mut bytes = std::fs::read(src).unwrap();
+    let n = bytes.len();
+    // 300 bytes a tenth of the way in, as a bad radio link or a ground station's crash leaves.
+    bytes[n / 10..n / 10 + 300].fill(0x42);
+    let dir = Dir::new("score-corrupt");
+    let bad = dir.join("bad.tlog");
+    std::fs::write(&bad, &bytes).unwrap();
+    let bad = bad.to_str().unwrap();
+    let json = run(&["score", bad, "--json"]);
+    let full = run(&["score", src, "--json"]);
+    assert!(json.status.success(), "{}", stderr(&json));
+    let e = stderr(&json);
+    assert!(
+        e.contains("warning: ") && e.contains("bad.tlog") && e.contains("held no record (corrupt)"),
+        "{e}"
+    );
+    let (r, w): (serde_json::Value, serde_json::Value) = (
+        serde_json::from_str(&stdout(&json)).unwrap(),
+        serde_json::from_str(&stdout(&full)).unwrap(),
+    );
+    // Less than the stretch where a record's head survives it (a frame whose CRC then fails,
+    // counted by ingest), more where the next record's timestamp is hit.
+    let skipped = r["skipped_bytes"].as_u64().unwrap();
+    assert!((200..400).contains(&skipped), "{r}");
+    assert_eq!(w["skipped_bytes"], 0, "{w}");
+    // The frames lost are the few the stretch held; the wing is still told.
+    let lost = w["ingest"]["frames"].as_u64().unwrap() - r["ingest"]["frames"].as_u64().unwrap();
+    assert!((1..=12).contains(&lost), "{lost} frames lost");
+    let class = |v: &serde_json::Value| v["alerts"][0]["class"].clone();
+    assert_eq!(class(&r), "wing", "{r}");
+    assert_eq!(class(&r), class(&w));
 }
 
 /// Output into a closed pipe (`damage-monitor score F | head`, issue 16): each command stops

@@ -601,6 +601,7 @@ fn a_rule_searched_within_a_false_alarm_budget_keeps_to_it() {
         sums: None,
         still_share: 0.0,
         top_share: 0.0,
+        margin: evaluate::RuleMargin::Fixed(0.0),
     });
     let out = pipeline::train(&cfg).unwrap();
     let (found, hours) = out.rule_search.clone().unwrap();

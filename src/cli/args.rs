@@ -553,6 +553,12 @@ pub struct TrainArgs {
     /// range), e.g. 0.5.
     #[arg(long, default_value_t = 0.0)]
     pub rule_nominal_top_share: f64,
+    /// With --rule-nominal-hours, the margin the rule keeps to its budget: a number (0-0.5),
+    /// the rule with every class's threshold or drift that much lower must keep within the
+    /// budget too; or `held-out`, the smallest margin (0-0.2 by 0.025) whose rule, searched on
+    /// half the nominal flights, keeps within the budget on the other half, both ways round.
+    #[arg(long, default_value = "0")]
+    pub rule_margin: String,
     /// The lowest probability threshold the rule search tries, in 0.025 steps up to 0.900
     /// (the paper's grid starts at 0.400; below it a class may fire without leading).
     #[arg(long, default_value_t = 0.4)]

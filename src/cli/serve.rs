@@ -162,9 +162,17 @@ pub fn run_serve(a: &ServeArgs) -> Result<u8> {
     Ok(0)
 }
 
-/// The warning `replay` and `score` give for a recording cut off mid-record (a crash): it is
-/// read up to the cut.
+/// The warnings `replay` and `score` give for a recording cut off mid-record (a crash): it is
+/// read up to the cut; and for corrupt stretches inside it, skipped.
 fn warn_if_cut(file: &std::path::Path, rec: &replay::Recording) {
+    if rec.skipped_bytes > 0 {
+        errln!(
+            "warning: {}: {} bytes in {} places held no record (corrupt); skipped to where records start again",
+            file.display(),
+            rec.skipped_bytes,
+            rec.resyncs
+        );
+    }
     if rec.truncated_tail_bytes > 0 {
         errln!(
             "warning: {}: the last {} bytes hold no whole record (cut off); ignored",
@@ -204,6 +212,7 @@ pub fn run_score(a: &ScoreArgs) -> Result<u8> {
     let mut r =
         replay::score_frames_choosing(rec.frames.iter().map(|f| f.1.as_slice()), &models, &config)?;
     r.truncated_tail_bytes = rec.truncated_tail_bytes;
+    r.skipped_bytes = rec.skipped_bytes;
     if a.json {
         outln!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(0);

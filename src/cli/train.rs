@@ -136,6 +136,16 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
             "--rule gives the rule; --rule-nominal-hours searches it: give one".into()
         ));
     }
+    let margin = match a.rule_margin.trim() {
+        "held-out" => evaluate::RuleMargin::HeldOut,
+        m => match m.parse::<f32>() {
+            Ok(m) if m.is_finite() && (0.0..=0.5).contains(&m) => evaluate::RuleMargin::Fixed(m),
+            _ => bail!(UsageError(format!(
+                "--rule-margin {:?} must be a number in [0, 0.5] or held-out",
+                a.rule_margin
+            ))),
+        },
+    };
     if hours == 0.0
         && (a.rule_per_class
             || a.rule_sums
@@ -145,6 +155,11 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
     {
         bail!(UsageError(
             "--rule-per-class, --rule-sums, --rule-false-alarms, --rule-nominal-still-share and --rule-nominal-top-share need --rule-nominal-hours".into()
+        ));
+    }
+    if hours == 0.0 && margin != evaluate::RuleMargin::Fixed(0.0) {
+        bail!(UsageError(
+            "--rule-margin needs --rule-nominal-hours".into()
         ));
     }
     for (flag, v) in [
@@ -191,6 +206,7 @@ pub fn run_train(a: &TrainArgs) -> Result<u8> {
             sums: a.rule_sums.then_some(a.rule_sum_drift_from),
             still_share: a.rule_nominal_still_share,
             top_share: a.rule_nominal_top_share,
+            margin,
         });
     }
     let ticks = a

@@ -662,6 +662,10 @@ pub struct Recording {
     pub frames: Vec<(f64, Vec<u8>)>,
     /// Bytes at the end of a .tlog that held no whole record.
     pub truncated_tail_bytes: usize,
+    /// Bytes inside a .tlog that held no record, skipped ([`tlog::Tlog::skipped_bytes`]).
+    pub skipped_bytes: usize,
+    /// Places where they were skipped.
+    pub resyncs: usize,
 }
 
 /// Why a recording could not be read.
@@ -718,6 +722,8 @@ pub fn read_recording(
         Ok(Recording {
             frames,
             truncated_tail_bytes: 0,
+            skipped_bytes: 0,
+            resyncs: 0,
         })
     } else {
         let t = tlog::read(path)?;
@@ -728,6 +734,8 @@ pub fn read_recording(
                 .map(|(us, f)| (us as f64 * 1e-6, f))
                 .collect(),
             truncated_tail_bytes: t.truncated_tail_bytes,
+            skipped_bytes: t.skipped_bytes,
+            resyncs: t.resyncs,
         })
     }
 }
@@ -797,6 +805,9 @@ pub struct OfflineReport {
     /// frames and leaves it 0: the caller that read the recording sets it from
     /// [`Recording::truncated_tail_bytes`].
     pub truncated_tail_bytes: usize,
+    /// Bytes inside the recording that held no record (a corrupt stretch of a .tlog),
+    /// skipped; set by the caller from [`Recording::skipped_bytes`], as the tail.
+    pub skipped_bytes: usize,
 }
 
 /// A change of the monitor's state on the telemetry clock.

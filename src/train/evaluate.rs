@@ -991,6 +991,42 @@ pub struct BudgetedRule {
     pub nominal_false_alarms: usize,
     /// The same grid's best rule for every class alike, when a class is held to its own.
     pub shared: Option<(Rule, f64, usize)>,
+    /// The margin the rule keeps to its budget ([`RuleMargin`]): the rule with each class's
+    /// threshold or drift lowered by this much keeps within the budget too.
+    pub margin: f32,
+    /// With [`RuleMargin::HeldOut`], each margin tried, in order, and the false alarms its
+    /// rule gave on the half of the nominal flights it was not searched on (each half in turn).
+    pub margin_checks: Vec<MarginCheck>,
+}
+
+/// How far inside its false-alarm budget a budgeted search's rule must keep. A search that
+/// takes the most lenient rule within the budget takes one at its edge: the grid's next more
+/// lenient rule false-alarms there, and a rule that just keeps within the budget on the hours
+/// searched is likely to exceed it on the next as many. A margin admits a rule only if the
+/// rule with every class's threshold or drift lowered by the margin (to the grid's nearest
+/// level at or below it) keeps within the budget too.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RuleMargin {
+    /// This margin (0: the rule alone keeps within the budget).
+    Fixed(f32),
+    /// The smallest of [`HELD_OUT_MARGINS`] whose rule, searched on one half of the nominal
+    /// flights (every other flight) within half the budget, keeps within the rest of it on the
+    /// other half, both ways round; the rule is then searched on all of them with that margin.
+    HeldOut,
+}
+
+/// The margins [`RuleMargin::HeldOut`] tries, smallest first.
+pub const HELD_OUT_MARGINS: [f32; 9] = [0.0, 0.025, 0.05, 0.075, 0.1, 0.125, 0.15, 0.175, 0.2];
+
+/// One margin [`RuleMargin::HeldOut`] tried.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MarginCheck {
+    /// The margin.
+    pub margin: f32,
+    /// False alarms of the rule searched on the even-numbered nominal flights, on the odd
+    /// ones, and of the rule searched on the odd, on the even (`None`: no rule of the grid
+    /// kept within the budget on the half searched).
+    pub held_out_alarms: [Option<usize>; 2],
 }
 
 /// The rules a budgeted search ([`search_rule_within_budget`]) chooses from, as cells: every
@@ -1090,6 +1126,36 @@ impl RuleGrid {
             Cell::Streak(p, _) => p,
             Cell::Sum(u) => u.drift,
         }
+    }
+
+    /// For each cell, the cell `margin` more lenient: the same persistence or limit, at the
+    /// grid's highest threshold or drift at or below the cell's less `margin` (`None`: the grid
+    /// has none that low). Every alert of a cell is an alert of its lenient cell.
+    fn lenient(&self, margin: f32) -> Vec<Option<usize>> {
+        // The index of the highest level at or below `to` (levels ascending or not).
+        let below = |levels: &[f32], to: f32| {
+            levels
+                .iter()
+                .enumerate()
+                .filter(|(_, l)| **l <= to + 1e-4)
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map(|(i, _)| i)
+        };
+        let np = self.probabilities.len();
+        let nl = self.limits.len();
+        (0..self.len())
+            .map(|c| {
+                if c < self.n_streaks() {
+                    let (pi, si) = (c % np, c / np);
+                    below(&self.probabilities, self.probabilities[pi] - margin).map(|p| si * np + p)
+                } else {
+                    let c = c - self.n_streaks();
+                    let (di, li) = (c / nl, c % nl);
+                    below(&self.drifts, self.drifts[di] - margin)
+                        .map(|d| self.n_streaks() + d * nl + li)
+                }
+            })
+            .collect()
     }
 }
 
@@ -1229,22 +1295,54 @@ impl NominalFires {
 
     /// Flights on which the rule `cells` fires.
     fn alarms(&self, cells: &[usize]) -> usize {
+        self.alarms_in(cells, Half::All)
+    }
+
+    /// Flights of `half` on which the rule `cells` fires.
+    fn alarms_in(&self, cells: &[usize], half: Half) -> usize {
         let n = self.grid.len();
         self.fires
             .iter()
-            .filter(|f| cells.iter().enumerate().skip(1).any(|(k, &c)| f[k * n + c]))
+            .enumerate()
+            .filter(|(i, _)| half.holds(*i))
+            .filter(|(_, f)| cells.iter().enumerate().skip(1).any(|(k, &c)| f[k * n + c]))
             .count()
     }
 }
 
-/// Errors, detection-time sum and detections of the rule `cells` over `flights`, and false
-/// alarms over `nominal`.
+/// The nominal flights a budgeted search counts alarms on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Half {
+    All,
+    Even,
+    Odd,
+}
+
+impl Half {
+    fn holds(self, i: usize) -> bool {
+        match self {
+            Half::All => true,
+            Half::Even => i.is_multiple_of(2),
+            Half::Odd => !i.is_multiple_of(2),
+        }
+    }
+
+    fn other(self) -> Half {
+        match self {
+            Half::All => Half::All,
+            Half::Even => Half::Odd,
+            Half::Odd => Half::Even,
+        }
+    }
+}
+
+/// Errors, detection-time sum and detections of the rule `cells` (of a grid of `n_cells`)
+/// over `flights`.
 fn budget_score(
     flights: &[(&LabeledFlight, FirstFire)],
-    nominal: &NominalFires,
+    n_cells: usize,
     cells: &[usize],
-) -> (usize, f64, usize, usize) {
-    let n_cells = nominal.grid.len();
+) -> (usize, f64, usize) {
     let (mut wrong, mut det, mut n) = (0, 0.0, 0);
     for (lf, ff) in flights {
         match ff.fire(cells, n_cells) {
@@ -1261,24 +1359,26 @@ fn budget_score(
             }
         }
     }
-    (wrong, det, n, nominal.alarms(cells))
+    (wrong, det, n)
 }
 
 /// The rule of the grid of `nominal` with the fewest misclassified validation flights among
 /// those that give at most `budget` false alarms on its long nominal flights (every alert there
-/// is one); ties go to the shorter mean detection time. The rule shared by every class is
-/// searched first (ties as [`search_thresholds`]); with `per_class`, each damage class's own
-/// threshold and persistence are then searched in turn, class by class, until none improves.
-/// `None` when no rule of the grid keeps within the budget.
+/// is one), keeping the `margin` to that budget ([`RuleMargin`]); ties go to the shorter mean
+/// detection time. The rule shared by every class is searched first (ties as
+/// [`search_thresholds`]); with `per_class`, each damage class's own threshold and persistence
+/// are then searched in turn, class by class, until none improves. `None` when no rule of the
+/// grid keeps within the budget with the margin (with [`RuleMargin::HeldOut`]: when none of
+/// its margins holds on the held-out halves).
 pub fn search_rule_within_budget(
     validation: (&[LabeledFlight], &[Trace]),
     nominal: &NominalFires,
     budget: usize,
     per_class: bool,
+    margin: RuleMargin,
 ) -> Option<BudgetedRule> {
     let (n_classes, grid) = (nominal.n_classes, &nominal.grid);
-    let n_cells = grid.len();
-    if n_cells == 0 || n_classes < 2 {
+    if grid.is_empty() || n_classes < 2 {
         return None;
     }
     let table = |lf: &LabeledFlight, tr: &Trace| FirstFire::of(lf, tr, n_classes, grid);
@@ -1288,24 +1388,109 @@ pub fn search_rule_within_budget(
         .zip(validation.1)
         .map(|(lf, tr)| (lf, table(lf, tr)))
         .collect();
+    let search = |half: Half, budget: usize, margin: f32| {
+        search_cells(
+            &flights,
+            nominal,
+            half,
+            budget,
+            per_class,
+            &grid.lenient(margin),
+        )
+    };
+    let (margin, margin_checks) = match margin {
+        RuleMargin::Fixed(m) => (m, Vec::new()),
+        RuleMargin::HeldOut => {
+            // Half the budget on the half searched, the rest on the other.
+            let (searched, rest) = (budget / 2, budget - budget / 2);
+            let mut checks = Vec::new();
+            let mut chosen = None;
+            for &m in &HELD_OUT_MARGINS {
+                let held_out = [Half::Even, Half::Odd].map(|h| {
+                    search(h, searched, m)
+                        .map(|(_, cells, _, _)| nominal.alarms_in(&cells, h.other()))
+                });
+                checks.push(MarginCheck {
+                    margin: m,
+                    held_out_alarms: held_out,
+                });
+                if held_out.iter().all(|a| a.is_some_and(|a| a <= rest)) {
+                    chosen = Some(m);
+                    break;
+                }
+                if held_out.iter().any(Option::is_none) {
+                    // A larger margin admits no more rules than this one.
+                    break;
+                }
+            }
+            (chosen?, checks)
+        }
+    };
+    let (cur, cells, shared_score, shared_cells) = search(Half::All, budget, margin)?;
     let nf = flights.len().max(1) as f64;
-    // (errors, mean detection) of a rule within the budget.
-    let score = |cells: &[usize]| -> Option<(usize, f64)> {
-        let (wrong, det, n, alarms) = budget_score(&flights, nominal, cells);
-        (alarms <= budget).then(|| {
+    let to_rule = |cells: &[usize]| grid_rule(grid, cells);
+    let rule = to_rule(&cells);
+    Some(BudgetedRule {
+        rule,
+        validation_error: cur.0 as f64 / nf,
+        mean_detection_s: cur.1,
+        nominal_false_alarms: nominal.alarms(&cells),
+        shared: rule.is_per_class().then(|| {
             (
-                wrong,
-                if n == 0 {
-                    f64::INFINITY
-                } else {
-                    det / n as f64
-                },
+                to_rule(&shared_cells),
+                shared_score.0 as f64 / nf,
+                nominal.alarms(&shared_cells),
             )
-        })
+        }),
+        margin,
+        margin_checks,
+    })
+}
+
+/// (errors, mean detection) of a rule.
+type Score = (usize, f64);
+
+/// The search of [`search_rule_within_budget`] on one `half` of the nominal flights, a rule
+/// admitted when its `lenient` cells ([`RuleGrid::lenient`]) keep within `budget` there: the
+/// rule's score and cells, and the shared rule's.
+fn search_cells(
+    flights: &[(&LabeledFlight, FirstFire)],
+    nominal: &NominalFires,
+    half: Half,
+    budget: usize,
+    per_class: bool,
+    lenient: &[Option<usize>],
+) -> Option<(Score, Vec<usize>, Score, Vec<usize>)> {
+    let (n_classes, grid) = (nominal.n_classes, &nominal.grid);
+    let n_cells = grid.len();
+    let admitted = |cells: &[usize]| -> bool {
+        let mut l = Vec::with_capacity(cells.len());
+        for (k, &c) in cells.iter().enumerate() {
+            // The nominal class's cell is never read.
+            match (k, lenient[c]) {
+                (0, _) => l.push(c),
+                (_, Some(m)) => l.push(m),
+                (_, None) => return false,
+            }
+        }
+        nominal.alarms_in(&l, half) <= budget
+    };
+    let score = |cells: &[usize]| -> Option<Score> {
+        if !admitted(cells) {
+            return None;
+        }
+        let (wrong, det, n) = budget_score(flights, n_cells, cells);
+        Some((
+            wrong,
+            if n == 0 {
+                f64::INFINITY
+            } else {
+                det / n as f64
+            },
+        ))
     };
     // (errors, mean detection) and the grid cell of each class.
-    type Scored = ((usize, f64), Vec<usize>);
-    let mut best: Option<Scored> = None;
+    let mut best: Option<(Score, Vec<usize>)> = None;
     for c in 0..n_cells {
         let cells = vec![c; n_classes];
         if let Some(o) = score(&cells) {
@@ -1322,29 +1507,6 @@ pub fn search_rule_within_budget(
         }
     }
     let (shared_score, shared_cells) = best?;
-    // The damage classes' most common cell is the shared rule (the first on a tie), and each
-    // class that differs from it is held to its own.
-    let to_rule = |cells: &[usize]| {
-        let damage = &cells[1.min(cells.len() - 1)..];
-        let count = |c: &usize| damage.iter().filter(|d| *d == c).count();
-        let shared = damage.iter().fold(
-            damage[0],
-            |best, c| if count(c) > count(&best) { *c } else { best },
-        );
-        let mut r = match grid.cell(shared) {
-            Cell::Streak(p, s) => Rule::new(p, s),
-            Cell::Sum(u) => Rule::summing(u.drift, u.limit),
-        };
-        for (k, &c) in cells.iter().enumerate().skip(1) {
-            if c != shared {
-                r = match grid.cell(c) {
-                    Cell::Streak(p, s) => r.with_class(k, p, s),
-                    Cell::Sum(u) => r.with_class_sum(k, u.drift, u.limit),
-                };
-            }
-        }
-        r
-    };
     let (mut cur, mut cells) = (shared_score, shared_cells.clone());
     if per_class {
         let mut improved = true;
@@ -1363,21 +1525,31 @@ pub fn search_rule_within_budget(
             }
         }
     }
-    let alarms = |c: &[usize]| nominal.alarms(c);
-    let rule = to_rule(&cells);
-    Some(BudgetedRule {
-        rule,
-        validation_error: cur.0 as f64 / nf,
-        mean_detection_s: cur.1,
-        nominal_false_alarms: alarms(&cells),
-        shared: rule.is_per_class().then(|| {
-            (
-                to_rule(&shared_cells),
-                shared_score.0 as f64 / nf,
-                alarms(&shared_cells),
-            )
-        }),
-    })
+    Some((cur, cells, shared_score, shared_cells))
+}
+
+/// The rule of grid cells per class: the damage classes' most common cell is the shared rule
+/// (the first on a tie), and each class that differs from it is held to its own.
+fn grid_rule(grid: &RuleGrid, cells: &[usize]) -> Rule {
+    let damage = &cells[1.min(cells.len() - 1)..];
+    let count = |c: &usize| damage.iter().filter(|d| *d == c).count();
+    let shared = damage.iter().fold(
+        damage[0],
+        |best, c| if count(c) > count(&best) { *c } else { best },
+    );
+    let mut r = match grid.cell(shared) {
+        Cell::Streak(p, s) => Rule::new(p, s),
+        Cell::Sum(u) => Rule::summing(u.drift, u.limit),
+    };
+    for (k, &c) in cells.iter().enumerate().skip(1) {
+        if c != shared {
+            r = match grid.cell(c) {
+                Cell::Streak(p, s) => r.with_class(k, p, s),
+                Cell::Sum(u) => r.with_class_sum(k, u.drift, u.limit),
+            };
+        }
+    }
+    r
 }
 
 #[cfg(test)]
@@ -1680,14 +1852,14 @@ mod tests {
         n.add(&nominal_traces[1..]);
         assert_eq!(n.len(), 4);
         // One shared rule within no false alarm must rise above 0.58 and loses the rudder.
-        let shared = search_rule_within_budget(v, &n, 0, false).unwrap();
+        let shared = search_rule_within_budget(v, &n, 0, false, RuleMargin::Fixed(0.0)).unwrap();
         assert_eq!(shared.rule, Rule::new(0.6, 2));
         assert!((shared.validation_error - 5.0 / 30.0).abs() < 1e-12);
         assert_eq!(shared.nominal_false_alarms, 0);
         assert_eq!(shared.shared, None);
         // Per class, the wing stays held above 0.58 while the rudder comes down to its 0.55,
         // and nothing is lost; a change that gains nothing is not made.
-        let own = search_rule_within_budget(v, &n, 0, true).unwrap();
+        let own = search_rule_within_budget(v, &n, 0, true, RuleMargin::Fixed(0.0)).unwrap();
         assert_eq!(own.validation_error, 0.0);
         assert_eq!(own.nominal_false_alarms, 0);
         assert_eq!(
@@ -1715,13 +1887,114 @@ mod tests {
         assert_eq!(own.rule.spec(), "0.6:2,rudder=0.4:2");
         assert_eq!(own.shared.map(|s| s.0), Some(Rule::new(0.6, 2)));
         // A budget of four false alarms allows the lowest threshold again.
-        let loose = search_rule_within_budget(v, &n, 4, true).unwrap();
+        let loose = search_rule_within_budget(v, &n, 4, true, RuleMargin::Fixed(0.0)).unwrap();
         assert_eq!(loose.rule, Rule::new(0.4, 2));
         assert_eq!(loose.nominal_false_alarms, 4);
         // A grid with no rule within the budget gives none.
         let mut low = NominalFires::new(6, &RuleGrid::streaks(&[0.4], &steps));
         low.add(&nominal_traces);
-        assert_eq!(search_rule_within_budget(v, &low, 0, true), None);
+        assert_eq!(
+            search_rule_within_budget(v, &low, 0, true, RuleMargin::Fixed(0.0)),
+            None
+        );
+    }
+
+    #[test]
+    fn a_lenient_cell_is_the_grids_nearest_level_at_or_below_the_margin_with_the_same_persistence()
+    {
+        let grid = RuleGrid::streaks(&[0.4, 0.5, 0.6], &[2, 3]).with_sums(&[0.4, 0.5], &[0.3, 1.0]);
+        // Streak cells: (0.4, 2), (0.5, 2), (0.6, 2), (0.4, 3), (0.5, 3), (0.6, 3); then the
+        // sums (0.4, 0.3), (0.4, 1.0), (0.5, 0.3), (0.5, 1.0).
+        let all: Vec<Option<usize>> = (0..10).map(Some).collect();
+        assert_eq!(grid.lenient(0.0), all);
+        assert_eq!(
+            grid.lenient(0.1),
+            [
+                None,
+                Some(0),
+                Some(1),
+                None,
+                Some(3),
+                Some(4),
+                None,
+                None,
+                Some(6),
+                Some(7)
+            ]
+        );
+        // A margin between the grid's levels goes to the level below it.
+        assert_eq!(grid.lenient(0.15)[2], Some(0));
+        assert_eq!(grid.lenient(0.05)[9], Some(7));
+        assert_eq!(grid.lenient(0.3)[5], None);
+    }
+
+    #[test]
+    fn a_margin_keeps_the_rule_off_its_budgets_edge_and_held_out_halves_choose_the_smallest_that_holds()
+     {
+        // Validation: every damaged class's probability holds at 0.7 after the onset, so every
+        // threshold of the grid is error-free and the lowest admitted wins.
+        let after = |k: usize| -> Trace {
+            let mut r = vec![[0.9, 0.02, 0.02, 0.02, 0.02, 0.02]; 20];
+            let mut row = [0.0f32; 6];
+            row[k] = if k == 0 { 1.0 } else { 0.7 };
+            row[0] += 1.0 - row.iter().sum::<f32>();
+            r.extend(std::iter::repeat_n(row, 40));
+            rows(4.0, &r)
+        };
+        let (flights, traces) = five_of_each(|c| after(c.index()));
+        let v = (&flights[..], &traces[..]);
+        // Four long nominal flights, the wing held for eight ticks at 0.47, 0.52, 0.47 and
+        // 0.42: the even-numbered flights reach 0.47, the odd 0.52.
+        let nominal_traces: Vec<Trace> = [0.47f32, 0.52, 0.47, 0.42]
+            .iter()
+            .map(|&p| {
+                let mut r = vec![[0.9, 0.05, 0.0, 0.0, 0.05, 0.0]; 200];
+                for row in &mut r[100..108] {
+                    *row = [1.0 - p, p, 0.0, 0.0, 0.0, 0.0];
+                }
+                rows(5.0, &r)
+            })
+            .collect();
+        let mut n = NominalFires::new(
+            6,
+            &RuleGrid::streaks(&[0.4, 0.45, 0.5, 0.55, 0.6, 0.65], &[2]),
+        );
+        n.add(&nominal_traces);
+        let search = |m| search_rule_within_budget(v, &n, 0, false, m).unwrap();
+        // Without a margin the rule sits at the edge: 0.5 false-alarms on the 0.52 flight.
+        let edge = search(RuleMargin::Fixed(0.0));
+        assert_eq!(edge.rule, Rule::new(0.55, 2));
+        assert_eq!((edge.margin, edge.margin_checks.len()), (0.0, 0));
+        // A margin of 0.05 asks 0.5 to keep within the budget too: it does not, so 0.6.
+        let fixed = search(RuleMargin::Fixed(0.05));
+        assert_eq!(fixed.rule, Rule::new(0.6, 2));
+        assert_eq!(fixed.validation_error, 0.0);
+        assert_eq!(fixed.nominal_false_alarms, 0);
+        // Held out: with no margin, the even half's rule (0.5) false-alarms on the odd half;
+        // with 0.025 (0.45 asked of 0.5, 0.5 of 0.55 and 0.55 of 0.6) both halves' rules
+        // (0.55 and 0.6) keep clear of the other's flights, and the rule on all of them is 0.6.
+        let held = search(RuleMargin::HeldOut);
+        assert_eq!(
+            held.margin_checks,
+            [
+                MarginCheck {
+                    margin: 0.0,
+                    held_out_alarms: [Some(1), Some(0)]
+                },
+                MarginCheck {
+                    margin: 0.025,
+                    held_out_alarms: [Some(0), Some(0)]
+                }
+            ]
+        );
+        assert_eq!((held.margin, held.rule), (0.025, Rule::new(0.6, 2)));
+        // No margin of the list holds when a half's flights reach every threshold.
+        let mut hot = NominalFires::new(6, &RuleGrid::streaks(&[0.4, 0.45], &[2]));
+        hot.add(&nominal_traces);
+        assert_eq!(
+            search_rule_within_budget(v, &hot, 0, false, RuleMargin::HeldOut),
+            None
+        );
     }
 
     #[test]
@@ -1785,7 +2058,7 @@ mod tests {
         let search = |grid: &RuleGrid| {
             let mut n = NominalFires::new(6, grid);
             n.add(&nominal_traces);
-            search_rule_within_budget(v, &n, 0, true).unwrap()
+            search_rule_within_budget(v, &n, 0, true, RuleMargin::Fixed(0.0)).unwrap()
         };
         // Streaks alone lose the rudder: 5 of 30 flights.
         let plain = search(&streaks);

@@ -144,6 +144,8 @@ pub struct RuleBudget {
     /// the uniform draws): the roughest air the model is made for, where a false alarm is
     /// likeliest, which a uniform draw reaches in few flights.
     pub top_share: f64,
+    /// The margin the rule keeps to the budget.
+    pub margin: evaluate::RuleMargin,
 }
 
 /// Length of each nominal flight of the rule's false-alarm budget, s (the soak's).
@@ -784,16 +786,25 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
             &fires,
             b.false_alarms,
             b.per_class,
+            b.margin,
         )
         .ok_or_else(|| {
-            TrainError::Config(format!(
-                "no rule of the grid gives at most {} false alarms in {hours:.1} nominal hours",
-                b.false_alarms
-            ))
+            TrainError::Config(match b.margin {
+                evaluate::RuleMargin::Fixed(m) => format!(
+                    "no rule of the grid gives at most {} false alarms in {hours:.1} nominal hours with a margin of {m}",
+                    b.false_alarms
+                ),
+                evaluate::RuleMargin::HeldOut => format!(
+                    "no margin up to {} holds: no rule of the grid searched on half of the {hours:.1} nominal hours within {} false alarms keeps within {} on the other half",
+                    evaluate::HELD_OUT_MARGINS[evaluate::HELD_OUT_MARGINS.len() - 1],
+                    b.false_alarms / 2,
+                    b.false_alarms - b.false_alarms / 2
+                ),
+            })
         })?;
         pb.finish_with_message(format!(
-            "rule within {} false alarms in {hours:.1} nominal hours: {} ({} there), validation error {:.4}",
-            b.false_alarms, found.rule, found.nominal_false_alarms, found.validation_error
+            "rule within {} false alarms in {hours:.1} nominal hours (margin {}): {} ({} there), validation error {:.4}",
+            b.false_alarms, found.margin, found.rule, found.nominal_false_alarms, found.validation_error
         ));
         rule = found.rule;
         rule_search = Some((found, hours));

@@ -160,6 +160,17 @@ pub struct CardRuleSearch {
     /// The best rule shared by every class within the same budget, for comparison (with a
     /// class held to its own): the rule, its validation error and its false alarms.
     pub shared: Option<(String, f64, usize)>,
+    /// The margin the rule keeps to the budget, when it keeps one.
+    #[serde(skip_serializing_if = "is_zero_f32")]
+    pub margin: f32,
+    /// The margins a held-out search tried and the false alarms each one's rules gave on the
+    /// halves they were not searched on.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub margin_checks: Vec<crate::train::evaluate::MarginCheck>,
+}
+
+fn is_zero_f32(x: &f32) -> bool {
+    *x == 0.0
 }
 
 impl CardRuleSearch {
@@ -177,6 +188,8 @@ impl CardRuleSearch {
             nominal_false_alarms: found.nominal_false_alarms,
             validation_error: found.validation_error,
             shared: found.shared.map(|(r, e, a)| (r.spec(), e, a)),
+            margin: found.margin,
+            margin_checks: found.margin_checks.clone(),
         }
     }
 }
