@@ -1009,13 +1009,9 @@ impl Pipeline {
                 // refused for staleness (not when ignored as the second attitude message, nor
                 // while the air data source is being chosen).
                 let refused = asm.stale > stale;
+                // What the vehicle is comes before how fast it reports: a copter's slow stream
+                // is counted as a copter's.
                 match (made, attitude_t.filter(|_| refused)) {
-                    (Some((t, _)), _)
-                        if asm.health.interval_s(0).is_some_and(|dt| dt > slowest_s) =>
-                    {
-                        *too_slow += 1;
-                        emit(t, &asm.latest, Continuity::Unusable)
-                    }
                     (Some((t, s)), _) if asm.wingless.is_some() => {
                         *wingless += 1;
                         emit(t, &s, Continuity::Unusable)
@@ -1023,6 +1019,12 @@ impl Pipeline {
                     (Some((t, s)), _) if asm.hovering() => {
                         *hover += 1;
                         emit(t, &s, Continuity::Unusable)
+                    }
+                    (Some((t, _)), _)
+                        if asm.health.interval_s(0).is_some_and(|dt| dt > slowest_s) =>
+                    {
+                        *too_slow += 1;
+                        emit(t, &asm.latest, Continuity::Unusable)
                     }
                     (Some((t, s)), _) if require_commands && !has_commands(&s) => {
                         // In a stream's first stale_s the commands may not have come yet.
@@ -3287,6 +3289,21 @@ mod tests {
         assert_eq!(p.stream_fits(), Some(false));
         let d = p.diagnosis().join(" | ");
         assert!(d.contains("not an aircraft on wings (MAV_TYPE 12;"), "{d}");
+        // A copter's slow stream (a ground station's tlog at 2 Hz) is counted as a copter's.
+        let mut p = Pipeline::new(1, 50.0, 0.5, 0.25).max_interpolated_periods(4.0);
+        p.datagram(&beat(MavType::MAV_TYPE_QUADROTOR, 1), |_| {}, |_, _, _| {});
+        let mut enc = crate::replay::AutopilotEncoder::new(1);
+        for k in 0..20 {
+            let mut b = Vec::new();
+            enc.encode(10.0 + 0.5 * k as f64, &level_sample(), &mut b);
+            p.datagram(&b, |_| {}, |_, _, _| {});
+        }
+        assert!(
+            p.wingless > 0 && p.too_slow == 0,
+            "{} {}",
+            p.wingless,
+            p.too_slow
+        );
         // A commands model interpolates across 2 grid periods, and 0.1 s at most.
         assert_eq!(commands_max_interpolated_periods(50.0), 2.0);
         assert_eq!(commands_max_interpolated_periods(200.0), 2.0);
