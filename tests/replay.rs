@@ -395,8 +395,9 @@ fn uneven_message_rates_end_in_a_reported_state() {
 /// A real autopilot's telemetry (tests/data/README.md): ArduPilot at its own uneven rates,
 /// `time_boot_ms` jumping, a ground station's frames mixed in, and no AOA_SSA. Offline and
 /// replayed live into the daemon, the air data are derived (no AOA_SSA, no WIND: still air,
-/// which the diagnosis says), and the 4 Hz ATTITUDE is refused as too slow for the 200 Hz
-/// model, named with the rate it needs: DEGRADED, nothing alerted, every frame accounted for.
+/// which the diagnosis says); its samples are refused as a submarine's (its HEARTBEAT), and
+/// the 4 Hz ATTITUDE is named too slow for the models, with the rate each needs: DEGRADED,
+/// nothing alerted, every frame accounted for.
 #[test]
 fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
     let log = concat!(
@@ -426,9 +427,11 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
     assert_eq!(v["air_data"]["source"], "derived", "{v}");
     assert!(v["air_data"]["wind"].is_null(), "{v}");
     assert_eq!(v["ingest"]["samples"], 0, "{v}");
-    // Every ATTITUDE that made a sample was refused as too slow (36 arrived, 3 stale or
-    // starting, the first passes with no interval measured yet).
-    assert_eq!(v["too_slow_samples"], 32, "{v}");
+    // Every ATTITUDE that made a sample was refused, as a submarine's before its rate is
+    // judged (36 arrived, 3 stale or starting, the first passes with no interval measured
+    // yet).
+    assert_eq!(v["wingless_samples"], 32, "{v}");
+    assert_eq!(v["too_slow_samples"], 0, "{v}");
     // It fits no embedded model: the first (the flight model) is chosen and says what it
     // needs, and each model's need is named.
     assert_eq!(v["model_in_use"], 0, "{v}");
@@ -437,7 +440,6 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
     assert!(
         diag.contains("ATTITUDE at 4.0 Hz")
             && diag.contains("needs it at 25 Hz or more")
-            && diag.contains("samples refused")
             && diag.contains("SRn_EXTRA1"),
         "{diag}"
     );
@@ -450,7 +452,7 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
     );
     // And it is no aircraft: its HEARTBEAT says a submarine (ArduSub, tests/data/README.md).
     assert!(
-        diag.contains("the vehicle is not an aircraft on wings (MAV_TYPE 12;"),
+        diag.contains("the vehicle is not an aircraft on wings (MAV_TYPE 12; 32 samples refused)"),
         "{diag}"
     );
     assert!(
@@ -493,7 +495,7 @@ fn a_real_ardupilot_log_derives_its_air_data_and_is_refused_as_too_slow() {
         "{r:?}"
     );
     assert!(r.alerts.is_empty() && r.damage_alerts == 0, "{r:?}");
-    assert_eq!(r.too_slow_samples, 32, "{r:?}");
+    assert_eq!((r.wingless_samples, r.too_slow_samples), (32, 0), "{r:?}");
     assert_eq!(
         r.air_data.source,
         Some(damage_monitor::ingest::AirDataSource::Derived)
