@@ -97,7 +97,7 @@ fn resumes_at(bytes: &[u8], j: usize, last_us: Option<u64>) -> bool {
     let near = |i: usize| {
         last_us.is_none_or(|l| {
             let t = stamp(bytes, i);
-            t + RESYNC_BACK_US >= l && t <= l.saturating_add(RESYNC_AHEAD_US)
+            t.saturating_add(RESYNC_BACK_US) >= l && t <= l.saturating_add(RESYNC_AHEAD_US)
         })
     };
     let Some(n) = record_at(bytes, j) else {
@@ -132,10 +132,13 @@ pub fn parse(bytes: &[u8], path: &Path) -> Result<Tlog, TlogError> {
             break;
         }
         let start = i + 8;
-        if frame_len(&bytes[start..]).is_none() {
-            first_bad.get_or_insert(start);
+        let Some(n) = record_at(bytes, i) else {
+            // No frame start, or a frame longer than the log: corruption, unless nothing
+            // after it holds a record (then it is a tail cut off).
+            if frame_len(&bytes[start..]).is_none() {
+                first_bad.get_or_insert(start);
+            }
             let Some(j) = (i + 1..bytes.len()).find(|&j| resumes_at(bytes, j, last_us)) else {
-                // Nothing after the corruption: the rest is a tail that holds no record.
                 out.truncated_tail_bytes = bytes.len() - i;
                 break;
             };
@@ -143,10 +146,6 @@ pub fn parse(bytes: &[u8], path: &Path) -> Result<Tlog, TlogError> {
             out.resyncs += 1;
             i = j;
             continue;
-        }
-        let Some(n) = record_at(bytes, i) else {
-            out.truncated_tail_bytes = bytes.len() - i;
-            break;
         };
         let t = stamp(bytes, i);
         out.frames.push((t, bytes[start..i + n].to_vec()));
@@ -427,6 +426,16 @@ mod tests {
             (t.frames.len(), t.skipped_bytes, t.truncated_tail_bytes),
             (2, 0, 30)
         );
+        // A record with a timestamp near the top of u64 is no record either, and the frame
+        // start its last timestamp byte (0xFE) seems to give, longer than the log, is no cut
+        // tail when records follow.
+        let far = rec(u64::MAX - 1, 8);
+        let t = parse(
+            &[a.clone(), vec![0x42], far, b.clone()].concat(),
+            Path::new("a"),
+        )
+        .unwrap();
+        assert_eq!(t.frames.iter().map(|f| f.1[4]).collect::<Vec<_>>(), [0, 1]);
         // More junk than records: not a .tlog, refused at the first bad byte.
         let e = parse(
             &[a.clone(), vec![0x42; 500], b].concat(),
