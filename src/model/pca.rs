@@ -40,6 +40,18 @@
 //! forest of such a model is grown on the scores of the rounded basis, so rounding costs the
 //! model nothing it was not trained with.
 //!
+//! # AVX-512
+//!
+//! On a CPU with AVX-512F the packed copy holds the rows in pairs instead (`pair_rows`): the
+//! same [`LANES`] features of two rows side by side, 16 values that one `vcvtph2ps` widens into a
+//! 512-bit register, multiplied by the window's 8 values repeated in both halves. One multiply
+//! and one add then do two rows' terms, where the 8-lane loop does one. Each lane's sum is still
+//! the 8-lane loop's, in the same order, flushed the same way, so the scores are the same bits
+//! (test `pca_f16c_and_portable_paths_give_the_same_bits`), and a model's card reproduces on
+//! either kind of CPU. For the flight model's 219 x 1366 basis on this project's Zen 5 virtual
+//! machine, it cut the projection by about 30 % (`cargo bench --bench tick -- flight/projection`:
+//! the `f16_rows` and `f16_pairs` lines).
+//!
 //! # Mean folded into a bias
 //!
 //! At construction the mean is folded into a per-component bias `bias_k = sum_j B[k][j] m_j`
@@ -141,9 +153,77 @@ pub struct Projection {
     bias: Vec<f64>,
     /// Every basis value is exactly an `f16`; derived from `basis`.
     half_exact: bool,
-    /// The basis as `f16` bits, when `half_exact` and this CPU has AVX2 and F16C to stream it;
-    /// derived from `basis` (see the module documentation, "Half-precision basis").
-    half: Option<Vec<u16>>,
+    /// The basis as `f16` bits, when `half_exact` and this CPU can stream them (AVX2 and F16C,
+    /// or AVX-512); derived from `basis` (see the module documentation, "Half-precision
+    /// basis" and "AVX-512").
+    half: Option<HalfCopy>,
+}
+
+/// How [`Projection::project`] reads the basis ([`Projection::streaming`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Streaming {
+    /// The `f32` values.
+    F32,
+    /// The `f16` copy row by row, with AVX2 and F16C.
+    F16Rows,
+    /// The `f16` copy two rows at a time, with AVX-512.
+    F16Pairs,
+}
+
+/// The packed `f16` copy of a half-precision basis that [`Projection::project`] streams.
+#[derive(Debug, Clone)]
+enum HalfCopy {
+    /// Row by row, as the basis ([`Projection::project_f16c`]).
+    Rows(Vec<u16>),
+    /// Rows in pairs, a chunk of each at a time ([`pair_rows`], [`Projection::project_avx512`]).
+    Pairs(Vec<u16>),
+}
+
+impl HalfCopy {
+    /// The copy this CPU streams fastest of a basis of `n_components` rows of `n_features`
+    /// whose values are the `f16` bits `bits`, if it can stream one.
+    fn for_this_cpu(bits: Vec<u16>, n_components: usize, n_features: usize) -> Option<HalfCopy> {
+        if can_stream_pairs() {
+            Some(HalfCopy::Pairs(pair_rows(&bits, n_components, n_features)))
+        } else if can_stream_f16() {
+            Some(HalfCopy::Rows(bits))
+        } else {
+            None
+        }
+    }
+
+    /// Its length in `f16` values for a basis of `n_components` rows of `n_features`.
+    fn expected_len(&self, n_components: usize, n_features: usize) -> usize {
+        match self {
+            HalfCopy::Rows(_) => n_components * n_features,
+            HalfCopy::Pairs(_) => n_components.div_ceil(2) * (n_features / LANES) * 2 * LANES,
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            HalfCopy::Rows(v) | HalfCopy::Pairs(v) => v.len(),
+        }
+    }
+}
+
+/// The `f16` bits of a basis of `n_components` rows of `n_features` (`bits`, row-major) laid out
+/// for [`Projection::project_avx512`]: for each pair of rows `2i` and `2i + 1`, and each of the
+/// `n_features / LANES` whole chunks of [`LANES`] values, that chunk of row `2i` then the same
+/// chunk of row `2i + 1`: 16 values, one 512-bit register once widened. A last row without a
+/// pair is paired with zeros. The ragged tail of each row (fewer than `LANES` values) is not
+/// here: the loop reads it from the `f32` basis.
+fn pair_rows(bits: &[u16], n_components: usize, n_features: usize) -> Vec<u16> {
+    let n = n_features / LANES;
+    let mut out = vec![0u16; n_components.div_ceil(2) * n * 2 * LANES];
+    for (r, row) in bits.chunks_exact(n_features).enumerate() {
+        let (pair, half) = (r / 2, r % 2);
+        for (c, chunk) in row[..n * LANES].chunks_exact(LANES).enumerate() {
+            let at = ((pair * n + c) * 2 + half) * LANES;
+            out[at..at + LANES].copy_from_slice(chunk);
+        }
+    }
+    out
 }
 
 /// Equal when the stored fields are: the mean, the basis values (not the padding),
@@ -253,7 +333,7 @@ impl Projection {
             n_features,
             bias,
             half_exact,
-            half: half.filter(|_| can_stream_f16()),
+            half: half.and_then(|h| HalfCopy::for_this_cpu(h, n_components, n_features)),
         };
         projection.validate()?;
         Ok(projection)
@@ -282,14 +362,15 @@ impl Projection {
             return Err(ProjectionError::Padding { index: values + i });
         }
         check_shape(&self.mean, self.basis(), self.n_components, self.n_features)?;
-        if let Some(half) = &self.half
-            && half.len() != values
-        {
-            return Err(ProjectionError::Length {
-                what: "half-precision basis",
-                expected: values,
-                actual: half.len(),
-            });
+        if let Some(half) = &self.half {
+            let expected = half.expected_len(self.n_components, self.n_features);
+            if half.len() != expected {
+                return Err(ProjectionError::Length {
+                    what: "half-precision basis",
+                    expected,
+                    actual: half.len(),
+                });
+            }
         }
         if self.bias.len() != self.n_components {
             return Err(ProjectionError::Length {
@@ -380,16 +461,26 @@ impl Projection {
         assert_eq!(x.len(), self.n_features, "input window length");
         assert_eq!(out.len(), self.n_components, "output length");
         #[cfg(target_arch = "x86_64")]
-        if let Some(half) = &self.half
-            && can_stream_f16()
-        {
-            // SAFETY: `project_f16c` only needs AVX2 and F16C, which the CPU has
-            // (`can_stream_f16`, just above).
-            #[allow(unsafe_code)]
-            unsafe {
-                self.project_f16c(half, x, out)
-            };
-            return;
+        match &self.half {
+            Some(HalfCopy::Pairs(pairs)) if can_stream_pairs() => {
+                // SAFETY: `project_avx512` only needs AVX-512F, which the CPU has
+                // (`can_stream_pairs`, just above).
+                #[allow(unsafe_code)]
+                unsafe {
+                    self.project_avx512(pairs, x, out)
+                };
+                return;
+            }
+            Some(HalfCopy::Rows(half)) if can_stream_f16() => {
+                // SAFETY: `project_f16c` only needs AVX2 and F16C, which the CPU has
+                // (`can_stream_f16`, just above).
+                #[allow(unsafe_code)]
+                unsafe {
+                    self.project_f16c(half, x, out)
+                };
+                return;
+            }
+            _ => {}
         }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -434,6 +525,102 @@ impl Projection {
             |c| widen_f16x8(c),
             |h| half::f16::from_bits(h).to_f32(),
         );
+    }
+
+    /// [`Projection::project`]'s loop over the paired `f16` copy ([`pair_rows`]), for AVX-512:
+    /// each 16-value chunk (the same 8 features of two rows) is widened to `f32` with one
+    /// `vcvtph2ps` and multiplied by the window's 8 values repeated, so one 512-bit multiply
+    /// and one add do two rows' terms. Each lane's running sum, its flush into `f64` every
+    /// [`BLOCK_CHUNKS`] chunks (lanes 0-7 into one row's total, 8-15 into the other's, each in
+    /// lane order), the ragged tail and the bias are the portable loop's, operation for
+    /// operation, so the same bits (test `pca_f16c_and_portable_paths_give_the_same_bits`).
+    /// [`ROWS_PER_PASS`] pairs share a pass over the window.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn project_avx512(&self, pairs: &[u16], x: &[f32], out: &mut [f32]) {
+        let n_pairs = self.n_components.div_ceil(2);
+        let mut first = 0;
+        while first < n_pairs {
+            first += match n_pairs - first {
+                left if left >= ROWS_PER_PASS => {
+                    self.pairs_avx512::<ROWS_PER_PASS>(pairs, first, x, out)
+                }
+                left if left >= 4 => self.pairs_avx512::<4>(pairs, first, x, out),
+                left if left >= 2 => self.pairs_avx512::<2>(pairs, first, x, out),
+                _ => self.pairs_avx512::<1>(pairs, first, x, out),
+            };
+        }
+    }
+
+    /// The `P` pairs of rows from pair `first` of [`Projection::project_avx512`], in one pass
+    /// over `x`, written to `out`; returns `P`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn pairs_avx512<const P: usize>(
+        &self,
+        pairs: &[u16],
+        first: usize,
+        x: &[f32],
+        out: &mut [f32],
+    ) -> usize {
+        use std::arch::x86_64::{
+            __m256i, __m512, _mm256_loadu_pd, _mm256_loadu_si256, _mm512_add_ps,
+            _mm512_broadcast_f64x4, _mm512_castpd_ps, _mm512_cvtph_ps, _mm512_mul_ps,
+            _mm512_setzero_ps,
+        };
+        let p = self.n_features;
+        let (xc, xt) = x.as_chunks::<LANES>();
+        let n = xc.len();
+        let chunks = pairs.as_chunks::<{ 2 * LANES }>().0;
+        let rows: [&[[u16; 2 * LANES]]; P] =
+            std::array::from_fn(|k| &chunks[(first + k) * n..(first + k + 1) * n]);
+        let mut total = [[0.0f64; 2]; P];
+        for (blk, xb) in xc.chunks(BLOCK_CHUNKS).enumerate() {
+            let start = blk * BLOCK_CHUNKS;
+            let bb: [&[[u16; 2 * LANES]]; P] = rows.map(|r| &r[start..start + xb.len()]);
+            let mut acc: [__m512; P] = [_mm512_setzero_ps(); P];
+            for (c, xv) in xb.iter().enumerate() {
+                // SAFETY: `xv` is 8 readable `f32`s (32 bytes) and the load is unaligned.
+                #[allow(unsafe_code)]
+                let xv = _mm512_castpd_ps(_mm512_broadcast_f64x4(unsafe {
+                    _mm256_loadu_pd(xv.as_ptr().cast::<f64>())
+                }));
+                for k in 0..P {
+                    // SAFETY: the chunk is 16 readable `u16`s (32 bytes) and the load is
+                    // unaligned.
+                    #[allow(unsafe_code)]
+                    let bv = _mm512_cvtph_ps(unsafe {
+                        _mm256_loadu_si256(bb[k][c].as_ptr().cast::<__m256i>())
+                    });
+                    acc[k] = _mm512_add_ps(acc[k], _mm512_mul_ps(bv, xv));
+                }
+            }
+            for k in 0..P {
+                // SAFETY: `__m512` and `[f32; 16]` have the same size and every bit pattern
+                // is a valid value of both.
+                #[allow(unsafe_code)]
+                let lanes = unsafe { std::mem::transmute::<__m512, [f32; 2 * LANES]>(acc[k]) };
+                for (h, half) in lanes.as_chunks::<LANES>().0.iter().enumerate() {
+                    total[k][h] += half.iter().map(|&a| f64::from(a)).sum::<f64>();
+                }
+            }
+        }
+        let basis = self.basis();
+        for (k, t) in total.iter().enumerate() {
+            for (h, &d) in t.iter().enumerate() {
+                let r = 2 * (first + k) + h;
+                if r >= self.n_components {
+                    continue;
+                }
+                let tail: f32 = basis[r * p + n * LANES..(r + 1) * p]
+                    .iter()
+                    .zip(xt)
+                    .map(|(&b, xj)| b * xj)
+                    .sum();
+                out[r] = (d + f64::from(tail) - self.bias[r]) as f32;
+            }
+        }
+        P
     }
 
     /// The pass structure shared by every build: [`ROWS_PER_PASS`] rows per pass over `x`,
@@ -481,6 +668,34 @@ impl Projection {
             self.n_features,
         )
         .expect("a prefix of a valid basis is valid")
+    }
+
+    /// This projection streaming its basis the way `how` names, for measuring what each way
+    /// costs on this CPU (every way gives the same bits): `None` when the CPU cannot stream it
+    /// that way, or when `how` is an `f16` way and the basis is not half precision.
+    pub fn streaming(&self, how: Streaming) -> Option<Projection> {
+        let bits = || -> Option<Vec<u16>> {
+            self.half_exact.then(|| {
+                self.basis()
+                    .iter()
+                    .map(|&b| half::f16::from_f32(b).to_bits())
+                    .collect()
+            })
+        };
+        let half = match how {
+            Streaming::F32 => None,
+            Streaming::F16Rows if can_stream_f16() => Some(HalfCopy::Rows(bits()?)),
+            Streaming::F16Pairs if can_stream_pairs() => Some(HalfCopy::Pairs(pair_rows(
+                &bits()?,
+                self.n_components,
+                self.n_features,
+            ))),
+            _ => return None,
+        };
+        Some(Projection {
+            half,
+            ..self.clone()
+        })
     }
 
     /// Like [`Projection::project`], but returns an error instead of panicking on a length
@@ -544,6 +759,19 @@ fn size(n_components: usize, n_features: usize) -> Result<usize, ProjectionError
             n_components,
             n_features,
         })
+}
+
+/// Whether this CPU has what [`Projection::project`]'s paired `f16` loop needs (AVX-512F), so
+/// a half-precision basis is worth a paired copy.
+fn can_stream_pairs() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 /// Whether this CPU has what [`Projection::project`]'s `f16` loop needs (AVX2 and F16C), so a
@@ -753,10 +981,11 @@ mod tests {
         }
     }
 
-    /// The F16C loop over the half-size copy, the AVX2 loop and the portable loop over the
-    /// `f32` copy of a half-precision basis all give the same bits. Each loop is called
-    /// directly when the CPU has what it needs, so the test compares them and not the
-    /// dispatch; on a CPU without F16C only the loops it has are compared.
+    /// The AVX-512 loop over the paired copy, the F16C loop over the half-size copy, the AVX2
+    /// loop and the portable loop over the `f32` copy of a half-precision basis all give the
+    /// same bits. Each loop is called directly when the CPU has what it needs, so the test
+    /// compares them and not the dispatch; on a CPU without AVX-512 or F16C only the loops it
+    /// has are compared.
     #[test]
     fn pca_f16c_and_portable_paths_give_the_same_bits() {
         let mut rng = ChaCha8Rng::seed_from_u64(13);
@@ -764,16 +993,28 @@ mod tests {
         for &(t, p) in &[
             (1, 5),
             (3, 9),
+            (2, 16),
             (8, 1001),
             (13, 4576),
             (41, 4576),
+            (219, 1366),
             (35, 13013),
         ] {
             let proj = random_projection(&mut rng, t, p, 100.0)
                 .rounded_to_f16()
                 .unwrap();
             assert!(proj.is_half_precision(), "t={t} p={p}");
-            assert_eq!(proj.half.is_some(), can_stream_f16(), "the packed copy");
+            assert_eq!(
+                proj.half.is_some(),
+                can_stream_pairs() || can_stream_f16(),
+                "the packed copy"
+            );
+            let f16_bits: Vec<u16> = proj
+                .basis()
+                .iter()
+                .map(|&b| half::f16::from_f32(b).to_bits())
+                .collect();
+            let pairs = pair_rows(&f16_bits, t, p);
             let (mut dispatched, mut portable) = (vec![0.0f32; t], vec![0.0f32; t]);
             for _ in 0..5 {
                 let x = random_vec(&mut rng, p, 50.0, 1000.0);
@@ -783,11 +1024,19 @@ mod tests {
                 #[cfg(target_arch = "x86_64")]
                 {
                     let mut direct = vec![0.0f32; t];
-                    if let Some(half) = &proj.half {
-                        // SAFETY: the packed copy exists only when the CPU has AVX2 and F16C.
+                    if can_stream_pairs() {
+                        // SAFETY: the CPU has AVX-512F (checked just above).
                         #[allow(unsafe_code)]
                         unsafe {
-                            proj.project_f16c(half, &x, &mut direct)
+                            proj.project_avx512(&pairs, &x, &mut direct)
+                        };
+                        assert_eq!(bits(&direct), bits(&portable), "avx512 t={t} p={p}");
+                    }
+                    if can_stream_f16() {
+                        // SAFETY: the CPU has AVX2 and F16C (checked just above).
+                        #[allow(unsafe_code)]
+                        unsafe {
+                            proj.project_f16c(&f16_bits, &x, &mut direct)
                         };
                         assert_eq!(bits(&direct), bits(&portable), "f16c t={t} p={p}");
                     }
@@ -802,6 +1051,29 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The paired copy holds each pair's chunks side by side, a last row alone beside zeros,
+    /// and no ragged tail.
+    #[test]
+    fn pairing_the_rows_interleaves_their_whole_chunks() {
+        // 3 rows of 17 values: 2 whole chunks and a tail of 1 each.
+        let bits: Vec<u16> = (0..51).collect();
+        let pairs = pair_rows(&bits, 3, 17);
+        assert_eq!(pairs.len(), 2 * 2 * 2 * LANES);
+        let chunk = |r: u16, c: u16| (0..8).map(move |l| r * 17 + c * 8 + l);
+        let expected: Vec<u16> = chunk(0, 0)
+            .chain(chunk(1, 0))
+            .chain(chunk(0, 1))
+            .chain(chunk(1, 1))
+            .chain(chunk(2, 0))
+            .chain([0; 8])
+            .chain(chunk(2, 1))
+            .chain([0; 8])
+            .collect();
+        assert_eq!(pairs, expected);
+        let copy = HalfCopy::Pairs(pairs);
+        assert_eq!(copy.len(), copy.expected_len(3, 17));
     }
 
     /// Rounding to `f16` is to the nearest value (relative error at most 2^-11 for values in
@@ -1054,12 +1326,21 @@ mod tests {
             Err(ProjectionError::Padding { index: 15 })
         );
         let mut half = proj.clone();
-        half.half = Some(vec![0; 14]);
+        half.half = Some(HalfCopy::Rows(vec![0; 14]));
         assert_eq!(
             half.validate(),
             Err(ProjectionError::Length {
                 what: "half-precision basis",
                 expected: 15,
+                actual: 14
+            })
+        );
+        half.half = Some(HalfCopy::Pairs(vec![0; 14]));
+        assert_eq!(
+            half.validate(),
+            Err(ProjectionError::Length {
+                what: "half-precision basis",
+                expected: 0,
                 actual: 14
             })
         );

@@ -1326,14 +1326,13 @@ impl Half {
             Half::Odd => !i.is_multiple_of(2),
         }
     }
+}
 
-    fn other(self) -> Half {
-        match self {
-            Half::All => Half::All,
-            Half::Even => Half::Odd,
-            Half::Odd => Half::Even,
-        }
-    }
+/// The false-alarm budgets of a held-out search within `budget` ([`RuleMargin::HeldOut`]):
+/// half of it, rounded down, on the half of the nominal flights searched, and the rest on the
+/// other half.
+pub fn held_out_budgets(budget: usize) -> (usize, usize) {
+    (budget / 2, budget - budget / 2)
 }
 
 /// Errors, detection-time sum and detections of the rule `cells` (of a grid of `n_cells`)
@@ -1401,15 +1400,16 @@ pub fn search_rule_within_budget(
     let (margin, margin_checks) = match margin {
         RuleMargin::Fixed(m) => (m, Vec::new()),
         RuleMargin::HeldOut => {
-            // Half the budget on the half searched, the rest on the other.
-            let (searched, rest) = (budget / 2, budget - budget / 2);
+            let (searched, rest) = held_out_budgets(budget);
             let mut checks = Vec::new();
             let mut chosen = None;
             for &m in &HELD_OUT_MARGINS {
-                let held_out = [Half::Even, Half::Odd].map(|h| {
-                    search(h, searched, m)
-                        .map(|(_, cells, _, _)| nominal.alarms_in(&cells, h.other()))
-                });
+                let held_out = [(Half::Even, Half::Odd), (Half::Odd, Half::Even)].map(
+                    |(searched_on, checked_on)| {
+                        search(searched_on, searched, m)
+                            .map(|(_, cells, _, _)| nominal.alarms_in(&cells, checked_on))
+                    },
+                );
                 checks.push(MarginCheck {
                     margin: m,
                     held_out_alarms: held_out,

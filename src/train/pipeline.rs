@@ -794,12 +794,13 @@ pub fn train(cfg: &TrainConfig) -> Result<TrainOutput, TrainError> {
                     "no rule of the grid gives at most {} false alarms in {hours:.1} nominal hours with a margin of {m}",
                     b.false_alarms
                 ),
-                evaluate::RuleMargin::HeldOut => format!(
-                    "no margin up to {} holds: no rule of the grid searched on half of the {hours:.1} nominal hours within {} false alarms keeps within {} on the other half",
-                    evaluate::HELD_OUT_MARGINS[evaluate::HELD_OUT_MARGINS.len() - 1],
-                    b.false_alarms / 2,
-                    b.false_alarms - b.false_alarms / 2
-                ),
+                evaluate::RuleMargin::HeldOut => {
+                    let (searched, rest) = evaluate::held_out_budgets(b.false_alarms);
+                    format!(
+                        "no margin up to {} holds: no rule of the grid searched on half of the {hours:.1} nominal hours within {searched} false alarms keeps within {rest} on the other half",
+                        evaluate::HELD_OUT_MARGINS[evaluate::HELD_OUT_MARGINS.len() - 1],
+                    )
+                }
             })
         })?;
         pb.finish_with_message(format!(

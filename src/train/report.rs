@@ -130,8 +130,8 @@ fn is_paper_grid(p: &f32) -> bool {
     *p == crate::train::evaluate::PAPER_GRID_FROM
 }
 
-fn is_zero(x: &f64) -> bool {
-    *x == 0.0
+fn is_zero<T: Default + PartialEq>(x: &T) -> bool {
+    *x == T::default()
 }
 
 fn is_one(n: &usize) -> bool {
@@ -161,16 +161,12 @@ pub struct CardRuleSearch {
     /// class held to its own): the rule, its validation error and its false alarms.
     pub shared: Option<(String, f64, usize)>,
     /// The margin the rule keeps to the budget, when it keeps one.
-    #[serde(skip_serializing_if = "is_zero_f32")]
+    #[serde(skip_serializing_if = "is_zero")]
     pub margin: f32,
     /// The margins a held-out search tried and the false alarms each one's rules gave on the
     /// halves they were not searched on.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub margin_checks: Vec<crate::train::evaluate::MarginCheck>,
-}
-
-fn is_zero_f32(x: &f32) -> bool {
-    *x == 0.0
 }
 
 impl CardRuleSearch {
