@@ -11,9 +11,10 @@
 //! # Fast path
 //!
 //! [`Projection::project`] allocates nothing and streams `x` once per group of
-//! [`ROWS_PER_PASS`] basis rows, with `[f32; LANES]` accumulators per row that the compiler turns
-//! into SIMD lanes on any target (portable code, no intrinsics; the one intrinsic in this module
-//! is the `f16` widening below). On x86-64 the same loop is also compiled for AVX2 and chosen at
+//! [`ROWS_PER_PASS`] basis rows (twice as many in the AVX-512 loop, below), with `[f32; LANES]`
+//! accumulators per row that the compiler turns into SIMD lanes on any target (portable code, no
+//! intrinsics; the intrinsics in this module are the `f16` widening and the AVX-512 loop below).
+//! On x86-64 the same loop is also compiled for AVX2 and chosen at
 //! run time when the CPU has it: a multiply and an add per term in both, never fused, so both
 //! give the same bits. At `p = 13013` the work is `t * p`
 //! multiply-adds, about 0.46 M for the paper's `t = 35`: roughly 40 us per call at `t = 35` and
@@ -31,7 +32,8 @@
 //! leaves it when asked to ([`Projection::rounded_to_f16`], `train --basis-precision f16`), is
 //! recognised at construction ([`Projection::is_half_precision`]). On a CPU with AVX2 and F16C
 //! it is also kept packed as `f16` bits (16-byte loads, which the allocator's 16-byte alignment
-//! keeps within cache lines when `p` is a multiple of [`LANES`]), and the tick streams that half-size copy, widening each value to
+//! keeps within cache lines when `p` is a multiple of [`LANES`]; in pairs of rows with AVX-512,
+//! below), and the tick streams that half-size copy, widening each value to
 //! `f32` as it is loaded; elsewhere no copy is made and the tick reads the `f32` values. Widening an
 //! `f16` to `f32` is exact, so the arithmetic is the `f32` loop's on the same values: the same
 //! bits as the portable loop over the `f32` copy (test
@@ -42,15 +44,17 @@
 //!
 //! # AVX-512
 //!
-//! On a CPU with AVX-512F the packed copy holds the rows in pairs instead (`pair_rows`): the
-//! same [`LANES`] features of two rows side by side, 16 values that one `vcvtph2ps` widens into a
-//! 512-bit register, multiplied by the window's 8 values repeated in both halves. One multiply
-//! and one add then do two rows' terms, where the 8-lane loop does one. Each lane's sum is still
-//! the 8-lane loop's, in the same order, flushed the same way, so the scores are the same bits
-//! (test `pca_f16c_and_portable_paths_give_the_same_bits`), and a model's card reproduces on
-//! either kind of CPU. For the flight model's 219 x 1366 basis on this project's Zen 5 virtual
-//! machine, it cut the projection by about 30 % (`cargo bench --bench tick -- flight/projection`:
-//! the `f16_rows` and `f16_pairs` lines).
+//! On a CPU with AVX-512F and VBMI2 (Ice Lake and later, Zen 4 and later: those that keep
+//! their clock for 512-bit arithmetic; `can_stream_pairs`) the packed copy holds the rows in
+//! pairs instead (`pair_rows`): the same [`LANES`] features of two rows side by side on a
+//! 32-byte boundary, 16 values that one `vcvtph2ps` widens into a 512-bit register, multiplied
+//! by the window's 8 values repeated in both halves. One multiply and one add then do two rows'
+//! terms, where the 8-lane loop does one. Each lane's sum is still the 8-lane loop's, in the same
+//! order, flushed the same way, so the scores are the same bits (test
+//! `pca_f16c_and_portable_paths_give_the_same_bits`), and a model's card reproduces on any CPU.
+//! For the flight model's 219 x 1366 basis on this project's Zen 5 virtual machine it took a
+//! quarter or more off the projection (`cargo bench --bench tick -- flight/projection`: the
+//! `f16_rows` and `f16_pairs` lines).
 //!
 //! # Mean folded into a bias
 //!
@@ -176,8 +180,14 @@ enum HalfCopy {
     /// Row by row, as the basis ([`Projection::project_f16c`]).
     Rows(Vec<u16>),
     /// Rows in pairs, a chunk of each at a time ([`pair_rows`], [`Projection::project_avx512`]).
-    Pairs(Vec<u16>),
+    Pairs(Vec<PairChunk>),
 }
+
+/// The same [`LANES`] features of two basis rows as `f16` bits, on a 32-byte boundary so that
+/// no load of one straddles two cache lines ([`pair_rows`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(C, align(32))]
+struct PairChunk([u16; 2 * LANES]);
 
 impl HalfCopy {
     /// The copy this CPU streams fastest of a basis of `n_components` rows of `n_features`
@@ -200,9 +210,11 @@ impl HalfCopy {
         }
     }
 
+    /// Its length in `f16` values.
     fn len(&self) -> usize {
         match self {
-            HalfCopy::Rows(v) | HalfCopy::Pairs(v) => v.len(),
+            HalfCopy::Rows(v) => v.len(),
+            HalfCopy::Pairs(v) => v.len() * 2 * LANES,
         }
     }
 }
@@ -213,14 +225,13 @@ impl HalfCopy {
 /// chunk of row `2i + 1`: 16 values, one 512-bit register once widened. A last row without a
 /// pair is paired with zeros. The ragged tail of each row (fewer than `LANES` values) is not
 /// here: the loop reads it from the `f32` basis.
-fn pair_rows(bits: &[u16], n_components: usize, n_features: usize) -> Vec<u16> {
+fn pair_rows(bits: &[u16], n_components: usize, n_features: usize) -> Vec<PairChunk> {
     let n = n_features / LANES;
-    let mut out = vec![0u16; n_components.div_ceil(2) * n * 2 * LANES];
+    let mut out = vec![PairChunk::default(); n_components.div_ceil(2) * n];
     for (r, row) in bits.chunks_exact(n_features).enumerate() {
         let (pair, half) = (r / 2, r % 2);
         for (c, chunk) in row[..n * LANES].chunks_exact(LANES).enumerate() {
-            let at = ((pair * n + c) * 2 + half) * LANES;
-            out[at..at + LANES].copy_from_slice(chunk);
+            out[pair * n + c].0[half * LANES..(half + 1) * LANES].copy_from_slice(chunk);
         }
     }
     out
@@ -537,7 +548,7 @@ impl Projection {
     /// [`ROWS_PER_PASS`] pairs share a pass over the window.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn project_avx512(&self, pairs: &[u16], x: &[f32], out: &mut [f32]) {
+    fn project_avx512(&self, pairs: &[PairChunk], x: &[f32], out: &mut [f32]) {
         let n_pairs = self.n_components.div_ceil(2);
         let mut first = 0;
         while first < n_pairs {
@@ -558,7 +569,7 @@ impl Projection {
     #[target_feature(enable = "avx512f")]
     fn pairs_avx512<const P: usize>(
         &self,
-        pairs: &[u16],
+        pairs: &[PairChunk],
         first: usize,
         x: &[f32],
         out: &mut [f32],
@@ -571,13 +582,12 @@ impl Projection {
         let p = self.n_features;
         let (xc, xt) = x.as_chunks::<LANES>();
         let n = xc.len();
-        let chunks = pairs.as_chunks::<{ 2 * LANES }>().0;
-        let rows: [&[[u16; 2 * LANES]]; P] =
-            std::array::from_fn(|k| &chunks[(first + k) * n..(first + k + 1) * n]);
+        let rows: [&[PairChunk]; P] =
+            std::array::from_fn(|k| &pairs[(first + k) * n..(first + k + 1) * n]);
         let mut total = [[0.0f64; 2]; P];
         for (blk, xb) in xc.chunks(BLOCK_CHUNKS).enumerate() {
             let start = blk * BLOCK_CHUNKS;
-            let bb: [&[[u16; 2 * LANES]]; P] = rows.map(|r| &r[start..start + xb.len()]);
+            let bb: [&[PairChunk]; P] = rows.map(|r| &r[start..start + xb.len()]);
             let mut acc: [__m512; P] = [_mm512_setzero_ps(); P];
             for (c, xv) in xb.iter().enumerate() {
                 // SAFETY: `xv` is 8 readable `f32`s (32 bytes) and the load is unaligned.
@@ -587,10 +597,10 @@ impl Projection {
                 }));
                 for k in 0..P {
                     // SAFETY: the chunk is 16 readable `u16`s (32 bytes) and the load is
-                    // unaligned.
+                    // unaligned (the chunk is aligned too, [`PairChunk`]).
                     #[allow(unsafe_code)]
                     let bv = _mm512_cvtph_ps(unsafe {
-                        _mm256_loadu_si256(bb[k][c].as_ptr().cast::<__m256i>())
+                        _mm256_loadu_si256(bb[k][c].0.as_ptr().cast::<__m256i>())
                     });
                     acc[k] = _mm512_add_ps(acc[k], _mm512_mul_ps(bv, xv));
                 }
@@ -761,12 +771,16 @@ fn size(n_components: usize, n_features: usize) -> Result<usize, ProjectionError
         })
 }
 
-/// Whether this CPU has what [`Projection::project`]'s paired `f16` loop needs (AVX-512F), so
-/// a half-precision basis is worth a paired copy.
+/// Whether this CPU has what [`Projection::project`]'s paired `f16` loop needs (AVX-512F) and is
+/// of the generations that run 512-bit arithmetic at full clock, so that a half-precision basis
+/// is worth a paired copy. AVX-512 VBMI2 marks those (Ice Lake and later, Zen 4 and later): the
+/// first AVX-512 CPUs (Skylake-SP to Cooper Lake, which lack it) lower their clock for 512-bit
+/// floating-point work, which a tick's 10 us burst every 50 ms would pay for anew each time.
 fn can_stream_pairs() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vbmi2")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -1015,6 +1029,11 @@ mod tests {
                 .map(|&b| half::f16::from_f32(b).to_bits())
                 .collect();
             let pairs = pair_rows(&f16_bits, t, p);
+            assert_eq!(
+                matches!(proj.half, Some(HalfCopy::Pairs(_))),
+                can_stream_pairs(),
+                "the paired copy where the CPU streams it"
+            );
             let (mut dispatched, mut portable) = (vec![0.0f32; t], vec![0.0f32; t]);
             for _ in 0..5 {
                 let x = random_vec(&mut rng, p, 50.0, 1000.0);
@@ -1059,8 +1078,14 @@ mod tests {
     fn pairing_the_rows_interleaves_their_whole_chunks() {
         // 3 rows of 17 values: 2 whole chunks and a tail of 1 each.
         let bits: Vec<u16> = (0..51).collect();
-        let pairs = pair_rows(&bits, 3, 17);
-        assert_eq!(pairs.len(), 2 * 2 * 2 * LANES);
+        let chunks = pair_rows(&bits, 3, 17);
+        assert_eq!(chunks.len(), 2 * 2);
+        assert!(
+            chunks
+                .iter()
+                .all(|c| (c as *const PairChunk).addr().is_multiple_of(32))
+        );
+        let pairs: Vec<u16> = chunks.iter().flat_map(|c| c.0).collect();
         let chunk = |r: u16, c: u16| (0..8).map(move |l| r * 17 + c * 8 + l);
         let expected: Vec<u16> = chunk(0, 0)
             .chain(chunk(1, 0))
@@ -1072,7 +1097,7 @@ mod tests {
             .chain([0; 8])
             .collect();
         assert_eq!(pairs, expected);
-        let copy = HalfCopy::Pairs(pairs);
+        let copy = HalfCopy::Pairs(chunks);
         assert_eq!(copy.len(), copy.expected_len(3, 17));
     }
 
@@ -1335,13 +1360,13 @@ mod tests {
                 actual: 14
             })
         );
-        half.half = Some(HalfCopy::Pairs(vec![0; 14]));
+        half.half = Some(HalfCopy::Pairs(vec![PairChunk::default(); 1]));
         assert_eq!(
             half.validate(),
             Err(ProjectionError::Length {
                 what: "half-precision basis",
                 expected: 0,
-                actual: 14
+                actual: 16
             })
         );
         assert_eq!(proj.validate(), Ok(()));
