@@ -160,6 +160,8 @@ pub struct Live {
     pub lagged_windows: u64,
     /// Tick compute, us.
     pub tick_compute_us: Spread,
+    /// Compute of the ticks that scored exactly one window, us.
+    pub tick_compute_one_window_us: Spread,
     /// Tick lateness, us.
     pub tick_lateness_us: Spread,
     /// Samples the ring dropped.
@@ -373,6 +375,7 @@ fn live(model: &Arc<Model>, o: &BenchOptions) -> Result<Live, BenchError> {
         catch_up_ticks: r.catch_up_ticks,
         lagged_windows: r.lagged_windows,
         tick_compute_us: r.tick_compute_us,
+        tick_compute_one_window_us: r.tick_compute_one_window_us,
         tick_lateness_us: r.tick_lateness_us,
         ring_drops: r.ring_drops,
     })
@@ -402,7 +405,7 @@ impl fmt::Display for BenchReport {
         if let Some(l) = &self.daemon_live {
             writeln!(
                 f,
-                "daemon ingesting 200 Hz MAVLink for {} s: {} ticks, {} overruns, {} skipped; {} windows scored, {} ticks catching up, {} windows lagged; compute median/p99/max {:.1}/{:.1}/{:.1} us; lateness median/p99/max {:.0}/{:.0}/{:.0} us; ring drops {}",
+                "daemon ingesting 200 Hz MAVLink for {} s: {} ticks, {} overruns, {} skipped; {} windows scored, {} ticks catching up, {} windows lagged; compute median/p99/max {:.1}/{:.1}/{:.1} us (ticks that scored one window: {:.1}/{:.1}/{:.1} us); lateness median/p99/max {:.0}/{:.0}/{:.0} us; ring drops {}",
                 l.seconds,
                 l.ticks,
                 l.overruns,
@@ -413,6 +416,9 @@ impl fmt::Display for BenchReport {
                 l.tick_compute_us.median,
                 l.tick_compute_us.p99,
                 l.tick_compute_us.max,
+                l.tick_compute_one_window_us.median,
+                l.tick_compute_one_window_us.p99,
+                l.tick_compute_one_window_us.max,
                 l.tick_lateness_us.median,
                 l.tick_lateness_us.p99,
                 l.tick_lateness_us.max,

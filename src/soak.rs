@@ -348,6 +348,8 @@ pub struct SoakReport {
     pub lagged_windows: u64,
     /// Tick compute time, us.
     pub tick_compute_us: Spread,
+    /// Compute of the ticks that scored exactly one window, us.
+    pub tick_compute_one_window_us: Spread,
     /// Tick lateness, us.
     pub tick_lateness_us: Spread,
     /// Datagrams the generator sent.
@@ -648,6 +650,7 @@ pub fn run(
     r.catch_up_ticks = report.catch_up_ticks;
     r.lagged_windows = report.lagged_windows;
     r.tick_compute_us = report.tick_compute_us;
+    r.tick_compute_one_window_us = report.tick_compute_one_window_us;
     r.tick_lateness_us = report.tick_lateness_us;
     r.datagrams_sent = sent;
     r.datagrams_received = report.ingest.datagrams;

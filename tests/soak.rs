@@ -37,9 +37,20 @@ fn the_daemon_holds_its_deadline_and_detects_every_damage_event_for_ten_minutes(
     ] {
         assert!(v[k].is_u64(), "{k} missing: {v}");
     }
-    for k in ["tick_compute_us", "tick_lateness_us"] {
+    for k in [
+        "tick_compute_us",
+        "tick_compute_one_window_us",
+        "tick_lateness_us",
+    ] {
         assert!(v[k]["median"].is_f64() && v[k]["p99"].is_f64() && v[k]["max"].is_f64());
     }
+    // A tick that scored one window did work, and it is one of all the ticks.
+    let one = &v["tick_compute_one_window_us"];
+    assert!(
+        one["median"].as_f64().unwrap() > 0.0
+            && one["max"].as_f64().unwrap() <= v["tick_compute_us"]["max"].as_f64().unwrap(),
+        "{one}"
+    );
     assert!(v["rss_kib"]["start"].as_u64().unwrap() > 0);
     assert!(v["rss_kib"]["end"].as_u64().unwrap() > 0);
     assert!(v["damage_events"].as_u64().unwrap() > 0);

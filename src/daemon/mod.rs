@@ -155,6 +155,10 @@ pub struct Report {
     pub late_ticks: u64,
     /// Tick compute time, microseconds: median, 99th percentile, maximum.
     pub tick_compute_us: Spread,
+    /// The same over the ticks that scored exactly one window: one window's cost, where
+    /// `tick_compute_us` also counts the ticks that scored none (waiting for telemetry) or two
+    /// (catching up). NaN (`null` in JSON) when no tick scored one.
+    pub tick_compute_one_window_us: Spread,
     /// Tick lateness, microseconds: median, 99th percentile, maximum (0 on the telemetry
     /// clock).
     pub tick_lateness_us: Spread,
@@ -412,6 +416,7 @@ impl Daemon {
             skipped_ticks: s.skipped,
             late_ticks: s.late,
             tick_compute_us: percentiles(&mut s.compute_us),
+            tick_compute_one_window_us: percentiles(&mut s.one_window_compute_us),
             tick_lateness_us: percentiles(&mut s.lateness_us),
             event_drops: s.event_drops,
             damage_alerts: a.damage_alerts,

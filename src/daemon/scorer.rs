@@ -30,6 +30,9 @@ pub(super) struct ScorerStats {
     pub(super) late: u64,
     pub(super) compute_us: Vec<f64>,
     pub(super) lateness_us: Vec<f64>,
+    /// Ticks that scored exactly one window, and their compute times (a ring as `compute_us`).
+    pub(super) one_window_ticks: u64,
+    pub(super) one_window_compute_us: Vec<f64>,
     pub(super) event_drops: u64,
     pub(super) state: Option<MonitorState>,
     pub(super) detection: Option<Detection>,
@@ -67,6 +70,7 @@ impl<'a> Book<'a> {
         let mut stats = ScorerStats::default();
         stats.compute_us.reserve(keep);
         stats.lateness_us.reserve(keep);
+        stats.one_window_compute_us.reserve(keep);
         // Room for every alert of a long run without reallocating on the tick path.
         stats.alerts.reserve(4096);
         Book {
@@ -137,6 +141,15 @@ impl<'a> Book<'a> {
             let i = (st.ticks as usize) % self.keep;
             st.compute_us[i] = cu;
             st.lateness_us[i] = lu;
+        }
+        if out.scored[0].is_some() && out.scored[1].is_none() {
+            st.one_window_ticks += 1;
+            if st.one_window_compute_us.len() < self.keep {
+                st.one_window_compute_us.push(cu);
+            } else {
+                let i = (st.one_window_ticks as usize) % self.keep;
+                st.one_window_compute_us[i] = cu;
+            }
         }
         if self.window_compute.len() < self.per_summary {
             self.window_compute.push(cu);
